@@ -310,6 +310,13 @@ class ObjectSpec:
         category: free label such as "tool", "container", "surface", "distractor".
         yaw_range: (lo, hi) rad, the yaw interval a layout sampler draws from (narrow it for objects whose
             orientation is constrained; a symmetric object can use a half or quarter turn). hi - lo <= 2 pi.
+        contact_modulus: Pa, the effective elastic modulus of the object's contact surface, for the
+            simulator's compliant contact: soft pads - bristles, sponge, a rubber stamp - are
+            1e4-1e6 Pa, where a rigid body would touch a slightly tilted surface at one edge only.
+            None: the simulator's default.
+        friction: Coulomb friction coefficient of the object's surface in the simulator (Drake
+            combines two surfaces' coefficients); None: the simulator's default. A tool whose contact
+            part turns on its handle (a rolling pin's roller), held rigidly, gets its rolling resistance.
     """
 
     name: str
@@ -321,10 +328,20 @@ class ObjectSpec:
     parts: tuple[Part, ...] = ()
     category: str = "object"
     yaw_range: tuple[float, float] = (-math.pi, math.pi)
+    contact_modulus: float | None = None
+    friction: float | None = None
 
     def __post_init__(self) -> None:
         _check_str(self.name, "name", "object: ")
         where = f"object '{self.name}': "
+        for fld, what in (("contact_modulus", "a modulus > 0 in Pa, or null"),
+                          ("friction", "a friction coefficient > 0, or null")):
+            v = getattr(self, fld)
+            if v is not None:
+                e = _finite_float(v, fld, where)
+                if e <= 0.0:
+                    raise ValidationError(f"{where}{fld} is {e}", field=fld, expected=what)
+                object.__setattr__(self, fld, e)
         _check_str(self.shape, "shape", where, SHAPES)
         object.__setattr__(self, "size", _check_size(self.shape, self.size, where))
         mass = _finite_float(self.mass, "mass", where)
@@ -392,7 +409,9 @@ class ObjectSpec:
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "shape": self.shape, "size": list(self.size), "mass": self.mass,
                 "color": list(self.color), "texture": self.texture, "parts": [p.to_dict() for p in self.parts],
-                "category": self.category, "yaw_range": list(self.yaw_range)}
+                "category": self.category, "yaw_range": list(self.yaw_range),
+                **{k: v for k, v in (("contact_modulus", self.contact_modulus), ("friction", self.friction))
+                   if v is not None}}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ObjectSpec:
@@ -409,7 +428,8 @@ class ObjectSpec:
                    size=_seq(_require(d, "size", "")), mass=_require(d, "mass", ""),
                    color=_seq(d.get("color", (0.8, 0.8, 0.8))), texture=d.get("texture", "plain"),
                    parts=tuple(parts), category=d.get("category", "object"),
-                   yaw_range=_seq(d.get("yaw_range", (-math.pi, math.pi))))
+                   yaw_range=_seq(d.get("yaw_range", (-math.pi, math.pi))),
+                   contact_modulus=d.get("contact_modulus"), friction=d.get("friction"))
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,16 @@ def test_object_spec_dict_roundtrip(spec: ObjectSpec) -> None:
     assert again.to_dict() == d
 
 
+def test_object_spec_material_roundtrip() -> None:
+    soft = ObjectSpec("pad", "box", (0.1, 0.05, 0.03), 0.1, contact_modulus=3e4, friction=0.5)
+    d = soft.to_dict()
+    assert d["contact_modulus"] == 3e4 and d["friction"] == 0.5
+    assert ObjectSpec.from_dict(json.loads(json.dumps(d))) == soft
+    plain = ObjectSpec("block", "box", (0.1, 0.05, 0.03), 0.1)
+    assert "contact_modulus" not in plain.to_dict() and "friction" not in plain.to_dict()
+    assert ObjectSpec.from_dict(plain.to_dict()).contact_modulus is None
+
+
 def test_scene_json_roundtrip_is_exact(tmp_path) -> None:
     scene = _scene(3)
     text = scene.to_json()
@@ -114,6 +124,8 @@ def test_with_object_pose_returns_new_scene() -> None:
         ({"yaw_range": (1.0, -1.0)}, "yaw_range"),
         ({"parts": (Part("box", (0.1, 0.1, 0.1)),)}, "parts"),
         ({"name": ""}, "name"),
+        ({"contact_modulus": -1.0}, "contact_modulus"),
+        ({"friction": 0.0}, "friction"),
     ],
 )
 def test_object_spec_validation_names_the_field(kwargs, field) -> None:

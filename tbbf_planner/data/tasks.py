@@ -132,9 +132,9 @@ class TaskSpec:
                               expected="one of " + ", ".join(self.object_names))
 
 
-def _box(name, size, mass, color, texture, category="tool"):
+def _box(name, size, mass, color, texture, category="tool", **material):
     return MappingProxyType({"name": name, "shape": "box", "size": tuple(size), "mass": mass,
-                             "color": tuple(color), "texture": texture, "category": category})
+                             "color": tuple(color), "texture": texture, "category": category, **material})
 
 
 def _cyl(name, radius, height, mass, color, texture, category="tool"):
@@ -219,7 +219,8 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         description="Sweep a tissue with a brush, then sweep into the dustpan, and put the brush back."),
     TaskSpec(
         "surface_wiping", "Surface wiping", False,
-        objects=(_box("sponge", (0.10, 0.07, 0.04), 0.05, (0.95, 0.85, 0.2), "astronaut"),
+        objects=(_box("sponge", (0.10, 0.07, 0.04), 0.05, (0.95, 0.85, 0.2), "astronaut",
+                      contact_modulus=3e4),
                  _box("panel", (0.32, 0.22, 0.01), 0.8, (0.5, 0.5, 0.55), "moon", "surface")),
         grasps={"sponge": Grasp(0.025)},
         steps=(*_START, *_pick("sponge"), _s(TL, "panel", (2.5, 4.0), "transport"),
@@ -248,7 +249,8 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
     # ------------------------------------------------------------------ novel tasks
     TaskSpec(
         "board_rolling", "Board rolling", True,
-        objects=(_box("rolling_pin", (0.32, 0.05, 0.05), 0.45, (0.85, 0.7, 0.5), "coffee_saucer"),
+        objects=(_box("rolling_pin", (0.32, 0.05, 0.05), 0.45, (0.85, 0.7, 0.5), "coffee_saucer",
+                      friction=0.05),
                  _box("dough_board", (0.34, 0.26, 0.02), 1.0, (0.9, 0.85, 0.7), "paper", "surface")),
         grasps={"rolling_pin": Grasp(0.035)},
         steps=(*_START, *_pick("rolling_pin"), _s(TL, "dough_board", (2.5, 4.0), "transport"),
@@ -277,7 +279,8 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         description="Flip two foam blocks onto their sides with a large wrist rotation and set them on a pad."),
     TaskSpec(
         "plate_scrubbing", "Plate scrubbing", True,
-        objects=(_box("scrub_brush", (0.12, 0.06, 0.05), 0.12, (0.2, 0.6, 0.3), "rocket"),
+        objects=(_box("scrub_brush", (0.12, 0.06, 0.05), 0.12, (0.2, 0.6, 0.3), "rocket",
+                      contact_modulus=3e4),
                  _cyl("plate", 0.11, 0.02, 0.4, (0.95, 0.95, 0.9), "ihc", "surface")),
         grasps={"scrub_brush": Grasp(0.035)},
         steps=(*_START, *_pick("scrub_brush"), _s(TL, "plate", (2.5, 4.0), "transport"),

@@ -3,7 +3,8 @@
 The diagram: a discrete ``MultibodyPlant`` (SAP, ``SimConfig.time_step``) holding the table (drawn as a
 box whose top is z = 0 of W; colliding as the half space z <= 0), every scene object as a free body
 (box / cylinder / composite parts, the object's mass spread over its parts by volume, friction
-``SimConfig.friction``; the objects the trajectory acts on are compliant hydroelastic — Drake's point
+``ObjectSpec.friction`` or ``SimConfig.friction``, a compliant object's modulus ``ObjectSpec.contact_modulus``
+or ``SimConfig.hydroelastic_modulus``; the objects the trajectory acts on are compliant hydroelastic — Drake's point
 contact of a box with the half space lets it sink 1.4-1.6 cm into the table — the others point contact,
 all of them compliant on request), and the Panda with
 its hand (:func:`tbbf_planner.robot.drake_plant.add_panda`). The arm is driven by an
@@ -15,12 +16,12 @@ commanded shut would squeeze it and shoot it out of the grip when the weld is re
 ``open`` event at the Franka Hand's finger speed.
 
 During Use the arm torques also get the planned contact feed-forward ``-J(q_plan)ᵀ w(t)``
-(``TimedTrajectory.wrench_W``) and, with ``SimConfig.force_loop``, an explicit force loop (as a real
-Panda's force/impedance controller): while the plan expects contact, a discrete PI on the measured
-contact force of the environment on the hand and the held object, along the planned force direction,
-drives it to the planned magnitude (anti-windup, rate limit; without measured contact it pushes at most
-the planned force, so a plan whose contact is not real in the simulation - a spoon in sugar - does not
-wind up and drag the arm off its path).
+(``TimedTrajectory.wrench_W``) and, with ``SimConfig.force_loop``, an admittance force loop (as a real
+Panda's force task: an outer force loop on an impedance-controlled arm): while the plan expects
+contact, the joint set-point moves along the planned force direction, integrating the error between
+the planned and the measured contact force of the environment on the hand and the held object
+(:func:`_ForceLoop`). The arm itself is a joint impedance (``SimConfig.joint_stiffness``) on top of
+the inverse-dynamics controller.
 
 Grasps are SAP weld constraints between the hand and the object, one per ``close`` event, built inactive
 and switched on at the close time and off at the matching ``open`` event
@@ -91,6 +92,12 @@ class SimConfig:
             slower with a cluttered scene. Primitives with a dimension below ``thin_rigid`` m stay rigid
             (a compliant 2-mm box is unstable).
         kp, kd, ki: inverse-dynamics controller gains (1/s², 1/s, 1/s³), same for each joint.
+        joint_stiffness: N·m/rad and joint_damping: N·m·s/rad, per arm joint, a joint impedance on top
+            of the inverse-dynamics controller, as implicit actuator PDs (``PdControllerGains``) that SAP
+            integrates implicitly (default: the gains of Franka's joint impedance example). The
+            inverse-dynamics gains act through the mass matrix, so the light wrist joints get almost no
+            stiffness from them (joint 7: a few N·m/rad): the friction of a scrubbing brush then turns
+            the wrist by 0.2 rad. None: inverse dynamics only.
         finger_kp: N/m, finger_kd: N·s/m, finger PD gains; finger_speed: m/s of the commanded opening.
         finger_closed: m, the opening commanded at a close event (fingers stop on the object).
         friction: Coulomb friction of objects and table (static = dynamic).
@@ -102,12 +109,14 @@ class SimConfig:
         realtime_rate: 0 = as fast as possible.
         html_fps: frames per second of the Meshcat recording.
         force_loop: add the contact force loop (:func:`_ForceLoop`) during planned contact.
-        force_kp: proportional gain (N/N) and force_ki: integral gain (1/s) of the force loop;
-            force_rate: N/s, rate limit of its correction; force_threshold: N, planned contact force
-            above which the loop is active; force_filter_s: s, low-pass of the measured force;
-            force_period: s, the loop's update period; force_contact_min: N, measured force along the
-            planned direction below which there is no contact (the correction is then limited to
-            ``[0, force_search |f_plan|]``).
+        force_admittance: m/(N·s), the loop's gain (set-point speed per newton of force error);
+            force_speed: m/s, the top speed of the set-point offset; force_offset_max: m, its largest
+            size; force_threshold: N, planned contact force above which the loop is active;
+            force_filter_s: s, low-pass of the measured force; force_period: s, the loop's update
+            period; force_contact_min: N, measured force along the planned direction below which there
+            is no contact: the set-point then searches towards the surface at ``force_search`` times
+            the top speed, at most ``force_search_depth`` m deep (a plan whose contact is not real in
+            the simulation - a spoon in sugar - is not dragged off its path).
     """
 
     time_step: float = 0.003
@@ -133,26 +142,43 @@ class SimConfig:
     realtime_rate: float = 0.0
     html_fps: float = 30.0
     force_loop: bool = True
-    force_kp: float = 0.3
-    force_ki: float = 10.0
-    force_rate: float = 150.0
+    force_admittance: float = 0.002
+    force_speed: float = 0.03
+    force_offset_max: float = 0.02
     force_threshold: float = 1.0
     force_filter_s: float = 0.02
     force_period: float = 0.006
     force_contact_min: float = 0.5
-    force_search: float = 1.0
+    force_search: float = 0.5
+    force_search_depth: float = 0.01
+    joint_stiffness: tuple | None = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
+    joint_damping: tuple | None = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
 
     def __post_init__(self) -> None:
+        if (self.joint_stiffness is None) != (self.joint_damping is None):
+            raise ValidationError("joint_stiffness and joint_damping go together", field="joint_damping",
+                                  expected="both None or both 7 numbers")
+        for name in ("joint_stiffness", "joint_damping"):
+            v = getattr(self, name)
+            if v is not None:
+                try:
+                    arr = [float(x) for x in v]
+                except (TypeError, ValueError):
+                    arr = []
+                if len(arr) != 7 or not all(math.isfinite(x) and x >= 0 for x in arr):
+                    raise ValidationError(f"{name} = {v!r}", field=name, expected="7 finite numbers >= 0")
+                object.__setattr__(self, name, tuple(arr))
         for name in ("time_step", "log_dt", "kp", "kd", "finger_kp", "finger_kd", "finger_speed", "friction",
                      "table_thickness", "max_weld_gap", "html_fps", "hydroelastic_modulus",
-                     "thin_rigid", "force_rate", "force_threshold", "force_filter_s", "force_period"):
+                     "thin_rigid", "force_speed", "force_offset_max", "force_threshold", "force_filter_s",
+                     "force_period"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValidationError(f"{name} = {v!r}", field=name, expected="a finite number > 0")
         if self.log_dt < self.time_step:
             raise ValidationError(f"log_dt {self.log_dt} < time_step {self.time_step}", field="log_dt",
                                   expected=">= time_step")
-        for name in ("force_kp", "force_ki", "force_contact_min", "force_search"):
+        for name in ("force_admittance", "force_contact_min", "force_search"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValidationError(f"{name} = {v!r}", field=name, expected="a finite number >= 0")
@@ -318,12 +344,13 @@ class _Sim:
             contact_model=cfg.contact_model), builder)
         hydro = cfg.contact_model != "point"
 
-        def props(min_size: float, compliant: bool):
+        def props(min_size: float, compliant: bool, modulus=None, friction=None):
             pr = ProximityProperties()
-            AddContactMaterial(friction=CoulombFriction(cfg.friction, cfg.friction), properties=pr)
+            mu = cfg.friction if friction is None else friction
+            AddContactMaterial(friction=CoulombFriction(mu, mu), properties=pr)
             hint = max(min_size, 0.005)  # coarse tessellation of cylinders (boxes ignore it): speed
             if hydro and compliant and min_size >= cfg.thin_rigid:
-                AddCompliantHydroelasticProperties(hint, cfg.hydroelastic_modulus, pr)
+                AddCompliantHydroelasticProperties(hint, modulus or cfg.hydroelastic_modulus, pr)
             elif hydro:
                 AddRigidHydroelasticProperties(hint, pr)
             return pr
@@ -331,6 +358,12 @@ class _Sim:
         handles = add_panda(plant)
         for a in handles.finger_actuators:
             a.set_controller_gains(PdControllerGains(p=cfg.finger_kp, d=cfg.finger_kd))
+        if cfg.joint_stiffness is not None:
+            # joint impedance (as a Panda's joint impedance controller): a PD per arm joint in N·m/rad,
+            # which SAP integrates implicitly - stable at any stiffness with the plant's step, where an
+            # explicit PD on the light wrist joints would not be
+            for a, k, d in zip(handles.arm_actuators, cfg.joint_stiffness, cfg.joint_damping):
+                a.set_controller_gains(PdControllerGains(p=float(k), d=float(d)))
 
         # table: top at z = 0
         tab = scene.table
@@ -366,7 +399,8 @@ class _Sim:
                 dims = size if shape == "box" else (2 * size[0], size[1])
                 plant.RegisterCollisionGeometry(body, X_OG, geom, f"{spec.name}_{k}",
                                                 props(min(dims), cfg.compliant_objects
-                                                      or (cfg.compliant_task_objects and spec.name in involved)))
+                                                      or (cfg.compliant_task_objects and spec.name in involved),
+                                                      spec.contact_modulus, spec.friction))
                 plant.RegisterVisualGeometry(body, X_OG, geom, f"{spec.name}_{k}_visual", np.r_[color, 1.0])
             self.bodies[spec.name] = body
 
@@ -417,8 +451,8 @@ class _Sim:
         # the feed-forward acceleration is the spline's own (consistent with q_des; a separately
         # interpolated ddq that does not integrate to q_des makes the arm drift in low-inertia directions)
         acc = builder.AddSystem(TrajectorySource(pp.derivative(2)))
-        builder.Connect(src.get_output_port(), idc.get_input_port_desired_state())
         builder.Connect(acc.get_output_port(), idc.get_input_port_desired_acceleration())
+        from pydrake.systems.primitives import Adder
 
         nu = plant.num_actuators()
         B = np.zeros((nu, 7))
@@ -426,30 +460,31 @@ class _Sim:
         act = builder.AddSystem(MatrixGain(B))
         tau_ff = self._contact_feedforward(traj, t_hold)
         self.force_loop = None
+        arm_desired = src.get_output_port()  # [q; dq] the joint controllers track
         if tau_ff is not None:
             # force-controlled Use: add -J(q_plan)^T w to the arm torques, so that the tool presses on the
             # surface with the planned contact wrench w (position control alone, with the planned path on
             # the surface, would barely touch it)
-            from pydrake.systems.primitives import Adder
-
             ff = builder.AddSystem(TrajectorySource(tau_ff))
-            n_in = 3 if cfg.force_loop else 2
-            add = builder.AddSystem(Adder(n_in, 7))
+            add = builder.AddSystem(Adder(2, 7))
             builder.Connect(idc.get_output_port_control(), add.get_input_port(0))
             builder.Connect(ff.get_output_port(), add.get_input_port(1))
+            builder.Connect(add.get_output_port(), act.get_input_port())
             if cfg.force_loop:
-                # explicit force loop during contact: PI on the measured contact force along the planned
-                # force direction, on top of the feed-forward
-                fl = builder.AddSystem(_ForceLoop(traj, cfg, panda.arm_q_indices, plant.num_positions()
-                                                  + plant.num_velocities()))
+                # admittance loop during contact: the set-point moves along the planned force direction
+                # until the measured contact force is the planned one
+                fl = builder.AddSystem(_ForceLoop(traj, cfg, plant.num_positions() + plant.num_velocities()))
                 fl.set_name("contact_force_loop")
                 builder.Connect(plant.get_state_output_port(), fl.get_input_port(0))
                 builder.Connect(plant.get_contact_results_output_port(), fl.get_input_port(1))
-                builder.Connect(fl.get_output_port(0), add.get_input_port(2))
+                shifted = builder.AddSystem(Adder(2, 14))
+                builder.Connect(src.get_output_port(), shifted.get_input_port(0))
+                builder.Connect(fl.get_output_port(0), shifted.get_input_port(1))
+                arm_desired = shifted.get_output_port()
                 self.force_loop = fl
-            builder.Connect(add.get_output_port(), act.get_input_port())
         else:
             builder.Connect(idc.get_output_port_control(), act.get_input_port())
+        builder.Connect(arm_desired, idc.get_input_port_desired_state())
         builder.Connect(act.get_output_port(), plant.get_actuation_input_port())
 
         # finger desired state [qd(actuators); vd(actuators)] of the Panda's model instance
@@ -467,7 +502,21 @@ class _Sim:
         for k in fk:
             rows[k] = open_f
         fsrc = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(t_f, rows)))
-        builder.Connect(fsrc.get_output_port(), plant.get_desired_state_input_port(handles.model_instance))
+        desired = plant.get_desired_state_input_port(handles.model_instance)
+        if cfg.joint_stiffness is None:
+            builder.Connect(fsrc.get_output_port(), desired)
+        else:
+            # the arm joints' PD set-points are the trajectory's [q; dq], next to the fingers' openings
+            ak = [acts.index(a.index()) for a in handles.arm_actuators]
+            P = np.zeros((2 * na, 14))
+            P[ak, np.arange(7)] = 1.0
+            P[[na + k for k in ak], 7 + np.arange(7)] = 1.0
+            arm_set = builder.AddSystem(MatrixGain(P))
+            builder.Connect(arm_desired, arm_set.get_input_port())
+            both = builder.AddSystem(Adder(2, 2 * na))
+            builder.Connect(arm_set.get_output_port(), both.get_input_port(0))
+            builder.Connect(fsrc.get_output_port(), both.get_input_port(1))
+            builder.Connect(both.get_output_port(), desired)
 
         self.visualizer = None
         if meshcat is not None:
@@ -733,40 +782,46 @@ def _env_force_on_robot(results, labels, held: str) -> np.ndarray:
 def _make_force_loop_class():
     from pydrake.common.value import AbstractValue
     from pydrake.multibody.plant import ContactResults
-    from pydrake.systems.framework import BasicVector, LeafSystem
+    from pydrake.systems.framework import LeafSystem
 
     class ForceLoop(LeafSystem):
-        """PI force loop of a contact phase, with anti-windup and a rate limit.
+        """Admittance force loop of a contact phase: it moves the arm's set-point along the planned force
+        direction until the measured contact force is the planned one.
 
         While the plan expects contact (``|f_plan(t)| > force_threshold``, ``f_plan`` the force part of
-        ``TimedTrajectory.wrench_W``), it measures the (low-passed) contact force ``f`` of the environment
-        on the hand and the held object, and drives its component along ``n = f_plan / |f_plan|`` to
-        ``|f_plan|``: ``u = kp e + ∫ ki e`` (N, ``e = |f_plan| - n·f``) is clamped to ``±(2 |f_plan| + 10)``
-        N (the integral stops there: anti-windup), rate-limited to ``force_rate`` N/s, and applied as
-        ``τ = -J(q)ᵀ [u n; 0]`` on top of the feed-forward ``-J(q_plan)ᵀ w``. Outside contact ``u``
-        ramps back to 0 at the same rate. Discrete, at the plant's step: deterministic.
+        ``TimedTrajectory.wrench_W``: the force of the environment on the hand), it measures the
+        (low-passed) contact force ``f`` of the environment on the hand and the held object, and integrates
+        the error of its component along ``n = f_plan / |f_plan|``: ``ż = force_admittance (|f_plan| - n·f)``
+        (m/s, clamped to ``±force_speed``), ``z`` in ``[-force_offset_max, force_offset_max]``. The set-point
+        of the joint controllers moves by ``Δq = J(q_plan)⁺ [-z n; 0]`` (damped least squares): pushing
+        into the surface while the force is short of the plan, backing off while it is over. Without
+        measured contact (``n·f < force_contact_min``) it searches at ``force_search`` times the top speed.
+        Outside contact ``z`` returns to 0 at ``force_speed``. A position offset instead of an extra torque
+        keeps the loop independent of the joint stiffness (with a stiff arm, a torque loop has to fight a
+        path a few millimetres inside the surface with tens of newtons) and is how a Panda's force task
+        is commonly run: an admittance outer loop on an impedance-controlled arm. Discrete, at
+        ``force_period``: deterministic. Output: ``[Δq; 0]`` (14), added to the desired state ``[q; dq]``.
         """
 
-        def __init__(self, traj, cfg, arm_q, nx):
+        def __init__(self, traj, cfg, nx):
             super().__init__()
             from tbbf_planner.robot import PandaKinematics
 
             self.kin = PandaKinematics()
+            self.traj = traj
             self.t_k = np.asarray(traj.t, dtype=float)
             self.F_k = np.asarray(traj.wrench_W, dtype=float)[:, :3]
             self.on_k = np.linalg.norm(self.F_k, axis=1) > cfg.force_threshold
             self.cfg = cfg
-            self.arm_q = np.asarray(arm_q)
             self.held = ""
             self.labels = ({}, {}, {})
             self.dt = max(cfg.force_period, cfg.time_step)
-            self.p_state = self.DeclareVectorInputPort("state", nx)
+            self.DeclareVectorInputPort("state", nx)
             self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
-            # [integral (N), u (N), filtered measured force along n (N), n (3)]
-            self.xd = self.DeclareDiscreteState(6)
+            # [z (m), filtered measured force along n (N), n (3)]
+            self.xd = self.DeclareDiscreteState(5)
             self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
-            self.DeclareVectorOutputPort("tau", 7, self._out,
-                                         {self.discrete_state_ticket(self.xd), self.input_port_ticket(self.p_state.get_index())})
+            self.DeclareVectorOutputPort("dx_desired", 14, self._out, {self.discrete_state_ticket(self.xd)})
 
         def _plan(self, t):
             f = np.array([np.interp(t, self.t_k, self.F_k[:, c]) for c in range(3)])
@@ -775,14 +830,13 @@ def _make_force_loop_class():
         def _update(self, context, xd):
             cfg, dt = self.cfg, self.dt
             x = np.array(context.get_discrete_state(self.xd).get_value())
-            integ, u, f_f = x[0], x[1], x[2]
-            n = x[3:6]
+            z, f_f, n = x[0], x[1], x[2:5]
             t = context.get_time()
             k = int(np.searchsorted(self.t_k, t))
-            if u == 0.0 and not np.any(n) and not self.on_k[max(k - 1, 0):k + 1].any():
+            if z == 0.0 and not np.any(n) and not self.on_k[max(k - 1, 0):k + 1].any():
                 return  # idle, and no planned contact around t: the state stays (fast path)
             f_plan, mag = self._plan(t)
-            du = cfg.force_rate * dt
+            dz = cfg.force_speed * dt
             if mag > cfg.force_threshold:
                 n_new = f_plan / mag
                 f_meas = _env_force_on_robot(self.get_input_port(1).Eval(context), self.labels, self.held)
@@ -790,31 +844,29 @@ def _make_force_loop_class():
                 fn = float(n_new @ f_meas)
                 f_f = fn if not np.any(n) else f_f + a * (fn - f_f)
                 n = n_new
-                e = mag - f_f
-                lo, hi = -(2.0 * mag + 10.0), 2.0 * mag + 10.0
-                if f_f < cfg.force_contact_min:  # no contact measured: push at most force_search |f_plan|
-                    lo, hi = 0.0, cfg.force_search * mag
-                integ = float(np.clip(integ + cfg.force_ki * e * dt, lo, hi))
-                want = float(np.clip(cfg.force_kp * e + integ, lo, hi))
-                u_new = float(np.clip(want, u - du, u + du))
-                if u_new != want:  # rate-limited: back-calculate the integral (anti-windup)
-                    integ = float(np.clip(u_new - cfg.force_kp * e, lo, hi))
-                u = u_new
+                if f_f < cfg.force_contact_min:  # no contact measured: search towards the surface
+                    z = max(z, min(z + cfg.force_search * dz, cfg.force_search_depth))
+                else:
+                    step = float(np.clip(cfg.force_admittance * (mag - f_f) * dt, -dz, dz))
+                    z = float(np.clip(z + step, -cfg.force_offset_max, cfg.force_offset_max))
             else:
-                u = float(np.clip(0.0, u - du, u + du))
-                integ, f_f = u, 0.0
-                if u == 0.0:
+                z = float(np.clip(0.0, z - dz, z + dz))
+                f_f = 0.0
+                if z == 0.0:
                     n = np.zeros(3)
-            xd.get_mutable_vector(self.xd).SetFromVector(np.r_[integ, u, f_f, n])
+            xd.get_mutable_vector(self.xd).SetFromVector(np.r_[z, f_f, n])
 
         def _out(self, context, output):
             x = context.get_discrete_state(self.xd).get_value()
-            if x[1] == 0.0 or not np.any(x[3:6]):
-                output.SetFromVector(np.zeros(7))
+            if x[0] == 0.0 or not np.any(x[2:5]):
+                output.SetFromVector(np.zeros(14))
                 return
-            q = self.get_input_port(0).Eval(context)[self.arm_q]
+            t = float(np.clip(context.get_time(), self.t_k[0], self.t_k[-1]))
+            q = self.traj.at(t)[0]
             J = self.kin.jacobian(q)
-            output.SetFromVector(-J[:3].T @ (x[1] * np.asarray(x[3:6])))
+            dx = np.r_[-x[0] * np.asarray(x[2:5]), 0.0, 0.0, 0.0]
+            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), dx)
+            output.SetFromVector(np.r_[dq, np.zeros(7)])
 
     return ForceLoop
 
@@ -822,11 +874,11 @@ def _make_force_loop_class():
 _FORCE_LOOP_CLASS = None
 
 
-def _ForceLoop(traj, cfg, arm_q, nx):
+def _ForceLoop(traj, cfg, nx):
     global _FORCE_LOOP_CLASS
     if _FORCE_LOOP_CLASS is None:
         _FORCE_LOOP_CLASS = _make_force_loop_class()
-    return _FORCE_LOOP_CLASS(traj, cfg, arm_q, nx)
+    return _FORCE_LOOP_CLASS(traj, cfg, nx)
 
 
 def _contacts(sim: _Sim, results, held: str, i: int, env: np.ndarray, touches: dict, touch_body: dict) -> None:

@@ -14,6 +14,7 @@ pytest.importorskip("pinocchio")
 
 from tbbf_planner.sim import (SimConfig, SimStatus, SuccessCriteria, UseBand, default_criteria,  # noqa: E402
                               pick_place_example, simulate)
+from tbbf_planner.errors import ValidationError  # noqa: E402
 from tbbf_planner.sim.report import evaluate  # noqa: E402
 from tbbf_planner.sim.simulate import _seg_times  # noqa: E402
 
@@ -207,3 +208,17 @@ def test_force_loop_tracks_a_planned_constant_press_force():
     m = (r.log.t >= band.t_start) & (r.log.t < band.t_stop)
     assert abs(float(np.median(r.log.env_force[m])) - F) < 0.25 * F
     assert r.criterion("tracking_error").passed
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"joint_stiffness": (600.0,) * 6}, "joint_stiffness"),
+    ({"joint_damping": (1.0,) * 6 + (-1.0,)}, "joint_damping"),
+    ({"joint_stiffness": None}, "joint_damping"),
+    ({"force_speed": 0.0}, "force_speed"),
+    ({"force_admittance": -1.0}, "force_admittance"),
+])
+def test_sim_config_validation_names_the_field(kwargs, field):
+    with pytest.raises(ValidationError) as e:
+        SimConfig(**kwargs)
+    assert e.value.field == field
+
