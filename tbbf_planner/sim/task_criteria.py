@@ -8,7 +8,11 @@
   the step's nominal normal force ``F`` (``params['force']``, N):
 
   - ``strokes`` / ``circles`` (sustained contact): ``[F (1 - rel_tol), F (1 + rel_tol)]`` over the
-    segment without its first and last ``edge_fraction`` (the tool comes down and lifts off there);
+    interval in which the trajectory plans the contact (its planned contact force, ``wrench_W``, at or
+    above ``F / 2``: a Use segment also holds the tool's descent and lift-off, which take a third of
+    it or more in a demonstration) without its first and last ``edge_fraction``; if the plan has no
+    such contact over at least ``min_contact_share`` of the segment, over the whole segment without
+    its first and last ``edge_fraction`` (a plan that does not press fails there);
   - ``press`` (short presses within the segment): the segment's PEAK force must lie in
     ``[F (1 - rel_tol), F (1 + rel_tol)]`` — the press must reach the force, and not exceed it (a press
     that never touches fails);
@@ -27,15 +31,18 @@ log = logging.getLogger(__name__)
 
 
 def criteria_for_task(task, scene, traj, *, rel_tol: float = 0.5, edge_fraction: float = 0.15,
-                      no_contact_max: float = 5.0, min_fraction: float = 0.9, **kw) -> SuccessCriteria:
+                      no_contact_max: float = 5.0, min_fraction: float = 0.9, min_contact_share: float = 0.3,
+                      **kw) -> SuccessCriteria:
     """The criteria of the module docstring.
 
     Args:
         task: a :class:`~tbbf_planner.data.tasks.TaskSpec` or a task name.
         scene: the new :class:`~tbbf_planner.scene.Scene`; traj: the :class:`TimedTrajectory` to check.
-        rel_tol: relative half-width of a sustained-contact band; edge_fraction: share of a Use
-            segment left out at each end for sustained-contact bands; no_contact_max: N, the band's top
-            for Use steps without intended contact; min_fraction: of each band.
+        rel_tol: relative half-width of a sustained-contact band; edge_fraction: share of the
+            contact interval (or of the Use segment) left out at each end for sustained-contact bands;
+            no_contact_max: N, the band's top for Use steps without intended contact; min_fraction: of
+            each band; min_contact_share: the shortest planned contact, as a share of its segment, that
+            sets a band's interval.
         kw: passed on to :class:`SuccessCriteria` (``max_tracking_error``, ...).
     """
     from tbbf_planner.data.tasks import get_task
@@ -56,8 +63,11 @@ def criteria_for_task(task, scene, traj, *, rel_tol: float = 0.5, edge_fraction:
         for step, (i, _code, obj, a, b) in zip(steps, segs):
             force = float(step.params.get("force", 0.0))
             if step.motion in ("strokes", "circles") and force > 0:
-                edge = edge_fraction * (b - a)
-                bands.append(UseBand(a + edge, b - edge, force * (1 - rel_tol), force * (1 + rel_tol),
+                lo, hi = _planned_contact(traj, a, b, 0.5 * force)
+                if hi - lo < min_contact_share * (b - a):
+                    lo, hi = a, b
+                edge = edge_fraction * (hi - lo)
+                bands.append(UseBand(lo + edge, hi - edge, force * (1 - rel_tol), force * (1 + rel_tol),
                                      min_fraction, obj, i))
             elif step.motion == "press" and force > 0:
                 bands.append(UseBand(a, b, force * (1 - rel_tol), force * (1 + rel_tol), min_fraction, obj, i,
@@ -67,3 +77,18 @@ def criteria_for_task(task, scene, traj, *, rel_tol: float = 0.5, edge_fraction:
     meta = {"task": spec.name, "rel_tol": rel_tol, "edge_fraction": edge_fraction}
     return SuccessCriteria(targets=base.targets, use_bands=tuple(bands), untouchable=untouchable,
                            meta=meta, **kw)
+
+
+def _planned_contact(traj, a: float, b: float, f_min: float) -> tuple[float, float]:
+    """First and last time in ``[a, b)`` at which the planned contact force ``|wrench_W[:3]|`` is at least
+    ``f_min`` N; ``(a, a)`` if never (or the trajectory plans no wrench)."""
+    import numpy as np
+
+    W = getattr(traj, "wrench_W", None)
+    if W is None:
+        return a, a
+    t = np.asarray(traj.t)
+    m = (t >= a) & (t < b) & (np.linalg.norm(np.asarray(W)[:, :3], axis=1) >= f_min)
+    if not m.any():
+        return a, a
+    return float(t[m][0]), float(t[m][-1])

@@ -99,6 +99,40 @@ def test_criteria_for_task_from_the_script():
     assert c.meta["task"] == "paper_stamping"
 
 
+def test_sustained_contact_band_covers_the_planned_contact():
+    """A strokes band lies over the planned contact (wrench_W >= F/2) without its edges, not over the
+    whole Use segment (which also holds the descent and lift-off); without planned contact it falls
+    back to the segment without its edges."""
+    import dataclasses
+
+    from tbbf_planner.data.tasks import get_task, task_objects
+    from tbbf_planner.scene import sample_layout
+    from tbbf_planner.sim import criteria_for_task
+    from tbbf_planner.therbligs import Segment, Therblig
+    from tbbf_planner.trajectory import TimedTrajectory
+
+    task = get_task("board_rolling")  # two Use steps: strokes at 30 N
+    scene = sample_layout(task_objects(task), "sim", np.random.default_rng(0))
+    n = 300
+    t = np.linspace(0.0, 30.0, n, endpoint=False)
+    segs = (Segment(Therblig.REST, 0, 100), Segment(Therblig.USE, 100, 200, "dough_board"),
+            Segment(Therblig.USE, 200, 300, "dough_board"))
+    seg_idx = np.repeat(np.arange(3), 100)
+    W = np.zeros((n, 6))
+    W[(t >= 12.0) & (t < 18.0), 2] = 30.0  # first Use [10, 20): contact planned over [12, 18)
+    W[(t >= 25.0) & (t < 26.0), 2] = 30.0  # second Use [20, 30): a 1-s touch only (< 30 % of it)
+    traj = TimedTrajectory(t, np.zeros((n, 7)), np.zeros((n, 7)), np.zeros((n, 7)), seg_idx, segs, wrench_W=W)
+    from tbbf_planner.sim.simulate import _seg_times
+
+    (_, _, _, a1, e1), (_, _, _, a2, e2) = _seg_times(traj)[1:]
+    b1, b2 = criteria_for_task(task, scene, traj).use_bands
+    assert b1.t_start == pytest.approx(12.0 + 0.15 * 5.9) and b1.t_stop == pytest.approx(17.9 - 0.15 * 5.9)
+    assert b2.t_start == pytest.approx(a2 + 0.15 * (e2 - a2)) and b2.t_stop == pytest.approx(e2 - 0.15 * (e2 - a2))
+    assert (b1.force_lo, b1.force_hi) == (15.0, 45.0)
+    plain = criteria_for_task(task, scene, dataclasses.replace(traj, wrench_W=None)).use_bands[0]
+    assert plain.t_start == pytest.approx(a1 + 0.15 * (e1 - a1)) and plain.t_stop == pytest.approx(e1 - 0.15 * (e1 - a1))
+
+
 def _press_log(force):
     from tbbf_planner.sim.report import SimLog
 
