@@ -7,6 +7,9 @@ finished runs are cached in ``OUT/runs/`` (resumable). Failures are attributed t
 failed first (transfer, timing, simulation) and, for simulation, to the criteria that failed.
 
     python -m tbbf_planner.evaluation.benchmark --layouts 20 --out out/bench_success
+
+Two processes on a 2-core machine: ``--shard 0/2`` and ``--shard 1/2`` on the same ``--out``; then run it
+once more without ``--shard`` (everything is cached) to write the complete table.
 """
 
 from __future__ import annotations
@@ -55,18 +58,25 @@ def run_one(task: str, scenario: str, layout: int, out: Path) -> dict:
     return row
 
 
-def run_benchmark(layouts: int, out: Path, tasks=None, scenarios=("sim", "com")) -> list[dict]:
+def run_benchmark(layouts: int, out: Path, tasks=None, scenarios=("sim", "com"), shard: tuple[int, int] = (0, 1)
+                  ) -> list[dict]:
+    """Run (or read from the cache) every (task, scenario, layout); with ``shard = (i, n)`` run only the
+    i-th of every n uncached runs (parallel processes share ``out``), and return the cached rows of all."""
     from tbbf_planner.data.tasks import NOVEL_TASKS
 
     runs = out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     rows = []
+    job = -1
     for task in tasks or NOVEL_TASKS:
         for scenario in scenarios:
             for k in range(layouts):
                 cache = runs / f"{task}_{scenario}_{k:03d}.json"
+                job += 1
                 if cache.exists():
                     rows.append(json.loads(cache.read_text()))
+                    continue
+                if job % shard[1] != shard[0]:
                     continue
                 try:
                     row = run_one(task, scenario, k, out / "work" / f"{task}_{scenario}_{k:03d}")
@@ -76,7 +86,9 @@ def run_benchmark(layouts: int, out: Path, tasks=None, scenarios=("sim", "com"))
                            "retime_s": float("nan"), "sim_wall_s": float("nan"), "wall_s": float("nan"),
                            "duration_s": float("nan"), "demo_duration_s": float("nan"),
                            "failed_criteria": "", "failed_stage": f"error: {type(exc).__name__}: {exc}"}
-                cache.write_text(json.dumps(row))
+                from tbbf_planner.demo import atomic_write_bytes
+
+                atomic_write_bytes(cache, json.dumps(row).encode())
                 rows.append(row)
     return rows
 
@@ -110,9 +122,16 @@ def main(argv=None) -> int:
     ap.add_argument("--layouts", type=int, default=20)
     ap.add_argument("--out", type=Path, default=Path("out/bench_success"))
     ap.add_argument("--tasks", default=None, help="comma-separated (default: the five novel tasks)")
+    ap.add_argument("--shard", default="0/1", help="i/n: run every n-th uncached run starting at i (run n "
+                    "processes on one --out in parallel; the table counts every cached run)")
     args = ap.parse_args(argv)
     tasks = args.tasks.split(",") if args.tasks else None
-    rows = run_benchmark(args.layouts, args.out, tasks)
+    try:
+        i, n = (int(x) for x in args.shard.split("/"))
+        assert 0 <= i < n
+    except (ValueError, AssertionError):
+        ap.error(f"--shard {args.shard!r}: expected i/n with 0 <= i < n")
+    rows = run_benchmark(args.layouts, args.out, tasks, shard=(i, n))
     table = _table(rows)
     cols = list(table[0]) if table else []
     with open(args.out / "benchmark.csv", "w", newline="") as fh:

@@ -1,0 +1,42 @@
+"""The success benchmark's bookkeeping: cached runs are not redone, shards split the uncached runs."""
+
+from __future__ import annotations
+
+import json
+
+from tbbf_planner.evaluation import benchmark
+
+
+def _fake_run(calls):
+    def run_one(task, scenario, layout, out):
+        calls.append((task, scenario, layout))
+        return {"task": task, "scenario": scenario, "layout": layout, "success": layout % 2 == 0,
+                "transfer": "solved", "timing": "ok", "simulation": "success", "plan_s": 0.1, "retime_s": 0.1,
+                "sim_wall_s": 1.0, "wall_s": 1.2, "duration_s": 10.0, "demo_duration_s": 20.0,
+                "failed_criteria": "", "failed_stage": ""}
+    return run_one
+
+
+def test_shards_split_the_runs_and_the_cache_is_reused(tmp_path, monkeypatch):
+    calls: list = []
+    monkeypatch.setattr(benchmark, "run_one", _fake_run(calls))
+    tasks, scen = ["board_rolling", "spoon_tilting"], ("sim", "com")
+    a = benchmark.run_benchmark(3, tmp_path, tasks, scen, shard=(0, 2))
+    b = benchmark.run_benchmark(3, tmp_path, tasks, scen, shard=(1, 2))
+    assert len(calls) == 12 and len(set(calls)) == 12  # every run once, split between the shards
+    assert len(a) == 6 and len(b) == 12
+    calls.clear()
+    rows = benchmark.run_benchmark(3, tmp_path, tasks, scen)
+    assert calls == [] and len(rows) == 12
+    table = benchmark._table(rows)
+    assert sum(r["runs"] for r in table) == 12 and sum(r["success"] for r in table) == 8
+    assert json.loads((tmp_path / "runs" / "board_rolling_sim_000.json").read_text())["layout"] == 0
+
+
+def test_a_crashed_run_is_a_result(tmp_path, monkeypatch):
+    def boom(*a, **k):
+        raise RuntimeError("solver exploded")
+
+    monkeypatch.setattr(benchmark, "run_one", boom)
+    (row,) = benchmark.run_benchmark(1, tmp_path, ["board_rolling"], ("sim",))
+    assert not row["success"] and "solver exploded" in row["failed_stage"]
