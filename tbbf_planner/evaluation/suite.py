@@ -15,18 +15,38 @@ import math
 import sys
 from pathlib import Path
 
+import logging
+
 import numpy as np
 
-__all__ = ["new_layout_poses", "make_suite", "run_suite"]
+__all__ = ["new_layout_poses", "unreachable_objects", "make_suite", "run_suite"]
+
+log = logging.getLogger(__name__)
 
 SUITE_DIR = Path(__file__).resolve().parents[2] / "problems" / "novel"
 
 
-def new_layout_poses(demo, seed: int, *, kin=None) -> dict[str, list[float]]:
+#: layouts drawn by :func:`new_layout_poses` before it gives up on finding a reachable one
+MAX_LAYOUT_TRIES = 40
+
+
+def new_layout_poses(demo, seed: int, *, kin=None, check_transfer: bool = True) -> dict[str, list[float]]:
     """A new random layout of the demonstration's objects (task objects and, in ComScenario, its
-    distractors): object -> [x m, y m, yaw rad], non-overlapping and reachable from above."""
+    distractors): object -> [x m, y m, yaw rad], non-overlapping, reachable from above, and — with
+    ``check_transfer`` — one the Panda can do the demonstrated task in.
+
+    Like the paper's benchmark, which places the objects within the robot's reach, a drawn layout is kept
+    only if, for every object a Grasp / Use / Release acts on, some grasp its shape's symmetry allows makes
+    the object-relative keyframes and tool path of those segments reachable: inverse kinematics follows
+    them continuously, inside the joint margins and speed limits
+    (:func:`tbbf_planner.transfer.pipeline.reachable_turns`). A flip-pad far from the base, for example,
+    puts one of the foam-block flips (the hand turned to point back at the robot) out of reach whichever
+    way round the pad is taken; such a layout is drawn again from the same generator, so the result stays
+    a function of ``seed``. The check uses no solve: whether the planner then finds the path is what the
+    benchmark measures."""
     from tbbf_planner.data.generator import top_down_reachable
     from tbbf_planner.data.tasks import get_task, task_objects
+    from tbbf_planner.errors import ValidationError
     from tbbf_planner.robot import PandaKinematics
     from tbbf_planner.scene import sample_layout
 
@@ -39,8 +59,30 @@ def new_layout_poses(demo, seed: int, *, kin=None) -> dict[str, list[float]]:
     scenario = demo.meta.get("scenario", "sim")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7919]))
     kw = {"distractors": distractors} if scenario == "com" and distractors else {}
-    new = sample_layout(specs, scenario, rng, reachable=top_down_reachable(kin), **kw)
-    return {o.spec.name: [round(float(o.x), 4), round(float(o.y), 4), round(float(o.yaw), 4)] for o in new.objects}
+    for attempt in range(MAX_LAYOUT_TRIES if check_transfer else 1):
+        new = sample_layout(specs, scenario, rng, reachable=top_down_reachable(kin), **kw)
+        poses = {o.spec.name: [round(float(o.x), 4), round(float(o.y), 4), round(float(o.yaw), 4)]
+                 for o in new.objects}
+        if not check_transfer:
+            return poses
+        blocked = unreachable_objects(demo, poses, kin)
+        if not blocked:
+            return poses
+        log.info("layout %d of seed %s rejected: %s out of reach", attempt, seed, ", ".join(blocked))
+    raise ValidationError(f"no reachable layout in {MAX_LAYOUT_TRIES} draws (last blocked by {', '.join(blocked)})",
+                          field="seed", expected="a task whose objects can be placed within the Panda's reach")
+
+
+def unreachable_objects(demo, poses, kin=None) -> list[str]:
+    """The objects of a layout (``poses`` as :func:`new_layout_poses` returns) whose Grasp / Use /
+    Release keyframes and path no symmetric grasp makes reachable (empty: the layout is doable)."""
+    from tbbf_planner.robot import PandaKinematics
+    from tbbf_planner.transfer import make_problem
+    from tbbf_planner.transfer.pipeline import reachable_turns
+
+    kin = kin or PandaKinematics()
+    turns = reachable_turns(make_problem(demo, poses), kin)
+    return [k for k, v in turns.items() if not v]
 
 
 def make_suite(out: Path = SUITE_DIR, seed: int = 0, tasks=None) -> list[Path]:

@@ -46,6 +46,43 @@ _IPOPT_OUTCOME = {
 }
 
 
+#: How each back-end expresses each family (the report carries it as ``meta["formulation"]``).
+FORMULATION = {
+    "casadi": {
+        "joint_position": "IPOPT variable bounds",
+        "joint_velocity": "linear rows (finite differences) of the shared family, every row",
+        "joint_acceleration": "linear rows (finite differences) of the shared family, every row",
+        "hold_still": "linear equality rows of the shared family",
+        "keyframe_position": "shared family rows (CasADi, exact derivatives)",
+        "keyframe_orientation": "shared family rows (CasADi, exact derivatives)",
+        "path_position": "shared family rows (CasADi, exact derivatives)",
+        "path_orientation": "shared family rows (CasADi, exact derivatives)",
+        "singularity": "shared family rows (CasADi), active set",
+        "torque": "shared family rows (CasADi), active set",
+        "table_clearance": "shared family rows (CasADi sphere model), active set",
+        "object_clearance": "shared family rows (CasADi sphere model vs object cylinders), active set",
+    },
+    "drake": {
+        "joint_position": "Drake BoundingBoxConstraint",
+        "joint_velocity": "Drake LinearConstraint per row (read off the shared family rows)",
+        "joint_acceleration": "Drake LinearConstraint per row (read off the shared family rows)",
+        "hold_still": "Drake LinearConstraint per row (read off the shared family rows)",
+        "keyframe_position": "Drake PositionConstraint (box of half-width tol/sqrt(3), inside the reported ball)",
+        "keyframe_orientation": "Drake OrientationConstraint (0.98 tol)",
+        "path_position": "Drake PositionConstraint (box of half-width tol/sqrt(3), inside the reported ball)",
+        "path_orientation": "Drake OrientationConstraint (0.98 tol)",
+        "singularity": "shared family rows evaluated by CasADi, one Drake constraint per knot (no Drake equivalent)",
+        "torque": "shared family rows evaluated by CasADi, one Drake constraint per knot (no Drake equivalent)",
+        "table_clearance": ("NOT Drake's MinimumDistanceLowerBoundConstraint: the shared sphere-vs-table rows "
+                            "evaluated by CasADi, one Drake constraint per knot (the table is not in the "
+                            "optimisation plant)"),
+        "object_clearance": ("NOT Drake's MinimumDistanceLowerBoundConstraint: the shared sphere-vs-object-"
+                             "cylinder rows evaluated by CasADi, one Drake constraint per knot (the scene "
+                             "objects are not in the optimisation plant)"),
+    },
+}
+
+
 class CasadiBackend:
     """IPOPT through CasADi. Options: ``max_iter`` (300), ``tol`` (1e-6), ``print_level`` (0),
     ``max_cpu_time`` s (60), ``hessian`` (``"exact"`` or ``"limited-memory"``)."""
@@ -127,8 +164,11 @@ class DrakeBackend:
     * linear families (velocity, acceleration, hold still): ``LinearConstraint`` s read off the shared
       family rows (their exact Jacobian); joint positions: bounding boxes;
     * singularity, torque and the clearances: the shared family rows evaluated by CasADi with exact
-      Jacobians, one sparse Drake constraint per knot (Drake's ``MinimumDistanceLowerBoundConstraint``
-      is not used: the table and objects are not part of this plant);
+      Jacobians, one sparse Drake constraint per knot. Drake's ``MinimumDistanceLowerBoundConstraint`` is
+      NOT used: the table and the scene's objects are not collision geometry of this plant (it holds the
+      arm only), so the clearance families are the same sphere-model rows the CasADi back-end uses, which
+      keeps both back-ends' verdicts comparable. Every report says so per family
+      (``report.meta["formulation"]``, :data:`FORMULATION`);
     * cost: Drake's ``PositionCost`` / ``OrientationCost`` on the free knots plus quadratic smoothness.
 
     Options: ``solver`` (``"snopt"`` default, ``"ipopt"``), ``max_iter`` (SNOPT major iterations, 100),

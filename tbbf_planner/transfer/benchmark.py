@@ -1,7 +1,9 @@
 """Benchmark: solve time vs demonstration length, and the planner vs rigid retargeting.
 
 ``python -m tbbf_planner.transfer.benchmark [--durations 30 60 120] [--drake] [--out out/bench_transfer]``
-prints a table and writes ``transfer_benchmark.csv`` and ``.md`` (machine noted). Problems: paper stamping
+prints a table and writes ``transfer_benchmark.csv`` and ``.md`` (machine noted). ``time_s``: warm start
++ problem build + IPOPT of the last active-set round (as before); ``total_s``: the whole ``solve`` call
+(every round, the report). Problems: paper stamping
 (novel task) in the sim and com layouts with the stamp moved by a fixed offset.
 
 Rigid retargeting (baseline): one transform for the whole demonstration — that of the first grasped object
@@ -134,15 +136,17 @@ def main(argv=None) -> int:
         dur = float(prob.demo.duration + prob.demo.dt)
         use_drake = a.drake is not None and (not a.drake or any(abs(dur - d) < 1.0 for d in a.drake))
         for be in ("casadi", "drake") if use_drake else ("casadi",):
-            times = []
+            times, totals = [], []
             for _ in range(a.repeat if be == "casadi" else 1):
                 r = solve(prob, backend=be, diagnose=False)
                 times.append(r.stats.get("solve_time_s", float("nan")) + r.stats.get("build_time_s", 0)
                              + r.stats.get("warm_start_time_s", 0))
+                totals.append(r.stats.get("total_time_s", float("nan")))
             rep = r.report
             rows.append({"problem": name, "method": f"planner/{be}", "status": r.status.value,
                          "knots": r.stats.get("knots"), "keyframes": r.stats.get("keyframes"),
                          "time_s": round(float(np.median(times)), 3),
+                         "total_s": round(float(np.median(totals)), 3),
                          "solver_s": round(r.stats.get("solve_time_s", float("nan")), 3),
                          "keyframe_err_m": rep.worst("keyframe_position") if rep else None,
                          "dq_viol_rad_s": rep.worst("joint_velocity") if rep else None,
@@ -154,12 +158,12 @@ def main(argv=None) -> int:
                 dt, m = fn(prob, sp)
             except Exception as exc:  # noqa: BLE001 - a baseline failing is a table row, not a crash
                 rows.append({"problem": name, "method": label, "status": f"failed: {exc}"[:40], "knots": None,
-                             "keyframes": None, "time_s": None, "solver_s": None, "keyframe_err_m": None, "dq_viol_rad_s": None,
+                             "keyframes": None, "time_s": None, "total_s": None, "solver_s": None, "keyframe_err_m": None, "dq_viol_rad_s": None,
                              "ddq_viol_rad_s2": None, "tau_viol_Nm": None,
                              "min_clearance_margin_m": None})
                 continue
             rows.append({"problem": name, "method": label, "status": "-", "knots": None, "keyframes": None,
-                         "time_s": round(dt, 3), "solver_s": None, "keyframe_err_m": m["keyframe_position"][0] + problem_tol(prob),
+                         "time_s": round(dt, 3), "total_s": round(dt, 3), "solver_s": None, "keyframe_err_m": m["keyframe_position"][0] + problem_tol(prob),
                          "dq_viol_rad_s": m["joint_velocity"][0], "ddq_viol_rad_s2": m["joint_acceleration"][0],
                          "tau_viol_Nm": m["torque"][0],
                          "min_clearance_margin_m": m["object_clearance"][1]})

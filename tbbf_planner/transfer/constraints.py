@@ -219,7 +219,8 @@ class Singularity(Family):
         if ks.size == 0:
             return Rows(_ca().DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
         g = sp.view(Q).manipulability_sq(ks).T
-        return Rows(g, np.full(ks.size, self.w_min ** 2), np.full(ks.size, INF), ks, np.zeros(ks.size, int))
+        # the solver's bound sits 1 % inside the limit, so its feasibility slack on w² stays within it
+        return Rows(g, np.full(ks.size, (1.01 * self.w_min) ** 2), np.full(ks.size, INF), ks, np.zeros(ks.size, int))
 
     def measure(self, g, lb, ub):
         w = np.sqrt(np.maximum(g, 0.0))

@@ -63,18 +63,117 @@ class TransferResult:
                 "blocking": self.blocking}
 
 
-def warm_start(plan, kin) -> tuple[np.ndarray, np.ndarray]:
-    """IK of the retargeted reference poses along the knots (:meth:`PandaKinematics.ik_track`),
-    starting from the demonstration's first configuration: ``(Q0 (N, 7), ok (N,))``."""
-    r = kin.ik_track(plan.X_ref, plan.q_demo[0], max_joint_step=1.0)
-    return np.asarray(r.q), np.asarray(r.ok)
+def warm_start(plan, kin, lim=None, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """IK of the retargeted reference poses along the knots, starting from the demonstration's first
+    configuration: ``(Q0 (N, 7), ok (N,))``.
+
+    First :meth:`PandaKinematics.ik_track` (continuous, no restarts). Where it loses the path — a
+    retargeted segment whose hand turns further than the demonstration's posture allows, so the tracked
+    branch runs into a joint limit although another branch reaches every knot — :func:`_branch_warm_start`
+    chooses, knot by knot, among several IK branches the sequence with the smallest joint jumps. A
+    tracked knot closer than ``margin`` rad to a joint limit counts as lost (the solver's bounds would
+    clip it off its pose)."""
+    r = kin.ik_track(plan.X_ref, plan.q_demo[0], max_joint_step=1.0, stop_on_failure=True)
+    Q, ok = np.asarray(r.q), np.asarray(r.ok)
+    if margin > 0.0:
+        lo, hi = np.asarray(kin.lower) + margin - 1e-6, np.asarray(kin.upper) - margin + 1e-6
+        ok = ok & ((Q >= lo) & (Q <= hi)).all(axis=1)
+    if ok.all():
+        return Q, ok
+    return _branch_warm_start(plan, kin, Q, ok, lim, margin)
+
+
+#: candidate IK branches kept per knot by :func:`_branch_warm_start`
+N_BRANCHES = 4
+
+
+def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Multi-branch warm start: per knot a few IK solutions (the tracked one, one seeded by the
+    demonstration's posture at that knot, ones propagated forward and backward from the neighbours'
+    candidates, random restarts where none converged), then dynamic programming over knots for the
+    sequence with the least joint motion, joint-speed excess (at the demonstration's timing) and joint
+    limit proximity. Returns ``(Q (N, 7), ok (N,))``."""
+    n = plan.n
+    lo, hi = np.asarray(kin.lower), np.asarray(kin.upper)
+    dq_max = np.asarray(lim.dq_max) if lim is not None else np.full(7, 2.5)
+    kw = dict(restarts=0, max_iters=15, margin=max(margin, 1e-4))
+
+    def add(lst, q):
+        if all(np.abs(q - c).max() > 0.05 for c in lst) and len(lst) < N_BRANCHES:
+            lst.append(q)
+
+    cands: list[list[np.ndarray]] = [[] for _ in range(n)]
+    for k in range(n):
+        if ok_track[k]:
+            add(cands[k], Q_track[k])
+        r = kin.ik(plan.X_ref[k], plan.q_demo[k], **kw)
+        if r.ok:
+            add(cands[k], r.q)
+    for k in range(1, n):  # forward propagation
+        for c in list(cands[k - 1]):
+            r = kin.ik(plan.X_ref[k], c, **kw)
+            if r.ok:
+                add(cands[k], r.q)
+    for k in range(n - 2, -1, -1):  # backward propagation
+        for c in list(cands[k + 1]):
+            r = kin.ik(plan.X_ref[k], c, **kw)
+            if r.ok:
+                add(cands[k], r.q)
+    free = np.zeros(n, bool)
+    free[np.asarray(plan.free, int)] = True
+    reached = np.array([len(c) > 0 for c in cands])
+    for k in np.flatnonzero(~reached & ~free):  # a pose-constrained knot: try harder
+        r = kin.ik(plan.X_ref[k], kin.q_nominal, restarts=8, margin=max(margin, 1e-4))
+        if r.ok:
+            cands[k].append(r.q)
+    reached = np.array([len(c) > 0 for c in cands])
+    # a free knot (Transport, Rest, Delay) whose blended reference is out of reach carries only a cost:
+    # it is left out of the branch choice and interpolated in joint space between its neighbours
+    use = np.flatnonzero(reached | ~free)
+    if use.size == 0:
+        return np.asarray(Q_track, float), np.zeros(n, bool)
+    for k in use:
+        if not reached[k]:  # unreachable keyframe / path knot: the tracked attempt, flagged
+            cands[k].append(np.asarray(Q_track[k]))
+    span = hi - lo
+    C = [np.array(cands[k]) for k in use]
+
+    def node(i):
+        inside = np.maximum(np.maximum(lo + 0.1 - C[i], C[i] - hi + 0.1), 0.0).sum(axis=1)
+        return 10.0 * inside + (0.0 if reached[use[i]] else 100.0)
+
+    cost = [node(0)]
+    back = []
+    for i in range(1, use.size):
+        d = np.abs(C[i][None, :, :] - C[i - 1][:, None, :])  # (prev, cur, 7)
+        v = d / max(float(plan.t[use[i]] - plan.t[use[i - 1]]), 1e-3) / dq_max
+        edge = (np.maximum(v - 0.8, 0.0) ** 2).sum(-1) * 10.0 + ((d / span) ** 2).sum(-1)
+        tot = cost[-1][:, None] + edge
+        b = np.argmin(tot, axis=0)
+        back.append(b)
+        cost.append(tot[b, np.arange(len(C[i]))] + node(i))
+    j = int(np.argmin(cost[-1]))
+    pick = [j]
+    for i in range(use.size - 1, 0, -1):
+        j = int(back[i - 1][j])
+        pick.append(j)
+    pick.reverse()
+    Qu = np.array([C[i][j] for i, j in enumerate(pick)])
+    Q = np.empty((n, 7))
+    for jnt in range(7):
+        Q[:, jnt] = np.interp(plan.t, plan.t[use], Qu[:, jnt])
+    jumps = np.r_[0.0, np.abs(np.diff(Q, axis=0)).max(axis=1)]
+    ok = (reached | free) & (jumps <= 1.0)
+    log.info("branch warm start: %d of %d knots reached, %d free knots interpolated (tracking: %d)",
+             int(reached.sum()), n, int((~reached & free).sum()), int(ok_track.sum()))
+    return Q, ok
 
 
 def _warm_start_score(plan, kin, lim, margin: float) -> tuple[float, np.ndarray, np.ndarray]:
     """How hard a plan's warm start looks: ``(score, Q0, ok)``; lower is better. Inverse-kinematics
     failures dominate, then postures inside the joint margin, then joint speeds over the datasheet limits
     at the demonstration's timing, then how far the hands turn from the demonstration (a tie-break)."""
-    Q, ok = warm_start(plan, kin)
+    Q, ok = warm_start(plan, kin, lim, margin)
     lo, hi = np.asarray(lim.q_min) + margin, np.asarray(lim.q_max) - margin
     inside = np.maximum(np.maximum(lo - Q, Q - hi), 0.0).sum()
     v = np.abs(np.diff(Q, axis=0)) / np.diff(plan.t)[:, None] / np.asarray(lim.dq_max)
@@ -83,13 +182,79 @@ def _warm_start_score(plan, kin, lim, margin: float) -> tuple[float, np.ndarray,
     return 100.0 * float((~ok).sum()) + 10.0 * float(inside) + float(over) + 1e-3 * turn, Q, ok
 
 
+def contact_segments(plan, obj: str) -> list:
+    """The Grasp / Use / Release segments (in knots) acting on ``obj``: their keyframes and paths are
+    fixed relative to ``obj`` by retargeting."""
+    from tbbf_planner.transfer.retarget import CONTACT
+
+    return [s for s in plan.knot_segments if s.obj == obj and s.therblig in CONTACT]
+
+
+def segment_trackable(plan, kin, seg, *, margin: float = 1e-4, dq_max=None, seeds: int = 8,
+                      q_start=None) -> bool:
+    """Whether inverse kinematics follows a contact segment's retargeted poses (keyframes and path)
+    continuously: every knot reached with the joints ``margin`` rad inside their limits, and joint steps
+    between knots within ``dq_max`` at the demonstration's timing. Starts at the segment's first knot
+    from ``q_start``, the demonstration's posture, then ``seeds`` seeded random postures."""
+    ks = np.arange(seg.start, seg.stop)
+    lo, hi = np.asarray(kin.lower) + margin, np.asarray(kin.upper) - margin
+    dq_max = np.full(7, np.inf) if dq_max is None else np.asarray(dq_max, float)
+    rng = np.random.default_rng(int(seg.start))
+    starts = [q for q in (q_start, plan.q_demo[ks[0]]) if q is not None]
+    starts += [rng.uniform(lo, hi) for _ in range(seeds)]
+    tried: list[np.ndarray] = []
+    for q0 in starts:
+        r = kin.ik(plan.X_ref[ks[0]], q0, restarts=0, max_iters=60, margin=margin)
+        if not r.ok or any(np.abs(r.q - c).max() < 0.05 for c in tried):
+            continue
+        tried.append(r.q)
+        q_prev, good = r.q, True
+        for k in ks[1:]:
+            r = kin.ik(plan.X_ref[k], q_prev, restarts=0, max_iters=60, margin=margin)
+            step = np.abs(r.q - q_prev) / max(float(plan.t[k] - plan.t[k - 1]), 1e-3)
+            if not r.ok or (step > dq_max).any():
+                good = False
+                break
+            q_prev = r.q
+        if good:
+            return True
+    return False
+
+
+def reachable_turns(problem, kin) -> dict[str, list[float]]:
+    """Per object acted on by a Grasp / Use / Release, its symmetry turns
+    (:func:`tbbf_planner.transfer.retarget.symmetric_turns`, preferred first) under which inverse kinematics
+    follows every keyframe and path pose fixed relative to it continuously, inside the problem's joint
+    margins and at joint speeds within the limits (:func:`segment_trackable`). An object mapped to ``[]`` cannot be acted
+    on as demonstrated at its new pose whatever grasp its symmetry allows: the layout is unreachable."""
+    from tbbf_planner.transfer.retarget import CONTACT, build_plan, symmetric_turns
+
+    specs = {o.name: o.spec for o in problem.scene.objects}
+    dq_max = np.asarray(problem.panda_limits().dq_max) * problem.limits.velocity_scale
+    out: dict[str, list[float]] = {}
+    for s in problem.segments:
+        name = s.obj
+        if name is None or name in out or s.therblig not in CONTACT or name not in problem.X_WO_new:
+            continue
+        ok = []
+        for a in symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name]):
+            plan = build_plan(problem, {name: a})
+            if all(segment_trackable(plan, kin, sg, margin=problem.limits.joint_margin, dq_max=dq_max)
+                   for sg in contact_segments(plan, name)):
+                ok.append(float(a))
+        out[name] = ok
+    return out
+
+
 def choose_symmetry(problem, kin, plan=None):
     """The plan whose symmetric object frames give the best-looking warm start.
 
     Retargeting first takes, per object, the symmetric equivalent of its new pose nearest the
     demonstrated heading (:func:`tbbf_planner.transfer.retarget.symmetric_frame`). When that warm start
-    shows unreachable knots or postures inside the joint margins, the other symmetric equivalents of the objects the
-    segments act on are tried, one object at a time in the order they are used, discrete symmetries first (a box: its half turn; a
+    shows unreachable knots or postures inside the joint margins, the symmetric equivalents under which
+    every keyframe and path pose of an object is reachable (:func:`reachable_turns`) are preferred — a
+    flip turned the other way round, a box grasped from its other side — and the other symmetric
+    equivalents of the objects the segments act on are tried, one object at a time in the order they are used, discrete symmetries first (a box: its half turn; a
     cylinder: a grid of headings, and the headings of the other objects' frames, so that a held tool meets
     its target as turned as it was grasped). Returns ``(plan, Q0, ok)``."""
     from tbbf_planner.transfer.retarget import _yaw, build_plan, symmetric_turns, yaw_symmetry
@@ -106,9 +271,23 @@ def choose_symmetry(problem, kin, plan=None):
         if s.obj is not None and s.obj not in order and s.obj in problem.X_WO_new:
             order.append(s.obj)
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in order}
+    reach = reachable_turns(problem, kin) if (~ok).any() else {}
+
+    def allowed(name, a):
+        r = reach.get(name)
+        return not r or any(abs(a - b) < 1e-9 for b in r)
+
+    fixed = {k: r[0] for k, r in reach.items() if r and not allowed(k, turns[k])}
+    if fixed:  # an object's keyframes unreachable at its default heading, reachable at another
+        trial = dict(turns, **fixed)
+        p = build_plan(problem, trial)
+        sc, Q, o = _warm_start_score(p, kin, lim, margin)
+        best, plan, Q0, ok, turns = sc, p, Q, o, trial
     # the few discrete equivalents (boxes) before the many headings of continuous ones (cylinders)
     order.sort(key=lambda k: yaw_symmetry(specs[k]) == 0.0 if k in specs else True)
     for name in order:
+        if best < 10.0:
+            break
         X_new, X_demo = problem.X_WO_new[name], problem.X_WO_demo[name]
         cands = symmetric_turns(specs.get(name), X_new, X_demo)
         if len(cands) <= 1:
@@ -121,15 +300,13 @@ def choose_symmetry(problem, kin, plan=None):
                     dk = _yaw(np.asarray(problem.X_WO_new[other]) @ np.linalg.inv(np.asarray(problem.X_WO_demo[other])))
                     cands.append(float((dk + a - d + math.pi) % (2 * math.pi) - math.pi))
         for a in cands:
-            if abs(a - turns[name]) < 1e-9:
+            if abs(a - turns[name]) < 1e-9 or not allowed(name, a):
                 continue
             trial = dict(turns, **{name: a})
             p = build_plan(problem, trial)
             sc, Q, o = _warm_start_score(p, kin, lim, margin)
             if sc < best - 1e-9:
                 best, plan, Q0, ok, turns = sc, p, Q, o, trial
-        if best < 10.0:
-            break
     log.info("symmetry turns %s (warm-start score %.3g)", {k: round(v, 3) for k, v in turns.items() if v}, best)
     return plan, Q0, ok
 
@@ -151,15 +328,20 @@ def _joint_path(problem, plan, Q, backend: str):
 #: Families whose rows a back-end receives only where they are near their bound at the warm start
 #: (active set); rows found violated after a solve are added and the solve repeated. The report always
 #: evaluates every row. Values: how near, in the family's unit (a fraction of the limit for "rel").
-PRUNE = {"joint_velocity": ("rel", 0.5), "joint_acceleration": ("rel", 0.5), "torque": ("rel", 0.6),
+#: The linear joint-speed rows are pruned only for the Drake back-end (one LinearConstraint per row is
+#: costly there); IPOPT gets every one — they are cheap for it, and pruning them made the active-set rounds
+#: chase rows violated far from the warm start into the iteration limit (foam-block flips).
+PRUNE = {"torque": ("rel", 0.6),
          "table_clearance": ("abs", 0.10), "singularity": ("abs", 0.02)}
+PRUNE_DRAKE = dict(PRUNE, joint_velocity=("rel", 0.5), joint_acceleration=("rel", 0.5))
 OBJECT_MARGIN = 0.12
 
 
-def _initial_masks(families, Q0, sp) -> dict:
+def _initial_masks(families, Q0, sp, prune=None) -> dict:
     """Row masks (family name -> bool array over its full rows) of the rows near their bounds at ``Q0``."""
     from tbbf_planner.transfer.constraints import ObjectClearance, evaluate_numeric
 
+    prune = PRUNE if prune is None else prune
     masks = {}
     for f in families:
         if isinstance(f, ObjectClearance):
@@ -167,9 +349,9 @@ def _initial_masks(families, Q0, sp) -> dict:
             g, _ = evaluate_numeric(f, Q0, sp)
             f.active = g < f.clearance + OBJECT_MARGIN  # knot-sphere-object pairs: keeps the graph small
             continue
-        if f.name not in PRUNE:
+        if f.name not in prune:
             continue
-        kind, near = PRUNE[f.name]
+        kind, near = prune[f.name]
         g, rows = evaluate_numeric(f, Q0, sp)
         _, margin = f.measure(g, rows.lb, rows.ub)
         if kind == "rel":
@@ -192,7 +374,8 @@ def _run(problem, plan, families, sp, Q0, backend_name: str, options: dict):
     from tbbf_planner.transfer.report import build_report
 
     be = get_backend(backend_name)
-    masks = _initial_masks(families, Q0, sp)
+    prune = PRUNE_DRAKE if backend_name == "drake" else PRUNE
+    masks = _initial_masks(families, Q0, sp, prune)
     obj_active = {f.name: f.active.copy() for f in families if isinstance(f, ObjectClearance)}
     Q_start = Q0
     for round_ in range(4):
@@ -209,7 +392,7 @@ def _run(problem, plan, families, sp, Q0, backend_name: str, options: dict):
             g, rows = evaluate_numeric(f, res.Q, sp)
             viol, margin = f.measure(g, rows.lb, rows.ub)
             # rows violated, or within 10 % (relative families) / 5 mm of their bound, join the active set
-            if PRUNE.get(f.name, ("abs",))[0] == "rel":
+            if prune.get(f.name, ("abs",))[0] == "rel":
                 bad = margin < 0.1 * 0.5 * np.minimum(rows.ub - rows.lb, 1e19)
             else:
                 bad = margin < 0.005

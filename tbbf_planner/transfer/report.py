@@ -116,7 +116,12 @@ def build_report(problem, plan, families, sp, Q: np.ndarray, expressed: dict[str
                 frame=int(plan.frames[k]), t_demo=float(plan.t[k]), item=int(rows.item[j]),
                 expressed=bool(expressed.get(f.name, False))))
     not_expr = tuple(f.name for f in families if not expressed.get(f.name, False))
-    return ConstraintReport(tuple(entries), backend, not_expr)
+    from tbbf_planner.transfer.backends import FORMULATION
+
+    form = FORMULATION.get(backend, {})
+    meta = {"formulation": {f.name: (form.get(f.name, "?") if expressed.get(f.name, False) else "not optimised")
+                            for f in families}}
+    return ConstraintReport(tuple(entries), backend, not_expr, meta)
 
 
 def print_report(out_dir: Path, console) -> None:
@@ -151,6 +156,10 @@ def print_report(out_dir: Path, console) -> None:
         table.add_row(str(e.segment), e.therblig, e.object or "", e.family, f"{e.worst_violation:.3g} {e.unit}",
                       f"{e.margin:.3g} {e.unit}", f"{e.knot}/{e.frame}/{e.t_demo:.1f}s", mark)
     console.print(table)
+    form = rep.meta.get("formulation", {})
+    notes = {k: v for k, v in form.items() if v.startswith("NOT")}  # substitutes for a native constraint
+    for k, v in notes.items():
+        console.print(f"[yellow]{k} ({rep.backend}):[/] {v}")
     if rep.not_expressed:
         console.print(f"[yellow]not expressed by the {rep.backend} back-end (checked here only):[/] "
                       + ", ".join(rep.not_expressed))

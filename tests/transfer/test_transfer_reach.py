@@ -1,0 +1,83 @@
+"""Reachable layouts and the warm start: a layout the Panda cannot do is rejected by the benchmark's
+sampler and diagnosed by the planner; layouts that used to fail on a planner weakness now solve."""
+
+import numpy as np
+import pytest
+
+from tbbf_planner.data.generator import generate_demonstration
+from tbbf_planner.evaluation.suite import new_layout_poses, unreachable_objects
+from tbbf_planner.transfer import TransferStatus, make_problem, solve
+
+
+@pytest.fixture(scope="module")
+def foam_sim():
+    return generate_demonstration("foam_block_flipping", "sim", 0, index=0)
+
+
+@pytest.fixture(scope="module")
+def kin():
+    from tbbf_planner.robot import PandaKinematics
+
+    return PandaKinematics()
+
+
+def test_sampler_redraws_a_layout_whose_flip_is_out_of_reach(foam_sim, kin):
+    unchecked = new_layout_poses(foam_sim, 1000, kin=kin, check_transfer=False)
+    # the flip-pad lies so far out that one of the two flips would point the hand back at the robot,
+    # out of reach whichever way round the pad is taken
+    assert unreachable_objects(foam_sim, unchecked, kin) == ["flip_pad"]
+    checked = new_layout_poses(foam_sim, 1000, kin=kin)
+    assert checked != unchecked
+    assert unreachable_objects(foam_sim, checked, kin) == []
+    assert checked == new_layout_poses(foam_sim, 1000, kin=kin)  # still a function of the seed
+    # a layout that was fine is kept as it was
+    demo = generate_demonstration("paper_stamping", "sim", 0, index=0)
+    assert new_layout_poses(demo, 1000, kin=kin) == new_layout_poses(demo, 1000, kin=kin, check_transfer=False)
+
+
+def test_unreachable_flip_is_diagnosed_by_segment_and_family(foam_sim, kin):
+    r = solve(make_problem(foam_sim, new_layout_poses(foam_sim, 1000, kin=kin, check_transfer=False)),
+              diagnose=False)
+    assert r.status is not TransferStatus.SOLVED
+    segs = {(s["therblig"], s["object"]) for s in r.blocking["segments"]}
+    assert segs & {("U", "flip_pad"), ("RL", "flip_pad")}, r.message
+    assert "keyframe_position" in r.blocking["families"]
+    unr = {(u["therblig"], u["object"]) for u in r.blocking["unreachable_keyframes"]}
+    assert unr & {("U", "flip_pad"), ("RL", "flip_pad")}, r.message
+    assert "flip_pad" in r.message
+
+
+def test_board_turned_round_and_branch_warm_start_solve_a_far_board():
+    """board_rolling sim layout 0 (seed 1000): at the nearest heading the second stroke's end is out of
+    reach; with the board taken the other way round every pose is reachable, but IK tracking from the
+    demonstration's posture loses the path (joint 7 at its limit): the branch warm start finds it."""
+    demo = generate_demonstration("board_rolling", "sim", 0, index=0)
+    p = make_problem(demo, new_layout_poses(demo, 1000))
+    r = solve(p, diagnose=False)
+    assert r.status is TransferStatus.SOLVED, r.message
+    assert abs(abs(r.stats["symmetry_turns"]["dough_board"]) - np.pi) < 1e-9
+
+
+def test_warm_start_branches_reach_what_tracking_loses():
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.retarget import build_plan
+    from tbbf_planner.transfer.pipeline import warm_start
+
+    demo = generate_demonstration("board_rolling", "sim", 0, index=0)
+    p = make_problem(demo, new_layout_poses(demo, 1000))
+    kin = symbolic_panda().kin
+    plan = build_plan(p, {"rolling_pin": np.pi, "dough_board": np.pi})
+    tracked = kin.ik_track(plan.X_ref, plan.q_demo[0], max_joint_step=1.0)
+    Q, ok = warm_start(plan, kin, p.panda_limits(), p.limits.joint_margin)
+    assert (~np.asarray(tracked.ok)).sum() > 20
+    assert ok.sum() >= plan.n - 5
+    contact = np.setdiff1d(np.arange(plan.n), plan.free)
+    assert ok[contact].mean() > 0.95
+
+
+def test_flip_layout_with_linear_rows_kept_solves():
+    """foam_block_flipping com layout 1: every pose reachable, but pruning the joint-speed rows made the
+    active-set rounds chase violated rows into the iteration limit; the linear rows are now always kept."""
+    demo = generate_demonstration("foam_block_flipping", "com", 0, index=0)
+    r = solve(make_problem(demo, new_layout_poses(demo, 1001)), diagnose=False)
+    assert r.status is TransferStatus.SOLVED, r.message
