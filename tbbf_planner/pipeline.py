@@ -8,6 +8,8 @@
 ``result.json``             the transfer status, solver statistics, blocking segments/families
 ``trajectory.npz``          the timed trajectory (:class:`~tbbf_planner.trajectory.TimedTrajectory`)
 ``timing.json``             per-piece timing method, durations, the 1 kHz limit verification
+``report_timed.json``       the constraint report re-evaluated on the timed trajectory (where it
+                            passes each knot), its path deviation from the knots, the verification
 ``sim_report.json``         simulation success per criterion and per therblig
 ``scene_new.json``          the new scene the plan was made for
 ``summary.json``            one status per stage and the headline figures
@@ -31,6 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tbbf_planner.demo import atomic_write_bytes
 from tbbf_planner.errors import ValidationError
 
@@ -51,6 +55,7 @@ class PipelineResult:
     sim: Any = None
     out_dir: Path | None = None
     times: dict[str, float] = field(default_factory=dict)
+    timed_report_satisfied: bool | None = None
 
     @property
     def success(self) -> bool:
@@ -59,7 +64,8 @@ class PipelineResult:
 
     def to_dict(self) -> dict:
         d: dict[str, Any] = {"success": self.success, "transfer": self.transfer_status, "timing": self.timing_status,
-                             "simulation": self.sim_status, "times_s": self.times}
+                             "simulation": self.sim_status, "times_s": self.times,
+                             "timed_report_satisfied": self.timed_report_satisfied}
         if self.timing is not None:
             d["duration_s"] = self.timing.duration
         if self.sim is not None:
@@ -78,6 +84,70 @@ def new_scene_of(problem):
 
 def _write_json(path: Path, data: dict) -> Path:
     return atomic_write_bytes(path, json.dumps(data, indent=1, default=str).encode())
+
+
+#: families whose rows depend on the plan's (demonstration) timing: on the timed trajectory the timing
+#: stage's own 1 kHz verification (``timing.json``) checks joint speeds, accelerations, jerks and torques
+_TIMING_FAMILIES = ("joint_velocity", "joint_acceleration")
+
+
+def knot_samples(path, traj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the timed trajectory passes each knot of the joint path: ``(t (N,) s, q (N, 7), deviation (N,)
+    rad)``. Per knot, the sample of ``traj`` nearest to it in joint space (max-norm) among the samples of
+    its own segment and its neighbours (retiming may move a boundary by a knot), refined between the
+    neighbouring samples by a golden-section search on ``traj.at``."""
+    Q = np.asarray(path.q, dtype=float)
+    seg_k = np.asarray(path.segment, dtype=int)
+    seg_t = np.asarray(traj.segment, dtype=int)
+    tt = np.asarray(traj.t, dtype=float)
+    t_k, q_k, dev = np.zeros(Q.shape[0]), np.zeros_like(Q), np.zeros(Q.shape[0])
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    for k in range(Q.shape[0]):
+        cand = np.flatnonzero(np.abs(seg_t - seg_k[k]) <= 1)
+        if cand.size == 0:
+            cand = np.arange(seg_t.size)
+        j = int(cand[np.argmin(np.abs(traj.q[cand] - Q[k]).max(axis=1))])
+
+        def dist(t: float) -> float:
+            return float(np.abs(traj.at(t)[0] - Q[k]).max())
+
+        a, b = tt[max(j - 1, 0)], tt[min(j + 1, tt.size - 1)]
+        for _ in range(30):  # the interval shrinks to 1e-6 of its size
+            c, d = b - g * (b - a), a + g * (b - a)
+            if dist(c) < dist(d):
+                b = d
+            else:
+                a = c
+        t_best = 0.5 * (a + b) if dist(0.5 * (a + b)) <= dist(tt[j]) else tt[j]
+        t_k[k], q_k[k] = t_best, traj.at(t_best)[0]
+        dev[k] = float(np.abs(q_k[k] - Q[k]).max())
+    return t_k, q_k, dev
+
+
+def timed_report(tr, tm) -> dict:
+    """The transfer's constraint report re-evaluated on the timed trajectory.
+
+    Every family of the transfer (the same objects) at the configurations where the timed trajectory
+    passes each knot (:func:`knot_samples`), except the ones that depend on the plan's timing (joint
+    speeds and accelerations, which ``timing.json``'s 1 kHz verification checks at the trajectory's own
+    timing, and which this report carries); plus, per segment, how far the timed path strays from the
+    optimised knots (rad)."""
+    traj = tm.trajectory
+    t_k, q_k, dev = knot_samples(tr.path, traj)
+    rep = tr.evaluate(q_k)
+    entries = [e for e in rep.entries if e.family not in _TIMING_FAMILIES]
+    seg_k = np.asarray(tr.path.segment, dtype=int)
+    deviation = [{"segment": int(i), "therblig": s.therblig.code, "object": s.obj,
+                  "max_rad": float(dev[seg_k == i].max()) if (seg_k == i).any() else 0.0}
+                 for i, s in enumerate(tr.path.segments)]
+    verified = all(bool(v.get("satisfied", True)) for v in tm.verification)
+    return {"format": "tbbf-report-timed", "version": 1, "backend": rep.backend,
+            "satisfied": bool(all(e.satisfied for e in entries) and verified),
+            "entries": [e.to_dict() for e in entries],
+            "t_knot": t_k.tolist(),
+            "path_deviation": deviation,
+            "timing_families": {"families": list(_TIMING_FAMILIES), "checked_by": "timing.json verification"},
+            "timing_verification": tm.verification}
 
 
 def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, simulate: bool = True,
@@ -139,6 +209,10 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
         _write_json(out / "summary.json", res.to_dict())
         return res
     tm.trajectory.save(out / "trajectory.npz", overwrite=True)
+    if tr.evaluate is not None:
+        timed = timed_report(tr, tm)
+        res.timed_report_satisfied = timed["satisfied"]
+        _write_json(out / "report_timed.json", timed)
 
     if plots:
         from tbbf_planner.data.render import render

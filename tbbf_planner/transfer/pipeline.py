@@ -53,6 +53,9 @@ class TransferResult:
     stats: dict[str, Any] = field(default_factory=dict)
     message: str = ""
     blocking: dict[str, list] = field(default_factory=dict)
+    #: ``evaluate(Q) -> ConstraintReport``: the same families, evaluated at other knot configurations
+    #: (e.g. where the timed trajectory passes each knot); None for INVALID_INPUT
+    evaluate: Any = field(default=None, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -480,7 +483,19 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
         message += f"; violated at the last iterate in segment(s) {segs}: {', '.join(blocking['families'])}"
     stats["total_time_s"] = time.perf_counter() - t0
     path = _joint_path(problem, plan, res.Q, name)
-    return TransferResult(status, path, report, stats, message, blocking)
+    import functools
+
+    from tbbf_planner.transfer.report import build_report
+
+    evaluate = functools.partial(_evaluate_at, build_report, problem, plan, families, sp, res.expressed, name)
+    return TransferResult(status, path, report, stats, message, blocking, evaluate)
+
+
+def _evaluate_at(build_report, problem, plan, families, sp, expressed, backend, Q):
+    Q = np.asarray(Q, dtype=float)
+    if Q.shape != (plan.n, 7):
+        raise ValidationError(f"Q has shape {Q.shape}", field="Q", expected=f"({plan.n}, 7), one row per knot")
+    return build_report(problem, plan, families, sp, Q, expressed, backend)
 
 
 #: Families relaxed together by the diagnosis (a pose that cannot be reached violates all four).
