@@ -23,7 +23,7 @@ test: venv
 # The paper's dataset shape: 52 demonstrations of each of the 6 training tasks (312), plus one-shot
 # demonstrations of the 5 novel tasks.
 bench-data: venv
-	$(PY) -m tbbf_planner data generate --task training --scenario sim --n 52 --seed 0 --out data/train
+	$(PY) -m tbbf_planner data generate --task training --scenario sim --n 52 --seed 0 --payload-mass-range 0.02 1.5 --out data/train
 	$(PY) -m tbbf_planner data generate --task novel --scenario com --n 1 --seed 0 --out data/novel
 
 clean:

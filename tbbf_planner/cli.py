@@ -43,7 +43,8 @@ def cmd_data_generate(args) -> int:
     from tbbf_planner.data.generator import GeneratorConfig, generate_dataset
 
     tasks = _resolve_tasks(args.task)
-    cfg = GeneratorConfig(render_image=not args.no_image)
+    cfg = GeneratorConfig(render_image=not args.no_image,
+                          payload_mass_range=tuple(args.payload_mass_range) if args.payload_mass_range else None)
     console = _console()
     total = len(tasks) * args.n
     t0 = time.perf_counter()
@@ -180,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     g.add_argument("--overwrite", action="store_true", help="regenerate files that already exist")
     g.add_argument("--no-image", action="store_true", help="skip rendering the scene image")
+    g.add_argument("--payload-mass-range", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                   help="draw each grasped object's mass log-uniformly in [LO, HI] kg per demonstration "
+                        "(the segmentation training set: 0.02 1.5); default: the task library's masses")
     g.set_defaults(func=cmd_data_generate)
 
     plot = sub.add_parser("plot", help="PNG plots").add_subparsers(dest="plot_cmd", required=True)

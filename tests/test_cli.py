@@ -34,6 +34,12 @@ def test_generate_plot_inspect(tmp_path, capsys):
     assert main(["inspect", str(files[0])]) == 0
     text = capsys.readouterr().out
     assert "therblig segments" in text and "cup" in text
+    # the segmentation training set's option: grasped objects' masses drawn per demonstration
+    heavy = tmp_path / "heavy"
+    assert main(["data", "generate", "--task", "cup_pouring", "--scenario", "com", "--n", "1", "--seed", "2",
+                 "--out", str(heavy), "--workers", "1", "--no-image", "--payload-mass-range", "0.9", "1.0"]) == 0
+    m = {o.spec.name: o.spec.mass for o in Demonstration.load(next(heavy.glob("*.npz"))).scene_obj().objects}
+    assert 0.9 <= m["cup"] <= 1.0
 
 
 def test_bad_input_is_one_line_error(tmp_path, capsys):

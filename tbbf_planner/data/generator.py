@@ -18,6 +18,13 @@ the camera image, and "performs" the script the way a person guiding the arm wou
   payload's inertia, and during Use the normal force profile and Coulomb friction against the
   tool's sliding direction, referred to the TCP and expressed in the TCP frame; plus sensor noise
   and a slow random-walk drift;
+* the objects a person picks up may differ between demonstrations: with
+  ``GeneratorConfig.payload_mass_range = (lo, hi)`` the mass of every object the script grasps is drawn
+  per demonstration, log-uniformly over [lo, hi] kg (the segmentation training set uses 20 g - 1.5 kg:
+  ``tbbf data generate --payload-mass-range 0.02 1.5``), so a held object's weight is no reliable sign
+  of holding (a 20 g payload is below the wrist sensor's drift) and a segmenter must read the motion
+  and its context; the drawn masses are the scene's masses. The default, None, keeps the task
+  library's masses (a task's one-shot demonstration for the planner is of the task's own objects);
 * ground-truth labels come from the step boundaries, with an annotator's jitter of a few frames at
   each boundary; after the script the arm rests until 60 s (Rest padding).
 
@@ -49,7 +56,8 @@ __all__ = ["GeneratorConfig", "generate_demonstration", "generate_dataset", "Gen
 
 logger = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 1
+#: 2: grasped objects' masses can be randomised (``payload_mass_range``); the default output is unchanged.
+GENERATOR_VERSION = 2
 GRAVITY = 9.81
 _USE_MOTIONS = {"strokes", "circles", "press", "tilt", "flip"}
 
@@ -80,6 +88,10 @@ class GeneratorConfig:
     max_speed_fraction: float = 0.8
     posture_gain: float = 0.05
     max_layout_tries: int = 20
+    #: (lo, hi) kg: the mass of each object the script grasps is drawn log-uniformly from this range per
+    #: demonstration (from its own random stream, so layout, timing and motion do not change with it);
+    #: None keeps the nominal masses of the task library.
+    payload_mass_range: tuple[float, float] | None = None
 
 
 # ----------------------------------------------------------------------------- time laws
@@ -535,6 +547,24 @@ def top_down_reachable(kin) -> Callable:
     return reachable
 
 
+def _randomised_masses(objs: tuple, spec: TaskSpec, cfg: GeneratorConfig, key: tuple[int, int, int]) -> tuple:
+    """``objs`` with the mass of every object the script grasps drawn log-uniformly from
+    ``cfg.payload_mass_range`` (unchanged when it is None). The draw has its own random stream seeded
+    from ``key`` = (seed, task id, index), so the rest of the demonstration is the same with or without it."""
+    if cfg.payload_mass_range is None:
+        return tuple(objs)
+    lo, hi = (float(v) for v in cfg.payload_mass_range)
+    if not 0.0 < lo <= hi:
+        raise ValidationError(f"payload_mass_range {cfg.payload_mass_range}", field="payload_mass_range",
+                              expected="0 < lo <= hi kg, or None")
+    mrng = np.random.default_rng(np.random.SeedSequence([*key, 2]))
+    out = []
+    for o in objs:
+        u = mrng.uniform(math.log(lo), math.log(hi))  # drawn for every object: the stream stays aligned
+        out.append(replace(o, mass=float(math.exp(u))) if o.name in spec.grasps else o)
+    return tuple(out)
+
+
 def generate_demonstration(task: str | TaskSpec, scenario: str = "sim", seed: int = 0, *,
                            index: int = 0, config: GeneratorConfig | None = None, kin=None) -> Demonstration:
     """Generate one demonstration of ``task`` in a random ``scenario`` layout.
@@ -557,7 +587,7 @@ def generate_demonstration(task: str | TaskSpec, scenario: str = "sim", seed: in
     kin = kin or PandaKinematics()
     task_id = list(TASKS).index(spec.name) if spec.name in TASKS else 99
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), task_id, int(index)]))
-    objs = task_objects(spec)
+    objs = _randomised_masses(task_objects(spec), spec, cfg, (int(seed), task_id, int(index)))
     specs = {o.name: o for o in objs}
 
     reachable = top_down_reachable(kin)

@@ -2,7 +2,11 @@
 CPU inference time, and a confusion-matrix PNG.
 
     python -m tbbf_planner.segmentation.card --checkpoint models/segmentation/mgsf_default.pt \\
-        --data /work/data/train --novel /work/data/novel --out models/segmentation/metrics.json
+        --data /work/data/train --novel /work/data/novel --out models/segmentation/metrics.json \
+        [--extra novel_nominal=/work/data/novel_nominal ...]
+
+``--extra NAME=DIR`` measures further labelled sets the same way (e.g. the novel tasks generated with the
+task library's nominal masses, ``GeneratorConfig(payload_mass_range=None)``) under key ``NAME``.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 
-def measure(checkpoint: Path, data_dir: Path, novel_dir: Path | None, seed: int = 0, threads: int = 1) -> dict:
+def measure(checkpoint: Path, data_dir: Path, novel_dir: Path | None, seed: int = 0, threads: int = 1,
+            extra: dict[str, Path] | None = None) -> dict:
     import torch
 
     from tbbf_planner.demo import Demonstration
@@ -35,7 +40,10 @@ def measure(checkpoint: Path, data_dir: Path, novel_dir: Path | None, seed: int 
     out: dict = {"checkpoint": str(checkpoint), "info": {k: v for k, v in model.info.items()
                                                          if k not in ("train_files", "test_files")}}
     codes = [t.code for t in Therblig]
-    for name, items in (("test", data.test), ("novel", load_folder(novel_dir) if novel_dir else [])):
+    sets = [("test", lambda: data.test), ("novel", lambda: load_folder(novel_dir) if novel_dir else [])]
+    sets += [(k, (lambda d=d: load_folder(d))) for k, d in (extra or {}).items()]
+    for name, get_items in sets:
+        items = get_items()
         if not items:
             continue
         for post in (True, False):
@@ -70,13 +78,21 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="metrics JSON; a confusion PNG is written beside it")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--extra", action="append", default=[], metavar="NAME=DIR",
+                   help="a further labelled set to measure, reported under NAME")
     args = p.parse_args(argv)
+    extra = {}
+    for e in args.extra:
+        k, _, d = e.partition("=")
+        if not k or not d:
+            p.error(f"--extra {e!r}: expected NAME=DIR")
+        extra[k] = Path(d)
     logging.basicConfig(level=logging.INFO)
     from tbbf_planner.demo import atomic_write_bytes
     from tbbf_planner.segmentation.metrics import plot_confusion
 
     res = measure(Path(args.checkpoint), Path(args.data), Path(args.novel) if args.novel else None, args.seed,
-                  args.threads)
+                  args.threads, extra)
     out = Path(args.out)
     atomic_write_bytes(out, json.dumps(res, indent=1).encode())
     plot_confusion(np.array(res["test_confusion"]), out.with_name("confusion_test.png"),

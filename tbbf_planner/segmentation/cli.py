@@ -20,6 +20,8 @@ def register(subparsers) -> None:
     tr.add_argument("--out", required=True, metavar="PATH", help="checkpoint to write (.pt)")
     tr.add_argument("--epochs", type=int, default=None, help="maximum epochs (default: the library's budget)")
     tr.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    tr.add_argument("--feature-set", default=None, metavar="NAME",
+                    help="network inputs: 'invariant' (default: no absolute joint angles / TCP pose) or 'all'")
     tr.set_defaults(func=cmd_train)
 
     pr = sub.add_parser("predict", help="segment one demonstration")
@@ -49,6 +51,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(threads=args.threads)
     if args.epochs is not None:
         cfg = replace(cfg, max_epochs=args.epochs)
+    if args.feature_set is not None:
+        from tbbf_planner.segmentation.data import feature_columns
+
+        feature_columns(args.feature_set)  # a clear error for an unknown name
+        cfg = replace(cfg, feature_set=args.feature_set)
     console.print(f"training {args.model} (seed {args.seed}) on {len(data.train)} demonstrations, "
                   f"validating on {len(data.val)}, testing on {len(data.test)}")
     res = train_model(data, args.model, args.seed, cfg)

@@ -12,7 +12,12 @@ while speeds, force magnitudes and relative height describe the motion itself:
 * ``force_norm``, ``torque_norm`` — ‖f‖ N and ‖τ‖ N·m;
 * ``force_rate`` — ‖df/dt‖ from the central difference of the wrist force, N/s;
 * ``force_z_dev`` — wrist force along E's z minus its median over the demonstration (removes
-  most of the slow sensor offset), N.
+  most of the slow sensor offset), N;
+* ``turn_win``, ``move_win`` — rotation angle (rad) and displacement (m) of the TCP between the
+  frames half a second before and after (a 1-s window, clamped at the ends);
+* ``turn_ratio`` — ``log((L·turn_win + ε) / (move_win + ε))`` with L = 0.1 m, ε = 2 mm: positive
+  while the hand turns a held object in place, negative while it carries it; it needs no contact
+  force and no payload weight, so it also describes Use steps of light objects without contact.
 
 Every feature is standardised with the mean and standard deviation of the TRAINING split
 (:class:`Normalizer`), which is saved in the checkpoint.
@@ -37,14 +42,22 @@ __all__ = ["DERIVED_FEATURES", "FEATURE_NAMES", "FEATURE_SETS", "feature_columns
 logger = logging.getLogger(__name__)
 
 DERIVED_FEATURES: tuple[str, ...] = ("dq_norm", "v_E_x", "v_E_y", "v_E_z", "v_E_norm", "w_E_norm", "z_rel",
-                                     "force_norm", "torque_norm", "force_rate", "force_z_dev")
+                                     "force_norm", "torque_norm", "force_rate", "force_z_dev",
+                                     "turn_win", "move_win", "turn_ratio")
+#: Half-width of the window of ``turn_win`` / ``move_win`` in seconds, and the constants of ``turn_ratio``.
+TURN_HALF_WINDOW_S = 0.5
+TURN_LENGTH_M = 0.1
+TURN_EPS_M = 0.002
 #: Names of the columns the networks see: the 26 raw features, then the derived ones.
 FEATURE_NAMES: tuple[str, ...] = STATE_FEATURES + DERIVED_FEATURES
 
 #: Named subsets of :data:`FEATURE_NAMES` a network may be trained on. ``invariant`` drops the absolute
 #: joint angles, TCP position and TCP orientation (they change with every layout and let a network
 #: recognise the TASK instead of the motion) and keeps joint speeds, the wrist wrench (in the TCP frame)
-#: and the derived features.
+#: and the derived features. ``invariant`` is the default of every model
+#: (:class:`~tbbf_planner.segmentation.train.TrainConfig`): with the absolute pose a network learned
+#: "hand tilted = Use" from the one training task that tilts (pouring), and read the Release and the
+#: empty return of a flipped object, whose hand stays turned, as Use on the novel tasks.
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "all": FEATURE_NAMES,
     "invariant": tuple(n for n in FEATURE_NAMES if not n.startswith(("q_", "p_WE_", "rvec_WE_"))),
@@ -60,15 +73,25 @@ def feature_columns(feature_set: str) -> np.ndarray:
 
 
 def features(states: np.ndarray, rate_hz: float = 10.0) -> np.ndarray:
-    """All candidate network inputs ``(n, 37)`` float32 (:data:`FEATURE_NAMES`) from raw states ``(n, 26)``."""
+    """All candidate network inputs ``(n, 40)`` float32 (:data:`FEATURE_NAMES`) from raw states ``(n, 26)``."""
     s = np.asarray(states, dtype=np.float64)
     if s.ndim != 2 or s.shape[1] != NUM_FEATURES:
         raise ValidationError(f"states has shape {s.shape}", field="states", expected=f"(n, {NUM_FEATURES})")
     n = s.shape[0]
+    if n == 0:
+        return np.zeros((0, len(FEATURE_NAMES)), np.float32)
     grad = (lambda a: np.gradient(a, axis=0) * rate_hz) if n > 1 else (lambda a: np.zeros_like(a))
     v = grad(s[:, P_WE])
     w = grad(s[:, RVEC_WE])
     f = s[:, FORCE_E]
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(s[:, RVEC_WE])
+    h = max(int(round(TURN_HALF_WINDOW_S * rate_hz)), 1)
+    lo, hi = np.clip(np.arange(n) - h, 0, n - 1), np.clip(np.arange(n) + h, 0, n - 1)
+    turn = (R[lo].inv() * R[hi]).magnitude()
+    move = np.linalg.norm(s[hi][:, P_WE] - s[lo][:, P_WE], axis=1)
+    ratio = np.log((TURN_LENGTH_M * turn + TURN_EPS_M) / (move + TURN_EPS_M))
     d = np.column_stack([
         np.linalg.norm(s[:, DQ], axis=1),
         v, np.linalg.norm(v, axis=1),
@@ -78,6 +101,7 @@ def features(states: np.ndarray, rate_hz: float = 10.0) -> np.ndarray:
         np.linalg.norm(s[:, TORQUE_E], axis=1),
         np.linalg.norm(grad(f), axis=1),
         f[:, 2] - np.median(f[:, 2]),
+        turn, move, ratio,
     ])
     return np.concatenate([s, d], axis=1).astype(np.float32)
 
@@ -108,7 +132,7 @@ class Normalizer:
 
 @dataclass
 class Item:
-    """One demonstration ready for a network: raw features ``x (n, 37)``, labels ``y (n,)``, task, file."""
+    """One demonstration ready for a network: raw features ``x (n, 40)``, labels ``y (n,)``, task, file."""
 
     x: np.ndarray
     y: np.ndarray

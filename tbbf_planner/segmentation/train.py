@@ -34,7 +34,8 @@ CHECKPOINT_VERSION = 1
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The training budget, shared by every model."""
+    """The training budget and the network inputs, shared by every model (``feature_set``: a name of
+    :data:`~tbbf_planner.segmentation.data.FEATURE_SETS`, default the layout-independent ``invariant``)."""
 
     max_epochs: int = 30
     patience: int = 5
@@ -44,7 +45,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     threads: int = 1
     max_seconds: float | None = None
-    feature_set: str = "all"
+    feature_set: str = "invariant"
 
 
 @dataclass
@@ -64,7 +65,7 @@ class SegmentationModel:
         return None if g is None else np.asarray(g, dtype=bool)
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
-        """Frame probabilities ``(n, 7)`` for raw network features ``x (n, 37)`` (:func:`data.features`)."""
+        """Frame probabilities ``(n, 7)`` for raw network features ``x (n, 40)`` (:func:`data.features`)."""
         return self.predict_proba_batch([x])[0]
 
     def predict_proba_batch(self, xs: list[np.ndarray]) -> list[np.ndarray]:

@@ -96,11 +96,13 @@ def test_wrench_carries_payload_and_contact(demos):
     assert np.linalg.norm(f[use], axis=1).max() > 20.0
     rest = d.labels == int(Therblig.REST)
     assert np.linalg.norm(f[rest], axis=1).max() < 3.0
-    # pouring: the held cup's weight is felt while transporting it
+    # pouring: the held cup's weight is felt while transporting it (the cup's mass is drawn per
+    # demonstration with GeneratorConfig.payload_mass_range; it carries 0.2, 0.1 and 0 kg of grains in turn)
     d = demos["cup_pouring"]
+    m_cup = {o.spec.name: o.spec.mass for o in d.scene_obj().objects}["cup"]
     tl = d.labels == int(Therblig.TRANSPORT_LOADED)
     f_norm = np.linalg.norm(d.states[:, 20:23], axis=1)
-    assert np.median(f_norm[tl]) > 0.15 * g
+    assert np.median(f_norm[tl]) > 0.6 * (m_cup + 0.1) * g
 
 
 def test_same_seed_same_demo_and_different_seed_differs(kin):

@@ -102,4 +102,10 @@ def test_cli_train_writes_a_loadable_checkpoint(demos, tmp_path):
                  "--epochs", "1"]) == 0
     m = load_checkpoint(out)
     assert m.name == "TCN" and "test_metrics" in m.info
+    assert m.feature_set == "invariant"  # the default inputs of every model: no absolute joint angles / TCP pose
+    assert main(["segment", "train", "--data", str(folder), "--model", "TCN", "--seed", "1", "--out", str(out),
+                 "--epochs", "1", "--feature-set", "all"]) == 0
+    assert load_checkpoint(out).feature_set == "all"
+    assert main(["segment", "train", "--data", str(folder), "--model", "TCN", "--out", str(out),
+                 "--feature-set", "nope"]) == 2
     assert main(["segment", "train", "--data", str(folder), "--model", "Nope", "--out", str(out)]) == 2
