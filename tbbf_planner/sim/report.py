@@ -96,7 +96,8 @@ class SimLog:
 
     Attributes:
         t: ``(K,)`` s. q, q_des: ``(K, 7)`` rad (simulated and commanded arm joints).
-        tau: ``(K, 7)`` N·m, the arm torques the controller commanded.
+        tau: ``(K, 7)`` N·m, the arm torques the actuators applied (the plant's net actuation: inverse
+            dynamics, contact feed-forward and the joint impedance).
         tau_max: ``(7,)`` N·m, the limits the torques are checked against.
         finger: ``(K, 2)`` m, finger openings.
         env_force: ``(K,)`` N, magnitude of the net contact force on the hand and held objects from

@@ -38,7 +38,7 @@ gripper with the TCP away from the object (the plan was made for another layout)
 (``SimConfig.max_weld_gap``): the object is not grasped and stays where it is, as a real gripper would
 leave it.
 
-Logs every ``SimConfig.log_dt``: joint tracking error, commanded arm torques, finger openings, the net
+Logs every ``SimConfig.log_dt``: joint tracking error, applied arm torques, finger openings, the net
 contact force on the hand and held objects from the environment, contacts of the robot (or a held
 object) with every other object, and all object poses. :func:`simulate` never raises on a simulation
 failure: it returns a :class:`SimReport` with status SIM_ERROR and the reason.
@@ -116,7 +116,11 @@ class SimConfig:
             period; force_contact_min: N, measured force along the planned direction below which there
             is no contact: the set-point then searches towards the surface at ``force_search`` times
             the top speed, at most ``force_search_depth`` m deep (a plan whose contact is not real in
-            the simulation - a spoon in sugar - is not dragged off its path).
+            the simulation - a spoon in sugar - is not dragged off its path). force_guard: N, during
+            Grasp, Release and a Use without planned force, the largest upward support force of the
+            environment on the hand and the held object before the set-point yields upwards (a placed
+            object that meets its surface a few millimetres before the planned place pose is set down,
+            not pressed in with hundreds of newtons); None: no guard.
     """
 
     time_step: float = 0.003
@@ -151,6 +155,7 @@ class SimConfig:
     force_contact_min: float = 0.5
     force_search: float = 0.5
     force_search_depth: float = 0.01
+    force_guard: float | None = 15.0
     joint_stiffness: tuple | None = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
     joint_damping: tuple | None = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
 
@@ -178,6 +183,10 @@ class SimConfig:
         if self.log_dt < self.time_step:
             raise ValidationError(f"log_dt {self.log_dt} < time_step {self.time_step}", field="log_dt",
                                   expected=">= time_step")
+        if self.force_guard is not None and not (isinstance(self.force_guard, (int, float))
+                                                 and math.isfinite(self.force_guard) and self.force_guard > 0):
+            raise ValidationError(f"force_guard = {self.force_guard!r}", field="force_guard",
+                                  expected="a force > 0 in N, or None")
         for name in ("force_admittance", "force_contact_min", "force_search"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -362,8 +371,12 @@ class _Sim:
             # joint impedance (as a Panda's joint impedance controller): a PD per arm joint in N·m/rad,
             # which SAP integrates implicitly - stable at any stiffness with the plant's step, where an
             # explicit PD on the light wrist joints would not be
+            # SAP clamps a PD actuator's total effort at its limit, and with the clamp active it can
+            # stall for minutes on one step (Drake 1.51); the limit is not applied in the simulation,
+            # the logged net actuation (inverse dynamics + feed-forward + PD) is checked against it
             for a, k, d in zip(handles.arm_actuators, cfg.joint_stiffness, cfg.joint_damping):
                 a.set_controller_gains(PdControllerGains(p=float(k), d=float(d)))
+                a.set_effort_limit(float("inf"))
 
         # table: top at z = 0
         tab = scene.table
@@ -661,7 +674,6 @@ def _run(sim: _Sim, scene, traj, cfg: SimConfig) -> tuple[SimLog, dict]:
     simulator.set_target_realtime_rate(cfg.realtime_rate)
     root = simulator.get_mutable_context()
     pc = plant.GetMyMutableContextFromRoot(root)
-    idc_ctx = sim.idc.GetMyContextFromRoot(root)
     q0, dq0, _ = traj.at(float(traj.t[0]))
     panda.set_positions(pc, q0)
     plant.SetVelocities(pc, panda.model_instance, np.r_[dq0, 0.0, 0.0])
@@ -694,7 +706,7 @@ def _run(sim: _Sim, scene, traj, cfg: SimConfig) -> tuple[SimLog, dict]:
     held_log = np.full(K, "", dtype=object)
     active_weld: int | None = None
     q_des_all = traj.at(np.clip(times, traj.t[0], traj.t[-1]))[0]
-    idc_out = sim.idc.get_output_port_control()
+    net_u = plant.get_net_actuation_output_port()  # what the actuators apply (controller + PD)
     cr_port = plant.get_contact_results_output_port()
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -736,7 +748,7 @@ def _run(sim: _Sim, scene, traj, cfg: SimConfig) -> tuple[SimLog, dict]:
         q = plant.GetPositions(pc)
         L["q"][i] = q[panda.arm_q_indices]
         L["finger"][i] = q[panda.finger_q_indices]
-        L["tau"][i] = idc_out.Eval(idc_ctx)
+        L["tau"][i] = net_u.Eval(pc)[panda.arm_actuator_indices]
         L["p_WE"][i] = plant.CalcRelativeTransform(pc, plant.world_frame(), panda.tcp_frame).translation()
         for nm in obj_names:
             poses[nm][i] = plant.EvalBodyPoseInWorld(pc, sim.bodies[nm]).GetAsMatrix4()
@@ -812,6 +824,14 @@ def _make_force_loop_class():
             self.t_k = np.asarray(traj.t, dtype=float)
             self.F_k = np.asarray(traj.wrench_W, dtype=float)[:, :3]
             self.on_k = np.linalg.norm(self.F_k, axis=1) > cfg.force_threshold
+            # guarded phases: Grasp, Release and contact-free Use (the hand or a held object meets a
+            # surface by plan, without a planned force)
+            from tbbf_planner.therbligs import Therblig
+
+            codes = np.array([traj.segments[int(i)].therblig for i in np.asarray(traj.segment)], dtype=object)
+            self.guard_k = np.isin(codes, [Therblig.GRASP, Therblig.RELEASE, Therblig.USE]) & ~self.on_k
+            if cfg.force_guard is None:
+                self.guard_k[:] = False
             self.cfg = cfg
             self.held = ""
             self.labels = ({}, {}, {})
@@ -833,11 +853,29 @@ def _make_force_loop_class():
             z, f_f, n = x[0], x[1], x[2:5]
             t = context.get_time()
             k = int(np.searchsorted(self.t_k, t))
-            if z == 0.0 and not np.any(n) and not self.on_k[max(k - 1, 0):k + 1].any():
-                return  # idle, and no planned contact around t: the state stays (fast path)
+            if z == 0.0 and not np.any(n) and not self.on_k[max(k - 1, 0):k + 1].any() \
+                    and not self.guard_k[max(k - 1, 0):k + 1].any():
+                return  # idle, and no planned contact or guarded phase around t: the state stays (fast path)
             f_plan, mag = self._plan(t)
             dz = cfg.force_speed * dt
-            if mag > cfg.force_threshold:
+            up = np.array([0.0, 0.0, 1.0])
+            guard = mag <= cfg.force_threshold and bool(self.guard_k[min(max(k - 1, 0), self.guard_k.size - 1)])
+            if guard and (z == 0.0 or np.allclose(n, up)):
+                # force guard: the support force of the environment on the hand and the held object
+                # (upwards) is kept below force_guard by lifting the set-point, as a Panda's impedance
+                # controller yields when a placed object meets its surface a few millimetres early
+                f_meas = _env_force_on_robot(self.get_input_port(1).Eval(context), self.labels, self.held)
+                a = dt / (cfg.force_filter_s + dt)
+                f_f = f_f + a * (float(up @ f_meas) - f_f)
+                n = up
+                if f_f > cfg.force_guard:
+                    z = float(max(z + max(cfg.force_admittance * (cfg.force_guard - f_f) * dt, -dz),
+                                  -cfg.force_offset_max))
+                elif f_f < 0.5 * cfg.force_guard:
+                    z = float(min(z + dz, 0.0))
+                if z == 0.0 and f_f < 0.5 * cfg.force_guard:
+                    n, f_f = np.zeros(3), 0.0
+            elif mag > cfg.force_threshold:
                 n_new = f_plan / mag
                 f_meas = _env_force_on_robot(self.get_input_port(1).Eval(context), self.labels, self.held)
                 a = dt / (cfg.force_filter_s + dt)

@@ -222,3 +222,10 @@ def test_sim_config_validation_names_the_field(kwargs, field):
         SimConfig(**kwargs)
     assert e.value.field == field
 
+
+
+def test_force_guard_config():
+    assert SimConfig().force_guard == 15.0 and SimConfig(force_guard=None).force_guard is None
+    with pytest.raises(ValidationError) as e:
+        SimConfig(force_guard=0.0)
+    assert e.value.field == "force_guard"
