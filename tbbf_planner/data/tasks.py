@@ -309,7 +309,8 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
     TaskSpec(
         "paper_stamping", "Paper stamping", True,
         objects=(_cyl("stamp", 0.025, 0.08, 0.15, (0.5, 0.2, 0.1), "rocket"),
-                 _box("ink_pad", (0.10, 0.07, 0.015), 0.1, (0.1, 0.1, 0.4), "gravel", "surface"),
+                 _box("ink_pad", (0.10, 0.07, 0.015), 0.1, (0.1, 0.1, 0.4), "gravel", "surface",
+                      contact_modulus=3e4),
                  _box("paper", (0.21, 0.15, 0.002), 0.005, (0.97, 0.97, 0.97), "paper", "surface")),
         grasps={"stamp": Grasp(0.06, symmetry=0.01)},
         steps=(*_START, *_pick("stamp"), _s(TL, "ink_pad", (2.0, 3.5), "transport"),

@@ -153,7 +153,7 @@ class SimConfig:
     force_filter_s: float = 0.02
     force_period: float = 0.006
     force_contact_min: float = 0.5
-    force_search: float = 0.5
+    force_search: float = 0.2
     force_search_depth: float = 0.01
     force_guard: float | None = 15.0
     joint_stiffness: tuple | None = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)

@@ -310,7 +310,8 @@ def _use_contact_wrench(path: JointPath, pieces: list, starts: list, t_out: np.n
 
     The recorded wrench also holds the payload's weight and the sensor's bias; both are what it reads
     just before the tool touches, so the contact part is the wrench minus its value at the piece's
-    start (the tool is in the air there), low-passed over ``contact_filter_s`` and zeroed below
+    start (the tool is in the air there: the labelled start of the segment, or the piece's if earlier),
+    low-passed over ``contact_filter_s`` and zeroed below
     ``contact_force_min`` N.
     """
     from scipy.ndimage import gaussian_filter1d
@@ -322,7 +323,10 @@ def _use_contact_wrench(path: JointPath, pieces: list, starts: list, t_out: np.n
             continue
         a, b = p.knots
         tk = (path.t_demo[a:b + 1] - path.t_demo[a]) / cfg.use_speed_scale * p.scale
-        wk = path.wrench_W[a:b + 1] - path.wrench_W[a]
+        # the baseline is the wrench at the labelled start of the segment or the piece's start, whichever
+        # comes first: a boundary moved to a slow knot can sit in the press itself (the tool slows down
+        # as it meets the surface), where subtracting the wrench would remove part of the contact
+        wk = path.wrench_W[a:b + 1] - path.wrench_W[min(a, p.seg.start)]
         m = piece_of == j
         if not m.any() or tk[-1] <= 0:
             continue

@@ -114,12 +114,14 @@ class Limits:
 @dataclass(frozen=True)
 class Tolerances:
     """Pose tolerances: hard keyframes (Grasp approach/grasp, Release place, Use ends) and the Use / Grasp /
-    Release path (m, rad)."""
+    Release path (m, rad). The path's 2 mm / 0.02 rad keep a press's depth and a flat tool flat on its
+    surface (with 5 mm the optimiser shaved a 20-mm press to a hover above the pad, and with 0.05 rad it
+    tilted a scrubbing brush onto one edge); the simulated force loop makes up the last millimetres."""
 
     keyframe_position: float = 0.001
     keyframe_rotation: float = 0.01
-    path_position: float = 0.005
-    path_rotation: float = 0.05
+    path_position: float = 0.002
+    path_rotation: float = 0.02
 
 
 @dataclass(frozen=True)

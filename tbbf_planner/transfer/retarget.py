@@ -262,6 +262,24 @@ def _contact_frame(demo, s: Segment) -> int:
     return int(s.start + int(np.argmin(z)))
 
 
+#: N, the prominence of a contact-force peak of a Use segment that becomes a knot (a press's peak lasts a
+#: few demonstration frames: a knot every contact_stride-th frame would miss it, and with it the force)
+PEAK_PROMINENCE = 2.0
+
+
+def _contact_peaks(demo, s: Segment) -> list[int]:
+    """The frames of a Use segment at which the contact force (the wrist force minus its value at the
+    segment's start) peaks by at least :data:`PEAK_PROMINENCE` N."""
+    from scipy.signal import find_peaks
+
+    f = np.asarray(demo.wrench_E[s.start:s.stop, :3], dtype=float)
+    if f.shape[0] < 3:
+        return []
+    mag = np.linalg.norm(f - f[0], axis=1)
+    peaks, _ = find_peaks(mag, prominence=PEAK_PROMINENCE)
+    return [int(s.start + p) for p in peaks]
+
+
 def build_plan(problem, turns=None) -> Plan:
     """Knots, references and per-knot geometry of ``problem`` (a :class:`TransferProblem`).
 
@@ -301,6 +319,7 @@ def build_plan(problem, turns=None) -> Plan:
             key_frames |= {s.start, c, s.stop - 1}
         elif s.therblig is Therblig.USE:
             key_frames |= {s.start, s.stop - 1}
+            fr.extend(_contact_peaks(demo, s))
         frames.extend(fr)
     frames_a = np.array(sorted(set(frames)))
     seg_idx = np.searchsorted([s.start for s in segs], frames_a, side="right") - 1
