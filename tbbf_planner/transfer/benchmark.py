@@ -1,9 +1,12 @@
 """Benchmark: solve time vs demonstration length, and the planner vs rigid retargeting.
 
-``python -m tbbf_planner.transfer.benchmark [--durations 30 60 120] [--drake] [--out out/bench_transfer]``
-prints a table and writes ``transfer_benchmark.csv`` and ``.md`` (machine noted). ``time_s``: warm start
-+ problem build + IPOPT of the last active-set round (as before); ``total_s``: the whole ``solve`` call
-(every round, the report). Problems: paper stamping
+``python -m tbbf_planner.transfer.benchmark [--durations 30 60 120] [--drake [S ...]] [--plain]
+[--out out/bench_transfer]`` prints a table and writes ``transfer_benchmark.csv`` and ``.md`` (machine
+noted). ``time_s``: warm start + problem build + solver of the last active-set round (as before);
+``total_s``: the whole ``solve`` call (every round, the report) — the figure the 0.5-s target is about.
+``--plain`` adds the CasADi back-end's direct formulation (CasADi's own AD of the whole NLP, the former
+default) next to the lifted default, on the same machine and load; with ``--drake`` the feasibility
+verdicts of the two back-ends are compared at the end. Problems: paper stamping
 (novel task) in the sim and com layouts with the stamp moved by a fixed offset.
 
 Rigid retargeting (baseline): one transform for the whole demonstration — that of the first grasped object
@@ -128,6 +131,9 @@ def main(argv=None) -> int:
     ap.add_argument("--drake", type=float, nargs="*", default=None, metavar="S",
                     help="also run the Drake back-end (slow) on the demonstrations of these durations (none: all)")
     ap.add_argument("--repeat", type=int, default=3, help="planner solves per problem (the median is shown)")
+    ap.add_argument("--plain", action="store_true",
+                    help="also time the CasADi back-end's direct ('plain') formulation, CasADi's own derivatives "
+                         "of the whole NLP, next to the default lifted one (row planner/casadi-plain)")
     ap.add_argument("--out", default="out/bench_transfer")
     a = ap.parse_args(argv)
     sp = symbolic_panda()
@@ -135,15 +141,18 @@ def main(argv=None) -> int:
     for name, prob in _problems(a.durations):
         dur = float(prob.demo.duration + prob.demo.dt)
         use_drake = a.drake is not None and (not a.drake or any(abs(dur - d) < 1.0 for d in a.drake))
-        for be in ("casadi", "drake") if use_drake else ("casadi",):
+        runs = [("casadi", {})] + ([("casadi-plain", {"formulation": "plain"})] if a.plain else []) \
+            + ([("drake", {})] if use_drake else [])
+        for label, kw in runs:
+            be = label.split("-")[0]
             times, totals = [], []
             for _ in range(a.repeat if be == "casadi" else 1):
-                r = solve(prob, backend=be, diagnose=False)
+                r = solve(prob, backend=be, diagnose=False, **kw)
                 times.append(r.stats.get("solve_time_s", float("nan")) + r.stats.get("build_time_s", 0)
                              + r.stats.get("warm_start_time_s", 0))
                 totals.append(r.stats.get("total_time_s", float("nan")))
             rep = r.report
-            rows.append({"problem": name, "method": f"planner/{be}", "status": r.status.value,
+            rows.append({"problem": name, "method": f"planner/{label}", "status": r.status.value,
                          "knots": r.stats.get("knots"), "keyframes": r.stats.get("keyframes"),
                          "time_s": round(float(np.median(times)), 3),
                          "total_s": round(float(np.median(totals)), 3),
@@ -186,6 +195,16 @@ def main(argv=None) -> int:
     md = [f"# Transfer benchmark\n\nMachine: {machine}\n", "| " + " | ".join(rows[0]) + " |",
           "|" + "---|" * len(rows[0])]
     md += ["| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in r.values()) + " |" for r in rows]
+    verdict = {}
+    for r in rows:
+        if r["method"] in ("planner/casadi", "planner/drake"):
+            verdict.setdefault(r["problem"], {})[r["method"]] = r["status"] == "solved"
+    both = {k: v for k, v in verdict.items() if len(v) == 2}
+    if both:
+        agree = sum(v["planner/casadi"] == v["planner/drake"] for v in both.values())
+        line = f"Drake vs CasADi feasibility verdicts: {agree}/{len(both)} problems agree"
+        Console().print(line)
+        md += ["", line]
     (out / "transfer_benchmark.md").write_text("\n".join(md) + "\n")
     return 0
 

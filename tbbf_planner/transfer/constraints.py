@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tbbf_planner.transfer.kinematics import take
 from tbbf_planner.transfer.retarget import Plan
 
 __all__ = ["Family", "Rows", "build_families", "evaluate_numeric", "objective", "FAMILY_UNITS"]
@@ -268,7 +269,7 @@ def _centres(Q, sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None):
         radii += list(sp.sphere_radii[sel])
         kn += [k] * sel.size
         ids += list(sel)
-    cols.append(P[:, idx])
+    cols.append(take(P, slice(None), idx))
     # held-object spheres, vectorised over knots: c = p_k + R_k p_ES
     pos, hs = [], []
     for j, k in enumerate(knots):
@@ -281,9 +282,9 @@ def _centres(Q, sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None):
             ids.append(S + m)
     if pos:
         Hm = np.array(hs).T  # (3, M)
-        c = p[:, pos]
+        c = take(p, slice(None), pos)
         for i in range(3):
-            c = c + R[:, [3 * j + i for j in pos]] * ca.repmat(ca.DM(Hm[i][None, :]), 3, 1)
+            c = c + take(R, slice(None), [3 * j + i for j in pos]) * ca.repmat(ca.DM(Hm[i][None, :]), 3, 1)
         cols.append(c)
     return ca.horzcat(*cols), np.array(radii), np.array(kn, int), np.array(ids, int)
 
@@ -304,17 +305,24 @@ class TableClearance(Family):
         lb, kn, it = [], [], []
         free = np.flatnonzero(plan.hand_vs_table)
         contact = np.flatnonzero(~plan.hand_vs_table)
-        for knots, mask in ((free, None), (contact, ~self.hand)):
+        # at contact knots (Grasp, Use, Release) the hand works close to the table: the other arm spheres
+        # keep the clearance, the hand's and link 7's may come down to the table but not into it (a
+        # turned hand - after a flip - reaches the table with its side)
+        for knots, mask, clear in ((free, None, self.clearance), (contact, ~self.hand, self.clearance),
+                                   (contact, self.hand, 0.0)):
             if len(knots) == 0:
                 continue
             C, r, k, ids = _centres(Q, sp, _NoHeld(plan) if mask is not None else plan, knots, mask)
             keep = np.flatnonzero((ids < sp.n_spheres) | plan.held_vs_table[k])
-            parts.append(C[2, list(keep)].T - ca.DM(r[keep]))
+            if keep.size == 0:
+                continue
+            parts.append(take(C, [2], keep).T - ca.DM(r[keep]))
             kn.append(k[keep])
             it.append(ids[keep])
+            lb.append(np.full(keep.size, clear))
         g = ca.vertcat(*parts)
         kn_a, it_a = np.concatenate(kn), np.concatenate(it)
-        return Rows(g, np.full(kn_a.size, self.clearance), np.full(kn_a.size, INF), kn_a, it_a)
+        return Rows(g, np.concatenate(lb), np.full(kn_a.size, INF), kn_a, it_a)
 
 
 class _NoHeld:
@@ -337,6 +345,12 @@ class ObjectClearance(Family):
         self.clearance = float(clearance)
         self.hand = np.array([s.link == "panda_hand" for s in sp.sphere_list])
         self.active: np.ndarray | None = None
+        # per knot, its obstacles as rows (x, y, radius, height), padded: the pairs are built vectorised
+        self._n_obs = np.array([len(o) for o in plan.obstacles], int)
+        self._obs = np.zeros((plan.n, max(1, int(self._n_obs.max(initial=0))), 4))
+        for k, obs in enumerate(plan.obstacles):
+            for j, o in enumerate(obs):
+                self._obs[k, j] = (o.xy[0], o.xy[1], o.radius, o.height)
 
     def evaluate(self, Q, sp) -> Rows:
         ca = _ca()
@@ -356,26 +370,20 @@ class ObjectClearance(Family):
         r = np.concatenate([p_[1] for p_ in parts])
         kn = np.concatenate([p_[2] for p_ in parts])
         ids = np.concatenate([p_[3] for p_ in parts])
-        cols, ox, oy, orad, oh, rr, kk, it = [], [], [], [], [], [], [], []
-        for m in range(kn.size):
-            for o in plan.obstacles[kn[m]]:
-                cols.append(m)
-                ox.append(o.xy[0])
-                oy.append(o.xy[1])
-                orad.append(o.radius)
-                oh.append(o.height)
-                rr.append(r[m])
-                kk.append(kn[m])
-                it.append(ids[m])
-        sel = np.arange(len(cols)) if self.active is None else np.flatnonzero(self.active)
-        cols_a = np.array(cols, int)[sel]
-        Cs = C[:, list(cols_a)]
-        dx = Cs[0, :] - ca.DM(np.array(ox)[sel]).T
-        dy = Cs[1, :] - ca.DM(np.array(oy)[sel]).T
-        dz = ca.fmax(Cs[2, :] - ca.DM(np.array(oh)[sel]).T, 0)
-        d = ca.sqrt(dx * dx + dy * dy + dz * dz + 1e-12) - ca.DM(np.array(orad)[sel] + np.array(rr)[sel]).T
+        # pairs (centre m, obstacle j of its knot), centre-major
+        counts = self._n_obs[kn]
+        cols = np.repeat(np.arange(kn.size), counts)
+        jj = np.arange(cols.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        O = self._obs[kn[cols], jj]  # (pairs, 4): x, y, radius, height
+        sel = np.arange(cols.size) if self.active is None else np.flatnonzero(self.active)
+        cols_a, O = cols[sel], O[sel]
+        Cs = take(C, slice(None), cols_a)
+        dx = Cs[0, :] - ca.DM(O[:, 0]).T
+        dy = Cs[1, :] - ca.DM(O[:, 1]).T
+        dz = ca.fmax(Cs[2, :] - ca.DM(O[:, 3]).T, 0)
+        d = ca.sqrt(dx * dx + dy * dy + dz * dz + 1e-12) - ca.DM(O[:, 2] + r[cols_a]).T
         m = sel.size
-        return Rows(d.T, np.full(m, self.clearance), np.full(m, INF), np.array(kk, int)[sel], np.array(it, int)[sel])
+        return Rows(d.T, np.full(m, self.clearance), np.full(m, INF), kn[cols_a], ids[cols_a])
 
 
 FAMILY_UNITS = {"joint_position": "rad", "joint_velocity": "rad/s", "joint_acceleration": "rad/s^2",
@@ -404,11 +412,28 @@ def build_families(problem, plan: Plan, sp) -> list[Family]:
     ]
 
 
+_LAST_Q: list = [None, None]  # (key, DM) of the last numeric Q: families evaluated on it share one KnotView
+
+
 def evaluate_numeric(family: Family, Q: np.ndarray, sp) -> tuple[np.ndarray, Rows]:
-    """Numeric rows of ``family`` at ``Q (N, 7)`` rad: ``(g (m,), rows)``."""
+    """Numeric rows of ``family`` at ``Q (N, 7)`` rad: ``(g (m,), rows)``.
+
+    The same ``Q`` (by value) is handed to every family as the same ``DM``, so the knots' kinematics are
+    computed once for all of them; a family evaluated again at the same ``Q`` and active set (the report,
+    then the active-set check) returns its previous rows."""
     ca = _ca()
-    rows = family.evaluate(ca.DM(np.asarray(Q, dtype=float).T), sp)
+    Qa = np.ascontiguousarray(np.asarray(Q, dtype=float))
+    key = (Qa.shape, hash(Qa.tobytes()))
+    if _LAST_Q[0] != key:
+        _LAST_Q[0], _LAST_Q[1] = key, ca.DM(Qa.T)
+    active = getattr(family, "active", None)
+    fkey = (key, None if active is None else hash(np.asarray(active).tobytes()), id(sp))
+    cached = getattr(family, "_numeric_cache", None)
+    if cached is not None and cached[0] == fkey:
+        return cached[1], cached[2]
+    rows = family.evaluate(_LAST_Q[1], sp)
     g = np.asarray(ca.DM(rows.g), dtype=float).ravel()
+    family._numeric_cache = (fkey, g, rows)
     return g, rows
 
 

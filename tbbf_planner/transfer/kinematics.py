@@ -14,7 +14,12 @@ grasp).
 
 Everything is exposed as :class:`casadi.Function` objects of one configuration ``q (7,)`` and their
 ``map`` over knots; the same functions evaluate numbers (numpy / DM in) and expressions (MX in), which is
-how the optimiser and the report share one evaluation.
+how the optimiser and the report share one evaluation. The families read the kinematics through
+:class:`KnotView`, which slices the per-knot vectors ``knot_chain`` (TCP pose, sphere centres; every
+knot), ``knot_torque`` (gravity, Jacobian) and ``knot_manip`` (det J Jᵀ) — or, in the CasADi back-end's
+lifted formulation, symbols standing for them (:meth:`SymbolicPanda.bind`). The ``*_jac`` / ``*_hess``
+kernels give each knot's first and second derivatives for the Jacobian and the Hessian of the
+Lagrangian assembled knot by knot.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import numpy as np
 from tbbf_planner.errors import ModelError
 from tbbf_planner.robot.description import rpy_to_matrix
 
-__all__ = ["SymbolicPanda", "KnotView", "CollisionSphere", "symbolic_panda"]
+__all__ = ["SymbolicPanda", "KnotView", "CollisionSphere", "symbolic_panda", "take"]
 
 log = logging.getLogger(__name__)
 
@@ -151,6 +156,63 @@ class SymbolicPanda:
         w = ca.SX.sym("w", 6)
         self.torque = ca.Function("torque", [q, w], [tau_g - ca.mtimes(J.T, w)], ["q", "wrench_W"], ["tau"])
         self.n_spheres = len(self.sphere_list)
+        S = self.n_spheres
+        # per-knot kinematic vectors (one Function of ONE configuration each, mapped over knots):
+        #   y_chain  = [p_WE (3); vec R_WE (9, column-major); vec P_WS (3S, sphere-major)]  every knot
+        #   y_torque = [tau_g (7); vec J (42, column-major)]       knots with torque rows
+        #   y_manip  = [det(J Jᵀ)]                                  knots with singularity rows
+        y_c = ca.vertcat(p_WE, ca.vec(R_WE), ca.vec(P))
+        y_t = ca.vertcat(tau_g, ca.vec(J))
+        y_m = ca.det(JJt)
+        self.ny_chain, self.ny_torque = int(y_c.shape[0]), int(y_t.shape[0])
+        self.knot_chain = ca.Function("knot_chain", [q], [y_c], ["q"], ["y"])
+        self.knot_torque = ca.Function("knot_torque", [q], [y_t], ["q"], ["y"])
+        self.knot_manip = ca.Function("knot_manip", [q], [y_m], ["q"], ["y"])
+        # second-order per-knot kernels for a Hessian of the Lagrangian L assembled knot by knot:
+        #   H_k = (dy/dq)ᵀ B (dy/dq) + sum_j mu_j d²y_j/dq²,  mu = dL/dy, B = d²L/dy²
+        # Every family's rows are linear in y except squared TCP distances and sphere-centre distances
+        # (held-object centres are linear in p, R), so B has a fixed pattern: the (p, R) block (12 x 12),
+        # kernel ``knot_chain_hess`` (every knot), and one 3 x 3 block per arm sphere centre, kernel
+        # ``knot_sphere_hess`` (only knots with sphere-distance rows). The torque and manipulability rows
+        # are linear in their y, so only their mu terms appear.
+        def block_sparsity(blocks, n):
+            r_, c_ = [], []
+            for o, m in blocks:
+                for j in range(m):
+                    for i in range(m):
+                        r_.append(o + i)
+                        c_.append(o + j)
+            return ca.Sparsity.triplet(n, n, r_, c_)
+
+        nyc = self.ny_chain
+        self.chain_B_sparsity = block_sparsity([(0, 12)], nyc)
+        self.sphere_B_sparsity = block_sparsity([(12 + 3 * s, 3) for s in range(S)], nyc)
+        mu_c = ca.SX.sym("mu", nyc)
+        Bnz = ca.SX.sym("B", self.chain_B_sparsity.nnz())
+        J_pR = ca.jacobian(y_c[:12], q)
+        Hc = ca.mtimes([J_pR.T, ca.reshape(Bnz, 12, 12), J_pR]) \
+            + ca.hessian(ca.dot(mu_c, y_c), q)[0]
+        self.knot_chain_hess = ca.Function("knot_chain_hess", [q, mu_c, Bnz], [ca.densify(Hc)],
+                                           ["q", "mu", "B_nz"], ["H"])
+        Bs = ca.SX.sym("B", self.sphere_B_sparsity.nnz())
+        J_P = ca.jacobian(ca.vec(P), q)  # (3S, 7)
+        Hs = 0
+        for s_ in range(S):
+            Js = J_P[3 * s_:3 * s_ + 3, :]
+            Hs = Hs + ca.mtimes([Js.T, ca.reshape(Bs[9 * s_:9 * s_ + 9], 3, 3), Js])
+        self.knot_sphere_hess = ca.Function("knot_sphere_hess", [q, Bs], [ca.densify(Hs)], ["q", "B_nz"], ["H"])
+        self.knot_chain_jac = ca.Function("knot_chain_jac", [q], [ca.densify(ca.jacobian(y_c, q))], ["q"], ["dy_dq"])
+        self.knot_torque_jac = ca.Function("knot_torque_jac", [q], [ca.densify(ca.jacobian(y_t, q))], ["q"], ["dy_dq"])
+        self.knot_manip_jac = ca.Function("knot_manip_jac", [q], [ca.densify(ca.jacobian(y_m, q))], ["q"], ["dy_dq"])
+        mu_t = ca.SX.sym("mu", self.ny_torque)
+        self.knot_torque_hess = ca.Function("knot_torque_hess", [q, mu_t], [ca.densify(ca.hessian(ca.dot(mu_t, y_t), q)[0])],
+                                            ["q", "mu"], ["H"])
+        # the Hessian of det(J Jᵀ) through an LDLᵀ factorisation (J Jᵀ is symmetric positive definite away
+        # from singularities): the same function as ca.det's cofactor expansion, about 6 times fewer
+        # instructions for its second derivatives; rows, report and first derivatives keep ca.det
+        mu_m = ca.SX.sym("mu")
+        self.knot_manip_hess = ca.Function("knot_manip_hess", [q, mu_m],
+                                           [ca.densify(ca.hessian(mu_m * _ldl_det(JJt), q)[0])], ["q", "mu"], ["H"])
         log.debug("SymbolicPanda: %d collision spheres", self.n_spheres)
 
     def view(self, Q) -> "KnotView":
@@ -162,11 +224,41 @@ class SymbolicPanda:
         self._last_view = KnotView(self, Q)
         return self._last_view
 
+    def bind(self, Q, Y_chain, Y_torque=None, torque_knots=(), Y_manip=None, manip_knots=()) -> "KnotView":
+        """Make :meth:`view` of ``Q`` read the per-knot kinematics from the given matrices (symbols of a
+        lifted formulation: ``Y_chain (ny_chain, N)``, ``Y_torque (ny_torque, len(torque_knots))``,
+        ``Y_manip (1, len(manip_knots))``) instead of computing them from ``Q``; the families' code is the
+        same either way."""
+        self._last_view = KnotView(self, Q, Y_chain, Y_torque, torque_knots, Y_manip, manip_knots)
+        return self._last_view
+
+    def unbind(self) -> None:
+        self._last_view = None
+
     @functools.lru_cache(maxsize=16)
     def mapped(self, name: str, n: int):
         """``getattr(self, name).map(n)``: the function over ``n`` knots (inputs ``(7, n)``, outputs stacked
         horizontally)."""
         return getattr(self, name).map(n)
+
+
+def _ldl_det(A, eps: float = 1e-12):
+    """``det(A)`` of a symmetric positive definite ``A`` as the product of its LDLᵀ pivots (pivots used as
+    divisors are floored at ``eps``, which only matters at an exact singularity)."""
+    import casadi as ca
+
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    D = [None] * n
+    for j in range(n):
+        D[j] = A[j, j] - sum((L[j][k] ** 2 * D[k] for k in range(j)), 0)
+        dj = ca.fmax(D[j], eps)
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] * D[k] for k in range(j)), 0)) / dj
+    out = 1
+    for d in D:
+        out = out * d
+    return out
 
 
 @functools.lru_cache(maxsize=1)
@@ -176,37 +268,95 @@ def symbolic_panda() -> SymbolicPanda:
 
 
 class KnotView:
-    """Kinematics of all knots of one ``Q (7, N)`` (CasADi MX/SX/DM): the chain (TCP pose and collision
-    sphere centres) is evaluated once for every knot and sliced per request; dynamics-type quantities
-    (manipulability, torque) are evaluated for the requested knots only."""
+    """Kinematics of all knots of one ``Q (7, N)`` (CasADi MX/SX/DM), sliced from the per-knot vectors of
+    :attr:`SymbolicPanda.knot_chain` (every knot, evaluated once) and :attr:`SymbolicPanda.knot_dyn`
+    (manipulability, gravity, Jacobian: only at the requested knots). With ``Y_chain`` / ``Y_dyn`` given
+    (:meth:`SymbolicPanda.bind`) the same slices are taken from those matrices."""
 
-    def __init__(self, sp: SymbolicPanda, Q) -> None:
+    def __init__(self, sp: SymbolicPanda, Q, Y_chain=None, Y_torque=None, torque_knots=(), Y_manip=None,
+                 manip_knots=()) -> None:
         self.sp, self.Q = sp, Q
         self.n = int(Q.shape[1])
-        self._chain = None
+        self._Yc = Y_chain
+        self._bound = {"knot_torque": (Y_torque, {int(k): j for j, k in enumerate(torque_knots)}),
+                       "knot_manip": (Y_manip, {int(k): j for j, k in enumerate(manip_knots)})}
+        if Y_chain is None:
+            self._bound = {}
 
-    def _ensure(self):
-        if self._chain is None:
-            self._chain = self.sp.mapped("chain", self.n)(self.Q)
-        return self._chain
+    def chain(self):
+        """``Y_chain (ny_chain, N)``."""
+        if self._Yc is None:
+            self._Yc = self.sp.mapped("knot_chain", self.n)(self.Q)
+        return self._Yc
 
     def fk(self, knots) -> tuple:
         """``(p (3, K), R (3, 3K))`` at ``knots``."""
-        p, R, _ = self._ensure()
+        Y = self.chain()
         knots = [int(k) for k in knots]
-        cols = [3 * k + j for k in knots for j in range(3)]
-        return p[:, knots], R[:, cols]
+        R = take(Y, slice(3, 12), knots)  # (9, K) column-major per knot == [R_0, R_1, ...] after reshape
+        return take(Y, slice(0, 3), knots), ca_reshape(R, 3, 3 * len(knots))
 
     def spheres(self, knots):
         """Sphere centres ``(3, S*K)`` at ``knots`` (knot-major)."""
-        _, _, P = self._ensure()
+        Y = self.chain()
         S = self.sp.n_spheres
-        return P[:, [S * int(k) + j for k in knots for j in range(S)]]
+        knots = [int(k) for k in knots]
+        return ca_reshape(take(Y, slice(12, 12 + 3 * S), knots), 3, S * len(knots))
+
+    def _per_knot(self, name, knots):
+        knots = [int(k) for k in knots]
+        if name in self._bound:
+            Y, col = self._bound[name]
+            missing = [k for k in knots if k not in col]
+            if Y is None or missing:
+                raise KeyError(f"{name} of knots {missing[:5]} not bound")
+            return take(Y, slice(None), [col[k] for k in knots])
+        return self.sp.mapped(name, len(knots))(take(self.Q, slice(None), knots))
 
     def manipulability_sq(self, knots):
-        knots = [int(k) for k in knots]
-        return self.sp.mapped("manipulability_sq", len(knots))(self.Q[:, knots])
+        """``det(J Jᵀ)`` ``(1, K)``."""
+        return self._per_knot("knot_manip", knots)
 
     def torque(self, knots, W):
-        knots = [int(k) for k in knots]
-        return self.sp.mapped("torque", len(knots))(self.Q[:, knots], W)
+        """``g(q) - Jᵀ w`` ``(7, K)`` for wrenches ``W (6, K)``."""
+        import casadi as ca
+
+        D = self._per_knot("knot_torque", knots)
+        tau = D[0:7, :]
+        W = ca.DM(W) if isinstance(W, np.ndarray) else W
+        for r in range(6):
+            tau = tau - take(D, [7 + 6 * j + r for j in range(7)], slice(None)) * ca.repmat(W[r, :], 7, 1)
+        return tau
+
+
+_NUMPY_OF: list = []  # (DM, its numpy copy) of the last few DMs sliced by take(): DM -> numpy costs ~40 ns/entry
+
+
+def _as_numpy(M) -> np.ndarray:
+    for D, A in _NUMPY_OF:
+        if D is M:
+            return A
+    A = M.full()
+    _NUMPY_OF.insert(0, (M, A))
+    del _NUMPY_OF[4:]
+    return A
+
+
+def take(M, rows, cols):
+    """``M[rows, cols]`` (CasADi slicing); numbers are sliced in numpy, which is much faster for long index
+    lists, and come back as a ``DM`` — the same values either way."""
+    import casadi as ca
+
+    if isinstance(M, ca.DM):
+        A = _as_numpy(M)
+        r = rows if isinstance(rows, slice) else np.asarray(rows, int)
+        c = cols if isinstance(cols, slice) else np.asarray(cols, int)
+        out = A[r][:, c] if not isinstance(r, slice) and not isinstance(c, slice) else A[r, c]
+        return ca.DM(np.atleast_2d(out) if out.ndim < 2 else out)
+    return M[rows, cols]
+
+
+def ca_reshape(x, n, m):
+    import casadi as ca
+
+    return ca.reshape(x, n, m)

@@ -118,3 +118,39 @@ def test_gripper_events_at_grasp_and_release_ends(plan):
         s = plan.knot_segments[plan.seg[k]]
         assert k == s.stop - 1
         assert s.therblig is (Therblig.GRASP if a == "close" else Therblig.RELEASE)
+
+
+def test_object_clearance_rows_equal_a_brute_force_loop(sp):
+    """The vectorised pairs (sphere centre, obstacle of its knot) give, row by row, the distance of a
+    plain loop over the centres and their knots' obstacles (cluttered layout)."""
+    import casadi as ca
+
+    from tbbf_planner.transfer.constraints import ObjectClearance, _centres, _NoHeld
+
+    d = _generated("paper_stamping", "com", 0, 0, 30.0)
+    o = d.scene_obj().object("stamp")
+    plan = build_plan(make_problem(d, {"stamp": [o.x - 0.04, o.y + 0.03, o.yaw + 0.2]}))
+    f = [f for f in build_families(make_problem(d, {"stamp": [o.x - 0.04, o.y + 0.03, o.yaw + 0.2]}), plan, sp)
+         if isinstance(f, ObjectClearance)][0]
+    Q = plan.q_demo
+    g, rows = evaluate_numeric(f, Q, sp)
+    assert g.size > 100
+    Qd = ca.DM(Q.T)
+    knots = np.array([k for k in range(plan.n) if plan.obstacles[k]], dtype=int)
+    no_held = np.array([plan.held[k].shape[0] == 0 for k in knots], bool)
+    free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & no_held)]
+    contact = np.setdiff1d(knots, free)
+    parts = [p for p in (_centres(Qd, sp, plan, free, None) if free.size else None,
+                         _centres(Qd, sp, _NoHeld(plan), contact, ~f.hand) if contact.size else None) if p is not None]
+    C = np.hstack([np.asarray(p[0]) for p in parts])
+    r = np.concatenate([p[1] for p in parts])
+    kn = np.concatenate([p[2] for p in parts])
+    ref, ref_k = [], []
+    for m in range(kn.size):
+        for ob in plan.obstacles[kn[m]]:
+            c = C[:, m]
+            dz = max(c[2] - ob.height, 0.0)
+            ref.append(np.sqrt((c[0] - ob.xy[0]) ** 2 + (c[1] - ob.xy[1]) ** 2 + dz * dz + 1e-12) - ob.radius - r[m])
+            ref_k.append(kn[m])
+    np.testing.assert_allclose(g, ref, atol=1e-12, rtol=0)
+    np.testing.assert_array_equal(rows.knot, ref_k)

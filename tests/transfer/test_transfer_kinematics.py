@@ -42,3 +42,66 @@ def test_collision_spheres_follow_the_links(sp):
     for j, s in enumerate(sp.sphere_list):
         X = kin.frame_pose(q, f"panda_joint{s.joint}")
         np.testing.assert_allclose(P[:, j], X[:3, :3] @ s.p_JS + X[:3, 3], atol=ATOL, rtol=0)
+
+
+def test_per_knot_vectors_mapped_over_knots_equal_the_per_configuration_functions(sp):
+    """The ONE per-knot function (mapped over knots) and the KnotView slices of it equal the separate
+    per-configuration functions (FK, Jacobian, gravity, spheres, manipulability, torque) to 1e-9."""
+    import casadi as ca
+
+    kin = sp.kin
+    rng = np.random.default_rng(1)
+    Q = rng.uniform(kin.lower, kin.upper, size=(9, 7))
+    view = sp.view(ca.DM(Q.T))
+    knots = [0, 3, 8, 5]
+    p, R = view.fk(knots)
+    P = np.asarray(view.spheres(knots))
+    w2 = np.asarray(view.manipulability_sq(knots)).ravel()
+    W = rng.normal(size=(6, len(knots)))
+    tau = np.asarray(view.torque(knots, W))
+    S = sp.n_spheres
+    for j, k in enumerate(knots):
+        pk, Rk = sp.fk(Q[k])
+        np.testing.assert_allclose(np.asarray(p)[:, j], np.asarray(pk).ravel(), atol=ATOL, rtol=0)
+        np.testing.assert_allclose(np.asarray(R)[:, 3 * j:3 * j + 3], np.asarray(Rk), atol=ATOL, rtol=0)
+        np.testing.assert_allclose(P[:, S * j:S * (j + 1)], np.asarray(sp.spheres(Q[k])), atol=ATOL, rtol=0)
+        assert w2[j] == pytest.approx(float(sp.manipulability_sq(Q[k])), abs=1e-12)
+        np.testing.assert_allclose(tau[:, j], np.asarray(sp.torque(Q[k], W[:, j])).ravel(), atol=ATOL, rtol=0)
+    Yt = np.asarray(sp.mapped("knot_torque", 9)(Q.T))
+    for k in range(9):
+        np.testing.assert_allclose(Yt[:7, k], kin.gravity(Q[k]), atol=ATOL, rtol=0)
+        np.testing.assert_allclose(Yt[7:, k].reshape(7, 6).T, kin.jacobian(Q[k]), atol=ATOL, rtol=0)
+
+
+def test_second_order_knot_kernels_equal_automatic_differentiation(sp):
+    """The per-knot Hessian kernels (the LDLᵀ form of det(J Jᵀ) included) equal CasADi's Hessians of
+    the per-knot vectors."""
+    import casadi as ca
+
+    kin = sp.kin
+    rng = np.random.default_rng(2)
+    q = ca.SX.sym("q", 7)
+    yc, yt, ym = sp.knot_chain(q), sp.knot_torque(q), sp.knot_manip(q)
+    mu_c, mu_t, mu_m = ca.SX.sym("a", sp.ny_chain), ca.SX.sym("b", sp.ny_torque), ca.SX.sym("c")
+    B = ca.SX.sym("B", sp.chain_B_sparsity.nnz())
+    Bs = ca.SX.sym("Bs", sp.sphere_B_sparsity.nnz())
+    # reference: the Hessian of mu·y + ½ yᵀ B y with y = y(q) (B symmetric), by plain AD
+    Bm = ca.SX(sp.chain_B_sparsity, B) + ca.SX(sp.sphere_B_sparsity, Bs)
+    y0 = ca.SX.sym("y0", sp.ny_chain)
+    Lc = ca.dot(mu_c, yc) + 0.5 * ca.mtimes([(yc - y0).T, Bm, yc - y0])
+    ref_c = ca.Function("rc", [q, mu_c, B, Bs, y0], [ca.hessian(Lc, q)[0]])
+    ref_t = ca.Function("rt", [q, mu_t], [ca.hessian(ca.dot(mu_t, yt), q)[0]])
+    ref_m = ca.Function("rm", [q, mu_m], [ca.hessian(mu_m * ym, q)[0]])
+    for _ in range(5):
+        qq = rng.uniform(kin.lower, kin.upper)
+        a, b = rng.normal(size=sp.ny_chain), rng.normal(size=sp.ny_torque)
+        Bv = rng.normal(size=(12, 12))
+        Bv = (Bv + Bv.T).ravel(order="F")
+        Bsv = np.concatenate([((lambda M: (M + M.T).ravel(order="F"))(rng.normal(size=(3, 3)))) for _ in range(sp.n_spheres)])
+        y_at = np.asarray(sp.knot_chain(qq)).ravel()
+        H_ref = np.asarray(ref_c(qq, a, Bv, Bsv, y_at))
+        H = np.asarray(sp.knot_chain_hess(qq, a, Bv)) + np.asarray(sp.knot_sphere_hess(qq, Bsv))
+        np.testing.assert_allclose(H, H_ref, atol=1e-9 * max(1.0, np.abs(H_ref).max()), rtol=0)
+        np.testing.assert_allclose(np.asarray(sp.knot_torque_hess(qq, b)), np.asarray(ref_t(qq, b)), atol=1e-9, rtol=0)
+        Hm, Hm_ref = np.asarray(sp.knot_manip_hess(qq, 1.0)), np.asarray(ref_m(qq, 1.0))
+        np.testing.assert_allclose(Hm, Hm_ref, atol=1e-9 * max(1e-3, np.abs(Hm_ref).max()), rtol=0)

@@ -73,6 +73,7 @@ def test_both_backends_solve_a_small_problem_and_agree():
     assert rc.status is TransferStatus.SOLVED, rc.message
     assert rd.status is TransferStatus.SOLVED, rd.message
     assert not rd.report.not_expressed  # every family optimised by Drake too
+    assert rd.stats["raw_status"].startswith("SNOPT: feasibility kSolutionFound")  # Drake's own two-phase solve
     from tbbf_planner.transfer.kinematics import symbolic_panda
 
     kin = symbolic_panda().kin

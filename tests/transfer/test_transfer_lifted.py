@@ -1,0 +1,68 @@
+"""The lifted CasADi formulation (per-knot kinematics mapped over knots, Jacobian and Hessian assembled
+knot by knot) is the same NLP as the direct one: its derivatives equal CasADi's own AD of the NLP."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tbbf_planner.transfer import load_problem, solve
+
+PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
+
+
+@pytest.fixture(scope="module")
+def lifted():
+    import casadi as ca
+
+    from tbbf_planner.transfer.backends import CasadiBackend
+    from tbbf_planner.transfer.constraints import ObjectClearance, build_families
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.pipeline import _initial_masks, choose_symmetry
+    from tbbf_planner.transfer.retarget import build_plan
+
+    prob = load_problem(PROBLEMS / "paper_stamping_com_moved.yaml")
+    sp = symbolic_panda()
+    plan, Q0, _ = choose_symmetry(prob, sp.kin, build_plan(prob))
+    fams = build_families(prob, plan, sp)
+    masks = _initial_masks(fams, Q0, sp)
+    # every row of the dynamics families too, so that every per-knot kernel is exercised
+    masks["torque"] = np.ones_like(masks["torque"])
+    masks["singularity"] = np.ones_like(masks["singularity"])
+    try:
+        nlp, hess, jac_g, lbx, ubx, lbg, ubg, expressed = CasadiBackend().build_lifted(fams, sp, plan, masks)
+    finally:
+        for f in fams:
+            if isinstance(f, ObjectClearance):
+                f.active = None
+    return ca, nlp, hess, jac_g, Q0
+
+
+def test_lifted_hessian_and_jacobian_equal_automatic_differentiation(lifted):
+    ca, nlp, hess, jac_g, Q0 = lifted
+    X, f, g = nlp["x"], nlp["f"], nlp["g"]
+    ng = int(g.shape[0])
+    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", ng)
+    H_ref = ca.Function("h", [X, lf, lg], [ca.triu(ca.hessian(lf * f + ca.dot(lg, g), X)[0])])
+    J_ref = ca.Function("j", [X], [g, ca.jacobian(g, X)])
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        x = Q0.reshape(-1) + 0.02 * rng.standard_normal(Q0.size)
+        lam = rng.standard_normal(ng)
+        H, Hr = hess(x, [], 0.7, lam).full(), H_ref(x, 0.7, lam).full()
+        np.testing.assert_allclose(H, Hr, atol=1e-9 * max(1.0, np.abs(Hr).max()), rtol=0)
+        gv, Jv = jac_g(x, [])
+        gr, Jr = J_ref(x)
+        np.testing.assert_allclose(np.asarray(gv), np.asarray(gr), atol=1e-12, rtol=0)
+        np.testing.assert_allclose(Jv.full(), Jr.full(), atol=1e-9 * max(1.0, np.abs(Jr.full()).max()), rtol=0)
+
+
+def test_lifted_and_plain_formulations_reach_the_same_solution():
+    prob = load_problem(PROBLEMS / "paper_stamping_sim_coarse.yaml")
+    a = solve(prob, backend="casadi", diagnose=False)
+    b = solve(prob, backend="casadi", diagnose=False, formulation="plain")
+    assert a.status is b.status
+    assert a.stats["iterations"] == b.stats["iterations"]
+    np.testing.assert_allclose(a.path.q, b.path.q, atol=1e-6, rtol=0)
+    assert [(e.family, e.segment, e.satisfied) for e in a.report.entries] == \
+        [(e.family, e.segment, e.satisfied) for e in b.report.entries]
