@@ -3,10 +3,10 @@
 demo:
   generate: {task: foam_block_flipping, scenario: com, seed: 0, index: 0, duration: 60.0}
 new_poses:
-  foam_block_a: [0.2764, -0.2452, 1.5147]
-  foam_block_b: [0.4651, 0.0023, 0.1658]
-  flip_pad: [0.7127, 0.1794, 0.2491]
-  toy_blocks: [0.3197, -0.4314, -2.171]
-  notebook: [0.2921, 0.2893, -2.6473]
-  jam_jar: [0.4858, -0.1304, 0.9197]
+  foam_block_a: [0.6667, -0.1215, -2.5514]
+  foam_block_b: [0.496, -0.4136, 2.5616]
+  flip_pad: [0.5037, 0.316, -0.1486]
+  toy_blocks: [0.2981, 0.14, -2.728]
+  notebook: [0.327, -0.2132, 2.0594]
+  jam_jar: [0.6865, 0.0363, 0.6]
 backend: {name: casadi}

@@ -3,7 +3,7 @@
 demo:
   generate: {task: foam_block_flipping, scenario: sim, seed: 0, index: 0, duration: 60.0}
 new_poses:
-  foam_block_a: [0.2764, -0.2452, 1.5147]
-  foam_block_b: [0.4651, 0.0023, 0.1658]
-  flip_pad: [0.7127, 0.1794, 0.2491]
+  foam_block_a: [0.3197, -0.4314, -2.171]
+  foam_block_b: [0.6357, -0.0331, -2.6244]
+  flip_pad: [0.4078, -0.2081, -0.0927]
 backend: {name: casadi}
