@@ -322,37 +322,7 @@ class CasadiBackend:
         sym = ca.SX if options.get("symbolic", "MX") == "SX" else ca.MX
         X = sym.sym("q", 7 * n)
         Q = ca.reshape(X, 7, n)
-        lbx, ubx = np.full(7 * n, -INF), np.full(7 * n, INF)
-        gs, lbg, ubg = [], [], []
-        expressed = {}
-        for f in families:
-            mask = masks.get(f.name)
-            if mask is not None and hasattr(f, "active") and f.name in ("singularity", "torque"):
-                # per-knot families: build only the knots that have an active row
-                per = mask.reshape(f.n, -1)
-                f.active = per.any(axis=1)
-                rows = f.evaluate(Q, sp)
-                f.active = None
-                mask = per[per.any(axis=1)].ravel()
-            else:
-                rows = f.evaluate(Q, sp)
-            expressed[f.name] = True
-            if f.name == "joint_position":
-                lbx, ubx = rows.lb.copy(), rows.ub.copy()
-                continue
-            if rows.lb.size == 0:
-                continue
-            if mask is not None:
-                idx = np.flatnonzero(mask)
-                if idx.size == 0:
-                    continue
-                gs.append(rows.g[list(idx)])
-                lbg.append(rows.lb[idx])
-                ubg.append(rows.ub[idx])
-                continue
-            gs.append(rows.g)
-            lbg.append(rows.lb)
-            ubg.append(rows.ub)
+        lbx, ubx, gs, lbg, ubg, expressed = self._family_rows(families, Q, sp, masks)
         J = objective(Q, sp, plan)
         nlp = {"x": X, "f": J, "g": ca.vertcat(*gs) if gs else sym(0, 1)}
         opts = {"ipopt.print_level": int(options.get("print_level", 0)), "print_time": False,
