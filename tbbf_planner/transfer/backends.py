@@ -325,15 +325,8 @@ class CasadiBackend:
         lbx, ubx, gs, lbg, ubg, expressed = self._family_rows(families, Q, sp, masks)
         J = objective(Q, sp, plan)
         nlp = {"x": X, "f": J, "g": ca.vertcat(*gs) if gs else sym(0, 1)}
-        opts = {"ipopt.print_level": int(options.get("print_level", 0)), "print_time": False,
-                "expand": bool(options.get("expand", False)),  # True: faster iterations, slower build
-                "ipopt.sb": "yes", "ipopt.max_iter": int(options.get("max_iter", 300)),
-                "ipopt.tol": float(options.get("tol", 1e-6)),
-                "ipopt.constr_viol_tol": float(options.get("constr_viol_tol", 1e-7)),
-                "ipopt.max_cpu_time": float(options.get("max_cpu_time", 20.0)),
-                "ipopt.hessian_approximation": str(options.get("hessian", "exact")),
-                "ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes",
-                "ipopt.bound_push": 1e-8, "ipopt.bound_frac": 1e-8}
+        # expand: faster iterations, slower build
+        opts = {**self._ipopt_opts(options), "expand": bool(options.get("expand", False))}
         solver = ca.nlpsol("transfer", "ipopt", nlp, opts)
         x0 = np.clip(Q0.reshape(-1), lbx, ubx)  # (N, 7) row-major == vec of Q (7, N)
         build = time.perf_counter() - t0
