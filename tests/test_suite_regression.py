@@ -17,17 +17,12 @@ SUITE = Path(__file__).resolve().parents[1] / "problems" / "novel"
 
 #: problem -> why it fails today
 KNOWN_FAILURES: dict[str, str] = {
-    "foam_block_flipping_sim": "the generated flip turns the hand about its x axis: at the Release the hand lies "
-                               "~8 cm below the table, so the transfer is infeasible (named: the Release segments)",
-    "foam_block_flipping_com": "as foam_block_flipping_sim",
-    "paper_stamping_sim": "the 8-N ink-pad presses overshoot the band's 12 N on impact (a rigid simulated stamp "
-                          "follows a spring-stamp demonstration)",
-    "paper_stamping_com": "as paper_stamping_sim",
-    "plate_scrubbing_sim": "chatter bursts when the brush's edge crosses the plate's rim keep the force in its band "
-                           "for under 90 % of a scrubbing area",
-    "plate_scrubbing_com": "as plate_scrubbing_sim, and the brush touches a distractor in transport",
-    "spoon_tilting_sim": "the fingertips (not in the planner's collision model) touch the table at the Release "
-                         "and knock the spoon",
+    "foam_block_flipping_com": "the leaning grasp of foam_block_a puts the hand into the soda can beside it and "
+                               "link 7 against the cereal box: the transfer is infeasible at that Grasp, in "
+                               "conflict with object_clearance",
+    "spoon_tilting_sim": "the spoon ends 4 cm from where it is put back: knocked at or after the Release (the "
+                         "fingertips, not in the planner's collision model, now clear the table by 2 mm at "
+                         "the grasp height; the contact has not been pinned down)",
 }
 
 

@@ -48,7 +48,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from tbbf_planner.demo import NUM_FEATURES, Demonstration
 from tbbf_planner.errors import TbbfError, ValidationError
-from tbbf_planner.geometry import make_pose, pose_inv, poses_to_pos_rvec, rot_x, rot_z
+from tbbf_planner.geometry import make_pose, pose_inv, poses_to_pos_rvec, rot_x, rot_y, rot_z
 from tbbf_planner.therbligs import Therblig
 from tbbf_planner.data.tasks import TASKS, Step, TaskSpec, get_task, task_objects
 
@@ -57,7 +57,11 @@ __all__ = ["GeneratorConfig", "generate_demonstration", "generate_dataset", "Gen
 logger = logging.getLogger(__name__)
 
 #: 2: grasped objects' masses can be randomised (``payload_mass_range``); the default output is unchanged.
-GENERATOR_VERSION = 2
+#: 3: novel tasks made physically doable (training tasks unchanged): the foam-block flip turns about the
+#: finger axis from a leaning grasp, stamping presses are stiff (the stamp rests on the surface before the
+#: force builds), the scrubbing brush stays on a larger plate, the spoon's grasp keeps the fingertips
+#: above the table.
+GENERATOR_VERSION = 3
 GRAVITY = 9.81
 _USE_MOTIONS = {"strokes", "circles", "press", "tilt", "flip"}
 
@@ -213,13 +217,26 @@ class _Performer:
         dyaw = self.rng.normal(0.0, self.cfg.grasp_yaw_std)
 
         def build(c: float) -> np.ndarray:
-            return X_WO @ make_pose(rot_z(c) @ rot_x(math.pi), (off[0], off[1], g.z))
+            if g.x == 0.0 and g.tilt == 0.0:  # a centred, top-down grasp
+                return X_WO @ make_pose(rot_z(c) @ rot_x(math.pi), (off[0], off[1], g.z))
+            # along the hand's x axis (turning with the yaw), leaning about the finger axis
+            return X_WO @ make_pose(rot_z(c) @ rot_x(math.pi) @ rot_y(g.tilt),
+                                    (off[0] + g.x * math.cos(c), off[1] + g.x * math.sin(c), g.z))
 
         if g.symmetry < 0.1:  # rotationally symmetric: any yaw, take the hand's natural heading
             X = build(0.0)
             X[:3, :3] = rot_z(self.psi_ref + dyaw) @ rot_x(math.pi)
         else:
-            X = self._nearest_yaw(build, [g.yaw + dyaw + k * g.symmetry for k in range(-4, 5)])
+            cands = [g.yaw + dyaw + k * g.symmetry for k in range(-4, 5)]
+            X = self._nearest_yaw(build, cands)
+            if g.tilt != 0.0:  # a leaning grasp: take a heading from which the arm reaches it (and above it)
+                while cands:
+                    above = X.copy()
+                    above[2, 3] += 0.09
+                    if all(self.kin.ik(Y, self.kin.q_nominal).ok for Y in (X, above)):
+                        break
+                    cands = [c for c in cands if np.abs(build(c) - X).max() > 1e-9]
+                    X = self._nearest_yaw(build, cands) if cands else X
         self.grasp_log[name] = {"offset_xy": off.tolist(), "yaw_error": float(dyaw)}
         return X
 
@@ -253,9 +270,21 @@ class _Performer:
             # headings from which the full rotation is reachable
             angle = float(P["angle"])
             cands = list(np.linspace(-math.pi, math.pi, 24, endpoint=False))
+            if step.motion == "flip":
+                self._turn_joints = None  # not the joints of an earlier flip if no heading works here
             for _ in range(len(cands)):
                 X = self._nearest_yaw(build, cands)
                 tilted = self.turned(step, X, angle)
+                if step.motion == "flip":
+                    # the turn swings the object about the TCP: hold the hand where the turned object's
+                    # centre comes over its place (dx, dy) on the target
+                    h = self.world.held
+                    X_WH = tilted @ pose_inv(X_HE)
+                    centre = X_WH[:3, 3] + X_WH[:3, 2] * (0.5 * self.height(h))
+                    goal = X_WS[:3, 3] + X_WS[:3, :3] @ np.array([P.get("dx", 0.0), P.get("dy", 0.0), 0.0])
+                    X = X.copy()
+                    X[:2, 3] += goal[:2] - centre[:2]
+                    tilted = self.turned(step, X, angle)
                 checks = [X, self.turned(step, X, 0.5 * angle), tilted]
                 if step.motion == "flip":  # the Release that follows lowers the turned object onto the target
                     lowered = tilted.copy()
@@ -281,7 +310,11 @@ class _Performer:
 
     @staticmethod
     def turned(step: Step, X_WE: np.ndarray, angle: float) -> np.ndarray:
-        """The hand pose turned by ``angle`` about its own x axis through the TCP (tilting, flipping)."""
+        """The hand pose turned by ``angle`` about one of its own axes through the TCP: x for tilting
+        (pouring, spoon tilting), y - the finger axis - for flipping (a large turn about x would bring
+        the hand's body, which runs along y, down into the table at the Release)."""
+        if step.motion == "flip":
+            return X_WE @ make_pose(rot_y(angle))
         return X_WE @ make_pose(rot_x(angle))
 
     def contact_path_base(self, step: Step) -> np.ndarray:
@@ -465,8 +498,22 @@ class _Performer:
             cyc = (phase * presses) % 1.0
             bump = np.clip(1 - np.abs(cyc - 0.5) / (0.5 * max(hold, 0.05) + 0.15), 0, 1)
             bump = np.sin(0.5 * np.pi * bump) ** 2
-            X[:, 2, 3] += approach + 0.02 * (1 - bump) * _min_jerk(env)
-            Fn = float(P["force"]) * env * bump * fvar
+            if P.get("stiff"):
+                # a stiff tool (a rubber stamp): the hand lowers the tool the last 2 cm and comes to rest
+                # on the surface, the force then builds (over ``ramp`` of a press cycle) while the rubber
+                # compresses by ``compression`` m at the full force, is held, and released before the lift
+                ramp = float(P.get("ramp", 0.12))
+                c_touch = max(0.5 - 0.5 * hold - ramp, 0.1)
+                # down to 3 mm above the surface quickly, then slowly onto it (and the same way back)
+                u = np.clip(np.minimum(cyc, 1 - cyc) / c_touch, 0, 1)
+                lower = 0.85 * _min_jerk(np.clip(u / 0.55, 0, 1)) + 0.15 * _min_jerk(np.clip((u - 0.45) / 0.55, 0, 1))
+                load = (np.sin(0.5 * np.pi * np.clip((cyc - c_touch) / ramp, 0, 1)) *
+                        np.sin(0.5 * np.pi * np.clip((1 - c_touch - cyc) / ramp, 0, 1))) ** 2
+                X[:, 2, 3] += approach + 0.02 * (1 - lower) - float(P.get("compression", 0.002)) * load
+                Fn = float(P["force"]) * load * fvar
+            else:  # a compliant press (a brick into mortar): the force builds over the last 2 cm
+                X[:, 2, 3] += approach + 0.02 * (1 - bump) * _min_jerk(env)
+                Fn = float(P["force"]) * env * bump * fvar
         else:  # tilt / flip
             angle = float(P["angle"]) * rng.uniform(0.9, 1.1)
             ramp = _min_jerk(np.clip((tau - 0.1) / (0.3 if motion == "tilt" else 0.6), 0, 1))

@@ -18,11 +18,16 @@ Motion vocabulary of a step (``Step.motion``):
 ``strokes``    back-and-forth tool strokes on the target's top surface under a normal force
                (wiping, sweeping, sawing, rolling); params below.
 ``circles``    small circles with a normal force while advancing (scrubbing).
-``press``      vertical presses of the held object onto the target (stamping, gluing).
+``press``      vertical presses of the held object onto the target (stamping, gluing): by default
+               a compliant press whose force builds over the last 2 cm (a brick into mortar); with
+               ``stiff`` the hand first comes to rest on the surface and the force then builds while
+               the tool compresses by ``compression`` m (default 0.002; a rubber stamp).
 ``tilt``       rotate the held object about the hand's x axis above the target and back
                (pouring, spoon tilting); may hand over payload (``mass_out``) or pick some up.
-``flip``       rotate the held object about the hand's x axis by a large angle and keep it (flipping);
-               the following Release places it in its new orientation.
+``flip``       rotate the held object about the hand's y axis (the finger axis) by a large angle and keep
+               it (flipping); the following Release places it in its new orientation. The Franka hand's
+               body runs along its y axis, so a large turn about x would put the hand's side into the table
+               at the Release; a turn about the finger axis keeps the hand and wrist above the object.
 
 The novel tasks (rolling, flipping, scrubbing, tilting, stamping) contain patterns the training tasks
 do not: sustained high normal force on long strokes, a kept large wrist rotation, circular contact
@@ -88,11 +93,19 @@ class Step:
 class Grasp:
     """How the hand holds an object: TCP height above the object's base (m), grasp yaw in the
     object frame (rad), and the object's rotational symmetry about z used to pick the grasp yaw
-    nearest the hand's (pi for boxes, 0 for none, a small value for cylinders = any yaw)."""
+    nearest the hand's (pi for boxes, 0 for none, a small value for cylinders = any yaw).
+
+    ``x`` (m) moves the TCP along the hand's x axis (before ``tilt``, i.e. horizontally in the object's
+    xy plane, turning with the grasp yaw) and ``tilt`` (rad) turns the hand about its own y axis (the
+    finger axis) from pointing straight down: a grasp of a box's top edge with the hand leaning over it
+    (``tilt`` < 0 leans the hand's back towards +x, so pair it with ``x`` > 0). Both 0 by default: a
+    centred, top-down grasp."""
 
     z: float
     yaw: float = 0.0
     symmetry: float = 3.141592653589793
+    x: float = 0.0
+    tilt: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -269,7 +282,11 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         objects=(_box("foam_block_a", (0.09, 0.07, 0.06), 0.03, (0.2, 0.7, 0.9), "hubble"),
                  _box("foam_block_b", (0.09, 0.07, 0.06), 0.03, (0.9, 0.4, 0.7), "motorcycle"),
                  _box("flip_pad", (0.26, 0.16, 0.01), 0.1, (0.3, 0.3, 0.3), "camera", "surface")),
-        grasps={"foam_block_a": Grasp(0.035, symmetry=PI), "foam_block_b": Grasp(0.035, symmetry=PI)},
+        # the hand leans 45 deg over the block's top edge (palm clear of it) and turns 90 deg about the
+        # finger axis, from leaning one way to leaning the other: never horizontal, so the wrist stays
+        # above the pad when the block is set down on its end
+        grasps={"foam_block_a": Grasp(0.053, symmetry=PI, x=0.038, tilt=-PI / 4),
+                "foam_block_b": Grasp(0.053, symmetry=PI, x=-0.038, tilt=PI / 4)},
         steps=(*_START, *_pick("foam_block_a"), _s(TL, "flip_pad", (3.0, 4.5), "transport"),
                _s(U, "flip_pad", (3.0, 4.5), "flip", angle=1.57, height=0.14, dx=-0.06),
                _s(RL, "flip_pad", (1.5, 2.5), "release", dx=-0.06, dy=0.0, keep_orientation=True),
@@ -277,18 +294,21 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
                _s(U, "flip_pad", (3.0, 4.5), "flip", angle=-1.57, height=0.14, dx=0.06),
                _s(RL, "flip_pad", (1.5, 2.5), "release", dx=0.06, dy=0.0, keep_orientation=True), *_END),
         yaw_range={"flip_pad": (-0.3, 0.3)},
-        description="Flip two foam blocks onto their sides with a large wrist rotation and set them on a pad."),
+        description="Grip each foam block by its top edge with the hand leaning 45 deg, turn it 90 deg about the "
+                    "finger axis (the hand leaning the other way) and stand it on its end on a pad."),
     TaskSpec(
         "plate_scrubbing", "Plate scrubbing", True,
-        objects=(_box("scrub_brush", (0.12, 0.06, 0.05), 0.12, (0.2, 0.6, 0.3), "rocket",
+        # a 9 x 5 cm dish brush on a 27-cm dinner plate: each scrubbing area (circles of 2 cm about
+        # x = -/+4 cm, advancing 2 cm) keeps the brush's whole face on the plate
+        objects=(_box("scrub_brush", (0.09, 0.05, 0.05), 0.12, (0.2, 0.6, 0.3), "rocket",
                       contact_modulus=3e4),
-                 _cyl("plate", 0.11, 0.02, 0.4, (0.95, 0.95, 0.9), "ihc", "surface")),
+                 _cyl("plate", 0.135, 0.02, 0.5, (0.95, 0.95, 0.9), "ihc", "surface")),
         grasps={"scrub_brush": Grasp(0.035)},
         steps=(*_START, *_pick("scrub_brush"), _s(TL, "plate", (2.5, 4.0), "transport"),
-               _s(U, "plate", (7.0, 10.0), "circles", radius=0.025, cycles=7, cx=-0.04, advance=0.03,
+               _s(U, "plate", (7.0, 10.0), "circles", radius=0.02, cycles=7, cx=-0.02, advance=0.02,
                   force=18.0, mu=0.7),
                _s(TL, "plate", (1.5, 2.5), "transport"),
-               _s(U, "plate", (7.0, 10.0), "circles", radius=0.025, cycles=7, cx=0.04, advance=0.03,
+               _s(U, "plate", (7.0, 10.0), "circles", radius=0.02, cycles=7, cx=0.06, advance=0.02,
                   force=18.0, mu=0.7),
                _s(TL, "scrub_brush", (2.5, 4.0), "transport"),
                _s(RL, "scrub_brush", (1.5, 2.5), "release", at_origin=True), *_END),
@@ -298,7 +318,7 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         objects=(_box("spoon", (0.16, 0.035, 0.02), 0.05, (0.75, 0.75, 0.8), "text"),
                  _cyl("sugar_bowl", 0.055, 0.07, 0.3, (0.3, 0.5, 0.8), "chelsea", "container"),
                  _cyl("mug", 0.045, 0.09, 0.3, (0.8, 0.5, 0.2), "coins", "container")),
-        grasps={"spoon": Grasp(0.012)},
+        grasps={"spoon": Grasp(0.017)},
         steps=(*_START, *_pick("spoon"), _s(TL, "sugar_bowl", (2.5, 4.0), "transport"),
                _s(U, "sugar_bowl", (4.0, 6.0), "tilt", angle=0.5, height=0.08, dx=0.0, mass_out=-0.03,
                   scoop_force=3.0),
@@ -315,13 +335,17 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
                  _box("paper", (0.21, 0.15, 0.002), 0.005, (0.97, 0.97, 0.97), "paper", "surface")),
         grasps={"stamp": Grasp(0.06, symmetry=0.01)},
         steps=(*_START, *_pick("stamp"), _s(TL, "ink_pad", (2.0, 3.5), "transport"),
-               _s(U, "ink_pad", (2.0, 3.0), "press", presses=1, force=8.0, hold=0.3),
+               _s(U, "ink_pad", (2.0, 3.0), "press", presses=1, force=8.0, hold=0.3, stiff=True,
+                  compression=0.001),
                _s(TL, "paper", (2.0, 3.5), "transport"),
-               _s(U, "paper", (2.0, 3.0), "press", presses=1, force=35.0, hold=0.15, dx=-0.04),
+               _s(U, "paper", (2.0, 3.0), "press", presses=1, force=35.0, hold=0.15, dx=-0.04, stiff=True,
+                  compression=0.0003),
                _s(TL, "ink_pad", (2.0, 3.5), "transport"),
-               _s(U, "ink_pad", (2.0, 3.0), "press", presses=1, force=8.0, hold=0.3),
+               _s(U, "ink_pad", (2.0, 3.0), "press", presses=1, force=8.0, hold=0.3, stiff=True,
+                  compression=0.001),
                _s(TL, "paper", (2.0, 3.5), "transport"),
-               _s(U, "paper", (2.0, 3.0), "press", presses=1, force=35.0, hold=0.15, dx=0.04),
+               _s(U, "paper", (2.0, 3.0), "press", presses=1, force=35.0, hold=0.15, dx=0.04, stiff=True,
+                  compression=0.0003),
                _s(TL, "stamp", (2.0, 3.5), "transport"),
                _s(RL, "stamp", (1.5, 2.5), "release", at_origin=True), *_END),
         yaw_range={"paper": (-0.3, 0.3)},

@@ -20,8 +20,12 @@ During Use the arm torques also get the planned contact feed-forward ``-J(q_plan
 Panda's force task: an outer force loop on an impedance-controlled arm): while the plan expects
 contact, the joint set-point moves along the planned force direction, integrating the error between
 the planned and the measured contact force of the environment on the hand and the held object
-(:func:`_ForceLoop`). The arm itself is a joint impedance (``SimConfig.joint_stiffness``) on top of
-the inverse-dynamics controller.
+(:func:`_ForceLoop`). With the loop, the feed-forward of a contact phase starts only when the loop
+measures the contact (ramping in over ``SimConfig.force_ff_ramp``), and from then on the plan's motion
+down into the surface is left to the loop (``SimConfig.force_hold_normal``: hybrid force/position
+control along the surface normal): an arm that pushes on thin air, or follows a demonstrated press path
+a millimetre inside a stiff pad, turns the touch into an impact. The arm itself is a joint impedance
+(``SimConfig.joint_stiffness``) on top of the inverse-dynamics controller.
 
 Grasps are SAP weld constraints between the hand and the object, one per ``close`` event, built inactive
 and switched on at the close time and off at the matching ``open`` event
@@ -120,7 +124,19 @@ class SimConfig:
             Grasp, Release and a Use without planned force, the largest upward support force of the
             environment on the hand and the held object before the set-point yields upwards (a placed
             object that meets its surface a few millimetres before the planned place pose is set down,
-            not pressed in with hundreds of newtons); None: no guard.
+            not pressed in with hundreds of newtons); None: no guard. force_ff_ramp: s, with the force
+            loop, the contact feed-forward ``-Jᵀw`` of a contact phase is applied only once the loop
+            measures the contact, and ramps in over this time (the arm approaches the surface under
+            position control and does not push on thin air: pushing 5 N before a rigid stamp meets its
+            pad sags the arm by millimetres and turns the touch into an impact); it stays on until the
+            planned contact ends. None: the feed-forward follows the plan's timing alone.
+            force_hold_normal: once the loop measures the contact, the planned path's further motion
+            down into the surface is dropped for the rest of that contact: along the surface normal the
+            force loop alone moves the set-point (hybrid force/position control; a demonstrated press
+            path a millimetre or two inside a stiff pad would otherwise add tens of newtons before the
+            loop can back off). The normal is the world's z: every contact surface of a scene is the top
+            of an object resting on the table (the planned force's direction is not used: it leans by
+            the friction of a scrubbing brush). Motion along the surface, and up, is tracked as planned.
     """
 
     time_step: float = 0.003
@@ -156,6 +172,8 @@ class SimConfig:
     force_search: float = 0.2
     force_search_depth: float = 0.01
     force_guard: float | None = 15.0
+    force_ff_ramp: float | None = 0.15
+    force_hold_normal: bool = True
     joint_stiffness: tuple | None = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
     joint_damping: tuple | None = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
 
@@ -187,6 +205,10 @@ class SimConfig:
                                                  and math.isfinite(self.force_guard) and self.force_guard > 0):
             raise ValidationError(f"force_guard = {self.force_guard!r}", field="force_guard",
                                   expected="a force > 0 in N, or None")
+        if self.force_ff_ramp is not None and not (isinstance(self.force_ff_ramp, (int, float))
+                                                   and math.isfinite(self.force_ff_ramp) and self.force_ff_ramp > 0):
+            raise ValidationError(f"force_ff_ramp = {self.force_ff_ramp!r}", field="force_ff_ramp",
+                                  expected="a time > 0 in s, or None")
         for name in ("force_admittance", "force_contact_min", "force_search"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -478,18 +500,24 @@ class _Sim:
             # force-controlled Use: add -J(q_plan)^T w to the arm torques, so that the tool presses on the
             # surface with the planned contact wrench w (position control alone, with the planned path on
             # the surface, would barely touch it)
-            ff = builder.AddSystem(TrajectorySource(tau_ff))
             add = builder.AddSystem(Adder(2, 7))
             builder.Connect(idc.get_output_port_control(), add.get_input_port(0))
-            builder.Connect(ff.get_output_port(), add.get_input_port(1))
             builder.Connect(add.get_output_port(), act.get_input_port())
+            fl = None
             if cfg.force_loop:
                 # admittance loop during contact: the set-point moves along the planned force direction
                 # until the measured contact force is the planned one
-                fl = builder.AddSystem(_ForceLoop(traj, cfg, plant.num_positions() + plant.num_velocities()))
+                fl = builder.AddSystem(_ForceLoop(traj, cfg, plant.num_positions() + plant.num_velocities(),
+                                                  tau_ff if cfg.force_ff_ramp is not None else None))
                 fl.set_name("contact_force_loop")
                 builder.Connect(plant.get_state_output_port(), fl.get_input_port(0))
                 builder.Connect(plant.get_contact_results_output_port(), fl.get_input_port(1))
+            if fl is not None and cfg.force_ff_ramp is not None:
+                builder.Connect(fl.get_output_port(1), add.get_input_port(1))  # contact-gated feed-forward
+            else:
+                ff = builder.AddSystem(TrajectorySource(tau_ff))
+                builder.Connect(ff.get_output_port(), add.get_input_port(1))
+            if fl is not None:
                 shifted = builder.AddSystem(Adder(2, 14))
                 builder.Connect(src.get_output_port(), shifted.get_input_port(0))
                 builder.Connect(fl.get_output_port(0), shifted.get_input_port(1))
@@ -815,7 +843,7 @@ def _make_force_loop_class():
         ``force_period``: deterministic. Output: ``[Δq; 0]`` (14), added to the desired state ``[q; dq]``.
         """
 
-        def __init__(self, traj, cfg, nx):
+        def __init__(self, traj, cfg, nx, tau_ff=None):
             super().__init__()
             from tbbf_planner.robot import PandaKinematics
 
@@ -838,10 +866,14 @@ def _make_force_loop_class():
             self.dt = max(cfg.force_period, cfg.time_step)
             self.DeclareVectorInputPort("state", nx)
             self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
-            # [z (m), filtered measured force along n (N), n (3)]
-            self.xd = self.DeclareDiscreteState(5)
+            # [z (m), filtered measured force along n (N), n (3), feed-forward share s (0..1),
+            #  contact latched (0/1), planned TCP position at the contact p0 (3, m)]
+            self.xd = self.DeclareDiscreteState(10)
             self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
             self.DeclareVectorOutputPort("dx_desired", 14, self._out, {self.discrete_state_ticket(self.xd)})
+            self.tau_ff = tau_ff
+            self.DeclareVectorOutputPort("tau_feedforward", 7, self._out_ff,
+                                         {self.discrete_state_ticket(self.xd), self.time_ticket()})
 
         def _plan(self, t):
             f = np.array([np.interp(t, self.t_k, self.F_k[:, c]) for c in range(3)])
@@ -850,13 +882,19 @@ def _make_force_loop_class():
         def _update(self, context, xd):
             cfg, dt = self.cfg, self.dt
             x = np.array(context.get_discrete_state(self.xd).get_value())
-            z, f_f, n = x[0], x[1], x[2:5]
+            z, f_f, n, share, latched, p0 = x[0], x[1], x[2:5], x[5], x[6], x[7:10]
             t = context.get_time()
             k = int(np.searchsorted(self.t_k, t))
-            if z == 0.0 and not np.any(n) and not self.on_k[max(k - 1, 0):k + 1].any() \
+            if z == 0.0 and share == 0.0 and latched == 0.0 and not np.any(n) and not self.on_k[max(k - 1, 0):k + 1].any() \
                     and not self.guard_k[max(k - 1, 0):k + 1].any():
                 return  # idle, and no planned contact or guarded phase around t: the state stays (fast path)
             f_plan, mag = self._plan(t)
+            if mag <= cfg.force_threshold:
+                # the planned contact is over: the next one starts without feed-forward, unlatched; the
+                # dropped normal motion becomes part of the offset, which then returns to 0 smoothly
+                if latched:
+                    z -= self._dropped(t, p0) / max(float(n[2]), 0.5)
+                share, latched, p0 = 0.0, 0.0, np.zeros(3)
             dz = cfg.force_speed * dt
             up = np.array([0.0, 0.0, 1.0])
             guard = mag <= cfg.force_threshold and bool(self.guard_k[min(max(k - 1, 0), self.guard_k.size - 1)])
@@ -882,27 +920,52 @@ def _make_force_loop_class():
                 fn = float(n_new @ f_meas)
                 f_f = fn if not np.any(n) else f_f + a * (fn - f_f)
                 n = n_new
-                if f_f < cfg.force_contact_min:  # no contact measured: search towards the surface
+                if f_f < cfg.force_contact_min and share == 0.0:  # no contact yet: search towards it
                     z = max(z, min(z + cfg.force_search * dz, cfg.force_search_depth))
                 else:
-                    step = float(np.clip(cfg.force_admittance * (mag - f_f) * dt, -dz, dz))
-                    z = float(np.clip(z + step, -cfg.force_offset_max, cfg.force_offset_max))
+                    if cfg.force_ff_ramp is not None:  # contact made: the feed-forward ramps in and stays
+                        share = min(1.0, share + dt / cfg.force_ff_ramp)
+                    if latched == 0.0 and cfg.force_hold_normal:
+                        latched, p0 = 1.0, self._p_plan(t)
+                    if f_f < cfg.force_contact_min:  # contact lost: search again
+                        z = max(z, min(z + cfg.force_search * dz, cfg.force_search_depth))
+                    else:
+                        step = float(np.clip(cfg.force_admittance * (mag - f_f) * dt, -dz, dz))
+                        z = float(np.clip(z + step, -cfg.force_offset_max, cfg.force_offset_max))
             else:
                 z = float(np.clip(0.0, z - dz, z + dz))
                 f_f = 0.0
                 if z == 0.0:
                     n = np.zeros(3)
-            xd.get_mutable_vector(self.xd).SetFromVector(np.r_[z, f_f, n])
+            xd.get_mutable_vector(self.xd).SetFromVector(np.r_[z, f_f, n, share, latched, p0])
+
+        def _p_plan(self, t) -> np.ndarray:
+            q = self.traj.at(float(np.clip(t, self.t_k[0], self.t_k[-1])))[0]
+            return self.kin.fk(q)[:3, 3].copy()
+
+        def _dropped(self, t, p0) -> float:
+            """m, how far the plan has moved down into the surface since the contact at ``p0``."""
+            return max(float(p0[2] - self._p_plan(t)[2]), 0.0)
+
+        def _out_ff(self, context, output):
+            share = float(context.get_discrete_state(self.xd).get_value()[5])
+            if self.tau_ff is None or share == 0.0:
+                output.SetFromVector(np.zeros(7))
+                return
+            output.SetFromVector(share * np.asarray(self.tau_ff.value(context.get_time())).ravel())
 
         def _out(self, context, output):
             x = context.get_discrete_state(self.xd).get_value()
-            if x[0] == 0.0 or not np.any(x[2:5]):
+            if (x[0] == 0.0 and x[6] == 0.0) or not np.any(x[2:5]):
                 output.SetFromVector(np.zeros(14))
                 return
             t = float(np.clip(context.get_time(), self.t_k[0], self.t_k[-1]))
             q = self.traj.at(t)[0]
             J = self.kin.jacobian(q)
-            dx = np.r_[-x[0] * np.asarray(x[2:5]), 0.0, 0.0, 0.0]
+            n = np.asarray(x[2:5])
+            dx = np.r_[-float(x[0]) * n, 0.0, 0.0, 0.0]
+            if x[6] > 0.0:  # contact latched: drop the plan's motion down into the surface since the contact
+                dx[2] += max(float(x[9]) - float(self.kin.fk(q)[2, 3]), 0.0)
             dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), dx)
             output.SetFromVector(np.r_[dq, np.zeros(7)])
 
@@ -912,11 +975,11 @@ def _make_force_loop_class():
 _FORCE_LOOP_CLASS = None
 
 
-def _ForceLoop(traj, cfg, nx):
+def _ForceLoop(traj, cfg, nx, tau_ff=None):
     global _FORCE_LOOP_CLASS
     if _FORCE_LOOP_CLASS is None:
         _FORCE_LOOP_CLASS = _make_force_loop_class()
-    return _FORCE_LOOP_CLASS(traj, cfg, nx)
+    return _FORCE_LOOP_CLASS(traj, cfg, nx, tau_ff)
 
 
 def _contacts(sim: _Sim, results, held: str, i: int, env: np.ndarray, touches: dict, touch_body: dict) -> None:

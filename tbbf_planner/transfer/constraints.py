@@ -378,10 +378,15 @@ class ObjectClearance(Family):
         sel = np.arange(cols.size) if self.active is None else np.flatnonzero(self.active)
         cols_a, O = cols[sel], O[sel]
         Cs = take(C, slice(None), cols_a)
+        # distance of a sphere centre to a flat-topped cylinder, minus the sphere's radius: outside, the
+        # Euclidean distance from the radial and the vertical excess (C1 wherever it is positive, which is
+        # where the bound lies); inside, the larger (negative) excess, so that a solver is pushed out
         dx = Cs[0, :] - ca.DM(O[:, 0]).T
         dy = Cs[1, :] - ca.DM(O[:, 1]).T
-        dz = ca.fmax(Cs[2, :] - ca.DM(O[:, 3]).T, 0)
-        d = ca.sqrt(dx * dx + dy * dy + dz * dz + 1e-12) - ca.DM(O[:, 2] + r[cols_a]).T
+        a = ca.sqrt(dx * dx + dy * dy + 1e-12) - ca.DM(O[:, 2]).T
+        b = Cs[2, :] - ca.DM(O[:, 3]).T
+        ap, bp = ca.fmax(a, 0), ca.fmax(b, 0)
+        d = ca.sqrt(ap * ap + bp * bp + 1e-18) - 1e-9 + ca.fmin(ca.fmax(a, b), 0) - ca.DM(r[cols_a]).T
         m = sel.size
         return Rows(d.T, np.full(m, self.clearance), np.full(m, INF), kn[cols_a], ids[cols_a])
 

@@ -172,17 +172,31 @@ def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0
     return Q, ok
 
 
-def _warm_start_score(plan, kin, lim, margin: float) -> tuple[float, np.ndarray, np.ndarray]:
+def _warm_start_score(plan, kin, lim, margin: float, problem=None, sp=None) -> tuple[float, np.ndarray, np.ndarray]:
     """How hard a plan's warm start looks: ``(score, Q0, ok)``; lower is better. Inverse-kinematics
-    failures dominate, then postures inside the joint margin, then joint speeds over the datasheet limits
-    at the demonstration's timing, then how far the hands turn from the demonstration (a tie-break)."""
+    failures dominate, then postures inside the joint margin, then (with ``problem`` and ``sp``) how deep
+    the arm's spheres reach into the other objects (``100`` per metre summed over the sphere-object pairs:
+    a grasp from the side of a box that leaves the wrist in a can), then joint speeds over the datasheet
+    limits at the demonstration's timing, then how far the hands turn from the demonstration (a tie-break)."""
     Q, ok = warm_start(plan, kin, lim, margin)
     lo, hi = np.asarray(lim.q_min) + margin, np.asarray(lim.q_max) - margin
     inside = np.maximum(np.maximum(lo - Q, Q - hi), 0.0).sum()
     v = np.abs(np.diff(Q, axis=0)) / np.diff(plan.t)[:, None] / np.asarray(lim.dq_max)
     over = np.maximum(v - 1.0, 0.0).sum()
     turn = sum(abs(a) for a in plan.symmetry_turn.values())
-    return 100.0 * float((~ok).sum()) + 10.0 * float(inside) + float(over) + 1e-3 * turn, Q, ok
+    clash = _clearance_shortfall(problem, plan, sp, Q) if problem is not None and sp is not None else 0.0
+    return 100.0 * float((~ok).sum()) + 10.0 * float(inside) + 100.0 * clash + float(over) + 1e-3 * turn, Q, ok
+
+
+def _clearance_shortfall(problem, plan, sp, Q) -> float:
+    """m, the object-clearance shortfall of ``Q`` summed over its sphere-object pairs."""
+    from tbbf_planner.transfer.constraints import ObjectClearance, evaluate_numeric
+
+    if not any(plan.obstacles):
+        return 0.0
+    fam = ObjectClearance(plan, sp, problem.limits.clearance)
+    g, rows = evaluate_numeric(fam, Q, sp)
+    return float(np.maximum(rows.lb - g, 0.0).sum())
 
 
 def contact_segments(plan, obj: str) -> list:
@@ -249,7 +263,7 @@ def reachable_turns(problem, kin) -> dict[str, list[float]]:
     return out
 
 
-def choose_symmetry(problem, kin, plan=None):
+def choose_symmetry(problem, kin, plan=None, sp=None):
     """The plan whose symmetric object frames give the best-looking warm start.
 
     Retargeting first takes, per object, the symmetric equivalent of its new pose nearest the
@@ -265,7 +279,7 @@ def choose_symmetry(problem, kin, plan=None):
     lim = problem.panda_limits()
     margin = problem.limits.joint_margin
     plan = plan if plan is not None else build_plan(problem)
-    best, Q0, ok = _warm_start_score(plan, kin, lim, margin)
+    best, Q0, ok = _warm_start_score(plan, kin, lim, margin, problem, sp)
     if best < 10.0:  # every knot reached inside the joint margins: joint speeds are the solver's job
         return plan, Q0, ok
     specs = {o.name: o.spec for o in problem.scene.objects}
@@ -284,7 +298,7 @@ def choose_symmetry(problem, kin, plan=None):
     if fixed:  # an object's keyframes unreachable at its default heading, reachable at another
         trial = dict(turns, **fixed)
         p = build_plan(problem, trial)
-        sc, Q, o = _warm_start_score(p, kin, lim, margin)
+        sc, Q, o = _warm_start_score(p, kin, lim, margin, problem, sp)
         best, plan, Q0, ok, turns = sc, p, Q, o, trial
     # the few discrete equivalents (boxes) before the many headings of continuous ones (cylinders)
     order.sort(key=lambda k: yaw_symmetry(specs[k]) == 0.0 if k in specs else True)
@@ -307,7 +321,7 @@ def choose_symmetry(problem, kin, plan=None):
                 continue
             trial = dict(turns, **{name: a})
             p = build_plan(problem, trial)
-            sc, Q, o = _warm_start_score(p, kin, lim, margin)
+            sc, Q, o = _warm_start_score(p, kin, lim, margin, problem, sp)
             if sc < best - 1e-9:
                 best, plan, Q0, ok, turns = sc, p, Q, o, trial
     log.info("symmetry turns %s (warm-start score %.3g)", {k: round(v, 3) for k, v in turns.items() if v}, best)
@@ -445,7 +459,7 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
     sp = symbolic_panda()
     t_plan = time.perf_counter() - t0
     t1 = time.perf_counter()
-    plan, Q0, ik_ok = choose_symmetry(problem, sp.kin, plan)
+    plan, Q0, ik_ok = choose_symmetry(problem, sp.kin, plan, sp)
     t_ws = time.perf_counter() - t1
     families = build_families(problem, plan, sp)
     try:
@@ -472,13 +486,17 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
         blocking = {"segments": report.violated_segments(), "families": report.violated_families()}
         blocking["unreachable_keyframes"] = _unreachable_keyframes(plan, sp.kin, ik_ok)
         if diagnose:
-            blocking["families_blocking"] = _diagnose(problem, plan, families, sp, Q0, name, opts, report)
+            blocking["families_blocking"], blocking["families_conflicting"] = _diagnose(
+                problem, plan, families, sp, Q0, name, opts, report)
         unr = blocking["unreachable_keyframes"]
         if unr:
             message += "; unreachable keyframes (IK) in segment(s) " + ", ".join(
                 sorted({f"{u['segment']} {u['therblig']}({u['object']})" for u in unr}))
         if blocking.get("families_blocking"):
             message += "; relaxing " + ", ".join(blocking["families_blocking"]) + " alone makes it feasible"
+        if blocking.get("families_conflicting"):
+            message += ("; satisfied at the last iterate but in conflict with it (dropping one alone makes "
+                        "the problem feasible): " + ", ".join(blocking["families_conflicting"]))
         segs = ", ".join(f"{s['index']} {s['therblig']}({s['object'] or '-'})" for s in blocking["segments"])
         message += f"; violated at the last iterate in segment(s) {segs}: {', '.join(blocking['families'])}"
     stats["total_time_s"] = time.perf_counter() - t0
@@ -505,25 +523,48 @@ GROUPS = {"pose": ("keyframe_position", "keyframe_orientation", "path_position",
           "object_clearance": ("object_clearance",), "joint_position": ("joint_position",)}
 
 
-def _diagnose(problem, plan, families, sp, Q0, name, opts, report) -> list[str]:
-    """Families (or groups of families, see :data:`GROUPS`) whose removal alone makes the rest
-    satisfiable — checked against the report of the relaxed solve, minus the relaxed families."""
-    out = []
+def _diagnose(problem, plan, families, sp, Q0, name, opts, report) -> tuple[list[str], list[str]]:
+    """Which families keep the problem infeasible, as two lists:
+
+    - blocking: violated families (or groups of them, see :data:`GROUPS`) whose removal alone makes the
+      rest satisfiable;
+    - conflicting: families the last iterate satisfies, but whose removal alone (every violated family
+      kept) makes the problem satisfiable — what a violated keyframe is up against (the table under a
+      stretched arm's wrist, the singularity margin at the edge of the workspace, ...); empty when
+      dropping any one of them solves (then the solve itself, not a conflict, failed).
+
+    Each trial is a short solve (at most 150 iterations, 5 s)."""
+    blocking, conflicting = [], []
     opts = dict(opts, max_iter=min(int(opts.get("max_iter", 300)), 150),
                 max_cpu_time=min(float(opts.get("max_cpu_time", 20.0)), 5.0))
     violated = set(report.violated_families())
-    for group, members in GROUPS.items():
-        if not violated & set(members):
-            continue
+    present = {f.name for f in families}
+
+    def satisfiable_without(members) -> bool:
         rest = [f for f in families if f.name not in members]
         try:
             _, rep = _run(problem, plan, rest, sp, Q0, name, opts)
         except Exception:  # noqa: BLE001 - a failed trial says nothing
+            return False
+        return bool(rep.satisfied)
+
+    for group, members in GROUPS.items():
+        if violated & set(members) and satisfiable_without(members):
+            blocking.extend(m for m in members if m in violated)
+    tested = hits = 0
+    for group, members in GROUPS.items():
+        if group == "pose" or violated & set(members) or not present & set(members):
             continue
-        if rep.satisfied:
-            out.extend(m for m in members if m in violated)
-    log.info("diagnosis: blocking families %s", out)
-    return out
+        tested += 1
+        if satisfiable_without(members):
+            hits += 1
+            conflicting.extend(m for m in members if m in present)
+    if tested > 1 and hits == tested:
+        # every single relaxation solves: the solver's path, not one family, is what failed
+        log.info("diagnosis: each satisfied family dropped alone makes it solvable: no conflict singled out")
+        conflicting = []
+    log.info("diagnosis: blocking families %s, conflicting %s", blocking, conflicting)
+    return blocking, conflicting
 
 
 def _unreachable_keyframes(plan, kin, ik_ok) -> list[dict]:

@@ -31,7 +31,8 @@ TRANSPORT = (Therblig.TRANSPORT_EMPTY, Therblig.TRANSPORT_LOADED)
 
 @dataclass(frozen=True)
 class Obstacle:
-    """An object as a vertical cylinder: centre ``xy (2,)`` m, ``radius`` m, from the table to ``height`` m."""
+    """An object as a vertical, flat-topped cylinder: centre ``xy (2,)`` m, ``radius`` m, from the table to
+    ``height`` m."""
 
     name: str
     xy: np.ndarray

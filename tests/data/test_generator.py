@@ -154,3 +154,27 @@ def test_unknown_task_and_scenario_are_named():
         generate_demonstration("juggling")
     with pytest.raises(ValidationError, match="scenario"):
         generate_demonstration("cup_pouring", "busy")
+
+
+def _press_heights(d):
+    """Per Use segment: the TCP height range (m) over the frames whose contact force is above 40 % of
+    the segment's peak (the force relative to the segment's first frame, which holds the payload)."""
+    out = []
+    f = d.states[:, 20:23]
+    for s in d.segments:
+        if s.therblig is not Therblig.USE:
+            continue
+        fs = np.linalg.norm(f[s.start:s.stop] - f[s.start], axis=1)
+        on = fs > 0.4 * fs.max()
+        z = d.states[s.start:s.stop, 16][on]
+        out.append(float(z.max() - z.min()))
+    return out
+
+
+def test_stiff_press_rests_on_the_surface_while_the_force_builds(demos):
+    """A rubber stamp (``stiff``) meets its surface before its force builds: the hand hardly moves while it
+    presses (the rubber compresses by a millimetre); a brick pressed into mortar moves centimetres."""
+    stamping = _press_heights(demos["paper_stamping"])
+    assert len(stamping) == 4 and max(stamping) < 0.004, stamping
+    gluing = _press_heights(demos["bricks_gluing"])
+    assert max(gluing) > 0.008, gluing  # its press (the other Use spreads mortar)

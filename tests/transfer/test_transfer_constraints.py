@@ -149,8 +149,11 @@ def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     for m in range(kn.size):
         for ob in plan.obstacles[kn[m]]:
             c = C[:, m]
-            dz = max(c[2] - ob.height, 0.0)
-            ref.append(np.sqrt((c[0] - ob.xy[0]) ** 2 + (c[1] - ob.xy[1]) ** 2 + dz * dz + 1e-12) - ob.radius - r[m])
+            a = np.hypot(c[0] - ob.xy[0], c[1] - ob.xy[1]) - ob.radius  # radial excess
+            b = c[2] - ob.height  # vertical excess over the flat top
+            dist = np.hypot(max(a, 0.0), max(b, 0.0)) if max(a, b) > 0 else max(a, b)
+            ref.append(dist - r[m])
             ref_k.append(kn[m])
-    np.testing.assert_allclose(g, ref, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(g, ref, atol=1e-8, rtol=0)
     np.testing.assert_array_equal(rows.knot, ref_k)
+

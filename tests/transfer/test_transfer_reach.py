@@ -73,13 +73,3 @@ def test_warm_start_branches_reach_what_tracking_loses():
     assert ok.sum() >= plan.n - 5
     contact = np.setdiff1d(np.arange(plan.n), plan.free)
     assert ok[contact].mean() > 0.95
-
-
-def test_flip_demo_that_turns_the_hand_into_the_table_is_not_solved():
-    """The generated foam-block flip turns the hand about its x axis: at the Release its side (the hand
-    and link 7 capsules) lies ~8 cm below the table top. Table clearance holds for the hand at contact
-    knots too (down to the table, not into it), so the transfer fails and names the Release segments."""
-    demo = generate_demonstration("foam_block_flipping", "com", 0, index=0)
-    r = solve(make_problem(demo, new_layout_poses(demo, 1001)), diagnose=False)
-    assert r.status is not TransferStatus.SOLVED
-    assert {s["therblig"] for s in r.blocking["segments"]} >= {"RL"}
