@@ -307,7 +307,7 @@ class TableClearance(Family):
         contact = np.flatnonzero(~plan.hand_vs_table)
         # at contact knots (Grasp, Use, Release) the hand works close to the table: the other arm spheres
         # keep the clearance, the hand's and link 7's may come down to the table but not into it (a
-        # turned hand - after a flip - reaches the table with its side)
+        # demonstration whose hand went into the table - a flip about the hand's own x axis - fails here)
         for knots, mask, clear in ((free, None, self.clearance), (contact, ~self.hand, self.clearance),
                                    (contact, self.hand, 0.0)):
             if len(knots) == 0:

@@ -44,7 +44,10 @@ class TransferResult:
         report: the :class:`tbbf_planner.transfer.report.ConstraintReport` (None for INVALID_INPUT).
         stats: solver statistics (back-end, raw status, iterations, times in s, knots, rows).
         message: one line saying what happened (and which segments / families block, if any).
-        blocking: ``{"segments": [...], "families": [...]}`` for a failed solve.
+        blocking: for a failed solve, ``{"segments": [...], "families": [...], "unreachable_keyframes":
+            [...]}`` and, with the diagnosis, ``"families_blocking"`` (violated families whose removal
+            alone makes it feasible) and ``"families_conflicting"`` (satisfied families whose removal
+            alone does: what the violated ones are up against), see :func:`_diagnose`.
     """
 
     status: TransferStatus
