@@ -20,9 +20,6 @@ KNOWN_FAILURES: dict[str, str] = {
     "foam_block_flipping_com": "the leaning grasp of foam_block_a puts the hand into the soda can beside it and "
                                "link 7 against the cereal box: the transfer is infeasible at that Grasp, in "
                                "conflict with object_clearance",
-    "spoon_tilting_sim": "the spoon ends 4 cm from where it is put back: knocked at or after the Release (the "
-                         "fingertips, not in the planner's collision model, now clear the table by 2 mm at "
-                         "the grasp height; the contact has not been pinned down)",
 }
 
 

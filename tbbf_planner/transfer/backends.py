@@ -61,6 +61,7 @@ FORMULATION = {
         "torque": "shared family rows (CasADi), active set",
         "table_clearance": "shared family rows (CasADi sphere model), active set",
         "object_clearance": "shared family rows (CasADi sphere model vs object cylinders), active set",
+        "retreat": "shared family rows (CasADi, per-knot kinematics mapped)",
     },
     "drake": {
         "joint_position": "Drake BoundingBoxConstraint",
@@ -79,6 +80,7 @@ FORMULATION = {
         "object_clearance": ("NOT Drake's MinimumDistanceLowerBoundConstraint: the shared sphere-vs-object-"
                              "cylinder rows evaluated by CasADi, one Drake constraint per knot (the scene "
                              "objects are not in the optimisation plant)"),
+        "retreat": "shared family rows evaluated by CasADi, one Drake constraint per knot (no Drake equivalent)",
     },
 }
 

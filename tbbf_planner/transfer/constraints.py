@@ -391,10 +391,50 @@ class ObjectClearance(Family):
         return Rows(d.T, np.full(m, self.clearance), np.full(m, INF), kn[cols_a], ids[cols_a])
 
 
+class Retreat(Family):
+    """After a Release the hand backs off the placed object along its approach axis: at each retreat
+    knot ``k`` of :attr:`Plan.retreat` (its Release's last knot ``k0``), with ``u = -z_E`` the retreat
+    direction of the reference place pose (up, for a hand that points down), ``h`` the TCP's travel along
+    ``u`` from the reference place position and ``d`` its distance from that line,
+    ``max(slope h + slack - d, h - height) >= 0``: inside a cone about ``u`` until ``height`` is reached.
+    The solver's bound sits 0.1 mm inside it, so the timed trajectory keeps it too."""
+
+    name, unit = "retreat", "m"
+    report_tol = 1e-5
+    SLACK = 0.005
+    SOLVER_MARGIN = 1e-4
+
+    def __init__(self, plan: Plan, height: float, slope: float):
+        R = np.asarray(getattr(plan, "retreat", np.zeros((0, 2), int)), int).reshape(-1, 2)
+        if height <= 0.0:
+            R = R[:0]
+        self.knots = R[:, 0].copy()
+        self.p0 = plan.X_ref[R[:, 1], :3, 3].T.copy() if R.size else np.zeros((3, 0))
+        self.u = -plan.X_ref[R[:, 1], :3, 2].T.copy() if R.size else np.zeros((3, 0))
+        self.height, self.slope = float(height), float(slope)
+
+    def evaluate(self, Q, sp) -> Rows:
+        ca = _ca()
+        K = self.knots.size
+        if K == 0:
+            return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+        p, _ = sp.view(Q).fk(self.knots)
+        e = p - ca.DM(self.p0)
+        u = ca.DM(self.u)
+        h = ca.sum1(e * u)
+        r = e - ca.repmat(h, 3, 1) * u
+        d = ca.sqrt(ca.sum1(r * r) + 1e-12)
+        g = ca.fmax(self.slope * h + self.SLACK - d, h - self.height).T
+        return Rows(g, np.full(K, self.SOLVER_MARGIN), np.full(K, INF), self.knots, np.zeros(K, int))
+
+    def measure(self, g, lb, ub):
+        return np.maximum(-g, 0.0), g
+
+
 FAMILY_UNITS = {"joint_position": "rad", "joint_velocity": "rad/s", "joint_acceleration": "rad/s^2",
                 "hold_still": "rad", "keyframe_position": "m", "keyframe_orientation": "rad",
                 "path_position": "m", "path_orientation": "rad", "singularity": "-", "torque": "N*m",
-                "table_clearance": "m", "object_clearance": "m"}
+                "table_clearance": "m", "object_clearance": "m", "retreat": "m"}
 
 
 def build_families(problem, plan: Plan, sp) -> list[Family]:
@@ -414,6 +454,7 @@ def build_families(problem, plan: Plan, sp) -> list[Family]:
         Torque(plan, lim.tau_max, L.torque_margin),
         TableClearance(plan, sp, L.clearance),
         ObjectClearance(plan, sp, L.clearance),
+        Retreat(plan, L.retreat_height, L.retreat_slope),
     ]
 
 

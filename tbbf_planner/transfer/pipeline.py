@@ -523,7 +523,8 @@ def _evaluate_at(build_report, problem, plan, families, sp, expressed, backend, 
 GROUPS = {"pose": ("keyframe_position", "keyframe_orientation", "path_position", "path_orientation"),
           "joint_timing": ("joint_velocity", "joint_acceleration"), "hold_still": ("hold_still",),
           "singularity": ("singularity",), "torque": ("torque",), "table_clearance": ("table_clearance",),
-          "object_clearance": ("object_clearance",), "joint_position": ("joint_position",)}
+          "object_clearance": ("object_clearance",), "joint_position": ("joint_position",),
+          "retreat": ("retreat",)}
 
 
 def _diagnose(problem, plan, families, sp, Q0, name, opts, report) -> tuple[list[str], list[str]]:

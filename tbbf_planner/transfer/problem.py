@@ -99,6 +99,12 @@ class Limits:
             and every demonstrated posture.
         clearance: m, the minimum distance between the arm's (and the held object's) collision spheres and
             the table or any object the segment does not act on.
+        retreat_height, retreat_slope: after a Release the hand leaves the placed object upwards: over
+            the first knots of the next transport, until the TCP has risen ``retreat_height`` m above the
+            place pose, it stays within a cone of slope ``retreat_slope`` (sideways per backed-off
+            metre, plus 5 mm) above it — the open fingers, which straddle the object and which the
+            sphere model does not hold, would otherwise sweep it off sideways. The cone is about the hand's
+            approach axis at the place pose (vertical for a hand pointing down). 0 height: no retreat.
     """
 
     file: str | None = None
@@ -109,6 +115,8 @@ class Limits:
     force_max: float = 50.0
     manipulability_min: float = 0.005
     clearance: float = 0.01
+    retreat_height: float = 0.03
+    retreat_slope: float = 0.5
 
 
 @dataclass(frozen=True)

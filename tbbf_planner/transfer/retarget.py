@@ -25,6 +25,9 @@ __all__ = ["Plan", "Obstacle", "build_plan", "frame_transform", "yaw_symmetry", 
            "symmetric_turns"]
 
 CONTACT = (Therblig.GRASP, Therblig.USE, Therblig.RELEASE)
+#: the retreat knots after a Release (see build_plan) lie within this many frames (0.1 s each) of the
+#: transport's start
+RETREAT_FRAMES = 20
 HOLD = (Therblig.REST, Therblig.DELAY)
 TRANSPORT = (Therblig.TRANSPORT_EMPTY, Therblig.TRANSPORT_LOADED)
 
@@ -83,6 +86,9 @@ class Plan:
     wrench_W: np.ndarray
     events: tuple[tuple[int, str, str], ...]
     q_demo: np.ndarray
+    #: ``(R, 2)`` int: pairs (knot, knot of the Release it follows) of the transports' first knots after a
+    #: Release, where the hand must leave the placed object upwards (the Retreat family)
+    retreat: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
     #: object -> rad, the turn about the object's own z axis (a symmetry of its shape) applied to its new
     #: pose before retargeting (0 where none was needed)
     symmetry_turn: dict = field(default_factory=dict)
@@ -308,9 +314,20 @@ def build_plan(problem, turns=None) -> Plan:
     # knots
     frames: list[int] = []
     key_frames: set[int] = set()
-    for s in segs:
+    retreat_frames: list[int] = []
+    for i_s, s in enumerate(segs):
         stride = kc.contact_stride if s.therblig in CONTACT else kc.stride
         fr = list(range(s.start, s.stop, stride))
+        if s.therblig in TRANSPORT and i_s > 0 and segs[i_s - 1].therblig is Therblig.RELEASE:
+            # the hand leaves a placed object: the first frames at which the demonstrated hand has risen
+            # half and one and a half retreat heights become knots, so that the retreat (see
+            # Plan.retreat) is checked while the fingers are still around the object and once clear of
+            # it (denser knots there would look like the rest point a segment boundary moves to)
+            h = problem.limits.retreat_height
+            rise = Xd_all[s.start:min(s.start + RETREAT_FRAMES, s.stop), 2, 3] - Xd_all[s.start, 2, 3]
+            r = sorted({s.start + int(np.argmax(rise >= c * h)) for c in (0.5, 1.5) if h > 0.0 and (rise >= c * h).any()})
+            fr.extend(r)
+            retreat_frames.extend(r)
         if s.therblig in HOLD:
             fr = sorted({s.start, s.stop - 1} | set(range(s.start, s.stop, max(stride, 10))))
         fr.append(s.stop - 1)
@@ -343,6 +360,10 @@ def build_plan(problem, turns=None) -> Plan:
     X_demo = Xd_all[frames_a]
     X_ref = T @ X_demo
     keyframes = np.array([k for k, f in enumerate(frames_a) if f in key_frames], dtype=int)
+    # per retreat knot, the knot of the Release it leaves (that segment's last knot)
+    rset = set(retreat_frames)
+    retreat = np.array([(k, knot_segments[seg_idx[k] - 1].stop - 1) for k, f in enumerate(frames_a) if f in rset],
+                       dtype=int).reshape(-1, 2)
     contact = np.isin(seg_idx, [i for i, s in enumerate(segs) if s.therblig in CONTACT])
     path = np.array([k for k in np.flatnonzero(contact) if k not in set(keyframes)], dtype=int)
     free = np.flatnonzero(~contact)
@@ -397,5 +418,5 @@ def build_plan(problem, turns=None) -> Plan:
     return Plan(frames=frames_a, t=demo.t[frames_a] - demo.t[0], seg=seg_idx, segments=tuple(segs),
                 knot_segments=tuple(knot_segments), X_ref=X_ref, X_demo=X_demo, T=T, keyframes=keyframes,
                 path=path, free=free, hold_pairs=hold_pairs, obstacles=tuple(obstacles), held=tuple(held),
-                held_vs_table=held_tab, hand_vs_table=hand_tab, wrench_W=wrench, events=tuple(events),
+                held_vs_table=held_tab, hand_vs_table=hand_tab, wrench_W=wrench, events=tuple(events), retreat=retreat,
                 q_demo=demo.q[frames_a], symmetry_turn={k: v[1] for k, v in sym.items() if v[1] != 0.0})

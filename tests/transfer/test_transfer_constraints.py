@@ -157,3 +157,29 @@ def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     np.testing.assert_allclose(g, ref, atol=1e-8, rtol=0)
     np.testing.assert_array_equal(rows.knot, ref_k)
 
+
+
+def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
+    """Each transport after a Release starts with retreat knots tied to that Release's last knot; a
+    retreat row is ``max(slope h + slack - d, h - height)`` of the TCP's rise ``h`` and horizontal
+    distance ``d`` from the reference place position (checked against forward kinematics)."""
+    from tbbf_planner.transfer.constraints import Retreat, evaluate_numeric
+
+    d = _generated("spoon_tilting", "sim", 0, 0, 60.0)
+    o = d.scene_obj().object("spoon")
+    prob = make_problem(d, {"spoon": [o.x + 0.03, o.y - 0.02, o.yaw]})
+    plan = build_plan(prob)
+    assert plan.retreat.shape[0] == 2  # the spoon is put back once: two retreat knots after that Release
+    for k, k0 in plan.retreat:
+        assert plan.knot_segments[plan.seg[k0]].therblig is Therblig.RELEASE and k0 == plan.knot_segments[plan.seg[k0]].stop - 1
+        assert plan.knot_segments[plan.seg[k]].therblig in (Therblig.TRANSPORT_EMPTY, Therblig.TRANSPORT_LOADED)
+    f = Retreat(plan, 0.03, 0.5)
+    g, rows = evaluate_numeric(f, plan.q_demo, sp)
+    np.testing.assert_array_equal(rows.knot, plan.retreat[:, 0])
+    for gi, (k, k0) in zip(g, plan.retreat):
+        e = sp.kin.fk(plan.q_demo[k])[:3, 3] - plan.X_ref[k0, :3, 3]
+        u = -plan.X_ref[k0, :3, 2]  # back along the approach axis (up for a hand pointing down)
+        h = e @ u
+        dist = np.linalg.norm(e - h * u)
+        assert abs(gi - max(0.5 * h + Retreat.SLACK - dist, h - 0.03)) < 1e-9
+    assert Retreat(plan, 0.0, 0.5).knots.size == 0  # height 0: no retreat
