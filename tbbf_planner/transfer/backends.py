@@ -303,16 +303,7 @@ class CasadiBackend:
             opts["hess_lag"] = hess
         solver = ca.nlpsol("transfer", "ipopt", nlp, opts)
         x0 = np.clip(Q0.reshape(-1), lbx, ubx)
-        build = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-        dt = time.perf_counter() - t1
-        st = solver.stats()
-        log.debug("ipopt timings: %s", {k: v for k, v in st.items() if k.startswith("t_wall")})
-        raw = str(st.get("return_status", "unknown"))
-        Qs = np.asarray(sol["x"], dtype=float).reshape(n, 7)
-        return BackendResult(Qs, _IPOPT_OUTCOME.get(raw, "numerical_failure"), raw, int(st.get("iter_count", 0)),
-                             dt, build, expressed, float(sol["f"]))
+        return self._run_ipopt(solver, x0, lbx, ubx, lbg, ubg, n, time.perf_counter() - t0, expressed)
 
     def _solve_plain(self, families: list[Family], sp, plan, Q0: np.ndarray, options: dict,
                      masks: dict | None = None) -> BackendResult:
@@ -331,10 +322,14 @@ class CasadiBackend:
         opts = {**self._ipopt_opts(options), "expand": bool(options.get("expand", False))}
         solver = ca.nlpsol("transfer", "ipopt", nlp, opts)
         x0 = np.clip(Q0.reshape(-1), lbx, ubx)  # (N, 7) row-major == vec of Q (7, N)
-        build = time.perf_counter() - t0
+        return self._run_ipopt(solver, x0, lbx, ubx, np.concatenate(lbg) if lbg else np.zeros(0),
+                               np.concatenate(ubg) if ubg else np.zeros(0), n, time.perf_counter() - t0, expressed)
+
+    @staticmethod
+    def _run_ipopt(solver, x0, lbx, ubx, lbg, ubg, n: int, build: float, expressed) -> BackendResult:
+        """Solve with a built IPOPT ``solver`` from ``x0``; the result with its outcome and timings."""
         t1 = time.perf_counter()
-        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg) if lbg else np.zeros(0),
-                     ubg=np.concatenate(ubg) if ubg else np.zeros(0))
+        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         dt = time.perf_counter() - t1
         st = solver.stats()
         log.debug("ipopt timings: %s", {k: v for k, v in st.items() if k.startswith("t_wall")})

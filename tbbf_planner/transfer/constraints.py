@@ -52,6 +52,12 @@ class Rows:
     item: np.ndarray
 
 
+def _no_rows() -> Rows:
+    """The rows of a family with nothing to constrain (no knots of its kind in the plan)."""
+    ca = _ca()
+    return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+
+
 class Family:
     """A constraint family. Subclasses set ``name``, ``unit`` and implement :meth:`evaluate`."""
 
@@ -123,7 +129,7 @@ class JointAcceleration(Family):
         ca = _ca()
         m = self.n - 2
         if m <= 0:
-            return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+            return _no_rows()
         dt = self.dt
         V = (Q[:, 1:] - Q[:, :-1]) / ca.repmat(ca.DM(dt).T, 7, 1)
         h = 0.5 * (dt[1:] + dt[:-1])
@@ -143,7 +149,7 @@ class HoldStill(Family):
         ca = _ca()
         m = len(self.pairs)
         if m == 0:
-            return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+            return _no_rows()
         D = Q[:, list(self.pairs[:, 1])] - Q[:, list(self.pairs[:, 0])]
         return Rows(ca.vec(D), np.zeros(7 * m), np.zeros(7 * m), np.repeat(self.pairs[:, 1], 7),
                     np.tile(np.arange(7), m))
@@ -165,7 +171,7 @@ class PosePosition(Family):
         ca = _ca()
         K = self.knots.size
         if K == 0:
-            return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+            return _no_rows()
         p, _ = sp.view(Q).fk(self.knots)
         e = p - ca.DM(self.p_ref)
         g = ca.sum1(e * e).T
@@ -194,7 +200,7 @@ class PoseOrientation(Family):
         ca = _ca()
         K = self.knots.size
         if K == 0:
-            return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+            return _no_rows()
         _, R = sp.view(Q).fk(self.knots)
         tr = ca.sum1(ca.reshape(ca.sum1(R * ca.DM(self.R_ref)), 3, K)).T
         g = 0.5 * (tr - 1.0)
@@ -244,7 +250,7 @@ class Torque(Family):
         ks = np.arange(self.n) if self.active is None else np.flatnonzero(self.active)
         n = ks.size
         if n == 0:
-            return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+            return _no_rows()
         tau = sp.view(Q).torque(ks, ca.DM(self.w[:, ks]))
         return Rows(ca.vec(tau), np.tile(-self.lim, n), np.tile(self.lim, n), np.repeat(ks, 7),
                     np.tile(np.arange(7), n))
@@ -357,7 +363,7 @@ class ObjectClearance(Family):
         plan = self.plan
         knots = np.array([k for k in range(plan.n) if plan.obstacles[k]], dtype=int)
         if knots.size == 0:
-            return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+            return _no_rows()
         # in contact (Grasp / Use / Release, and a transport's end knots) the hand and the held object
         # follow the object-relative keyframes and path; only the arm links are checked there
         free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & np.array(
@@ -417,7 +423,7 @@ class Retreat(Family):
         ca = _ca()
         K = self.knots.size
         if K == 0:
-            return Rows(ca.DM.zeros(0, 1), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+            return _no_rows()
         p, _ = sp.view(Q).fk(self.knots)
         e = p - ca.DM(self.p0)
         u = ca.DM(self.u)
