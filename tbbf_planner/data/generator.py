@@ -61,7 +61,9 @@ logger = logging.getLogger(__name__)
 #: finger axis from a leaning grasp, stamping presses are stiff (the stamp rests on the surface before the
 #: force builds), the scrubbing brush stays on a larger plate, the spoon's grasp keeps the fingertips
 #: above the table.
-GENERATOR_VERSION = 3
+#: 4: plate scrubbing with a wet brush (friction 0.3 against the plate's 0.8, Drake's combination 0.44;
+#: the demonstration's wrench mu 0.45 instead of 0.7); every other task unchanged.
+GENERATOR_VERSION = 4
 GRAVITY = 9.81
 _USE_MOTIONS = {"strokes", "circles", "press", "tilt", "flip"}
 

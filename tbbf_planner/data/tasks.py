@@ -300,16 +300,19 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         "plate_scrubbing", "Plate scrubbing", True,
         # a 9 x 5 cm dish brush on a 27-cm dinner plate: each scrubbing area (circles of 2 cm about
         # x = -/+4 cm, advancing 2 cm) keeps the brush's whole face on the plate
+        # wet bristles on glazed ceramic: the brush's friction 0.3 meets the plate's 0.8 as Drake's
+        # 2 mu1 mu2 / (mu1 + mu2) = 0.44, and the demonstration's wrench has the same mu 0.45 (at
+        # mu >= 0.7 the pressed brush stick-slipped once per circle in the simulator)
         objects=(_box("scrub_brush", (0.09, 0.05, 0.05), 0.12, (0.2, 0.6, 0.3), "rocket",
-                      contact_modulus=3e4),
+                      contact_modulus=3e4, friction=0.3),
                  _cyl("plate", 0.135, 0.02, 0.5, (0.95, 0.95, 0.9), "ihc", "surface")),
         grasps={"scrub_brush": Grasp(0.035)},
         steps=(*_START, *_pick("scrub_brush"), _s(TL, "plate", (2.5, 4.0), "transport"),
                _s(U, "plate", (7.0, 10.0), "circles", radius=0.02, cycles=7, cx=-0.02, advance=0.02,
-                  force=18.0, mu=0.7),
+                  force=18.0, mu=0.45),
                _s(TL, "plate", (1.5, 2.5), "transport"),
                _s(U, "plate", (7.0, 10.0), "circles", radius=0.02, cycles=7, cx=0.06, advance=0.02,
-                  force=18.0, mu=0.7),
+                  force=18.0, mu=0.45),
                _s(TL, "scrub_brush", (2.5, 4.0), "transport"),
                _s(RL, "scrub_brush", (1.5, 2.5), "release", at_origin=True), *_END),
         description="Scrub a plate with small pressed circles in two areas; put the brush back."),

@@ -53,6 +53,7 @@ FORMULATION = {
         "joint_velocity": "linear rows (finite differences) of the shared family, every row",
         "joint_acceleration": "linear rows (finite differences) of the shared family, every row",
         "hold_still": "linear equality rows of the shared family",
+        "refined_knot": "linear equality rows of the shared family",
         "keyframe_position": "shared family rows (CasADi, exact derivatives, per-knot kinematics mapped)",
         "keyframe_orientation": "shared family rows (CasADi, exact derivatives, per-knot kinematics mapped)",
         "path_position": "shared family rows (CasADi, exact derivatives, per-knot kinematics mapped)",
@@ -68,6 +69,7 @@ FORMULATION = {
         "joint_velocity": "Drake LinearConstraint per row (read off the shared family rows)",
         "joint_acceleration": "Drake LinearConstraint per row (read off the shared family rows)",
         "hold_still": "Drake LinearConstraint per row (read off the shared family rows)",
+        "refined_knot": "Drake LinearConstraint per row (read off the shared family rows)",
         "keyframe_position": "Drake PositionConstraint (box of half-width tol/sqrt(3), inside the reported ball)",
         "keyframe_orientation": "Drake OrientationConstraint (0.98 tol)",
         "path_position": "Drake PositionConstraint (box of half-width tol/sqrt(3), inside the reported ball)",
@@ -369,7 +371,7 @@ class DrakeBackend:
     """
 
     name = "drake"
-    NATIVE = ("joint_position", "joint_velocity", "joint_acceleration", "hold_still", "keyframe_position",
+    NATIVE = ("joint_position", "joint_velocity", "joint_acceleration", "hold_still", "refined_knot", "keyframe_position",
               "keyframe_orientation", "path_position", "path_orientation")
 
     def solve(self, families: list[Family], sp, plan, Q0: np.ndarray, options: dict,
@@ -418,7 +420,7 @@ class DrakeBackend:
         xs = ca.MX.sym("x", 7 * n)
         Qs = ca.reshape(xs, 7, n)
         xflat = q.reshape(-1)  # row-major (knot, joint) == column-major of (7, n)
-        for name in ("joint_velocity", "joint_acceleration", "hold_still"):
+        for name in ("joint_velocity", "joint_acceleration", "hold_still", "refined_knot"):
             if name not in fam:
                 continue
             r = fam[name].evaluate(Qs, sp)

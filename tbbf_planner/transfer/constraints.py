@@ -12,6 +12,7 @@ Families (``name``: unit):
 * ``joint_velocity``: rad/s, ``joint_acceleration``: rad/s² — finite differences at the demonstration's
   timing of the knots, within the scaled datasheet limits.
 * ``hold_still``: rad — equal configurations inside Rest / Delay.
+* ``refined_knot``: rad — a knot added by the knot refinement on the chord of the interval it splits.
 * ``keyframe_position``: m, ``keyframe_orientation``: rad — hard object-relative keyframes.
 * ``path_position``: m, ``path_orientation``: rad — object-relative path of Grasp / Use / Release.
 * ``singularity``: manipulability ``sqrt(det(J Jᵀ))`` above ``manipulability_min``.
@@ -153,6 +154,27 @@ class HoldStill(Family):
         D = Q[:, list(self.pairs[:, 1])] - Q[:, list(self.pairs[:, 0])]
         return Rows(ca.vec(D), np.zeros(7 * m), np.zeros(7 * m), np.repeat(self.pairs[:, 1], 7),
                     np.tile(np.arange(7), m))
+
+
+class RefinedKnot(Family):
+    """``q_m = (q_a + q_b) / 2`` for each :attr:`Plan.ties` triplet: a knot added between two Transport knots
+    by the knot refinement lies on their chord, so the clearance rows at it bound the interval it splits
+    (a free knot there would let the path jump past the object between it and its neighbours)."""
+
+    name, unit, linear = "refined_knot", "rad", True
+    report_tol = 1e-5
+
+    def __init__(self, plan: Plan):
+        self.ties = plan.ties
+
+    def evaluate(self, Q, sp) -> Rows:
+        ca = _ca()
+        m = len(self.ties)
+        if m == 0:
+            return _no_rows()
+        t = self.ties
+        D = Q[:, list(t[:, 1])] - 0.5 * (Q[:, list(t[:, 0])] + Q[:, list(t[:, 2])])
+        return Rows(ca.vec(D), np.zeros(7 * m), np.zeros(7 * m), np.repeat(t[:, 1], 7), np.tile(np.arange(7), m))
 
 
 class PosePosition(Family):
@@ -397,6 +419,52 @@ class ObjectClearance(Family):
         return Rows(d.T, np.full(m, self.clearance), np.full(m, INF), kn[cols_a], ids[cols_a])
 
 
+@dataclass(frozen=True)
+class _IntervalPlan:
+    """The sample configurations between knots as knots of their own, for :func:`interval_clearance`:
+    each sample carries its interval's obstacles and held object (those of the interval's first knot, in
+    the same segment) and is checked as fully as both of its knots are."""
+
+    obstacles: tuple
+    held: tuple
+    held_vs_table: np.ndarray
+    hand_vs_table: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.obstacles)
+
+
+def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
+                       samples: tuple[float, ...] = (0.25, 0.5, 0.75)) -> np.ndarray:
+    """Object clearance BETWEEN the knots: ``(N - 1,)`` m, per interval ``(k, k + 1)`` of a Transport the
+    smallest sphere-to-object distance at the configurations ``(1 - s) q_k + s q_(k+1)`` (``inf`` where
+    the interval is not checked: another segment type, no obstacles, or the knots in different segments).
+
+    :class:`ObjectClearance` bounds the distance at the knots only, and a Transport's knots can lie
+    15-20 cm of hand travel apart in a new layout, so a path that clears an object at every knot can cut
+    through it between two. The rows are the family's own, evaluated at the samples."""
+    from tbbf_planner.transfer.retarget import TRANSPORT
+
+    Q = np.asarray(Q, dtype=float)
+    out = np.full(max(plan.n - 1, 0), np.inf)
+    seg_of = plan.segments
+    ks = [k for k in range(plan.n - 1) if plan.seg[k] == plan.seg[k + 1] and plan.obstacles[k]
+          and seg_of[plan.seg[k]].therblig in TRANSPORT]
+    if not ks:
+        return out
+    pos = np.array([k for k in ks for _ in samples], int)
+    s = np.tile(np.asarray(samples, float), len(ks))
+    Qv = (1.0 - s)[:, None] * Q[pos] + s[:, None] * Q[pos + 1]
+    vplan = _IntervalPlan(tuple(plan.obstacles[k] for k in pos), tuple(plan.held[k] for k in pos),
+                          plan.held_vs_table[pos] & plan.held_vs_table[pos + 1],
+                          plan.hand_vs_table[pos] & plan.hand_vs_table[pos + 1])
+    fam = ObjectClearance(vplan, sp, clearance)
+    g, rows = evaluate_numeric(fam, Qv, sp)
+    np.minimum.at(out, pos[rows.knot], g)
+    return out
+
+
 class Retreat(Family):
     """After a Release the hand backs off the placed object along its approach axis: at each retreat
     knot ``k`` of :attr:`Plan.retreat` (its Release's last knot ``k0``), with ``u = -z_E`` the retreat
@@ -438,7 +506,7 @@ class Retreat(Family):
 
 
 FAMILY_UNITS = {"joint_position": "rad", "joint_velocity": "rad/s", "joint_acceleration": "rad/s^2",
-                "hold_still": "rad", "keyframe_position": "m", "keyframe_orientation": "rad",
+                "hold_still": "rad", "refined_knot": "rad", "keyframe_position": "m", "keyframe_orientation": "rad",
                 "path_position": "m", "path_orientation": "rad", "singularity": "-", "torque": "N*m",
                 "table_clearance": "m", "object_clearance": "m", "retreat": "m"}
 
@@ -452,6 +520,7 @@ def build_families(problem, plan: Plan, sp) -> list[Family]:
         JointVelocity(plan, lim.dq_max, L.velocity_scale),
         JointAcceleration(plan, lim.ddq_max, L.acceleration_scale),
         HoldStill(plan),
+        RefinedKnot(plan),
         PosePosition("keyframe_position", plan, plan.keyframes, tol.keyframe_position),
         PoseOrientation("keyframe_orientation", plan, plan.keyframes, tol.keyframe_rotation),
         PosePosition("path_position", plan, plan.path, tol.path_position),

@@ -464,9 +464,16 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
     t1 = time.perf_counter()
     plan, Q0, ik_ok = choose_symmetry(problem, sp.kin, plan, sp)
     t_ws = time.perf_counter() - t1
+    n_knots0 = plan.n
     families = build_families(problem, plan, sp)
     try:
         res, report = _run(problem, plan, families, sp, Q0, name, opts)
+        frames0 = plan.frames
+        plan, families, res, report, Q0, gap = _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts)
+        if plan.n != frames0.size:  # refined: the added knots are Transport knots, not IK keyframes
+            ok_r = np.ones(plan.n, bool)
+            ok_r[np.searchsorted(plan.frames, frames0)] = ik_ok
+            ik_ok = ok_r
     except TbbfError as exc:
         return TransferResult(TransferStatus.INVALID_INPUT, message=str(exc))
     except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status, never a traceback
@@ -482,7 +489,8 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
              "solve_time_s": res.solve_time, "build_time_s": res.build_time, "warm_start_time_s": t_ws,
              "plan_time_s": t_plan, "knots": plan.n, "keyframes": int(plan.keyframes.size),
              "demo_duration_s": float(problem.demo.duration), "warm_start_ik_failures": int((~ik_ok).sum()),
-             "cost": res.cost, "symmetry_turns": {k: float(v) for k, v in plan.symmetry_turn.items()}}
+             "cost": res.cost, "symmetry_turns": {k: float(v) for k, v in plan.symmetry_turn.items()},
+             "refined_knots": int(plan.n - n_knots0), "interval_clearance_min_m": gap}
     blocking: dict[str, list] = {}
     message = f"{status.value}: {name} ({res.raw_status}) in {res.solve_time:.2f} s, {plan.n} knots"
     if status is not TransferStatus.SOLVED:
@@ -512,6 +520,52 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
     return TransferResult(status, path, report, stats, message, blocking, evaluate)
 
 
+#: rounds of knot refinement after a solve (each adds the midpoint frame of every Transport interval whose
+#: path comes closer to an object than half the clearance between its knots)
+REFINE_ROUNDS = 3
+
+
+def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
+    """Make knots where the solved path cuts an object BETWEEN two knots, and solve again.
+
+    The clearance families bound the distance at the knots; between two Transport knots (the joint path
+    is interpolated there) the arm or the held object can pass through an object the knots clear — in a
+    new layout a transport's knots lie up to ~20 cm of hand travel apart. After a solve whose report is
+    satisfied, :func:`~tbbf_planner.transfer.constraints.interval_clearance` samples each interval; where
+    the distance falls below half the clearance, the demonstration frame midway between the two knots
+    becomes a knot tied to their chord (the ``refined_knot`` family: a free knot there would only let the
+    path jump past the object next to it), the plan is rebuilt with the same symmetry turns, and the
+    solver restarts from the solution interpolated onto the new knots. The refined problem's result is kept whatever it is (a
+    path through an object is not a solution). Returns ``(plan, families, res, report, Q0, gap)`` with
+    ``gap`` the smallest between-knot clearance of the final path (m; ``None`` if none was checked)."""
+    from tbbf_planner.transfer.constraints import build_families, interval_clearance
+    from tbbf_planner.transfer.retarget import build_plan
+
+    clearance = problem.limits.clearance
+    turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}
+    triplets: list[tuple[int, int, int]] = []
+    gaps = interval_clearance(plan, sp, res.Q, clearance)
+    for round_ in range(REFINE_ROUNDS):
+        if not report.satisfied:
+            break
+        bad = np.flatnonzero(gaps < 0.5 * clearance)
+        f = plan.frames
+        new = [(int(f[k]), int(f[k] + f[k + 1]) // 2, int(f[k + 1])) for k in bad if f[k + 1] - f[k] >= 2]
+        if not new:
+            break
+        log.info("knot refinement %d: %d interval(s) closer than %.3f m to an object (worst %.3f m); %d knot(s) added",
+                 round_ + 1, bad.size, 0.5 * clearance, float(gaps.min()), len(new))
+        triplets += new
+        plan_r = build_plan(problem, turns, triplets)
+        Q0 = np.stack([np.interp(plan_r.frames, plan.frames, res.Q[:, j]) for j in range(7)], axis=1)
+        families = build_families(problem, plan_r, sp)
+        plan = plan_r
+        res, report = _run(problem, plan, families, sp, Q0, name, opts)
+        gaps = interval_clearance(plan, sp, res.Q, clearance)
+    finite = gaps[np.isfinite(gaps)]
+    return plan, families, res, report, Q0, (float(finite.min()) if finite.size else None)
+
+
 def _evaluate_at(build_report, problem, plan, families, sp, expressed, backend, Q):
     Q = np.asarray(Q, dtype=float)
     if Q.shape != (plan.n, 7):
@@ -522,6 +576,7 @@ def _evaluate_at(build_report, problem, plan, families, sp, expressed, backend, 
 #: Families relaxed together by the diagnosis (a pose that cannot be reached violates all four).
 GROUPS = {"pose": ("keyframe_position", "keyframe_orientation", "path_position", "path_orientation"),
           "joint_timing": ("joint_velocity", "joint_acceleration"), "hold_still": ("hold_still",),
+          "refined_knot": ("refined_knot",),
           "singularity": ("singularity",), "torque": ("torque",), "table_clearance": ("table_clearance",),
           "object_clearance": ("object_clearance",), "joint_position": ("joint_position",),
           "retreat": ("retreat",)}

@@ -92,6 +92,9 @@ class Plan:
     #: object -> rad, the turn about the object's own z axis (a symmetry of its shape) applied to its new
     #: pose before retargeting (0 where none was needed)
     symmetry_turn: dict = field(default_factory=dict)
+    #: ``(T, 3)`` int: knots ``(a, m, b)`` added by the transfer's knot refinement, knot ``m`` on the chord
+    #: ``(q_a + q_b) / 2`` of the interval it splits (the RefinedKnot family)
+    ties: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), int))
 
     @property
     def n(self) -> int:
@@ -287,11 +290,14 @@ def _contact_peaks(demo, s: Segment) -> list[int]:
     return [int(s.start + p) for p in peaks]
 
 
-def build_plan(problem, turns=None) -> Plan:
+def build_plan(problem, turns=None, refine=()) -> Plan:
     """Knots, references and per-knot geometry of ``problem`` (a :class:`TransferProblem`).
 
     ``turns``: object -> rad, a symmetry turn to use instead of :func:`symmetric_frame`'s choice (it must
-    be a multiple of the object's :func:`yaw_symmetry`)."""
+    be a multiple of the object's :func:`yaw_symmetry`). ``refine``: demonstration-frame triplets
+    ``(a, m, b)``: frame ``m`` becomes a knot tied to the chord of the knots at frames ``a`` and ``b``
+    (:attr:`Plan.ties`; the transfer's knot refinement adds them where a path cuts an object between two
+    knots)."""
     from scipy.spatial.transform import Rotation
 
     demo = problem.demo
@@ -339,7 +345,14 @@ def build_plan(problem, turns=None) -> Plan:
             key_frames |= {s.start, s.stop - 1}
             fr.extend(_contact_peaks(demo, s))
         frames.extend(fr)
+    refine = [tuple(int(f) for f in r) for r in refine]
+    frames.extend(m for _, m, _ in refine)
     frames_a = np.array(sorted(set(frames)))
+    knot_of = {int(f): k for k, f in enumerate(frames_a)}
+    missing = [r for r in refine if any(f not in knot_of for f in r)]
+    if missing:
+        raise ValueError(f"refinement triplets {missing[:3]} name frames that are not knots")
+    ties = np.array([[knot_of[f] for f in r] for r in refine], dtype=int).reshape(-1, 3)
     seg_idx = np.searchsorted([s.start for s in segs], frames_a, side="right") - 1
     n = frames_a.size
     knot_segments = []
@@ -419,4 +432,5 @@ def build_plan(problem, turns=None) -> Plan:
                 knot_segments=tuple(knot_segments), X_ref=X_ref, X_demo=X_demo, T=T, keyframes=keyframes,
                 path=path, free=free, hold_pairs=hold_pairs, obstacles=tuple(obstacles), held=tuple(held),
                 held_vs_table=held_tab, hand_vs_table=hand_tab, wrench_W=wrench, events=tuple(events), retreat=retreat,
-                q_demo=demo.q[frames_a], symmetry_turn={k: v[1] for k, v in sym.items() if v[1] != 0.0})
+                q_demo=demo.q[frames_a], symmetry_turn={k: v[1] for k, v in sym.items() if v[1] != 0.0},
+                ties=ties)

@@ -183,3 +183,63 @@ def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
         dist = np.linalg.norm(e - h * u)
         assert abs(gi - max(0.5 * h + Retreat.SLACK - dist, h - 0.03)) < 1e-9
     assert Retreat(plan, 0.0, 0.5).knots.size == 0  # height 0: no retreat
+
+
+def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
+    """Between two Transport knots the check evaluates the object-clearance rows at the chord's samples:
+    per interval, the smallest distance of a plain loop over the arm and held-object spheres at
+    ``(q_k + q_(k+1)) / 2``; intervals of other segments are not checked (inf)."""
+    from tbbf_planner.transfer.constraints import interval_clearance
+    from tbbf_planner.transfer.retarget import TRANSPORT
+
+    d = _generated("paper_stamping", "com", 0, 0, 30.0)
+    o = d.scene_obj().object("stamp")
+    plan = build_plan(make_problem(d, {"stamp": [o.x - 0.04, o.y + 0.03, o.yaw + 0.2]}))
+    Q = plan.q_demo
+    gaps = interval_clearance(plan, sp, Q, 0.01, samples=(0.5,))
+    radii = np.array([s.radius for s in sp.sphere_list])
+    checked = 0
+    for k in range(plan.n - 1):
+        transport = plan.seg[k] == plan.seg[k + 1] and plan.segments[plan.seg[k]].therblig in TRANSPORT
+        if not (transport and plan.obstacles[k]):
+            assert np.isinf(gaps[k])
+            continue
+        q = 0.5 * (Q[k] + Q[k + 1])
+        C, r = np.asarray(sp.spheres(q)), radii
+        free = (plan.held_vs_table[k] and plan.held_vs_table[k + 1]) or (
+            plan.hand_vs_table[k] and plan.hand_vs_table[k + 1] and plan.held[k].shape[0] == 0)
+        if free and plan.held[k].shape[0]:
+            T = sp.kin.fk(q)
+            C = np.hstack([C, T[:3, :3] @ plan.held[k][:, :3].T + T[:3, 3:4]])
+            r = np.concatenate([r, plan.held[k][:, 3]])
+        elif not free:
+            keep = np.array([s.link != "panda_hand" for s in sp.sphere_list])
+            C, r = C[:, keep], r[keep]
+        best = np.inf
+        for ob in plan.obstacles[k]:
+            a = np.hypot(C[0] - ob.xy[0], C[1] - ob.xy[1]) - ob.radius
+            b = C[2] - ob.height
+            dist = np.where(np.maximum(a, b) > 0, np.hypot(np.maximum(a, 0), np.maximum(b, 0)), np.maximum(a, b))
+            best = min(best, float((dist - r).min()))
+        assert abs(gaps[k] - best) < 1e-8
+        checked += 1
+    assert checked > 10
+
+
+def test_refined_knot_is_tied_to_the_chord_it_splits(demo, sp):
+    from tbbf_planner.transfer.constraints import RefinedKnot
+
+    prob = make_problem(demo, {})
+    plan0 = build_plan(prob)
+    k = int(np.flatnonzero(np.diff(plan0.frames) >= 4)[0])
+    fa, fb = int(plan0.frames[k]), int(plan0.frames[k + 1])
+    plan = build_plan(prob, refine=[(fa, (fa + fb) // 2, fb)])
+    assert plan.n == plan0.n + 1
+    np.testing.assert_array_equal(plan.ties, [[k, k + 1, k + 2]])
+    Q = np.array(plan.q_demo, dtype=float)
+    Q[k + 1] = 0.5 * (Q[k] + Q[k + 2]) + 0.01
+    g, rows = evaluate_numeric(RefinedKnot(plan), Q, sp)
+    np.testing.assert_allclose(g, 0.01, atol=1e-12)
+    np.testing.assert_array_equal(rows.knot, np.full(7, k + 1))
+    with pytest.raises(ValueError, match="not knots"):
+        build_plan(prob, refine=[(fa + 1, fa + 2, fb)])

@@ -99,3 +99,20 @@ def test_report_json_round_trip_and_per_segment_entries(moved):
     for e in rep.entries:
         assert e.satisfied and e.worst_violation >= 0.0 and e.unit
         assert moved.path.t_demo[e.knot] == pytest.approx(e.t_demo)
+
+
+def test_knot_refinement_keeps_a_transport_clear_between_its_knots():
+    """Cluttered plate scrubbing, layout 0: solved on the default knots, the brush's transport to the plate
+    clears the tissue box at every knot but cuts 3.5 cm into it between two (found in the simulator:
+    the brush hit the box). The refinement ties a knot to that chord and the final path keeps the
+    clearance between its knots as well."""
+    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.evaluation.suite import new_layout_poses
+    from tbbf_planner.transfer import make_problem
+
+    demo = generate_demonstration("plate_scrubbing", "com", 0, index=0)
+    prob = make_problem(demo, new_layout_poses(demo, seed=1000))
+    r = solve(prob)
+    assert r.status is TransferStatus.SOLVED, r.message
+    assert r.stats["refined_knots"] >= 1
+    assert r.stats["interval_clearance_min_m"] >= 0.5 * prob.limits.clearance - 1e-6
