@@ -306,13 +306,17 @@ def _pair_events(traj, names) -> list[tuple[str, float, float | None]]:
     return sorted(grasps, key=lambda g: g[1])
 
 
-def planned_object_poses(scene, traj, *, drop_tol: float = 0.02) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
+def planned_object_poses(scene, traj, *, drop_tol: float = 0.02,
+                         level_tol: float = 15.0) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
     """Where the plan puts each object at the end, and the hand-to-object pose ``X_HO`` of each grasp.
 
     Objects start at their scene poses; a grasp at ``t_close`` fixes ``X_HO = X_WH(q(t_close))⁻¹ X_WO``;
     the object follows the hand until ``t_open`` and stays there (an object released with its lowest
-    point at most ``drop_tol`` m above the table is put down onto it). Returns (final ``X_WO`` by name,
-    ``X_HO`` per grasp of :func:`_pair_events`).
+    point at most ``drop_tol`` m above what is under it — the table, or the top of another object whose
+    footprint holds the object's lowest point, such as a pad — is put down onto it, and a box or
+    cylinder set down within ``level_tol`` degrees of resting on one of its faces settles onto that face,
+    :func:`_settle_on_face`). Returns (final ``X_WO`` by name, ``X_HO`` per grasp of
+    :func:`_pair_events`).
     """
     names = list(scene.object_names)
     poses = {o.name: np.asarray(o.X_WO) for o in scene.objects}
@@ -327,14 +331,69 @@ def planned_object_poses(scene, traj, *, drop_tol: float = 0.02) -> tuple[dict[s
         X_HO = np.linalg.inv(X_WH_c) @ poses[obj]
         X_HOs.append(X_HO)
         X = fks[n + k][0] @ X_HO
-        if to is not None:  # released just above the table: it comes to rest on it
+        if to is not None:  # released just above the table or an object: it comes to rest on it
+            others = {m: (specs[m], poses[m]) for m in names if m != obj}
             pts = specs[obj].hull_points_O() @ X[:3, :3].T + X[:3, 3]
-            lift = float(pts[:, 2].min())
+            support = _support_height(pts, others)
+            lift = float(pts[:, 2].min()) - support
             if 0.0 < lift <= drop_tol:
                 X = X.copy()
                 X[2, 3] -= lift
+            if -drop_tol <= lift <= drop_tol:
+                X = _settle_on_face(specs[obj], X, support, level_tol)
         poses[obj] = X
     return poses, X_HOs
+
+
+def _settle_on_face(spec, X: np.ndarray, support: float, level_tol: float) -> np.ndarray:
+    """The pose a box (any face) or a cylinder (an end face) set down at ``X`` comes to rest in: the face
+    nearest to facing down, if within ``level_tol`` degrees, turned to face down about the object's hull
+    centre (the smallest rotation), its lowest point on the ``support`` height. A released block is never
+    exactly level — the plan's orientation tolerances, the grasp's tracking error — and it settles flat
+    (the simulator agrees to a tenth of a degree); other shapes, and larger tilts (the object may fall
+    either way), are left as they are."""
+    axes = {"box": (0, 1, 2), "cylinder": (2,)}.get(spec.shape)
+    if axes is None:
+        return X
+    R = X[:3, :3]
+    cands = [(sg * R[:, i]) for i in axes for sg in (1.0, -1.0)]
+    a = max(cands, key=lambda v: -v[2])  # the body axis nearest the world's -z
+    tilt = math.degrees(math.acos(float(np.clip(-a[2], -1.0, 1.0))))
+    if tilt < 1e-9 or tilt > level_tol:
+        return X
+    axis = np.cross(a, [0.0, 0.0, -1.0])
+    axis /= np.linalg.norm(axis)
+    th = math.radians(tilt)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    Rc = np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * (K @ K)
+    H = spec.hull_points_O()
+    c = X[:3, :3] @ (0.5 * (H.min(axis=0) + H.max(axis=0))) + X[:3, 3]
+    Y = X.copy()
+    Y[:3, :3] = Rc @ R
+    Y[:3, 3] = Rc @ (X[:3, 3] - c) + c
+    pts = H @ Y[:3, :3].T + Y[:3, 3]
+    Y[2, 3] -= float(pts[:, 2].min()) - support
+    return Y
+
+
+def _support_height(pts: np.ndarray, others: dict, tol: float = 0.005) -> float:
+    """Height of what a released object with hull points ``pts (N, 3)`` (world) comes to rest on: the
+    table (0) or the highest top, at most ``tol`` above the object's lowest point, of another object
+    whose footprint (its hull's xy bounding box in its own frame) holds the lowest points' centre."""
+    z_low = float(pts[:, 2].min())
+    c = pts[pts[:, 2] <= z_low + 1e-3, :2].mean(axis=0)
+    best = 0.0
+    for spec, X in others.values():
+        X = np.asarray(X, float)
+        P = spec.hull_points_O() @ X[:3, :3].T + X[:3, 3]
+        top = float(P[:, 2].max())
+        if top > z_low + tol or top <= best:
+            continue
+        local = (X[:3, :3].T @ np.r_[c - X[:2, 3], 0.0])[:2]  # the centre in the object's frame (xy)
+        H = spec.hull_points_O()
+        if np.all(local >= H[:, :2].min(axis=0)) and np.all(local <= H[:, :2].max(axis=0)):
+            best = top
+    return best
 
 
 def default_criteria(scene, traj, **kw) -> SuccessCriteria:

@@ -165,3 +165,52 @@ def test_press_band_needs_the_peak_in_the_band():
     assert verdict(press) == {"use_force[0]": True, "use_force_max[0]": True}
     press[50] = 30.0
     assert verdict(press) == {"use_force[0]": True, "use_force_max[0]": False}
+
+
+def test_a_block_released_over_a_pad_is_put_down_on_the_pad_not_the_table():
+    """The planned final pose of a released object drops it onto what is under it: the pad's top where
+    the pad's footprint holds it, the table beside the pad (a 1-cm pad once sent every flipped foam block's
+    target 1 cm into it)."""
+    from tbbf_planner.sim.simulate import _support_height
+
+    block = ObjectSpec("block", "box", (0.09, 0.07, 0.06), 0.03)
+    pad = ObjectSpec("pad", "box", (0.26, 0.16, 0.01), 0.1)
+    X_pad = np.eye(4)
+    X_pad[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # turned 90 deg: 16 x 26 cm
+    X_pad[:3, 3] = [0.5, 0.0, 0.0]
+    X = np.eye(4)
+    X[:3, 3] = [0.5, 0.11, 0.015]  # inside the turned pad's footprint (|y| <= 0.13), 5 mm above its top
+    pts = block.hull_points_O() @ X[:3, :3].T + X[:3, 3]
+    assert _support_height(pts, {"pad": (pad, X_pad)}) == pytest.approx(0.01)
+    X[:3, 3] = [0.6, 0.0, 0.015]  # beside it (|x - 0.5| > 0.08): the table
+    pts = block.hull_points_O() @ X[:3, :3].T + X[:3, 3]
+    assert _support_height(pts, {"pad": (pad, X_pad)}) == 0.0
+    X[:3, 3] = [0.5, 0.0, 0.004]  # below the pad's top (pushed into it): not a support it rests on
+    pts = block.hull_points_O() @ X[:3, :3].T + X[:3, 3]
+    assert _support_height(pts, {"pad": (pad, X_pad)}) == 0.0
+
+
+def test_a_block_set_down_slightly_tilted_settles_on_its_nearest_face():
+    from tbbf_planner.geometry import make_pose
+    from tbbf_planner.sim.simulate import _settle_on_face
+
+    block = ObjectSpec("block", "box", (0.09, 0.07, 0.06), 0.03)
+    # standing on its 7 x 6 end (body x axis down), tilted 4 deg about the world y axis and turned in yaw
+    c, s = np.cos(np.radians(4.0)), np.sin(np.radians(4.0))
+    Ry = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    stand = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # body x -> world -z
+    X = make_pose(Ry @ rot_z3(0.3) @ stand, [0.5, 0.1, 0.06])
+    Y = _settle_on_face(block, X, 0.01, 15.0)
+    np.testing.assert_allclose(Y[:3, 0], [0.0, 0.0, -1.0], atol=1e-12)  # flat on the end face
+    pts = block.hull_points_O() @ Y[:3, :3].T + Y[:3, 3]
+    assert pts[:, 2].min() == pytest.approx(0.01, abs=1e-12)  # on the pad's top
+    ang = np.degrees(np.arccos((np.trace(X[:3, :3].T @ Y[:3, :3]) - 1) / 2))
+    assert ang == pytest.approx(4.0, abs=1e-9)  # the smallest rotation: the tilt, the yaw kept
+    # 30 deg over: it may fall either way; left as it is
+    c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+    X2 = make_pose(np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ stand, [0.5, 0.1, 0.06])
+    np.testing.assert_array_equal(_settle_on_face(block, X2, 0.01, 15.0), X2)
+
+
+def rot_z3(a):
+    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
