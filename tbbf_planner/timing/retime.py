@@ -76,6 +76,7 @@ class TimingConfig:
     contact_filter_s: float = 0.05  # s, low-pass of the Use contact wrench feed-forward
     contact_force_min: float = 1.0  # N, below this the Use feed-forward is zero (no contact)
     cross_check_drake: bool = True
+    path_parameter: str = "blend"  # TOPPRA's path parameter over the knots: see _Retimer.toppra
 
     def __post_init__(self) -> None:
         for name in ("velocity_fraction", "acceleration_fraction", "jerk_fraction", "torque_fraction",
@@ -83,6 +84,9 @@ class TimingConfig:
             v = getattr(self, name)
             if not 0.0 < v <= (10.0 if name == "use_speed_scale" else 1.0):
                 raise ValidationError(f"{name} = {v}", field=name, expected="in (0, 1] (use_speed_scale in (0, 10])")
+        if self.path_parameter not in ("demo_time", "chord", "blend"):
+            raise ValidationError(f"path_parameter = {self.path_parameter!r}", field="path_parameter",
+                                  expected="'demo_time', 'chord' or 'blend'")
 
 
 @dataclass
@@ -174,13 +178,30 @@ class _Retimer:
         import toppra.constraint as constraint
 
         ta.setup_logging("WARNING")
-        # The path parameter follows the knots' demonstration times: knots bunch up where the
-        # demonstrator slowed down, and an arc-length parameter would turn that bunching (and tremor)
-        # into large path curvature q''(s) between TOPPRA's grid points.
+        # The path parameter (TimingConfig.path_parameter):
+        # * "demo_time": the knots' demonstration times. Knots bunch up where the demonstrator slowed
+        #   down, and an arc-length parameter would turn that bunching (and tremor) into large path
+        #   curvature q''(s) between TOPPRA's grid points. But in a new layout the joint steps between
+        #   knots no longer follow the demonstration's speed (a transport 3x as long, a retreat that
+        #   rises 3 cm in one step after a 2.5-mm one), and the cubic through unevenly spaced steps
+        #   overshoots: 6 mm sideways off the joint chord while the open fingers were still around a
+        #   placed block, which they knocked over.
+        # * "chord": joint-space arc length (the steps' own spacing; slower, 7 % on that plan).
+        # * "blend" (default): each step's parameter increment the geometric mean of its share of the
+        #   demonstration time and of the joint arc length (floored at 1e-3 of the time share, so
+        #   repeated knots keep a step): 3.4 mm there instead of 6.2, and no slower.
         if q.shape[0] < 2:
             return _hold(q[0], 0.0), 0.0
-        if t_knots is not None and np.all(np.diff(t_knots) > 0):
+        mode = self.cfg.path_parameter
+        if t_knots is not None and np.all(np.diff(t_knots) > 0) and mode != "chord":
             s = (t_knots - t_knots[0]) / (t_knots[-1] - t_knots[0])
+            if mode == "blend":
+                c = np.linalg.norm(np.diff(q, axis=0), axis=1)
+                dt = np.diff(s)
+                c = c / c.sum() if c.sum() > 0 else dt
+                ds = np.sqrt(dt * np.maximum(c, 1e-3 * dt))
+                s = np.concatenate([[0.0], np.cumsum(ds)])
+                s /= s[-1]
         else:
             q = _dedupe(q)
             if q.shape[0] < 2:

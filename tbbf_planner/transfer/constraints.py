@@ -470,22 +470,33 @@ class Retreat(Family):
     knot ``k`` of :attr:`Plan.retreat` (its Release's last knot ``k0``), with ``u = -z_E`` the retreat
     direction of the reference place pose (up, for a hand that points down), ``h`` the TCP's travel along
     ``u`` from the reference place position and ``d`` its distance from that line,
-    ``max(slope h + slack - d, h - height) >= 0``: inside a cone about ``u`` until ``height`` is reached.
-    The solver's bound sits 0.1 mm inside it, so the timed trajectory keeps it too."""
+    ``slope h + slack max(1, h / height) - d >= 0``: the knot inside a cone about ``u`` whose chord from
+    the place position keeps within ``slope h + slack`` of the line until the TCP has backed off
+    ``height`` (above it, the chord's point at ``height`` is what is bounded: a knot merely required to be
+    in the cone OR above ``height`` was put just above it, 2.3 cm sideways, and the path to it swept a
+    finger through a standing block). The cone is narrower along the fingers' closing axis ``y_E`` of the place pose: ``d`` weighs that
+    component by ``slope / finger_slope`` (the open fingers clear the object by about a centimetre there,
+    along the fingers' width by far more). The solver's bound sits 0.1 mm inside it, so the timed
+    trajectory keeps it too."""
 
     name, unit = "retreat", "m"
     report_tol = 1e-5
     SLACK = 0.005
     SOLVER_MARGIN = 1e-4
 
-    def __init__(self, plan: Plan, height: float, slope: float):
+    def __init__(self, plan: Plan, height: float, slope: float, finger_slope: float | None = None):
         R = np.asarray(getattr(plan, "retreat", np.zeros((0, 2), int)), int).reshape(-1, 2)
         if height <= 0.0:
             R = R[:0]
         self.knots = R[:, 0].copy()
         self.p0 = plan.X_ref[R[:, 1], :3, 3].T.copy() if R.size else np.zeros((3, 0))
         self.u = -plan.X_ref[R[:, 1], :3, 2].T.copy() if R.size else np.zeros((3, 0))
+        self.y = plan.X_ref[R[:, 1], :3, 1].T.copy() if R.size else np.zeros((3, 0))
         self.height, self.slope = float(height), float(slope)
+        fs = self.slope if finger_slope is None else float(finger_slope)
+        if fs <= 0.0 or self.slope <= 0.0:
+            raise ValueError(f"retreat slopes must be > 0, got slope {slope}, finger slope {finger_slope}")
+        self.finger_weight = self.slope / fs
 
     def evaluate(self, Q, sp) -> Rows:
         ca = _ca()
@@ -497,8 +508,9 @@ class Retreat(Family):
         u = ca.DM(self.u)
         h = ca.sum1(e * u)
         r = e - ca.repmat(h, 3, 1) * u
-        d = ca.sqrt(ca.sum1(r * r) + 1e-12)
-        g = ca.fmax(self.slope * h + self.SLACK - d, h - self.height).T
+        ry = ca.sum1(r * ca.DM(self.y))
+        d = ca.sqrt(ca.sum1(r * r) + (self.finger_weight ** 2 - 1.0) * ry * ry + 1e-12)
+        g = (self.slope * h + self.SLACK * ca.fmax(1.0, h / self.height) - d).T
         return Rows(g, np.full(K, self.SOLVER_MARGIN), np.full(K, INF), self.knots, np.zeros(K, int))
 
     def measure(self, g, lb, ub):
@@ -529,7 +541,7 @@ def build_families(problem, plan: Plan, sp) -> list[Family]:
         Torque(plan, lim.tau_max, L.torque_margin),
         TableClearance(plan, sp, L.clearance),
         ObjectClearance(plan, sp, L.clearance),
-        Retreat(plan, L.retreat_height, L.retreat_slope),
+        Retreat(plan, L.retreat_height, L.retreat_slope, L.retreat_finger_slope),
     ]
 
 

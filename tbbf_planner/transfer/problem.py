@@ -102,9 +102,13 @@ class Limits:
         retreat_height, retreat_slope: after a Release the hand leaves the placed object upwards: over
             the first knots of the next transport, until the TCP has risen ``retreat_height`` m above the
             place pose, it stays within a cone of slope ``retreat_slope`` (sideways per backed-off
-            metre, plus 5 mm) above it — the open fingers, which straddle the object and which the
+            metre, plus 5 mm; the retreat knots are bounded wherever they lie, so that the path to them
+            keeps to the cone) above it — the open fingers, which straddle the object and which the
             sphere model does not hold, would otherwise sweep it off sideways. The cone is about the hand's
             approach axis at the place pose (vertical for a hand pointing down). 0 height: no retreat.
+        retreat_finger_slope: the cone's slope along the fingers' closing axis (the hand's y axis),
+            where the open fingers clear the object by about a centimetre: sideways by ``retreat_slope``
+            there a finger caught a 30-g foam block standing 9 cm tall and knocked it over.
     """
 
     file: str | None = None
@@ -117,6 +121,7 @@ class Limits:
     clearance: float = 0.01
     retreat_height: float = 0.03
     retreat_slope: float = 0.5
+    retreat_finger_slope: float = 0.15
 
 
 @dataclass(frozen=True)
@@ -369,7 +374,8 @@ def _build(raw: Mapping[str, Any], file, base: Path) -> TransferProblem:
     limits = dataclasses.replace(_from_mapping(Limits, {k: v for k, v in lim_raw.items()}, "limits", file),
                                  file=None if lim_file is None else str((base / lim_file).resolve()))
     for key, lo, hi in (("torque_margin", 0.0, 0.95), ("velocity_scale", 1e-6, 1.0),
-                        ("acceleration_scale", 1e-6, 1.0), ("force_max", 0.0, 1000.0)):
+                        ("acceleration_scale", 1e-6, 1.0), ("force_max", 0.0, 1000.0),
+                        ("retreat_slope", 1e-3, 10.0), ("retreat_finger_slope", 1e-3, 10.0)):
         _num(getattr(limits, key), f"limits.{key}", file, lo=lo, hi=hi)
     return TransferProblem(
         demo=demo, demo_spec=spec, segments=tuple(segs), X_WO_demo=X_demo, X_WO_new=X_new, scene=scene,

@@ -328,12 +328,15 @@ def build_plan(problem, turns=None, refine=()) -> Plan:
             # the hand leaves a placed object: the first frames at which the demonstrated hand has risen
             # half and one and a half retreat heights become knots, so that the retreat (see
             # Plan.retreat) is checked while the fingers are still around the object and once clear of
-            # it (denser knots there would look like the rest point a segment boundary moves to)
+            # it (denser knots there would look like the rest point a segment boundary moves to); every
+            # knot of the transport up to the last of them is a retreat knot (a stride knot in between,
+            # left free, bent the path sideways while the fingers were still around the object)
             h = problem.limits.retreat_height
             rise = Xd_all[s.start:min(s.start + RETREAT_FRAMES, s.stop), 2, 3] - Xd_all[s.start, 2, 3]
             r = sorted({s.start + int(np.argmax(rise >= c * h)) for c in (0.5, 1.5) if h > 0.0 and (rise >= c * h).any()})
             fr.extend(r)
-            retreat_frames.extend(r)
+            if r:
+                retreat_frames.extend(f for f in fr if s.start <= f <= r[-1])
         if s.therblig in HOLD:
             fr = sorted({s.start, s.stop - 1} | set(range(s.start, s.stop, max(stride, 10))))
         fr.append(s.stop - 1)

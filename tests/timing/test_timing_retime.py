@@ -115,3 +115,37 @@ def test_boundaries_never_collapse_a_segment():
     assert all(b > a for a, b in zip(new, new[1:])), new
     res = retime(path, config=TimingConfig(cross_check_drake=False))
     assert res.status is not TimingStatus.FAILED or res.message
+
+
+def _chord_deviation(f, T, q):
+    """Largest distance of the timed path from the polyline through the knots ``q`` (rad)."""
+    qs = f(np.linspace(0.0, T, 2000))[0]
+    best = np.full(len(qs), np.inf)
+    for a, b in zip(q[:-1], q[1:]):
+        d = b - a
+        lam = np.clip((qs - a) @ d / max(d @ d, 1e-18), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(qs - (a + lam[:, None] * d), axis=1))
+    return float(best.max())
+
+
+def test_blend_parameter_keeps_uneven_steps_near_their_chords(kin):
+    """A retreat-like path: a 5-mrad step, then 0.1 and 0.3-rad steps around a corner, at even
+    demonstration times. Parameterised by demonstration time the cubic swings off the polyline; the
+    default blend of time and joint arc length keeps closer to it."""
+    from tbbf_planner.robot import PandaLimits
+    from tbbf_planner.therbligs import Segment
+    from tbbf_planner.timing.retime import _Retimer
+
+    q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])
+    e1, e2 = np.eye(7)[0], np.eye(7)[3]
+    q = np.array([q0, q0 + 0.005 * e1, q0 + 0.1 * e1, q0 + 0.1 * e1 + 0.3 * e2, q0 + 0.1 * e1 + 0.6 * e2])
+    t = np.arange(5) * 0.5
+    path = JointPath(q=q, t_demo=t, segment=np.zeros(5, int), segments=(Segment(Therblig.TRANSPORT_EMPTY, 0, 5),))
+    dev = {}
+    for mode in ("demo_time", "blend"):
+        rt = _Retimer(path, TimingConfig(path_parameter=mode, cross_check_drake=False), kin, PandaLimits.load())
+        f, T = rt.toppra(q, 1.0, np.zeros(6), t)
+        dev[mode] = _chord_deviation(f, T, q)
+    assert dev["blend"] < 0.8 * dev["demo_time"], dev  # 2.8 vs 3.8 cm
+    with pytest.raises(Exception, match="path_parameter"):
+        TimingConfig(path_parameter="arc")

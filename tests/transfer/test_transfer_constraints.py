@@ -169,7 +169,12 @@ def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
     o = d.scene_obj().object("spoon")
     prob = make_problem(d, {"spoon": [o.x + 0.03, o.y - 0.02, o.yaw]})
     plan = build_plan(prob)
-    assert plan.retreat.shape[0] == 2  # the spoon is put back once: two retreat knots after that Release
+    # the spoon is put back once: the transport's knots up to the hand's demonstrated rise of 1.5
+    # retreat heights are retreat knots of that Release
+    assert plan.retreat.shape[0] >= 2 and np.unique(plan.retreat[:, 1]).size == 1
+    k_r = plan.retreat[:, 0]
+    np.testing.assert_array_equal(k_r, np.arange(k_r[0], k_r[-1] + 1))
+    assert k_r[0] == plan.retreat[0, 1] + 1
     for k, k0 in plan.retreat:
         assert plan.knot_segments[plan.seg[k0]].therblig is Therblig.RELEASE and k0 == plan.knot_segments[plan.seg[k0]].stop - 1
         assert plan.knot_segments[plan.seg[k]].therblig in (Therblig.TRANSPORT_EMPTY, Therblig.TRANSPORT_LOADED)
@@ -181,7 +186,17 @@ def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
         u = -plan.X_ref[k0, :3, 2]  # back along the approach axis (up for a hand pointing down)
         h = e @ u
         dist = np.linalg.norm(e - h * u)
-        assert abs(gi - max(0.5 * h + Retreat.SLACK - dist, h - 0.03)) < 1e-9
+        assert abs(gi - (0.5 * h + Retreat.SLACK * max(1.0, h / 0.03) - dist)) < 1e-9
+    # narrower along the fingers' closing axis: that component of the offset weighs slope / finger slope
+    f2 = Retreat(plan, 0.03, 0.5, 0.1)
+    g2, _ = evaluate_numeric(f2, plan.q_demo, sp)
+    for gi, (k, k0) in zip(g2, plan.retreat):
+        e = sp.kin.fk(plan.q_demo[k])[:3, 3] - plan.X_ref[k0, :3, 3]
+        u, y = -plan.X_ref[k0, :3, 2], plan.X_ref[k0, :3, 1]
+        h = e @ u
+        r = e - h * u
+        dist = np.sqrt(r @ r - (r @ y) ** 2 + (5.0 * (r @ y)) ** 2)
+        assert abs(gi - (0.5 * h + Retreat.SLACK * max(1.0, h / 0.03) - dist)) < 1e-9
     assert Retreat(plan, 0.0, 0.5).knots.size == 0  # height 0: no retreat
 
 
