@@ -473,8 +473,12 @@ def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, lim
         # verify and, where needed, slow the piece uniformly
         for _ in range(6):
             r = rt.verify(piece, w)
+            # torque: only over the datasheet limit (Ruckig's pieces know no torque, and a short
+            # time-optimal Grasp approach at 0.9 of the acceleration limit can exceed it); slowing by k
+            # divides the inertial part by k^2, the static part stays, so this iterates
+            k_tau = math.sqrt(r["torque"] / cfg.torque_fraction) if r["torque"] > 1.0 else 1.0
             k = max(r["velocity"] / cfg.velocity_fraction, math.sqrt(r["acceleration"] / cfg.acceleration_fraction),
-                    (r["jerk"] / cfg.jerk_fraction) ** (1 / 3), 1.0)
+                    (r["jerk"] / cfg.jerk_fraction) ** (1 / 3), k_tau, 1.0)
             if k <= 1.0 + 1e-9:
                 break
             piece.scale *= k * 1.002

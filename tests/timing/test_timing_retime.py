@@ -149,3 +149,20 @@ def test_blend_parameter_keeps_uneven_steps_near_their_chords(kin):
     assert dev["blend"] < 0.8 * dev["demo_time"], dev  # 2.8 vs 3.8 cm
     with pytest.raises(Exception, match="path_parameter"):
         TimingConfig(path_parameter="arc")
+
+
+def test_a_piece_over_the_torque_limit_is_slowed_until_it_holds():
+    """Board rolling, SimScenario layout 11: the time-optimal Ruckig approach of the Grasp (63 ms at 0.9
+    of the acceleration limit) needed 103 % of a joint's torque limit and the retiming failed; the
+    verification now slows such a piece until the torque holds."""
+    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.evaluation.suite import new_layout_poses
+    from tbbf_planner.transfer import TransferStatus, make_problem, solve
+
+    demo = generate_demonstration("board_rolling", "sim", 0, index=0)
+    r = solve(make_problem(demo, new_layout_poses(demo, seed=1011)))
+    assert r.status is TransferStatus.SOLVED
+    res = retime(r.path, config=TimingConfig(cross_check_drake=False))
+    assert res.status is not TimingStatus.FAILED, res.message
+    torque = [v["max_ratio"] for v in res.verification if v["family"] == "torque"]
+    assert max(torque) <= 1.0
