@@ -151,7 +151,8 @@ def timed_report(tr, tm) -> dict:
 
 
 def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, simulate: bool = True,
-                html: bool = False, plots: bool = True, diagnose: bool = True, **solver_options) -> PipelineResult:
+                html: bool = False, plots: bool = True, diagnose: bool = True, sim_config=None,
+                **solver_options) -> PipelineResult:
     """Solve, retime and (by default) simulate a transfer problem, writing the artefacts to ``out_dir``.
 
     Args:
@@ -162,6 +163,7 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
         html: also write ``replay.html`` (a Meshcat recording; some MB).
         plots: write the PNG plots.
         diagnose: on a failed solve, find the blocking segments and families.
+        sim_config: a :class:`~tbbf_planner.sim.simulate.SimConfig` (default: its defaults).
         solver_options: passed to the back-end (e.g. ``max_iter``).
     """
     from tbbf_planner.transfer.pipeline import solve
@@ -234,7 +236,8 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
         task = problem.demo.meta.get("task")
         criteria = criteria_for_task(task, scene, tm.trajectory) if task else None
         t0 = time.perf_counter()
-        sr = run_sim(scene, tm.trajectory, criteria=criteria, html=(out / "replay.html") if html else None)
+        sr = run_sim(scene, tm.trajectory, criteria=criteria, html=(out / "replay.html") if html else None,
+                     config=sim_config)
         times["simulation"] = time.perf_counter() - t0
         res.sim, res.sim_status = sr, sr.status.value
         sr.save(out / "sim_report.json")

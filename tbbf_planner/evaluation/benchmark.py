@@ -28,6 +28,11 @@ __all__ = ["run_benchmark"]
 
 
 
+#: s: a run's simulation stops (SIM_ERROR, a failed run) after max(SIM_WALL_MIN, SIM_WALL_PER_S x the
+#: trajectory's duration) of wall-clock time; the runs that succeed take 0.3-1.2 s per simulated second
+SIM_WALL_MIN, SIM_WALL_PER_S = 300.0, 5.0
+
+
 def run_one(task: str, scenario: str, layout: int, out: Path) -> dict:
     from tbbf_planner.data.generator import generate_demonstration
     from tbbf_planner.evaluation.suite import new_layout_poses
@@ -38,7 +43,10 @@ def run_one(task: str, scenario: str, layout: int, out: Path) -> dict:
     poses = new_layout_poses(demo, seed=1000 + layout)
     problem = make_problem(demo, poses)
     t0 = time.perf_counter()
-    res = run_problem(problem, out, plots=False)
+    from tbbf_planner.sim.simulate import SimConfig
+
+    res = run_problem(problem, out, plots=False,
+                      sim_config=SimConfig(max_wall_time=max(SIM_WALL_MIN, SIM_WALL_PER_S * demo.duration)))
     wall = time.perf_counter() - t0
     row = {"task": task, "scenario": scenario, "layout": layout, "success": res.success,
            "transfer": res.transfer_status, "timing": res.timing_status, "simulation": res.sim_status,

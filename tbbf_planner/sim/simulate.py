@@ -105,6 +105,9 @@ class SimConfig:
         finger_kp: N/m, finger_kd: N·s/m, finger PD gains; finger_speed: m/s of the commanded opening.
         finger_closed: m, the opening commanded at a close event (fingers stop on the object).
         friction: Coulomb friction of objects and table (static = dynamic).
+        max_wall_time: s of wall-clock time after which the run stops with status SIM_ERROR and the
+            simulated time it reached (None: no limit). A benchmark sets it: one contact-heavy run
+            of a 40-s trajectory was still stepping after 24 min.
         table_thickness: m, of the table's visual box (its collision geometry is the half space z <= 0).
         max_weld_gap: m, a close event welds the object only if the object lies within this distance of
             the pose the weld would hold it at (the hand's simulated pose times the planned ``X_HO``)
@@ -176,8 +179,13 @@ class SimConfig:
     force_hold_normal: bool = True
     joint_stiffness: tuple | None = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
     joint_damping: tuple | None = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
+    max_wall_time: float | None = None
 
     def __post_init__(self) -> None:
+        if self.max_wall_time is not None and not (isinstance(self.max_wall_time, (int, float))
+                                                   and math.isfinite(self.max_wall_time) and self.max_wall_time > 0):
+            raise ValidationError(f"max_wall_time = {self.max_wall_time!r}", field="max_wall_time",
+                                  expected="None or a finite number of seconds > 0")
         if (self.joint_stiffness is None) != (self.joint_damping is None):
             raise ValidationError("joint_stiffness and joint_damping go together", field="joint_damping",
                                   expected="both None or both 7 numbers")
@@ -843,6 +851,9 @@ def _run(sim: _Sim, scene, traj, cfg: SimConfig) -> tuple[SimLog, dict]:
         _contacts(sim, cr_port.Eval(pc), held, i, L["env"], touches, touch_body)
         if not np.all(np.isfinite(q)):
             raise RuntimeError(f"the state became non-finite at t = {tl:.3f} s")
+        if cfg.max_wall_time is not None and time.perf_counter() - t0 > cfg.max_wall_time:
+            raise RuntimeError(f"stopped after {cfg.max_wall_time:.0f} s of wall-clock time at simulated "
+                               f"t = {tl:.2f} of {times[-1]:.2f} s (SimConfig.max_wall_time)")
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     L["q_des"][:] = q_des_all

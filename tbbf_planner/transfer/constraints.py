@@ -474,10 +474,12 @@ class Retreat(Family):
     the place position keeps within ``slope h + slack`` of the line until the TCP has backed off
     ``height`` (above it, the chord's point at ``height`` is what is bounded: a knot merely required to be
     in the cone OR above ``height`` was put just above it, 2.3 cm sideways, and the path to it swept a
-    finger through a standing block). The cone is narrower along the fingers' closing axis ``y_E`` of the place pose: ``d`` weighs that
-    component by ``slope / finger_slope`` (the open fingers clear the object by about a centimetre there,
-    along the fingers' width by far more). The solver's bound sits 0.1 mm inside it, so the timed
-    trajectory keeps it too."""
+    finger through a standing block). The cone is narrower along the fingers' closing axis ``y_E`` of the
+    place pose: ``d`` weighs that component by ``slope / finger_slope`` (the open fingers clear the object
+    by about a centimetre there, along the fingers' width by far more). And the LAST retreat knot of each
+    Release must have backed off: ``h - height >= 0`` (item 1; without it the solver kept every retreat
+    knot at the place pose, inside the cone, and left diagonally downwards through the block it had
+    just placed). The solver's bounds sit 0.1 mm inside, so the timed trajectory keeps them too."""
 
     name, unit = "retreat", "m"
     report_tol = 1e-5
@@ -497,6 +499,8 @@ class Retreat(Family):
         if fs <= 0.0 or self.slope <= 0.0:
             raise ValueError(f"retreat slopes must be > 0, got slope {slope}, finger slope {finger_slope}")
         self.finger_weight = self.slope / fs
+        # per Release (its place knot), the position of its last retreat knot in self.knots
+        self.last = np.array([int(np.flatnonzero(R[:, 1] == k0)[-1]) for k0 in np.unique(R[:, 1])], int)
 
     def evaluate(self, Q, sp) -> Rows:
         ca = _ca()
@@ -511,7 +515,10 @@ class Retreat(Family):
         ry = ca.sum1(r * ca.DM(self.y))
         d = ca.sqrt(ca.sum1(r * r) + (self.finger_weight ** 2 - 1.0) * ry * ry + 1e-12)
         g = (self.slope * h + self.SLACK * ca.fmax(1.0, h / self.height) - d).T
-        return Rows(g, np.full(K, self.SOLVER_MARGIN), np.full(K, INF), self.knots, np.zeros(K, int))
+        rise = (h[:, list(self.last)] - self.height).T
+        m = self.last.size
+        return Rows(ca.vertcat(g, rise), np.full(K + m, self.SOLVER_MARGIN), np.full(K + m, INF),
+                    np.r_[self.knots, self.knots[self.last]], np.r_[np.zeros(K, int), np.ones(m, int)])
 
     def measure(self, g, lb, ub):
         return np.maximum(-g, 0.0), g

@@ -134,6 +134,15 @@ def test_sim_error_is_a_result_not_a_traceback(short, monkeypatch):
     assert json.loads(r.to_json())["status"] == "sim_error"
 
 
+def test_a_run_over_its_wall_clock_budget_stops_with_a_diagnosis(short):
+    from tbbf_planner.sim.simulate import SimConfig
+
+    r = simulate(short.scene, short.traj, config=SimConfig(max_wall_time=0.05))
+    assert r.status is SimStatus.SIM_ERROR and "max_wall_time" in r.diagnosis[0]
+    with pytest.raises(ValidationError, match="max_wall_time"):
+        SimConfig(max_wall_time=0.0)
+
+
 def test_criteria_naming_unknown_objects_are_rejected(short):
     from tbbf_planner.errors import ValidationError
 

@@ -180,7 +180,13 @@ def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
         assert plan.knot_segments[plan.seg[k]].therblig in (Therblig.TRANSPORT_EMPTY, Therblig.TRANSPORT_LOADED)
     f = Retreat(plan, 0.03, 0.5)
     g, rows = evaluate_numeric(f, plan.q_demo, sp)
-    np.testing.assert_array_equal(rows.knot, plan.retreat[:, 0])
+    K = plan.retreat.shape[0]
+    np.testing.assert_array_equal(rows.knot, np.r_[plan.retreat[:, 0], plan.retreat[-1, 0]])
+    np.testing.assert_array_equal(rows.item, np.r_[np.zeros(K, int), 1])
+    # the last retreat knot has backed off the height: its rise minus the height
+    k, k0 = plan.retreat[-1]
+    e = sp.kin.fk(plan.q_demo[k])[:3, 3] - plan.X_ref[k0, :3, 3]
+    assert abs(g[K] - (e @ -plan.X_ref[k0, :3, 2] - 0.03)) < 1e-9
     for gi, (k, k0) in zip(g, plan.retreat):
         e = sp.kin.fk(plan.q_demo[k])[:3, 3] - plan.X_ref[k0, :3, 3]
         u = -plan.X_ref[k0, :3, 2]  # back along the approach axis (up for a hand pointing down)
