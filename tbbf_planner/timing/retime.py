@@ -76,7 +76,7 @@ class TimingConfig:
     contact_filter_s: float = 0.05  # s, low-pass of the Use contact wrench feed-forward
     contact_force_min: float = 1.0  # N, below this the Use feed-forward is zero (no contact)
     cross_check_drake: bool = True
-    path_parameter: str = "blend"  # TOPPRA's path parameter over the knots: see _Retimer.toppra
+    path_parameter: str = "demo_time"  # TOPPRA's path parameter over the knots: see _Retimer.toppra
 
     def __post_init__(self) -> None:
         for name in ("velocity_fraction", "acceleration_fraction", "jerk_fraction", "torque_fraction",
@@ -187,9 +187,13 @@ class _Retimer:
         #   overshoots: 6 mm sideways off the joint chord while the open fingers were still around a
         #   placed block, which they knocked over.
         # * "chord": joint-space arc length (the steps' own spacing; slower, 7 % on that plan).
-        # * "blend" (default): each step's parameter increment the geometric mean of its share of the
+        # * "blend": each step's parameter increment the geometric mean of its share of the
         #   demonstration time and of the joint arc length (floored at 1e-3 of the time share, so
-        #   repeated knots keep a step): 3.4 mm there instead of 6.2, and no slower.
+        #   repeated knots keep a step): 3.4 mm there instead of 6.2, and no slower. NOT the default:
+        #   on some cluttered-scene plans it made the 1 kHz verification slow a transport 10-20x (the
+        #   near-repeated knots' tiny steps next to large ones give the spline large q''(s) between
+        #   TOPPRA's grid points), trajectories 1.6-6.4x the demonstration's duration in the
+        #   session-4 benchmark. "demo_time" stays the default until that is solved.
         if q.shape[0] < 2:
             return _hold(q[0], 0.0), 0.0
         mode = self.cfg.path_parameter

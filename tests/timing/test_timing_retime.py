@@ -131,7 +131,7 @@ def _chord_deviation(f, T, q):
 def test_blend_parameter_keeps_uneven_steps_near_their_chords(kin):
     """A retreat-like path: a 5-mrad step, then 0.1 and 0.3-rad steps around a corner, at even
     demonstration times. Parameterised by demonstration time the cubic swings off the polyline; the
-    default blend of time and joint arc length keeps closer to it."""
+    blend of time and joint arc length (an option, not the default) keeps closer to it."""
     from tbbf_planner.robot import PandaLimits
     from tbbf_planner.therbligs import Segment
     from tbbf_planner.timing.retime import _Retimer
