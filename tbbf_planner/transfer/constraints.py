@@ -139,6 +139,12 @@ class JointAcceleration(Family):
                     np.tile(np.arange(7), m))
 
 
+def _joint_equalities(D, knots: np.ndarray) -> Rows:
+    """Rows ``D = 0`` of a ``(7, m)`` joint difference, one column per knot of ``knots (m,)``."""
+    m = len(knots)
+    return Rows(_ca().vec(D), np.zeros(7 * m), np.zeros(7 * m), np.repeat(knots, 7), np.tile(np.arange(7), m))
+
+
 class HoldStill(Family):
     name, unit, linear = "hold_still", "rad", True
     report_tol = 1e-5
@@ -147,13 +153,9 @@ class HoldStill(Family):
         self.pairs = plan.hold_pairs
 
     def evaluate(self, Q, sp) -> Rows:
-        ca = _ca()
-        m = len(self.pairs)
-        if m == 0:
+        if len(self.pairs) == 0:
             return _no_rows()
-        D = Q[:, list(self.pairs[:, 1])] - Q[:, list(self.pairs[:, 0])]
-        return Rows(ca.vec(D), np.zeros(7 * m), np.zeros(7 * m), np.repeat(self.pairs[:, 1], 7),
-                    np.tile(np.arange(7), m))
+        return _joint_equalities(Q[:, list(self.pairs[:, 1])] - Q[:, list(self.pairs[:, 0])], self.pairs[:, 1])
 
 
 class RefinedKnot(Family):
@@ -168,13 +170,10 @@ class RefinedKnot(Family):
         self.ties = plan.ties
 
     def evaluate(self, Q, sp) -> Rows:
-        ca = _ca()
-        m = len(self.ties)
-        if m == 0:
+        if len(self.ties) == 0:
             return _no_rows()
         t = self.ties
-        D = Q[:, list(t[:, 1])] - 0.5 * (Q[:, list(t[:, 0])] + Q[:, list(t[:, 2])])
-        return Rows(ca.vec(D), np.zeros(7 * m), np.zeros(7 * m), np.repeat(t[:, 1], 7), np.tile(np.arange(7), m))
+        return _joint_equalities(Q[:, list(t[:, 1])] - 0.5 * (Q[:, list(t[:, 0])] + Q[:, list(t[:, 2])]), t[:, 1])
 
 
 class PosePosition(Family):
