@@ -72,11 +72,13 @@ class TimingConfig:
     verify_rate_hz: float = 1000.0
     output_rate_hz: float = 200.0
     tolerance: float = 0.01  # 1 % over a limit counts as a violation
+    slowdown_warning: float = 3.0  # a piece slowed more than this by the verification is named in the message
     boundary_window: int = 3  # knots a segment boundary may move to reach a rest point
     contact_filter_s: float = 0.05  # s, low-pass of the Use contact wrench feed-forward
     contact_force_min: float = 1.0  # N, below this the Use feed-forward is zero (no contact)
     cross_check_drake: bool = True
-    path_parameter: str = "demo_time"  # TOPPRA's path parameter over the knots: see _Retimer.toppra
+    path_parameter: str = "blend"  # TOPPRA's path parameter over the knots: see _Retimer.toppra
+    grid_at_knots: bool = True  # TOPPRA's grid also holds every knot and interval midpoint (see _Retimer.toppra)
 
     def __post_init__(self) -> None:
         for name in ("velocity_fraction", "acceleration_fraction", "jerk_fraction", "torque_fraction",
@@ -153,14 +155,20 @@ def _arc_parameter(q: np.ndarray) -> np.ndarray:
     return s / s[-1] if s[-1] > 0 else np.linspace(0, 1, q.shape[0])
 
 
-def _dedupe(q: np.ndarray) -> np.ndarray:
+def _dedupe_index(q: np.ndarray) -> np.ndarray:
+    """Indices of the knots that remain after dropping repeats (a step under 1e-6 rad from the last kept
+    knot); the last knot is kept."""
     keep = [0]
     for i in range(1, q.shape[0]):
         if np.abs(q[i] - q[keep[-1]]).max() > 1e-6:
             keep.append(i)
     if keep[-1] != q.shape[0] - 1 and np.abs(q[-1] - q[keep[-1]]).max() > 0:
         keep[-1] = q.shape[0] - 1
-    return q[keep]
+    return np.asarray(keep)
+
+
+def _dedupe(q: np.ndarray) -> np.ndarray:
+    return q[_dedupe_index(q)]
 
 
 class _Retimer:
@@ -187,19 +195,28 @@ class _Retimer:
         #   overshoots: 6 mm sideways off the joint chord while the open fingers were still around a
         #   placed block, which they knocked over.
         # * "chord": joint-space arc length (the steps' own spacing; slower, 7 % on that plan).
-        # * "blend": each step's parameter increment the geometric mean of its share of the
+        # * "blend" (default): each step's parameter increment the geometric mean of its share of the
         #   demonstration time and of the joint arc length (floored at 1e-3 of the time share, so
-        #   repeated knots keep a step): 3.4 mm there instead of 6.2, and no slower. NOT the default:
-        #   on some cluttered-scene plans it made the 1 kHz verification slow a transport 10-20x (the
-        #   near-repeated knots' tiny steps next to large ones give the spline large q''(s) between
-        #   TOPPRA's grid points), trajectories 1.6-6.4x the demonstration's duration in the
-        #   session-4 benchmark. "demo_time" stays the default until that is solved.
+        #   repeated knots keep a step): 3.4 mm there instead of 6.2, and no slower. Session 4 found
+        #   it made the 1 kHz verification slow a transport 10-20x on some cluttered-scene plans: the
+        #   near-repeated knots' tiny steps next to large ones bend the cubic hard inside one interval
+        #   of TOPPRA's uniform grid, so TOPPRA never saw it. With the knots and interval midpoints in
+        #   the grid (``grid_at_knots``, :meth:`_grid`) TOPPRA slows only where the path bends: on the
+        #   69 plans of that benchmark the largest piece slow-down fell from 29x to 1.5x and every
+        #   trajectory became shorter than with "demo_time".
         if q.shape[0] < 2:
             return _hold(q[0], 0.0), 0.0
         mode = self.cfg.path_parameter
         if t_knots is not None and np.all(np.diff(t_knots) > 0) and mode != "chord":
             s = (t_knots - t_knots[0]) / (t_knots[-1] - t_knots[0])
             if mode == "blend":
+                # a repeated knot (a hold the plan kept at a boundary) has no geometry, and between two
+                # copies of one point a cubic loops within a tiny parameter step
+                keep = _dedupe_index(q)
+                if keep.size < 2:
+                    return _hold(q[0], 0.0), 0.0
+                q, s = q[keep], s[keep]
+                s = (s - s[0]) / (s[-1] - s[0])
                 c = np.linalg.norm(np.diff(q, axis=0), axis=1)
                 dt = np.diff(s)
                 c = c / c.sum() if c.sum() > 0 else dt
@@ -226,7 +243,7 @@ class _Retimer:
 
         cons = [constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim),
                 constraint.JointTorqueConstraint(inv_dyn, np.stack([-self.tmax, self.tmax], 1), np.zeros(7))]
-        grid = np.linspace(0, 1, self.cfg.gridpoints)
+        grid = self._grid(s)
         inst = algo.TOPPRA(cons, geo, gridpoints=grid, parametrizer="ParametrizeConstAccel")
         sdd, sd, _ = inst.compute_parameterization(0.0, 0.0)
         if sd is None or np.any(~np.isfinite(sd)):
@@ -246,6 +263,19 @@ class _Retimer:
             return qs, qss * sdv[:, None], qsss * (sdv**2)[:, None] + qss * sddv[:, None]
 
         return f, T
+
+    def _grid(self, s: np.ndarray) -> np.ndarray:
+        """TOPPRA's grid over the path parameter: ``gridpoints`` uniform points and, with
+        ``grid_at_knots``, every knot and the midpoint of every knot interval. A uniform grid alone can
+        step over a short knot interval where the cubic bends hard; TOPPRA then never sees that
+        curvature, the 1 kHz verification does, and the only remedy left is to slow the WHOLE piece."""
+        grid = np.linspace(0, 1, self.cfg.gridpoints)
+        if self.cfg.grid_at_knots and s.size > 1:
+            grid = np.union1d(grid, np.concatenate([s, 0.5 * (s[1:] + s[:-1])]))
+            keep = np.concatenate([[True], np.diff(grid) > 1e-6])
+            grid = grid[keep]
+            grid[-1] = 1.0
+        return grid
 
     def drake_toppra(self, q: np.ndarray, vscale: float) -> float | None:
         """Duration Drake's Toppra finds on the same (arc-length) path with the same kinematic limits."""
@@ -489,6 +519,11 @@ def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, lim
             if seg.therblig in _DEMO_TIMED and seg.therblig is not Therblig.REST:
                 status = TimingStatus.LIMITS_SLOWED
                 notes.append(f"segment {i} ({seg.therblig.code}) slowed by {piece.scale:.2f}x to respect limits")
+        if piece.scale > cfg.slowdown_warning:
+            fam = max(r, key=lambda k: r[k] / getattr(cfg, f"{k}_fraction"))
+            notes.append(f"segment {i} ({seg.therblig.code}) {piece.method} piece slowed {piece.scale:.1f}x "
+                         f"by the 1 kHz check ({fam} limit): its path bends sharply between knots")
+            logger.warning(notes[-1])
         piece.demo_span = float(path.t_demo[b] - path.t_demo[a])
         piece.knots = (a, b)
         pieces.append(piece)

@@ -131,7 +131,7 @@ def _chord_deviation(f, T, q):
 def test_blend_parameter_keeps_uneven_steps_near_their_chords(kin):
     """A retreat-like path: a 5-mrad step, then 0.1 and 0.3-rad steps around a corner, at even
     demonstration times. Parameterised by demonstration time the cubic swings off the polyline; the
-    blend of time and joint arc length (an option, not the default) keeps closer to it."""
+    blend of time and joint arc length (the default) keeps closer to it."""
     from tbbf_planner.robot import PandaLimits
     from tbbf_planner.therbligs import Segment
     from tbbf_planner.timing.retime import _Retimer
@@ -149,6 +149,59 @@ def test_blend_parameter_keeps_uneven_steps_near_their_chords(kin):
     assert dev["blend"] < 0.8 * dev["demo_time"], dev  # 2.8 vs 3.8 cm
     with pytest.raises(Exception, match="path_parameter"):
         TimingConfig(path_parameter="arc")
+
+
+#: Board rolling, ComScenario layout 9 (session-4 benchmark): the knots of the first Transport Empty,
+#: with the plan's boundary holds (three copies of the start, two of the end) and 0.1-s steps beside
+#: 0.6-s ones. With the blend parameter, no knot de-duplication and a uniform grid, the 1 kHz check
+#: slowed this piece 20x (a 311-s transport).
+_REPEATED_KNOTS_Q = np.array([
+    [-0.44224, -0.8593, 0.29247, -2.39393, 0.16252, 1.4794, 0.54411],
+    [-0.44224, -0.8593, 0.29247, -2.39393, 0.16252, 1.4794, 0.54411],
+    [-0.44224, -0.8593, 0.29247, -2.39393, 0.16252, 1.4794, 0.54411],
+    [-0.44324, -0.85926, 0.29198, -2.3928, 0.16359, 1.47646, 0.54449],
+    [-0.43598, -0.89363, 0.33404, -2.36847, 0.21337, 1.42576, 0.61881],
+    [-0.47688, -0.97573, 0.38294, -2.26081, 0.28374, 1.27201, 0.83936],
+    [-0.56447, -1.10202, 0.42225, -2.28673, 0.37873, 1.20641, 1.11673],
+    [-0.59583, -1.29312, 0.63676, -2.53241, 0.61021, 1.31794, 1.39088],
+    [-0.57184, -1.37849, 1.07767, -2.67154, 1.04347, 1.50879, 1.65225],
+    [-0.6569, -1.3739, 1.47848, -2.55315, 1.37745, 1.66594, 1.84183],
+    [-0.7004, -1.37858, 1.5993, -2.45113, 1.47196, 1.7372, 1.92609],
+    [-0.70496, -1.37617, 1.59987, -2.44546, 1.47084, 1.73967, 1.92864],
+    [-0.71013, -1.37466, 1.60608, -2.43729, 1.46992, 1.74113, 1.92945],
+    [-0.71013, -1.37466, 1.60608, -2.43729, 1.46992, 1.74113, 1.92945]])
+_REPEATED_KNOTS_T = np.array([1.0, 2.0, 2.5, 2.6, 3.2, 3.8, 4.4, 5.0, 5.6, 6.2, 6.8, 6.9, 7.0, 8.0])
+
+
+def test_repeated_knots_do_not_slow_a_transport(kin):
+    """The default (blend parameter, repeats dropped, knots in TOPPRA's grid) times the session-4 plan
+    that took 311 s in 1.3 s, barely slowed by the 1 kHz check, and faster than demonstration time."""
+    from tbbf_planner.therbligs import Segment
+
+    q, t = _REPEATED_KNOTS_Q, _REPEATED_KNOTS_T
+    path = JointPath(q=q, t_demo=t, segment=np.zeros(len(q), int),
+                     segments=(Segment(Therblig.TRANSPORT_EMPTY, 0, len(q)),))
+    res = {m: retime(path, config=TimingConfig(path_parameter=m, cross_check_drake=False), kin=kin)
+           for m in ("blend", "demo_time")}
+    assert res["blend"].status is TimingStatus.OK, res["blend"].message
+    assert max(p["slowdown"] for p in res["blend"].pieces) < 1.5
+    assert res["blend"].duration < res["demo_time"].duration < 3.0
+    assert np.allclose(res["blend"].trajectory.q[0], q[0]) and np.allclose(res["blend"].trajectory.q[-1], q[-1])
+
+
+def test_toppra_grid_holds_every_knot_and_midpoint(kin):
+    from tbbf_planner.robot import PandaLimits
+    from tbbf_planner.therbligs import Segment
+    from tbbf_planner.timing.retime import _Retimer
+
+    path = JointPath(q=_REPEATED_KNOTS_Q, t_demo=_REPEATED_KNOTS_T, segment=np.zeros(14, int),
+                     segments=(Segment(Therblig.TRANSPORT_EMPTY, 0, 14),))
+    s = np.array([0.0, 0.001, 0.0010000001, 0.3, 0.95, 1.0])
+    g = _Retimer(path, TimingConfig(gridpoints=20), kin, PandaLimits.load())._grid(s)
+    assert g[0] == 0.0 and g[-1] == 1.0 and np.all(np.diff(g) > 1e-6)
+    for x in np.concatenate([s, 0.5 * (s[1:] + s[:-1])]):
+        assert np.min(np.abs(g - x)) <= 1e-6
+    assert len(_Retimer(path, TimingConfig(gridpoints=20, grid_at_knots=False), kin, PandaLimits.load())._grid(s)) == 20
 
 
 def test_a_piece_over_the_torque_limit_is_slowed_until_it_holds():
