@@ -314,7 +314,7 @@ def _pair_events(traj, names) -> list[tuple[str, float, float | None]]:
     return sorted(grasps, key=lambda g: g[1])
 
 
-def planned_object_poses(scene, traj, *, drop_tol: float = 0.02,
+def planned_object_poses(scene, traj, *, drop_tol: float = 0.05,
                          level_tol: float = 15.0) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
     """Where the plan puts each object at the end, and the hand-to-object pose ``X_HO`` of each grasp.
 
@@ -324,7 +324,9 @@ def planned_object_poses(scene, traj, *, drop_tol: float = 0.02,
     footprint holds the object's lowest point, such as a pad — is put down onto it, and a box or
     cylinder set down within ``level_tol`` degrees of resting on one of its faces settles onto that face,
     :func:`_settle_on_face`). Returns (final ``X_WO`` by name, ``X_HO`` per grasp of
-    :func:`_pair_events`).
+    :func:`_pair_events`). ``drop_tol`` was 2 cm: a 30-g foam block let go 2.3 cm above the pad, 4 deg
+    from upright, landed upright 1 mm from below the release point in the simulator, while its target
+    stayed in the air; 5 cm still keeps an object thrown or let go high (which may tip) where it was.
     """
     names = list(scene.object_names)
     poses = {o.name: np.asarray(o.X_WO) for o in scene.objects}

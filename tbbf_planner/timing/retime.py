@@ -16,6 +16,9 @@ demonstrations, whose steps each start and end at rest):
   joint velocity, acceleration and torque limits (Pinocchio inverse dynamics with the held payload's
   weight as an external wrench). TOPPRA's piecewise-constant-acceleration profile is re-fitted as a
   quintic spline ``s(t)`` with zero end derivatives, so acceleration is continuous and jerk finite.
+  The geometric path is a cubic spline through the knots over a path parameter that blends their
+  demonstration times with their joint arc length (``TimingConfig.path_parameter``; repeated knots
+  dropped), and TOPPRA's grid holds every knot and interval midpoint besides its uniform points.
 
 Every piece is then verified on a 1 kHz resampling (velocity, acceleration, jerk and torque against
 the Panda's limits); a piece that exceeds a limit by more than ``tolerance`` is slowed by uniform time

@@ -27,11 +27,12 @@ Families (``name``: unit):
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from tbbf_planner.transfer.kinematics import take
+from tbbf_planner.transfer.kinematics import HAND_LINKS, take
 from tbbf_planner.transfer.retarget import Plan
 
 __all__ = ["Family", "Rows", "build_families", "evaluate_numeric", "objective", "FAMILY_UNITS"]
@@ -324,6 +325,7 @@ class TableClearance(Family):
         self.plan = plan
         self.clearance = float(clearance)
         self.hand = np.array([s.link in ("panda_hand", "panda_link7") for s in sp.sphere_list])
+        self.finger = np.array([s.link in HAND_LINKS and s.link != "panda_hand" for s in sp.sphere_list])
 
     def evaluate(self, Q, sp) -> Rows:
         ca = _ca()
@@ -334,8 +336,10 @@ class TableClearance(Family):
         contact = np.flatnonzero(~plan.hand_vs_table)
         # at contact knots (Grasp, Use, Release) the hand works close to the table: the other arm spheres
         # keep the clearance, the hand's and link 7's may come down to the table but not into it (a
-        # demonstration whose hand went into the table - a flip about the hand's own x axis - fails here)
-        for knots, mask, clear in ((free, None, self.clearance), (contact, ~self.hand, self.clearance),
+        # demonstration whose hand went into the table - a flip about the hand's own x axis - fails here);
+        # the fingers are not checked there (they may press on the table around a flat object)
+        arm = ~self.hand & ~self.finger
+        for knots, mask, clear in ((free, None, self.clearance), (contact, arm, self.clearance),
                                    (contact, self.hand, 0.0)):
             if len(knots) == 0:
                 continue
@@ -370,14 +374,16 @@ class ObjectClearance(Family):
     def __init__(self, plan: Plan, sp, clearance: float):
         self.plan = plan
         self.clearance = float(clearance)
-        self.hand = np.array([s.link == "panda_hand" for s in sp.sphere_list])
+        self.hand = np.array([s.link in HAND_LINKS for s in sp.sphere_list])
         self.active: np.ndarray | None = None
-        # per knot, its obstacles as rows (x, y, radius, height), padded: the pairs are built vectorised
+        # per knot, its obstacles as rows (x, y, cos yaw, sin yaw, half-side x - corner, half-side y -
+        # corner, corner, height), padded: the pairs are built vectorised
         self._n_obs = np.array([len(o) for o in plan.obstacles], int)
-        self._obs = np.zeros((plan.n, max(1, int(self._n_obs.max(initial=0))), 4))
+        self._obs = np.zeros((plan.n, max(1, int(self._n_obs.max(initial=0))), 8))
         for k, obs in enumerate(plan.obstacles):
             for j, o in enumerate(obs):
-                self._obs[k, j] = (o.xy[0], o.xy[1], o.radius, o.height)
+                self._obs[k, j] = (o.xy[0], o.xy[1], math.cos(o.yaw), math.sin(o.yaw), o.half[0] - o.corner,
+                                   o.half[1] - o.corner, o.corner, o.height)
 
     def evaluate(self, Q, sp) -> Rows:
         ca = _ca()
@@ -386,36 +392,49 @@ class ObjectClearance(Family):
         if knots.size == 0:
             return _no_rows()
         # in contact (Grasp / Use / Release, and a transport's end knots) the hand and the held object
-        # follow the object-relative keyframes and path; only the arm links are checked there
+        # follow the object-relative keyframes and path, close to what they act on: the arm links keep the
+        # clearance there, the hand and fingers must only stay out of the other objects (lower bound 0:
+        # a leaning grasp's hand went 2 cm into a can beside the block when the hand was not checked)
         free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & np.array(
             [plan.held[k].shape[0] == 0 for k in knots], bool))]
         contact = np.setdiff1d(knots, free)
-        parts = [p_ for p_ in (_centres(Q, sp, plan, free, None) if free.size else None,
-                               _centres(Q, sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None)
-                 if p_ is not None]
-        C = ca.horzcat(*[p_[0] for p_ in parts])
-        r = np.concatenate([p_[1] for p_ in parts])
-        kn = np.concatenate([p_[2] for p_ in parts])
-        ids = np.concatenate([p_[3] for p_ in parts])
+        parts = [(p_, lb_) for p_, lb_ in (
+            (_centres(Q, sp, plan, free, None) if free.size else None, self.clearance),
+            (_centres(Q, sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None, self.clearance),
+            (_centres(Q, sp, _NoHeld(plan), contact, self.hand) if contact.size else None, 0.0)) if p_ is not None]
+        C = ca.horzcat(*[p_[0] for p_, _ in parts])
+        r = np.concatenate([p_[1] for p_, _ in parts])
+        kn = np.concatenate([p_[2] for p_, _ in parts])
+        ids = np.concatenate([p_[3] for p_, _ in parts])
+        lb_c = np.concatenate([np.full(p_[2].size, lb_) for p_, lb_ in parts])
         # pairs (centre m, obstacle j of its knot), centre-major
         counts = self._n_obs[kn]
         cols = np.repeat(np.arange(kn.size), counts)
         jj = np.arange(cols.size) - np.repeat(np.cumsum(counts) - counts, counts)
-        O = self._obs[kn[cols], jj]  # (pairs, 4): x, y, radius, height
+        O = self._obs[kn[cols], jj]  # (pairs, 8), see __init__
         sel = np.arange(cols.size) if self.active is None else np.flatnonzero(self.active)
         cols_a, O = cols[sel], O[sel]
         Cs = take(C, slice(None), cols_a)
-        # distance of a sphere centre to a flat-topped cylinder, minus the sphere's radius: outside, the
-        # Euclidean distance from the radial and the vertical excess (C1 wherever it is positive, which is
-        # where the bound lies); inside, the larger (negative) excess, so that a solver is pushed out
-        dx = Cs[0, :] - ca.DM(O[:, 0]).T
-        dy = Cs[1, :] - ca.DM(O[:, 1]).T
-        a = ca.sqrt(dx * dx + dy * dy + 1e-12) - ca.DM(O[:, 2]).T
-        b = Cs[2, :] - ca.DM(O[:, 3]).T
+        # distance of a sphere centre to a flat-topped prism over a rounded rectangle, minus the sphere's
+        # radius. In the obstacle's frame (u, v), q = |(u, v)| - inner half-sides; the signed distance to
+        # the rounded rectangle is |max(q, 0)| + min(max(q), 0) - corner (a cylinder: inner half-sides 0,
+        # the radial excess). With the vertical excess b over the top: outside, the Euclidean distance
+        # from the two excesses (C1 wherever it is positive, which is where the bound lies); inside, the
+        # larger (negative) excess, so that a solver is pushed out
+        row = lambda i: ca.DM(O[:, i]).T  # noqa: E731
+        dx = Cs[0, :] - row(0)
+        dy = Cs[1, :] - row(1)
+        u = row(2) * dx + row(3) * dy
+        v = row(2) * dy - row(3) * dx
+        qx = ca.sqrt(u * u + 1e-12) - row(4)
+        qy = ca.sqrt(v * v + 1e-12) - row(5)
+        qxp, qyp = ca.fmax(qx, 0), ca.fmax(qy, 0)
+        a = ca.sqrt(qxp * qxp + qyp * qyp + 1e-18) - 1e-9 + ca.fmin(ca.fmax(qx, qy), 0) - row(6)
+        b = Cs[2, :] - row(7)
         ap, bp = ca.fmax(a, 0), ca.fmax(b, 0)
         d = ca.sqrt(ap * ap + bp * bp + 1e-18) - 1e-9 + ca.fmin(ca.fmax(a, b), 0) - ca.DM(r[cols_a]).T
         m = sel.size
-        return Rows(d.T, np.full(m, self.clearance), np.full(m, INF), kn[cols_a], ids[cols_a])
+        return Rows(d.T, lb_c[cols_a], np.full(m, INF), kn[cols_a], ids[cols_a])
 
 
 @dataclass(frozen=True)
@@ -437,7 +456,8 @@ class _IntervalPlan:
 def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
                        samples: tuple[float, ...] = (0.25, 0.5, 0.75)) -> np.ndarray:
     """Object clearance BETWEEN the knots: ``(N - 1,)`` m, per interval ``(k, k + 1)`` of a Transport the
-    smallest sphere-to-object distance at the configurations ``(1 - s) q_k + s q_(k+1)`` (``inf`` where
+    smallest sphere-to-object distance (less the row's lower bound, plus ``clearance``) at the
+    configurations ``(1 - s) q_k + s q_(k+1)`` (``inf`` where
     the interval is not checked: another segment type, no obstacles, or the knots in different segments).
 
     :class:`ObjectClearance` bounds the distance at the knots only, and a Transport's knots can lie
@@ -460,7 +480,9 @@ def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
                           plan.hand_vs_table[pos] & plan.hand_vs_table[pos + 1])
     fam = ObjectClearance(vplan, sp, clearance)
     g, rows = evaluate_numeric(fam, Qv, sp)
-    np.minimum.at(out, pos[rows.knot], g)
+    # as a distance against the full clearance: rows with a lower bound of 0 (the hand near a contact)
+    # count ``clearance`` less tight
+    np.minimum.at(out, pos[rows.knot], g - rows.lb + clearance)
     return out
 
 

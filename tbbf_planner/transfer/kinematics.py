@@ -8,9 +8,12 @@ to 1e-9.
 
 Collision geometry is the URDF's own primitive collision model (``panda_collision.urdf``: each link a
 cylinder with a sphere at both ends, i.e. a capsule), resampled as spheres spaced one radius apart along
-each capsule axis. Only links 3..7 and the hand are kept: links 0..2 stay around the base column, which
-no object or table point can reach inside the workspace. The fingers are left out (they touch what they
-grasp).
+each capsule axis. Only links 3..7, the hand and its two fingers (locked at the model's opening, the
+widest) are kept: links 0..2 stay around the base column, which no object or table point can reach
+inside the workspace. The fingers are part of the hand (:data:`HAND_LINKS`): where the hand works in
+contact (Grasp, Use, Release) the clearance families leave them out, as they touch what they grasp;
+everywhere else they keep the clearance like the links (an open finger swept a standing foam block over
+when the fingers were not in the model).
 
 Everything is exposed as :class:`casadi.Function` objects of one configuration ``q (7,)`` and their
 ``map`` over knots; the same functions evaluate numbers (numpy / DM in) and expressions (MX in), which is
@@ -34,12 +37,15 @@ import numpy as np
 from tbbf_planner.errors import ModelError
 from tbbf_planner.robot.description import rpy_to_matrix
 
-__all__ = ["SymbolicPanda", "KnotView", "CollisionSphere", "symbolic_panda", "take"]
+__all__ = ["SymbolicPanda", "KnotView", "CollisionSphere", "symbolic_panda", "take", "HAND_LINKS"]
 
 log = logging.getLogger(__name__)
 
 #: Links whose collision capsules become spheres (see module docstring).
-COLLISION_LINKS = ("panda_link3", "panda_link4", "panda_link5", "panda_link6", "panda_link7", "panda_hand")
+COLLISION_LINKS = ("panda_link3", "panda_link4", "panda_link5", "panda_link6", "panda_link7", "panda_hand",
+                   "panda_leftfinger", "panda_rightfinger")
+#: The links that make the hand: in contact segments they may touch (see module docstring).
+HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 
 
 @dataclass(frozen=True)

@@ -34,13 +34,40 @@ TRANSPORT = (Therblig.TRANSPORT_EMPTY, Therblig.TRANSPORT_LOADED)
 
 @dataclass(frozen=True)
 class Obstacle:
-    """An object as a vertical, flat-topped cylinder: centre ``xy (2,)`` m, ``radius`` m, from the table to
-    ``height`` m."""
+    """An object as a vertical, flat-topped prism from the table to ``height`` m over a rounded rectangle:
+    centre ``xy (2,)`` m, half-sides ``half (2,)`` m along the heading ``yaw`` rad, corners rounded with
+    radius ``corner`` m (``corner <= min(half)``). A cylinder is ``half = (r, r)``, ``corner = r``; a box
+    is ``corner = 0``. :func:`_object_box` takes whichever of the two bounds the object's footprint with
+    less area."""
 
     name: str
     xy: np.ndarray
-    radius: float
+    half: np.ndarray
+    yaw: float
+    corner: float
     height: float
+
+    @property
+    def radius(self) -> float:
+        """m, the radius of the circle about ``xy`` that holds the footprint."""
+        hx, hy = float(self.half[0]) - self.corner, float(self.half[1]) - self.corner
+        return math.hypot(hx, hy) + self.corner
+
+    def signed_distance(self, P: np.ndarray) -> np.ndarray:
+        """m, signed distance of points ``P (M, 3)`` to the prism (negative inside): the reference the
+        clearance rows are tested against (closest point by clamping, not the rows' formula)."""
+        P = np.atleast_2d(np.asarray(P, float))
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        d = P[:, :2] - np.asarray(self.xy)
+        uv = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+        inner = np.asarray(self.half, float) - self.corner
+        near = np.clip(uv, -inner, inner)
+        a = np.linalg.norm(uv - near, axis=1) - self.corner  # signed, outside the rectangle's core
+        inside_core = np.all(np.abs(uv) <= inner, axis=1)
+        a = np.where(inside_core, np.max(np.abs(uv) - inner, axis=1) - self.corner, a)
+        b = P[:, 2] - self.height
+        out = np.hypot(np.maximum(a, 0.0), np.maximum(b, 0.0))
+        return np.where(np.maximum(a, b) > 0, out, np.maximum(a, b))
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,28 +267,60 @@ def _segment_frames(segs) -> list[tuple[str | None, str | None]]:
 
 
 def _object_box(spec, X_WO: np.ndarray) -> Obstacle:
+    """The object's :class:`Obstacle`: the footprint of its bounding points at ``X_WO`` bounded by the
+    smaller (in area) of the minimum-area rectangle (a box, a book: its own rectangle) and the circle
+    about the footprint's centre (a can, a bowl). A circumscribed circle alone made a 19 x 7 cm box a
+    20-cm disc, and grasps beside it looked blocked that were not."""
+    from scipy.spatial import ConvexHull
+
     pts = spec.hull_points_O() @ X_WO[:3, :3].T + X_WO[:3, 3]
-    lo, hi = pts.min(0), pts.max(0)
-    c = 0.5 * (lo[:2] + hi[:2])
-    r = float(np.linalg.norm(pts[:, :2] - c, axis=1).max())
-    return Obstacle(spec.name, c, r, float(hi[2]))
+    xy = pts[:, :2]
+    top = float(pts[:, 2].max())
+    lo, hi = xy.min(0), xy.max(0)
+    c = 0.5 * (lo + hi)
+    r = float(np.linalg.norm(xy - c, axis=1).max())
+    circle = Obstacle(spec.name, c, np.array([r, r]), 0.0, r, top)
+    try:
+        P = xy[ConvexHull(xy).vertices]
+    except Exception:  # noqa: BLE001 - a degenerate footprint: the circle bounds it
+        return circle
+    best = None
+    for e in np.diff(np.vstack([P, P[:1]]), axis=0):
+        yaw = math.atan2(e[1], e[0])
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        u, v = P @ np.array([cy, sy]), P @ np.array([-sy, cy])
+        area = float((u.max() - u.min()) * (v.max() - v.min()))
+        if best is None or area < best[0]:
+            um, vm = 0.5 * (u.max() + u.min()), 0.5 * (v.max() + v.min())
+            best = (area, yaw, np.array([um * cy - vm * sy, um * sy + vm * cy]),
+                    0.5 * np.array([u.max() - u.min(), v.max() - v.min()]))
+    if best is None or best[0] >= math.pi * r * r:
+        return circle
+    return Obstacle(spec.name, best[2], best[3], best[1], 0.0, top)
 
 
 def _held_spheres(spec, X_EO: np.ndarray) -> np.ndarray:
-    """Spheres ``(P, 4)`` [p_ES, r] bounding the held object's box, along its longest axis."""
+    """Spheres ``(P, 4)`` [p_ES, r] that cover the held object's bounding box, along its longest axis.
+
+    The box (length L along that axis, cross-section half-diagonal ρ) is cut into P = ceil(L / ρ) equal
+    cells; each cell's sphere sits at its centre with the radius of the cell's farthest corner,
+    sqrt((L / 2P)² + ρ²) ≤ 1.12 ρ, so every point of the box is inside a sphere. (Spheres of radius ρ
+    with their centres ρ inside the ends, as before, left each end face's rim up to 0.22 ρ outside: a
+    rolling pin's end cut 3 mm into a book the sphere model kept 5 mm clear of.)"""
     pts = spec.hull_points_O()
     lo, hi = pts.min(0), pts.max(0)
     ext = hi - lo
     ax = int(np.argmax(ext))
     others = [i for i in range(3) if i != ax]
-    r = 0.5 * float(np.linalg.norm(ext[others]))
-    n = max(1, int(math.ceil(ext[ax] / max(r, 1e-3))))
+    rho = 0.5 * float(np.linalg.norm(ext[others]))
+    n = max(1, int(math.ceil(ext[ax] / max(rho, 1e-3))))
+    cell = ext[ax] / n
+    r = math.sqrt((0.5 * cell) ** 2 + rho ** 2)
     centre = 0.5 * (lo + hi)
-    span = max(ext[ax] / 2 - r, 0.0)
     out = []
-    for u in np.linspace(-span, span, n) if n > 1 else [0.0]:
+    for i in range(n):
         p_O = centre.copy()
-        p_O[ax] += u
+        p_O[ax] = lo[ax] + (i + 0.5) * cell
         out.append(np.r_[X_EO[:3, :3] @ p_O + X_EO[:3, 3], r])
     return np.array(out)
 

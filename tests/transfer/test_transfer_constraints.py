@@ -8,7 +8,7 @@ import pytest
 from tbbf_planner.geometry import make_pose, rot_z
 from tbbf_planner.transfer.constraints import (JointVelocity, PoseOrientation, PosePosition, Singularity,
                                                TableClearance, Torque, build_families, evaluate_numeric)
-from tbbf_planner.transfer.kinematics import symbolic_panda
+from tbbf_planner.transfer.kinematics import HAND_LINKS, symbolic_panda
 from tbbf_planner.transfer.problem import _generated, make_problem
 from tbbf_planner.transfer.retarget import build_plan
 from tbbf_planner.therbligs import Therblig
@@ -140,23 +140,55 @@ def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     no_held = np.array([plan.held[k].shape[0] == 0 for k in knots], bool)
     free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & no_held)]
     contact = np.setdiff1d(knots, free)
-    parts = [p for p in (_centres(Qd, sp, plan, free, None) if free.size else None,
-                         _centres(Qd, sp, _NoHeld(plan), contact, ~f.hand) if contact.size else None) if p is not None]
-    C = np.hstack([np.asarray(p[0]) for p in parts])
-    r = np.concatenate([p[1] for p in parts])
-    kn = np.concatenate([p[2] for p in parts])
-    ref, ref_k = [], []
+    # free knots: every sphere at the clearance; contact knots: the arm's at the clearance, the hand's
+    # (and fingers') out of the objects
+    parts = [(p, lb) for p, lb in ((_centres(Qd, sp, plan, free, None) if free.size else None, 0.01),
+                                   (_centres(Qd, sp, _NoHeld(plan), contact, ~f.hand) if contact.size else None, 0.01),
+                                   (_centres(Qd, sp, _NoHeld(plan), contact, f.hand) if contact.size else None, 0.0))
+             if p is not None]
+    C = np.hstack([np.asarray(p[0]) for p, _ in parts])
+    r = np.concatenate([p[1] for p, _ in parts])
+    kn = np.concatenate([p[2] for p, _ in parts])
+    lbs = np.concatenate([np.full(p[2].size, lb) for p, lb in parts])
+    ref, ref_k, ref_lb = [], [], []
     for m in range(kn.size):
         for ob in plan.obstacles[kn[m]]:
-            c = C[:, m]
-            a = np.hypot(c[0] - ob.xy[0], c[1] - ob.xy[1]) - ob.radius  # radial excess
-            b = c[2] - ob.height  # vertical excess over the flat top
-            dist = np.hypot(max(a, 0.0), max(b, 0.0)) if max(a, b) > 0 else max(a, b)
-            ref.append(dist - r[m])
+            ref.append(float(ob.signed_distance(C[:, m])[0]) - r[m])
             ref_k.append(kn[m])
+            ref_lb.append(lbs[m])
     np.testing.assert_allclose(g, ref, atol=1e-8, rtol=0)
     np.testing.assert_array_equal(rows.knot, ref_k)
+    np.testing.assert_array_equal(rows.lb, ref_lb)
+    assert (rows.lb == 0.0).any() and (rows.lb == 0.01).any()
 
+
+
+def test_obstacles_bound_boxes_by_rectangles_and_round_objects_by_circles():
+    """A 19 x 7 cm box turned 0.4 rad is its own rectangle (not a 10-cm disc); a can is its circle; the
+    reference distance is exact on analytic points (outside a face, beyond a corner, above, inside)."""
+    from tbbf_planner.scene import ObjectSpec
+    from tbbf_planner.transfer.retarget import _object_box
+
+    yaw = 0.4
+    X = np.eye(4)
+    X[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    X[:3, 3] = [0.5, 0.1, 0.0]
+    box = _object_box(ObjectSpec(name="cereal", shape="box", size=(0.19, 0.07, 0.25), mass=0.4), X)
+    assert box.corner == 0.0 and np.allclose(np.sort(box.half), [0.035, 0.095], atol=1e-9)
+    assert np.allclose(box.xy, [0.5, 0.1], atol=1e-9) and box.height == pytest.approx(0.25)
+    ex, ey = X[:3, 0], X[:3, 1]  # the box's own axes in the world
+    c0 = np.array([0.5, 0.1, 0.1])
+    pts = np.array([c0 + 0.095 * ex + 0.02 * ex,  # 2 cm off the short face
+                    c0 + 0.095 * ex + 0.035 * ey + 0.03 * ex + 0.04 * ey,  # beyond a corner: 5 cm
+                    c0 + np.array([0, 0, 0.15 + 0.03]),  # 3 cm above the top's centre
+                    c0 + 0.01 * ey])  # inside: 2.5 cm from the long face
+    np.testing.assert_allclose(box.signed_distance(pts), [0.02, 0.05, 0.03, -0.025], atol=1e-9)
+    assert box.radius == pytest.approx(np.hypot(0.095, 0.035))
+    can = _object_box(ObjectSpec(name="can", shape="cylinder", size=(0.033, 0.12), mass=0.35), X)
+    assert can.corner == pytest.approx(can.half[0]) and can.half[0] == pytest.approx(can.half[1])
+    assert 0.033 <= can.radius < 0.0335
+    d = can.signed_distance(np.array([[0.5 + can.radius + 0.01, 0.1, 0.05]]))
+    assert d[0] == pytest.approx(0.01)
 
 
 def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
@@ -233,15 +265,13 @@ def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
             T = sp.kin.fk(q)
             C = np.hstack([C, T[:3, :3] @ plan.held[k][:, :3].T + T[:3, 3:4]])
             r = np.concatenate([r, plan.held[k][:, 3]])
-        elif not free:
-            keep = np.array([s.link != "panda_hand" for s in sp.sphere_list])
-            C, r = C[:, keep], r[keep]
+        # near a contact the hand's spheres only have to stay out of the objects (lower bound 0)
+        slack = np.zeros(C.shape[1])
+        if not free:
+            slack[:sp.n_spheres] = 0.01 * np.array([s.link in HAND_LINKS for s in sp.sphere_list])
         best = np.inf
         for ob in plan.obstacles[k]:
-            a = np.hypot(C[0] - ob.xy[0], C[1] - ob.xy[1]) - ob.radius
-            b = C[2] - ob.height
-            dist = np.where(np.maximum(a, b) > 0, np.hypot(np.maximum(a, 0), np.maximum(b, 0)), np.maximum(a, b))
-            best = min(best, float((dist - r).min()))
+            best = min(best, float((ob.signed_distance(C.T) - r + slack).min()))
         assert abs(gaps[k] - best) < 1e-8
         checked += 1
     assert checked > 10

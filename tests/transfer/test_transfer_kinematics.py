@@ -44,6 +44,25 @@ def test_collision_spheres_follow_the_links(sp):
         np.testing.assert_allclose(P[:, j], X[:3, :3] @ s.p_JS + X[:3, 3], atol=ATOL, rtol=0)
 
 
+def test_the_open_fingers_are_in_the_sphere_model(sp):
+    """Each finger's capsule (at the model's opening) is covered: its spheres lie along the finger, in the
+    hand's links (left out in contact), the lowest reaching below the TCP."""
+    from tbbf_planner.transfer.kinematics import HAND_LINKS
+
+    kin = sp.kin
+    q = kin.q_nominal
+    P = np.asarray(sp.spheres(q))
+    X_WE = kin.fk(q)
+    for side in ("panda_leftfinger", "panda_rightfinger"):
+        idx = [j for j, s in enumerate(sp.sphere_list) if s.link == side]
+        assert len(idx) >= 3 and side in HAND_LINKS
+        X_F = kin.frame_pose(q, side)
+        local = (X_F[:3, :3].T @ (P[:, idx] - X_F[:3, 3:4])).T
+        assert np.all(np.abs(np.abs(local[:, 1]) - 0.015) < 1e-9) and np.all(local[:, 2] > 0.0)
+        below = (X_WE[:3, :3].T @ (P[:, idx] - X_WE[:3, 3:4]))[2] + sp.sphere_radii[idx]
+        assert below.max() > 0.0  # the fingertip spheres reach past the TCP along the approach axis
+
+
 def test_per_knot_vectors_mapped_over_knots_equal_the_per_configuration_functions(sp):
     """The ONE per-knot function (mapped over knots) and the KnotView slices of it equal the separate
     per-configuration functions (FK, Jacobian, gravity, spheres, manipulability, torque) to 1e-9."""
