@@ -17,7 +17,7 @@ SUITE = Path(__file__).resolve().parents[1] / "problems" / "novel"
 
 #: problem -> why it fails today
 KNOWN_FAILURES: dict[str, str] = {
-    "foam_block_flipping_com": "the leaning grasp of foam_block_a puts the hand into the soda can beside it and "
+    "foam_block_flipping_com": "the leaning grasp of foam_block_a needs the hand in the soda can beside it and "
                                "link 7 against the cereal box: the transfer is infeasible at that Grasp, in "
                                "conflict with object_clearance",
 }

@@ -3,7 +3,8 @@
 ``python -m tbbf_planner.transfer.benchmark [--durations 30 60 120] [--drake [S ...]] [--plain]
 [--out out/bench_transfer]`` prints a table and writes ``transfer_benchmark.csv`` and ``.md`` (machine
 noted). ``time_s``: warm start + problem build + solver of the last active-set round (as before);
-``total_s``: the whole ``solve`` call (every round, the report) — the figure the 0.5-s target is about.
+``total_s``: the whole ``solve`` call (every round, the report) — the figure the 0.5-s target is about;
+``cpu_s``: the process CPU time of that call (the same figure, unaffected by other jobs on the machine).
 ``--plain`` adds the CasADi back-end's direct formulation (CasADi's own AD of the whole NLP, the former
 default) next to the lifted default, on the same machine and load; with ``--drake`` the feasibility
 verdicts of the two back-ends are compared at the end. Problems: paper stamping
@@ -145,9 +146,11 @@ def main(argv=None) -> int:
             + ([("drake", {})] if use_drake else [])
         for label, kw in runs:
             be = label.split("-")[0]
-            times, totals = [], []
+            times, totals, cpus = [], [], []
             for _ in range(a.repeat if be == "casadi" else 1):
+                c0 = time.process_time()
                 r = solve(prob, backend=be, diagnose=False, **kw)
+                cpus.append(time.process_time() - c0)
                 times.append(r.stats.get("solve_time_s", float("nan")) + r.stats.get("build_time_s", 0)
                              + r.stats.get("warm_start_time_s", 0))
                 totals.append(r.stats.get("total_time_s", float("nan")))
@@ -156,6 +159,7 @@ def main(argv=None) -> int:
                          "knots": r.stats.get("knots"), "keyframes": r.stats.get("keyframes"),
                          "time_s": round(float(np.median(times)), 3),
                          "total_s": round(float(np.median(totals)), 3),
+                         "cpu_s": round(float(np.median(cpus)), 3),
                          "solver_s": round(r.stats.get("solve_time_s", float("nan")), 3),
                          "keyframe_err_m": rep.worst("keyframe_position") if rep else None,
                          "dq_viol_rad_s": rep.worst("joint_velocity") if rep else None,
@@ -167,12 +171,14 @@ def main(argv=None) -> int:
                 dt, m = fn(prob, sp)
             except Exception as exc:  # noqa: BLE001 - a baseline failing is a table row, not a crash
                 rows.append({"problem": name, "method": label, "status": f"failed: {exc}"[:40], "knots": None,
-                             "keyframes": None, "time_s": None, "total_s": None, "solver_s": None, "keyframe_err_m": None, "dq_viol_rad_s": None,
+                             "keyframes": None, "time_s": None, "total_s": None, "cpu_s": None, "solver_s": None,
+                             "keyframe_err_m": None, "dq_viol_rad_s": None,
                              "ddq_viol_rad_s2": None, "tau_viol_Nm": None,
                              "min_clearance_margin_m": None})
                 continue
             rows.append({"problem": name, "method": label, "status": "-", "knots": None, "keyframes": None,
-                         "time_s": round(dt, 3), "total_s": round(dt, 3), "solver_s": None, "keyframe_err_m": m["keyframe_position"][0] + problem_tol(prob),
+                         "time_s": round(dt, 3), "total_s": round(dt, 3), "cpu_s": None, "solver_s": None,
+                         "keyframe_err_m": m["keyframe_position"][0] + problem_tol(prob),
                          "dq_viol_rad_s": m["joint_velocity"][0], "ddq_viol_rad_s2": m["joint_acceleration"][0],
                          "tau_viol_Nm": m["torque"][0],
                          "min_clearance_margin_m": m["object_clearance"][1]})
