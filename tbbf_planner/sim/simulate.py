@@ -325,7 +325,7 @@ def planned_object_poses(scene, traj, *, drop_tol: float = 0.05,
     cylinder set down within ``level_tol`` degrees of resting on one of its faces settles onto that face,
     :func:`_settle_on_face`). Returns (final ``X_WO`` by name, ``X_HO`` per grasp of
     :func:`_pair_events`). ``drop_tol`` was 2 cm: a 30-g foam block let go 2.3 cm above the pad, 4 deg
-    from upright, landed upright 1 mm from below the release point in the simulator, while its target
+    from upright, landed upright within 1.3 mm (horizontally) of its release point in the simulator, while its target
     stayed in the air; 5 cm still keeps an object thrown or let go high (which may tip) where it was.
     """
     names = list(scene.object_names)

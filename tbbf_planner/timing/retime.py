@@ -89,6 +89,9 @@ class TimingConfig:
             v = getattr(self, name)
             if not 0.0 < v <= (10.0 if name == "use_speed_scale" else 1.0):
                 raise ValidationError(f"{name} = {v}", field=name, expected="in (0, 1] (use_speed_scale in (0, 10])")
+        if not self.slowdown_warning >= 1.0:
+            raise ValidationError(f"slowdown_warning = {self.slowdown_warning}", field="slowdown_warning",
+                                  expected=">= 1 (a slow-down factor)")
         if self.path_parameter not in ("demo_time", "chord", "blend"):
             raise ValidationError(f"path_parameter = {self.path_parameter!r}", field="path_parameter",
                                   expected="'demo_time', 'chord' or 'blend'")

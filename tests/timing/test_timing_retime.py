@@ -149,6 +149,8 @@ def test_blend_parameter_keeps_uneven_steps_near_their_chords(kin):
     assert dev["blend"] < 0.8 * dev["demo_time"], dev  # 2.8 vs 3.8 cm
     with pytest.raises(Exception, match="path_parameter"):
         TimingConfig(path_parameter="arc")
+    with pytest.raises(Exception, match="slowdown_warning"):
+        TimingConfig(slowdown_warning=0.5)
 
 
 #: Board rolling, ComScenario layout 9 (session-4 benchmark): the knots of the first Transport Empty,
