@@ -281,7 +281,11 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         "foam_block_flipping", "Foam-block flipping", True,
         objects=(_box("foam_block_a", (0.09, 0.07, 0.06), 0.03, (0.2, 0.7, 0.9), "hubble"),
                  _box("foam_block_b", (0.09, 0.07, 0.06), 0.03, (0.9, 0.4, 0.7), "motorcycle"),
-                 _box("flip_pad", (0.26, 0.16, 0.01), 0.1, (0.3, 0.3, 0.3), "camera", "surface")),
+                 # a 1-cm rubber mat (1 MPa): at the simulator's default 5 MPa this thin compliant pad
+                 # under a block set on its end was numerically unstable at the 3-ms step - pad and block
+                 # jumped and were thrown off after the release (the same trajectory at 1 ms succeeded)
+                 _box("flip_pad", (0.26, 0.16, 0.01), 0.1, (0.3, 0.3, 0.3), "camera", "surface",
+                      contact_modulus=1e6)),
         # the hand leans 45 deg over the block's top edge (palm clear of it) and turns 90 deg about the
         # finger axis, from leaning one way to leaning the other: never horizontal, so the wrist stays
         # above the pad when the block is set down on its end

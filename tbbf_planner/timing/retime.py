@@ -234,6 +234,7 @@ class _Retimer:
             if q.shape[0] < 2:
                 return _hold(q[0], 0.0), 0.0
             s = _arc_parameter(q)
+        q, s = self._within_limits(q, s)
         # not-a-knot ends: a clamped (q' = 0) end makes the last grid points degenerate for TOPPRA
         geo = ta.SplineInterpolator(s, q, bc_type="not-a-knot")
         vlim = np.stack([-self.vmax * vscale, self.vmax * vscale], 1)
@@ -269,6 +270,32 @@ class _Retimer:
             return qs, qss * sdv[:, None], qsss * (sdv**2)[:, None] + qss * sddv[:, None]
 
         return f, T
+
+    def _within_limits(self, q: np.ndarray, s: np.ndarray, rounds: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        """Knots ``(q, s)`` whose cubic through them stays inside the joint position limits.
+
+        A cubic through large joint steps overshoots between knots: a Transport plan with its knots
+        inside the limits (by the problem's margin) swung joint 4 0.1 rad past its limit between two of
+        them, and the simulated arm hit the stop (tracking error 0.24 rad, 3.8x the joint torque). In
+        every knot interval where the cubic leaves the limits, the joint-space midpoint of the interval
+        (inside the limits, as both its knots are) becomes a knot; repeated until the cubic stays inside
+        or ``rounds`` run out (the 1 kHz verification then reports it)."""
+        lo, hi = np.asarray(self.lim.q_min), np.asarray(self.lim.q_max)
+        for _ in range(rounds):
+            if q.shape[0] < 3:  # a cubic through two knots is their straight line
+                break
+            sp = CubicSpline(s, q, axis=0, bc_type="not-a-knot")
+            u = np.linspace(0.0, 1.0, 17)[1:-1]
+            ss = (s[:-1, None] + np.diff(s)[:, None] * u[None, :]).ravel()
+            x = sp(ss).reshape(s.size - 1, u.size, 7)
+            bad = ((x < lo - 1e-6) | (x > hi + 1e-6)).any(axis=(1, 2))
+            if not bad.any():
+                break
+            iv = np.flatnonzero(bad)
+            q = np.insert(q, iv + 1, 0.5 * (q[iv] + q[iv + 1]), axis=0)
+            s = np.insert(s, iv + 1, 0.5 * (s[iv] + s[iv + 1]))
+            logger.info("retiming: %d knot interval(s) left the joint limits; midpoints added", iv.size)
+        return q, s
 
     def _grid(self, s: np.ndarray) -> np.ndarray:
         """TOPPRA's grid over the path parameter: ``gridpoints`` uniform points and, with
@@ -343,7 +370,7 @@ class _Retimer:
     def verify(self, piece: _Piece, payload_w: np.ndarray) -> dict[str, float]:
         T = piece.duration * piece.scale
         if T <= 0:
-            return {"velocity": 0.0, "acceleration": 0.0, "jerk": 0.0, "torque": 0.0}
+            return {"position": 0.0, "velocity": 0.0, "acceleration": 0.0, "jerk": 0.0, "torque": 0.0}
         dt = 1.0 / self.cfg.verify_rate_hz
         t = np.arange(0.0, T + 0.5 * dt, dt)
         t[-1] = min(t[-1], T)
@@ -353,7 +380,10 @@ class _Retimer:
         tau = np.array([self.kin.inverse_dynamics(q[i], dq[i], ddq[i]) -
                         (self.kin.jacobian(q[i]).T @ payload_w if np.any(payload_w) else 0.0)
                         for i in range(0, t.size, stride)])
+        lo, hi = np.asarray(self.lim.q_min), np.asarray(self.lim.q_max)
         return {
+            # 1 at a position limit: |q - mid-range| / half-range
+            "position": float((np.abs(q - 0.5 * (hi + lo)) / (0.5 * (hi - lo))).max()),
             "velocity": float((np.abs(dq) / self.lim.dq_max).max()),
             "acceleration": float((np.abs(ddq) / self.lim.ddq_max).max()),
             "jerk": float((np.abs(jerk) / self.lim.dddq_max).max()),
@@ -419,6 +449,10 @@ def _rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
 
     Labelled boundaries come from an annotator or a segmenter and may sit a few frames into a
     motion; a rest-to-rest piece planned from there would have to stop the arm abruptly.
+
+    A boundary at a gripper event (the knot of a close or open event, or the one after it) stays: the
+    arm stops there by rule, and the event is timed at its piece's end. Moved three knots into the
+    Transport after a leaning grasp, the fingers closed where the hand had left the block by 24 cm.
     """
     q, t = path.q, path.t_demo
     n = q.shape[0]
@@ -428,9 +462,13 @@ def _rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
         speed[1:-1] = np.linalg.norm(q[2:] - q[:-2], axis=1) / dt
     out: dict[int, int] = {}
     starts = [s.start for s in path.segments] + [n]
+    pinned = {int(round(e.at)) + d for e in path.events for d in (0, 1)}
     prev = starts[0]
     for j in range(1, len(starts) - 1):
         b = starts[j]
+        if b in pinned:
+            prev = b
+            continue
         # every piece keeps at least one knot interval: never reach the previous (moved) boundary
         lo = max(prev + 1, starts[j - 1] + 1, b - window)
         hi = min(starts[j + 1] - 1, b + window)
@@ -526,7 +564,7 @@ def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, lim
                 status = TimingStatus.LIMITS_SLOWED
                 notes.append(f"segment {i} ({seg.therblig.code}) slowed by {piece.scale:.2f}x to respect limits")
         if piece.scale > cfg.slowdown_warning:
-            fam = max(r, key=lambda k: r[k] / getattr(cfg, f"{k}_fraction"))
+            fam = max((k for k in r if k != "position"), key=lambda k: r[k] / getattr(cfg, f"{k}_fraction"))
             notes.append(f"segment {i} ({seg.therblig.code}) {piece.method} piece slowed {piece.scale:.1f}x "
                          f"by the 1 kHz check ({fam} limit): its path bends sharply between knots")
             logger.warning(notes[-1])

@@ -455,20 +455,22 @@ class _IntervalPlan:
 
 def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
                        samples: tuple[float, ...] = (0.25, 0.5, 0.75)) -> np.ndarray:
-    """Object clearance BETWEEN the knots: ``(N - 1,)`` m, per interval ``(k, k + 1)`` of a Transport the
-    smallest sphere-to-object distance (less the row's lower bound, plus ``clearance``) at the
-    configurations ``(1 - s) q_k + s q_(k+1)`` (``inf`` where
-    the interval is not checked: another segment type, no obstacles, or the knots in different segments).
+    """Clearance BETWEEN the knots: ``(N - 1,)`` m, per interval ``(k, k + 1)`` of a Transport the
+    smallest sphere-to-object and sphere-to-table distance (less the row's lower bound, plus
+    ``clearance``) at the configurations ``(1 - s) q_k + s q_(k+1)`` (``inf`` where the interval is not
+    checked: another segment type, or the knots in different segments).
 
-    :class:`ObjectClearance` bounds the distance at the knots only, and a Transport's knots can lie
-    15-20 cm of hand travel apart in a new layout, so a path that clears an object at every knot can cut
-    through it between two. The rows are the family's own, evaluated at the samples."""
+    :class:`ObjectClearance` and :class:`TableClearance` bound the distances at the knots only, and a
+    Transport's knots can lie 15-20 cm of hand travel apart in a new layout, so a path that clears an
+    object at every knot can cut through it between two - or, with the wrist turning 1.6 rad in the first
+    interval after a grasp near the table, take the held block through the table. The rows are the
+    families' own, evaluated at the samples."""
     from tbbf_planner.transfer.retarget import TRANSPORT
 
     Q = np.asarray(Q, dtype=float)
     out = np.full(max(plan.n - 1, 0), np.inf)
     seg_of = plan.segments
-    ks = [k for k in range(plan.n - 1) if plan.seg[k] == plan.seg[k + 1] and plan.obstacles[k]
+    ks = [k for k in range(plan.n - 1) if plan.seg[k] == plan.seg[k + 1]
           and seg_of[plan.seg[k]].therblig in TRANSPORT]
     if not ks:
         return out
@@ -478,11 +480,16 @@ def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
     vplan = _IntervalPlan(tuple(plan.obstacles[k] for k in pos), tuple(plan.held[k] for k in pos),
                           plan.held_vs_table[pos] & plan.held_vs_table[pos + 1],
                           plan.hand_vs_table[pos] & plan.hand_vs_table[pos + 1])
-    fam = ObjectClearance(vplan, sp, clearance)
-    g, rows = evaluate_numeric(fam, Qv, sp)
-    # as a distance against the full clearance: rows with a lower bound of 0 (the hand near a contact)
-    # count ``clearance`` less tight
-    np.minimum.at(out, pos[rows.knot], g - rows.lb + clearance)
+    fams = [TableClearance(vplan, sp, clearance)]
+    if any(vplan.obstacles):
+        fams.append(ObjectClearance(vplan, sp, clearance))
+    for fam in fams:
+        g, rows = evaluate_numeric(fam, Qv, sp)
+        if rows.knot.size == 0:
+            continue
+        # as a distance against the full clearance: rows with a lower bound of 0 (the hand near a
+        # contact) count ``clearance`` less tight
+        np.minimum.at(out, pos[rows.knot], np.asarray(g, float).ravel() - rows.lb + clearance)
     return out
 
 

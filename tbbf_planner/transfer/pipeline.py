@@ -132,17 +132,49 @@ def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0
         r = kin.ik(plan.X_ref[k], kin.q_nominal, restarts=8, margin=max(margin, 1e-4))
         if r.ok:
             cands[k].append(r.q)
+    Q, ok = _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max)
+    # a contact segment the chosen sequence does not follow (a knot unreached or a jump of a branch
+    # switch inside it): knot-by-knot IK may have lost a path that tracking the whole segment from other
+    # starting postures follows (another wrist branch, say); its joint path joins the candidates, and so
+    # do the knots after and before it continued on that branch, then the sequence is chosen again
+
+    tracked = 0
+    for seg in contact_chains(plan):
+        if ok[seg.start:seg.stop].all():
+            continue
+        for path in track_segment(plan, kin, seg, margin=max(margin, 1e-4), dq_max=dq_max, max_paths=2):
+            tracked += 1
+            for k, q in zip(range(seg.start, seg.stop), path):
+                if all(np.abs(q - c).max() > 0.05 for c in cands[k]):
+                    cands[k].append(q)
+            for q, ends in ((path[-1], range(seg.stop, n)), (path[0], range(seg.start - 1, -1, -1))):
+                for k in ends:  # continue the branch until IK loses it or it meets a known candidate
+                    r = kin.ik(plan.X_ref[k], q, **kw)
+                    if not r.ok or any(np.abs(r.q - c).max() <= 0.05 for c in cands[k]):
+                        break
+                    cands[k].append(r.q)
+                    q = r.q
+    if tracked:
+        Q, ok = _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max)
+    log.info("branch warm start: %d of %d knots ok, %d segment paths tracked (knot-by-knot tracking: %d)",
+             int(ok.sum()), n, tracked, int(ok_track.sum()))
+    return Q, ok
+
+
+def _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max) -> tuple[np.ndarray, np.ndarray]:
+    """Dynamic programming over the knots' IK candidates ``cands`` (a list per knot) for the sequence
+    with the least joint motion, joint-speed excess at the demonstration's timing and joint-limit
+    proximity: ``(Q (N, 7), ok (N,))``, ok where a knot was reached without a jump over 1 rad."""
+    n = plan.n
     reached = np.array([len(c) > 0 for c in cands])
     # a free knot (Transport, Rest, Delay) whose blended reference is out of reach carries only a cost:
     # it is left out of the branch choice and interpolated in joint space between its neighbours
     use = np.flatnonzero(reached | ~free)
     if use.size == 0:
         return np.asarray(Q_track, float), np.zeros(n, bool)
-    for k in use:
-        if not reached[k]:  # unreachable keyframe / path knot: the tracked attempt, flagged
-            cands[k].append(np.asarray(Q_track[k]))
+    # an unreachable keyframe / path knot: the tracked attempt, flagged
+    C = [np.array(cands[k]) if reached[k] else np.asarray(Q_track[k])[None] for k in use]
     span = hi - lo
-    C = [np.array(cands[k]) for k in use]
 
     def node(i):
         inside = np.maximum(np.maximum(lo + 0.1 - C[i], C[i] - hi + 0.1), 0.0).sum(axis=1)
@@ -169,10 +201,7 @@ def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0
     for jnt in range(7):
         Q[:, jnt] = np.interp(plan.t, plan.t[use], Qu[:, jnt])
     jumps = np.r_[0.0, np.abs(np.diff(Q, axis=0)).max(axis=1)]
-    ok = (reached | free) & (jumps <= 1.0)
-    log.info("branch warm start: %d of %d knots reached, %d free knots interpolated (tracking: %d)",
-             int(reached.sum()), n, int((~reached & free).sum()), int(ok_track.sum()))
-    return Q, ok
+    return Q, (reached | free) & (jumps <= 1.0)
 
 
 def _warm_start_score(plan, kin, lim, margin: float, problem=None, sp=None) -> tuple[float, np.ndarray, np.ndarray]:
@@ -210,12 +239,33 @@ def contact_segments(plan, obj: str) -> list:
     return [s for s in plan.knot_segments if s.obj == obj and s.therblig in CONTACT]
 
 
-def segment_trackable(plan, kin, seg, *, margin: float = 1e-4, dq_max=None, seeds: int = 8,
-                      q_start=None) -> bool:
-    """Whether inverse kinematics follows a contact segment's retargeted poses (keyframes and path)
-    continuously: every knot reached with the joints ``margin`` rad inside their limits, and joint steps
-    between knots within ``dq_max`` at the demonstration's timing. Starts at the segment's first knot
-    from ``q_start``, the demonstration's posture, then ``seeds`` seeded random postures."""
+def contact_chains(plan, obj: str | None = None) -> list:
+    """Runs of Grasp / Use / Release segments (in knots) that follow one another with no free knot
+    between them (a flip's Use and the Release after it), each as one :class:`Segment` spanning the run
+    (therblig and object of its first segment): the arm cannot change its IK branch inside a run. With
+    ``obj``, only the runs with a segment acting on ``obj``."""
+    from tbbf_planner.therbligs import Segment
+    from tbbf_planner.transfer.retarget import CONTACT
+
+    runs: list[list] = []
+    for s in plan.knot_segments:
+        if s.therblig not in CONTACT:
+            continue
+        if runs and runs[-1][-1].stop == s.start:
+            runs[-1].append(s)
+        else:
+            runs.append([s])
+    return [Segment(r[0].therblig, r[0].start, r[-1].stop, r[0].obj) for r in runs
+            if obj is None or any(s.obj == obj for s in r)]
+
+
+def track_segment(plan, kin, seg, *, margin: float = 1e-4, dq_max=None, seeds: int = 8,
+                  q_start=None, max_paths: int = 1) -> list[np.ndarray]:
+    """Joint paths ``(stop - start, 7)`` along which inverse kinematics follows a contact segment's
+    retargeted poses (keyframes and path) continuously: every knot reached with the joints ``margin`` rad
+    inside their limits, and joint steps between knots within ``dq_max`` at the demonstration's timing.
+    Tracking starts at the segment's first knot from ``q_start``, the demonstration's posture, then
+    ``seeds`` seeded random postures; up to ``max_paths`` distinct paths are returned ([] if none)."""
     ks = np.arange(seg.start, seg.stop)
     lo, hi = np.asarray(kin.lower) + margin, np.asarray(kin.upper) - margin
     dq_max = np.full(7, np.inf) if dq_max is None else np.asarray(dq_max, float)
@@ -223,22 +273,31 @@ def segment_trackable(plan, kin, seg, *, margin: float = 1e-4, dq_max=None, seed
     starts = [q for q in (q_start, plan.q_demo[ks[0]]) if q is not None]
     starts += [rng.uniform(lo, hi) for _ in range(seeds)]
     tried: list[np.ndarray] = []
+    paths: list[np.ndarray] = []
     for q0 in starts:
         r = kin.ik(plan.X_ref[ks[0]], q0, restarts=0, max_iters=60, margin=margin)
         if not r.ok or any(np.abs(r.q - c).max() < 0.05 for c in tried):
             continue
         tried.append(r.q)
-        q_prev, good = r.q, True
+        path, good = [r.q], True
         for k in ks[1:]:
-            r = kin.ik(plan.X_ref[k], q_prev, restarts=0, max_iters=60, margin=margin)
-            step = np.abs(r.q - q_prev) / max(float(plan.t[k] - plan.t[k - 1]), 1e-3)
+            r = kin.ik(plan.X_ref[k], path[-1], restarts=0, max_iters=60, margin=margin)
+            step = np.abs(r.q - path[-1]) / max(float(plan.t[k] - plan.t[k - 1]), 1e-3)
             if not r.ok or (step > dq_max).any():
                 good = False
                 break
-            q_prev = r.q
+            path.append(r.q)
         if good:
-            return True
-    return False
+            paths.append(np.array(path))
+            if len(paths) >= max_paths:
+                break
+    return paths
+
+
+def segment_trackable(plan, kin, seg, *, margin: float = 1e-4, dq_max=None, seeds: int = 8,
+                      q_start=None) -> bool:
+    """Whether :func:`track_segment` finds a joint path along a contact segment."""
+    return bool(track_segment(plan, kin, seg, margin=margin, dq_max=dq_max, seeds=seeds, q_start=q_start))
 
 
 def reachable_turns(problem, kin) -> dict[str, list[float]]:
@@ -260,7 +319,7 @@ def reachable_turns(problem, kin) -> dict[str, list[float]]:
         for a in symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name]):
             plan = build_plan(problem, {name: a})
             if all(segment_trackable(plan, kin, sg, margin=problem.limits.joint_margin, dq_max=dq_max)
-                   for sg in contact_segments(plan, name)):
+                   for sg in contact_chains(plan, name)):
                 ok.append(float(a))
         out[name] = ok
     return out

@@ -221,3 +221,59 @@ def test_a_piece_over_the_torque_limit_is_slowed_until_it_holds():
     assert res.status is not TimingStatus.FAILED, res.message
     torque = [v["max_ratio"] for v in res.verification if v["family"] == "torque"]
     assert max(torque) <= 1.0
+
+
+def test_boundaries_at_gripper_events_stay():
+    """A Grasp's end is where the fingers close: moving it to a slower knot of the Transport after it
+    timed the close event where the hand had already left the block (foam flipping, sim layout 4)."""
+    from tbbf_planner.therbligs import Segment
+    from tbbf_planner.timing.retime import _rest_boundaries
+    from tbbf_planner.trajectory import GripperEvent
+
+    n = 30
+    q = np.zeros((n, 7))
+    # moving everywhere except a still stretch two knots into the Transport after the Grasp
+    q[:, 0] = np.r_[np.linspace(0, 1, 10), np.linspace(1.05, 1.5, 10), [1.6, 1.7, 1.7, 1.7],
+                    np.linspace(1.8, 2.3, 6)]
+    bounds = [0, 10, 20, n]
+    th = [Therblig.TRANSPORT_EMPTY, Therblig.GRASP, Therblig.TRANSPORT_LOADED]
+    segs = tuple(Segment(t, a, b) for t, a, b in zip(th, bounds[:-1], bounds[1:]))
+    seg_idx = np.concatenate([np.full(b - a, i) for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))])
+    free = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs)
+    assert _rest_boundaries(free, 3).get(20, 20) != 20  # without an event the boundary moves
+    held = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs,
+                     events=(GripperEvent(19, "close", "block"),))
+    assert _rest_boundaries(held, 3).get(20, 20) == 20
+
+
+def test_transport_cubic_stays_inside_the_joint_limits(kin):
+    """Knots inside the limits whose cubic swings past one between them (large uneven steps next to a
+    limit) get midpoints until the timed trajectory stays inside; the 1 kHz check reports positions."""
+    from tbbf_planner.therbligs import Segment
+
+    lim = kin.limits
+    lo, hi = np.asarray(lim.q_min), np.asarray(lim.q_max)
+    mid = 0.5 * (lo + hi)
+    q = np.tile(mid, (6, 1))
+    j = 3  # joint 4, range [-3.07, -0.07]
+    q[:, j] = [-1.5, -2.0, hi[j] - 0.05, hi[j] - 0.05, -2.6, -3.0]
+    path = JointPath(q=q, t_demo=np.array([0.0, 0.1, 0.2, 1.5, 1.6, 1.7]), segment=np.zeros(6, int),
+                     segments=(Segment(Therblig.TRANSPORT_EMPTY, 0, 6),))
+    from scipy.interpolate import CubicSpline
+
+    res = retime(path, config=TimingConfig(cross_check_drake=False), kin=kin)
+    assert res.status is not TimingStatus.FAILED, res.message
+    t, qq, _, _ = _resample(res.trajectory)
+    assert (qq >= lo - 1e-6).all() and (qq <= hi + 1e-6).all()
+    pos = [v for v in res.verification if v["family"] == "position"]
+    assert pos and max(v["max_ratio"] for v in pos) <= 1.0
+    # the fixture is a real test: the plain cubic through these knots leaves the limit
+    from tbbf_planner.timing.retime import _Retimer
+
+    rt = _Retimer(path, TimingConfig(), kin, lim)
+    s = np.linspace(0, 1, 6) ** 0.5
+    plain = CubicSpline(s, q, axis=0, bc_type="not-a-knot")(np.linspace(0, 1, 2001))
+    assert plain[:, j].max() > hi[j]
+    q2, s2 = rt._within_limits(q, s)
+    fine = CubicSpline(s2, q2, axis=0, bc_type="not-a-knot")(np.linspace(0, 1, 2001))
+    assert q2.shape[0] > 6 and fine[:, j].max() <= hi[j] + 1e-6

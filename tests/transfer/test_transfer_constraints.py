@@ -239,9 +239,9 @@ def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
 
 
 def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
-    """Between two Transport knots the check evaluates the object-clearance rows at the chord's samples:
-    per interval, the smallest distance of a plain loop over the arm and held-object spheres at
-    ``(q_k + q_(k+1)) / 2``; intervals of other segments are not checked (inf)."""
+    """Between two Transport knots the check evaluates the object- and table-clearance rows at the
+    chord's samples: per interval, the smallest distance of a plain loop over the arm and held-object
+    spheres at ``(q_k + q_(k+1)) / 2``; intervals of other segments are not checked (inf)."""
     from tbbf_planner.transfer.constraints import interval_clearance
     from tbbf_planner.transfer.retarget import TRANSPORT
 
@@ -251,30 +251,47 @@ def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
     Q = plan.q_demo
     gaps = interval_clearance(plan, sp, Q, 0.01, samples=(0.5,))
     radii = np.array([s.radius for s in sp.sphere_list])
-    checked = 0
+    hand = np.array([s.link in HAND_LINKS for s in sp.sphere_list])
+    hand7 = np.array([s.link in ("panda_hand", "panda_link7") for s in sp.sphere_list])
+    finger = hand & ~np.array([s.link == "panda_hand" for s in sp.sphere_list])
+    checked = with_objects = 0
     for k in range(plan.n - 1):
         transport = plan.seg[k] == plan.seg[k + 1] and plan.segments[plan.seg[k]].therblig in TRANSPORT
-        if not (transport and plan.obstacles[k]):
+        if not transport:
             assert np.isinf(gaps[k])
             continue
         q = 0.5 * (Q[k] + Q[k + 1])
-        C, r = np.asarray(sp.spheres(q)), radii
-        free = (plan.held_vs_table[k] and plan.held_vs_table[k + 1]) or (
-            plan.hand_vs_table[k] and plan.hand_vs_table[k + 1] and plan.held[k].shape[0] == 0)
+        C0 = np.asarray(sp.spheres(q))
+        C, r = C0, radii
+        hand_free = plan.hand_vs_table[k] and plan.hand_vs_table[k + 1]
+        free = (plan.held_vs_table[k] and plan.held_vs_table[k + 1]) or (hand_free and plan.held[k].shape[0] == 0)
+        T = sp.kin.fk(q)
+        Ch = T[:3, :3] @ plan.held[k][:, :3].T + T[:3, 3:4] if plan.held[k].shape[0] else np.zeros((3, 0))
         if free and plan.held[k].shape[0]:
-            T = sp.kin.fk(q)
-            C = np.hstack([C, T[:3, :3] @ plan.held[k][:, :3].T + T[:3, 3:4]])
+            C = np.hstack([C, Ch])
             r = np.concatenate([r, plan.held[k][:, 3]])
         # near a contact the hand's spheres only have to stay out of the objects (lower bound 0)
         slack = np.zeros(C.shape[1])
         if not free:
-            slack[:sp.n_spheres] = 0.01 * np.array([s.link in HAND_LINKS for s in sp.sphere_list])
+            slack[:sp.n_spheres] = 0.01 * hand
         best = np.inf
         for ob in plan.obstacles[k]:
             best = min(best, float((ob.signed_distance(C.T) - r + slack).min()))
-        assert abs(gaps[k] - best) < 1e-8
+        with_objects += bool(plan.obstacles[k])
+        # the table: every sphere above it by the clearance; near a contact the hand and link 7 only
+        # out of it, the fingers unchecked
+        if hand_free:
+            z, rr = C0[2], radii
+            if plan.held_vs_table[k] and plan.held_vs_table[k + 1] and Ch.shape[1]:
+                z, rr = np.concatenate([z, Ch[2]]), np.concatenate([rr, plan.held[k][:, 3]])
+            best = min(best, float((z - rr).min()))
+        else:
+            arm = ~hand7 & ~finger
+            best = min(best, float((C0[2, arm] - radii[arm]).min()),
+                       float((C0[2, hand7] - radii[hand7] + 0.01).min()))
+        assert abs(gaps[k] - best) < 1e-8, k
         checked += 1
-    assert checked > 10
+    assert checked > 10 and with_objects > 10
 
 
 def test_refined_knot_is_tied_to_the_chord_it_splits(demo, sp):

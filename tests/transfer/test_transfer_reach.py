@@ -73,3 +73,34 @@ def test_warm_start_branches_reach_what_tracking_loses():
     assert ok.sum() >= plan.n - 5
     contact = np.setdiff1d(np.arange(plan.n), plan.free)
     assert ok[contact].mean() > 0.95
+
+
+def test_contact_chains_join_a_flip_and_its_release(foam_sim):
+    from tbbf_planner.transfer.pipeline import contact_chains
+    from tbbf_planner.transfer.retarget import build_plan
+
+    plan = build_plan(make_problem(foam_sim, new_layout_poses(foam_sim, 1010)))
+    chains = contact_chains(plan)
+    assert [(c.therblig.code, c.obj) for c in chains] == [("G", "foam_block_a"), ("U", "flip_pad"),
+                                                          ("G", "foam_block_b"), ("U", "flip_pad")]
+    seg = {s.start: s for s in plan.knot_segments}
+    for c in chains[1::2]:  # each Use runs straight into its Release: one chain, one IK branch
+        assert seg[c.start].therblig.code == "U" and c.stop == seg[seg[c.start].stop].stop
+    assert [c.obj for c in contact_chains(plan, "foam_block_b")] == ["foam_block_b"]
+
+
+def test_warm_start_follows_a_flip_on_another_wrist_branch(foam_sim, kin):
+    """foam flipping sim layout 18 (seed 1018): knot-by-knot IK follows the second flip on a branch that
+    runs into joint 7's limit in its Release; tracking the Use and Release as one chain from other
+    postures finds a branch that does both, and the transfer, infeasible before, solves."""
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.pipeline import choose_symmetry, contact_chains
+
+    p = make_problem(foam_sim, new_layout_poses(foam_sim, 1018, kin=kin))
+    sp = symbolic_panda()
+    plan, Q, ok = choose_symmetry(p, sp.kin, None, sp)
+    for c in contact_chains(plan):
+        assert ok[c.start:c.stop].all(), (c, np.flatnonzero(~ok[c.start:c.stop]) + c.start)
+        assert np.abs(np.diff(Q[c.start:c.stop], axis=0)).max() < 1.0
+    r = solve(p, diagnose=False)
+    assert r.status is TransferStatus.SOLVED, r.message
