@@ -450,9 +450,9 @@ def _rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
     Labelled boundaries come from an annotator or a segmenter and may sit a few frames into a
     motion; a rest-to-rest piece planned from there would have to stop the arm abruptly.
 
-    A boundary at a gripper event (the knot of a close or open event, or the one after it) stays: the
-    arm stops there by rule, and the event is timed at its piece's end. Moved three knots into the
-    Transport after a leaning grasp, the fingers closed where the hand had left the block by 24 cm.
+    A boundary at a gripper event (the knot of a close or open event, or the one after it) may move
+    back but not past the event's knot: the event is timed at its piece's end. Moved three knots into
+    the Transport after a leaning grasp, the fingers closed where the hand had left the block by 24 cm.
     """
     q, t = path.q, path.t_demo
     n = q.shape[0]
@@ -462,16 +462,15 @@ def _rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
         speed[1:-1] = np.linalg.norm(q[2:] - q[:-2], axis=1) / dt
     out: dict[int, int] = {}
     starts = [s.start for s in path.segments] + [n]
-    pinned = {int(round(e.at)) + d for e in path.events for d in (0, 1)}
+    # a boundary at an event's knot or just after it (the event on its segment's last knot) may move
+    # back, not past the event's knot
+    pinned = {int(round(e.at)) + d: int(round(e.at)) for e in path.events for d in (0, 1)}
     prev = starts[0]
     for j in range(1, len(starts) - 1):
         b = starts[j]
-        if b in pinned:
-            prev = b
-            continue
         # every piece keeps at least one knot interval: never reach the previous (moved) boundary
         lo = max(prev + 1, starts[j - 1] + 1, b - window)
-        hi = min(starts[j + 1] - 1, b + window)
+        hi = min(starts[j + 1] - 1, b + window, pinned.get(b, n))
         if lo > hi:
             continue
         cand = np.arange(lo, hi + 1)

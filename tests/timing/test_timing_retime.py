@@ -243,7 +243,10 @@ def test_boundaries_at_gripper_events_stay():
     assert _rest_boundaries(free, 3).get(20, 20) != 20  # without an event the boundary moves
     held = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs,
                      events=(GripperEvent(19, "close", "block"),))
-    assert _rest_boundaries(held, 3).get(20, 20) == 20
+    assert 17 <= _rest_boundaries(held, 3)[20] <= 19  # the piece ends by the time the fingers close
+    at_stop = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs,
+                        events=(GripperEvent(20, "close", "block"),))
+    assert 17 <= _rest_boundaries(at_stop, 3)[20] <= 20
 
 
 def test_transport_cubic_stays_inside_the_joint_limits(kin):
