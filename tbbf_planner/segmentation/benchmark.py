@@ -26,7 +26,7 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 
-MAIN_MODELS = ("MGSF", "GrNT", "Adaptive-DF", "Transformer", "BiLSTM", "TCN", "MS-TCN")
+MAIN_MODELS = ("MGSF+TCN", "MGSF", "GrNT", "Adaptive-DF", "Transformer", "BiLSTM", "TCN", "MS-TCN")
 SIZES = (30, 90, 150, 210, 270, 312)
 METRIC_COLS = (("bce", "BCE ↓", 4), ("precision_w", "Precision_w", 2), ("recall_w", "Recall_w", 2),
                ("f1_w", "F1_w", 2), ("f1_m", "F1_macro", 2), ("recall_m", "Recall_macro", 2),
@@ -34,18 +34,24 @@ METRIC_COLS = (("bce", "BCE ↓", 4), ("precision_w", "Precision_w", 2), ("recal
                ("f1_50", "F1@50", 2))
 
 
+def _models(args) -> tuple[str, ...]:
+    return tuple(m for m in (args.models.split(",") if getattr(args, "models", None) else MAIN_MODELS) if m)
+
+
 def _run_list(args) -> list[tuple[str, str, int, int]]:
-    """(kind, model, size, seed) in priority order."""
+    """(kind, model, size, seed) in priority order; the primary model (``--primary``, the shipped
+    default's architecture) gets ``--mgsf-seeds`` seeds and the dataset-size ablation."""
+    primary = getattr(args, "primary", "MGSF")
     runs = []
     for seed in range(args.seeds):
-        for m in MAIN_MODELS:
+        for m in _models(args):
             runs.append(("main", m, 312, seed))
     for seed in range(args.ablation_seeds):
         for n in SIZES:
             if n != 312:
-                runs.append(("size", "MGSF", n, seed))
+                runs.append(("size", primary, n, seed))
     for seed in range(args.seeds, args.mgsf_seeds):
-        runs.append(("main", "MGSF", 312, seed))
+        runs.append(("main", primary, 312, seed))
     return runs
 
 
@@ -123,7 +129,8 @@ def report(out: Path, args, cfg) -> Path:
 
     recs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
     main = [r for r in recs if r["kind"] == "main"]
-    size_recs = [r for r in recs if r["kind"] == "size"] + [r for r in main if r["model"] == "MGSF"
+    primary = getattr(args, "primary", "MGSF")
+    size_recs = [r for r in recs if r["kind"] == "size"] + [r for r in main if r["model"] == primary
                                                              and r["seed"] < args.ablation_seeds]
     lines = ["# Therblig segmentation benchmark (Table II layout)", "",
              f"Machine: {_machine_line()}.", "",
@@ -188,7 +195,7 @@ def report(out: Path, args, cfg) -> Path:
                 lines.append(f"| {m} | " + " | ".join(cells) + " |")
     # size ablation
     if size_recs:
-        lines += ["", "## Dataset-size ablation (MGSF; total demonstrations, split 60/20/20 for train/val; "
+        lines += ["", f"## Dataset-size ablation ({primary}; total demonstrations, split 60/20/20 for train/val; "
                   "the test split is the full-data test split of the seed)", "",
                   "| metric | " + " | ".join(f"{n} demos" for n in SIZES) + " |", "|---|" + "---|" * len(SIZES)]
         for key, title in (("recall_w", "Recall_w"), ("precision_w", "Precision_w"), ("f1_w", "F1_w"),
@@ -231,7 +238,9 @@ def main(argv=None) -> int:
     p.add_argument("--novel", default=None, help="folder of novel-task demonstrations")
     p.add_argument("--out", required=True)
     p.add_argument("--seeds", type=int, default=5, help="seeds for every model")
-    p.add_argument("--mgsf-seeds", type=int, default=20)
+    p.add_argument("--mgsf-seeds", type=int, default=20, help="seeds of the primary model")
+    p.add_argument("--primary", default="MGSF+TCN", help="the model given --mgsf-seeds seeds and the size ablation")
+    p.add_argument("--models", default=None, help="comma-separated models (default: all of Table II)")
     p.add_argument("--ablation-seeds", type=int, default=3)
     p.add_argument("--epochs", type=int, default=10, help="max epochs (same for every model)")
     p.add_argument("--patience", type=int, default=3)

@@ -129,14 +129,23 @@ class MGSF(nn.Module):
 
     Ablations on the same code: ``use_meta=False`` is GrNT (gated recursive fusion whose per-step
     gate parameters are plain learned parameters, no meta network).
+
+    A third branch (``tcn_channels > 0``, the model ``MGSF+TCN``): a non-causal dilated temporal
+    convolution stack (the TCN baseline's stage without its classifier, dilations 1..2^(L-1)) whose
+    per-frame state joins ``c_i = [h^L_i; h^T_i; h^C_i]``; the meta vector and the gated fusion are
+    unchanged. The paper's two branches are a recurrent and an attention encoder; neither sees the
+    local shape of a signal over a fixed receptive field the way a convolution does, and the TCN
+    baseline, with that alone, beat the two-branch MGSF on this data (see the model card).
     """
 
     def __init__(self, n_features: int, *, lstm_hidden: int = 48, d_model: int = 64, fusion_dim: int = 96,
-                 steps: int = 3, meta_dim: int = 32, use_meta: bool = True, dropout: float = 0.1):
+                 steps: int = 3, meta_dim: int = 32, use_meta: bool = True, dropout: float = 0.1,
+                 tcn_channels: int = 0, tcn_layers: int = 8):
         super().__init__()
         self.lstm = _BiLSTM(n_features, lstm_hidden)
         self.enc = _Encoder(n_features, d_model, dropout=dropout)
-        c_dim = self.lstm.out_dim + self.enc.out_dim
+        self.tcn = _TCNBranch(n_features, tcn_channels, tcn_layers, dropout) if tcn_channels > 0 else None
+        c_dim = self.lstm.out_dim + self.enc.out_dim + (tcn_channels if self.tcn is not None else 0)
         self.steps, self.use_meta, self.fusion_dim = steps, use_meta, fusion_dim
         self.f0 = nn.Linear(c_dim, fusion_dim)
         self.w_gate = nn.Linear(c_dim + fusion_dim, fusion_dim, bias=False)
@@ -172,7 +181,10 @@ class MGSF(nn.Module):
         return (self.gate_scale.expand(B, -1, -1), self.gate_bias.expand(B, -1, -1))
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        c = torch.cat([self.lstm(x, mask), self.enc(x, mask)], -1)
+        parts = [self.lstm(x, mask), self.enc(x, mask)]
+        if self.tcn is not None:
+            parts.append(self.tcn(x, mask))
+        c = torch.cat(parts, -1)
         c = self.drop(c)
         s, b = self.gate_params(x, c, mask)
         F = self.f0(c)
@@ -260,6 +272,23 @@ class _SingleStage(nn.Module):
         return self.head(h) * m
 
 
+class _TCNBranch(nn.Module):
+    """A dilated residual stack as a branch: ``(B, n, d)`` -> ``(B, n, ch)``, zero on padding."""
+
+    def __init__(self, d_in: int, ch: int, layers: int, dropout: float):
+        super().__init__()
+        self.inp = nn.Conv1d(d_in, ch, 1)
+        self.layers = nn.ModuleList(_DilatedResidual(ch, 2 ** i, dropout) for i in range(layers))
+        self.out_dim = ch
+
+    def forward(self, x, mask):
+        m = mask[:, None].to(x.dtype)
+        h = self.inp(x.transpose(1, 2)) * m
+        for layer in self.layers:
+            h = layer(h, m)
+        return h.transpose(1, 2)
+
+
 class TCN(nn.Module):
     """Non-causal dilated temporal convolutional network (one MS-TCN-style stage, dilations 1..2^(L-1))."""
 
@@ -300,6 +329,7 @@ class MSTCN(nn.Module):
 #: Model name -> constructor ``(n_features) -> nn.Module``.
 MODELS: dict[str, Callable[[int], nn.Module]] = {
     "MGSF": lambda d: MGSF(d),
+    "MGSF+TCN": lambda d: MGSF(d, tcn_channels=48),
     "GrNT": lambda d: MGSF(d, use_meta=False),
     "Adaptive-DF": lambda d: AdaptiveDF(d),
     "Transformer": lambda d: TransformerSeg(d),

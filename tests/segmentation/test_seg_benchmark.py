@@ -19,7 +19,7 @@ def _fake(kind, model, size, seed, recall):
 def test_report_from_cached_runs(tmp_path):
     args = argparse.Namespace(seeds=2, mgsf_seeds=3, ablation_seeds=1, budget_min=1.0)
     runs = _run_list(args)
-    assert runs[0] == ("main", "MGSF", 312, 0) and ("size", "MGSF", 30, 0) in runs
+    assert runs[0] == ("main", "MGSF+TCN", 312, 0) and ("size", "MGSF", 30, 0) in runs
     assert sum(r[1] == "MGSF" and r[0] == "main" for r in runs) == 3
     for kind, model, size, seed, rec in (("main", "MGSF", 312, 0, 90.0), ("main", "MGSF", 312, 1, 92.0),
                                          ("main", "TCN", 312, 0, 80.0), ("size", "MGSF", 30, 0, 60.0)):

@@ -124,3 +124,32 @@ def test_second_order_knot_kernels_equal_automatic_differentiation(sp):
         np.testing.assert_allclose(np.asarray(sp.knot_torque_hess(qq, b)), np.asarray(ref_t(qq, b)), atol=1e-9, rtol=0)
         Hm, Hm_ref = np.asarray(sp.knot_manip_hess(qq, 1.0)), np.asarray(ref_m(qq, 1.0))
         np.testing.assert_allclose(Hm, Hm_ref, atol=1e-9 * max(1e-3, np.abs(Hm_ref).max()), rtol=0)
+
+
+def test_compiled_kernels_match_the_interpreted_ones(monkeypatch, tmp_path):
+    """The derivative kernels built to C give the SX virtual machine's numbers; with TBBF_CODEGEN=0 (or
+    no compiler) the SX function itself is returned."""
+    import casadi as ca
+
+    from tbbf_planner.transfer.kinematics import COMPILED_KERNELS, compiled, symbolic_panda
+
+    sp = symbolic_panda()
+    q = ca.SX.sym("q", 7)
+    f = ca.Function("probe_kernel", [q], [ca.vertcat(ca.sin(q[0]) * q[1], ca.cos(q[2] + q[3]) ** 2)])
+    monkeypatch.setenv("TBBF_CACHE_DIR", str(tmp_path))
+    g = compiled(f)
+    x = np.linspace(-1.0, 1.0, 7)
+    assert np.array_equal(np.asarray(f(x)), np.asarray(g(x)))
+    if g is not f:  # a compiler was found: the library is cached under TBBF_CACHE_DIR and reused
+        assert list(tmp_path.rglob("probe_kernel_*.so"))
+    monkeypatch.setenv("TBBF_CODEGEN", "0")
+    assert compiled(f) is f
+    # the planner's own kernels (as the process built them) against interpreted ones built now
+    from tbbf_planner.transfer.kinematics import SymbolicPanda
+
+    plain = SymbolicPanda()
+    rng = np.random.default_rng(0)
+    for name in COMPILED_KERNELS:
+        a, b = getattr(sp, name), getattr(plain, name)
+        args = [rng.uniform(-1.0, 1.0, a.size_in(i)) for i in range(a.n_in())]
+        assert np.allclose(np.asarray(a(*args)), np.asarray(b(*args)), rtol=1e-12, atol=1e-12), name
