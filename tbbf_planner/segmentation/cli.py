@@ -15,7 +15,8 @@ def register(subparsers) -> None:
 
     tr = sub.add_parser("train", help="train a segmentation model on a folder of labelled demonstrations")
     tr.add_argument("--data", required=True, metavar="DIR", help="folder of labelled demonstration .npz files")
-    tr.add_argument("--model", default="MGSF", help="MGSF, GrNT, Adaptive-DF, Transformer, BiLSTM, TCN, MS-TCN")
+    tr.add_argument("--model", default="MGSF+TCN",
+                    help="MGSF+TCN (the default segmenter's), MGSF, GrNT, Adaptive-DF, Transformer, BiLSTM, TCN, MS-TCN")
     tr.add_argument("--seed", type=int, default=0, help="split and initialisation seed")
     tr.add_argument("--out", required=True, metavar="PATH", help="checkpoint to write (.pt)")
     tr.add_argument("--epochs", type=int, default=None, help="maximum epochs (default: the library's budget)")
@@ -27,7 +28,7 @@ def register(subparsers) -> None:
     pr = sub.add_parser("predict", help="segment one demonstration")
     pr.add_argument("demo", metavar="DEMO", help="demonstration .npz or .csv")
     pr.add_argument("-o", "--output", required=True, metavar="SEGMENTS.json")
-    pr.add_argument("--model", default=None, metavar="CHECKPOINT", help="checkpoint (default: the shipped MGSF)")
+    pr.add_argument("--model", default=None, metavar="CHECKPOINT", help="checkpoint (default: the shipped MGSF+TCN)")
     pr.add_argument("--plot", default=None, metavar="PNG", help="plot predicted (and true, if labelled) therbligs")
     pr.set_defaults(func=cmd_predict)
 

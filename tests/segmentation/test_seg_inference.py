@@ -28,7 +28,7 @@ def test_shipped_checkpoint_segments_demonstrations(demos):
     for task, bound in (("cup_pouring", TRAINING_TASK_ACCURACY), ("plate_scrubbing", NOVEL_TASK_ACCURACY)):
         d = demos[task]
         res = segment(d)
-        assert res.status is SegmentationStatus.OK and res.model == "MGSF"
+        assert res.status is SegmentationStatus.OK and res.model == "MGSF+TCN"
         assert res.probabilities.shape == (d.n_frames, 7)
         np.testing.assert_allclose(res.probabilities.sum(1), 1.0, atol=1e-6)
         validate_segments(res.segments, d.n_frames)
