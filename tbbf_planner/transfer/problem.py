@@ -6,7 +6,9 @@ A problem file (every key but ``demo`` and ``new_poses``/``new_scene`` is option
     demo:                          # exactly one of file / generate
       generate: {task: paper_stamping, scenario: com, seed: 0, index: 0, duration: 60.0}
       # file: demos/mine.npz       # relative to this YAML file
-    segments: from_demo            # or a list of {therblig: G, start: 93, stop: 127, object: stamp}
+    segments: from_demo            # or a list of {therblig: G, start: 93, stop: 127, object: stamp},
+                                   # or predict (the default segmenter; {predict: model.pt} for another):
+                                   # objects bound by tbbf_planner.transfer.binding
     bindings: {2: stamp}           # segment index -> object (overrides the demo's labels)
     new_poses:                     # object -> [x m, y m, yaw rad]; objects not named keep their demo pose
       stamp: [0.45, -0.20, 0.3]
@@ -270,7 +272,34 @@ def _parse_poses(raw: Any, known: Mapping[str, np.ndarray], file, name: str) -> 
     return out
 
 
+def predicted_segments(demo, model=None, file=None) -> tuple[Segment, ...]:
+    """The demonstration's therbligs as the segmenter sees them (``model``: a checkpoint path, or None for
+    the shipped default), each bound to the object it acts on (:func:`tbbf_planner.transfer.binding.bind_objects`);
+    the demonstration's labels, if any, are not used."""
+    from tbbf_planner.segmentation.inference import SegmentationStatus, segment
+    from tbbf_planner.transfer.binding import bind_objects
+
+    res = segment(demo, model)
+    if res.status is not SegmentationStatus.OK:
+        raise ValidationError(f"the segmenter failed: {res.message}", file=file, field="segments",
+                              expected="a demonstration the segmenter can read, or segments given as a list")
+    segs = bind_objects(res.segments, demo)
+    log.info("segments predicted by %s: %d therbligs (%s)", res.model, len(segs),
+             " ".join(sg.therblig.code for sg in segs))
+    return tuple(segs)
+
+
 def _segments(raw: Any, demo, file) -> tuple[Segment, ...]:
+    if raw == "predict" or (isinstance(raw, Mapping) and set(raw) == {"predict"}):
+        model = None
+        if isinstance(raw, Mapping) and raw["predict"] is not None:
+            model = Path(str(raw["predict"]))
+            if file is not None and not model.is_absolute():
+                model = Path(file).parent / model
+            if not model.exists():
+                raise ValidationError(f"no checkpoint at {model}", file=file, field="segments.predict",
+                                      expected="a segmentation checkpoint (.pt), or null for the shipped default")
+        return predicted_segments(demo, model, file)
     if raw is None or raw == "from_demo":
         segs = demo.segments
         if not segs:
@@ -288,7 +317,8 @@ def _segments(raw: Any, demo, file) -> tuple[Segment, ...]:
                 raise ValidationError(exc.message, file=file, field=f"segments[{i}]", expected=exc.expected,
                                       therblig=exc.therblig) from None
     else:
-        raise ValidationError(f"got {raw!r}", file=file, field="segments", expected="'from_demo' or a list")
+        raise ValidationError(f"got {raw!r}", file=file, field="segments",
+                              expected="'from_demo', 'predict', {predict: CHECKPOINT} or a list")
     try:
         validate_segments(segs, demo.n_frames)
     except ValidationError as exc:
@@ -409,7 +439,8 @@ def make_problem(demo, new_poses: Mapping[str, Any] | Any, *, segments=None, bin
     Args:
         demo: a :class:`tbbf_planner.demo.Demonstration` with labels (or give ``segments``) and a scene.
         new_poses: object -> ``[x, y, yaw]`` (m, rad) or ``(4, 4)`` pose, or a :class:`tbbf_planner.scene.Scene`.
-        segments: list of :class:`Segment` (default: the demonstration's labels and bindings).
+        segments: list of :class:`Segment` (default: the demonstration's labels and bindings), or
+            ``"predict"`` for the default segmenter's (:func:`predicted_segments`).
         bindings: segment index -> object, overriding.
         demo_spec: where the demo came from, for :func:`save_problem` (default: its source file, if any).
     """
@@ -419,7 +450,10 @@ def make_problem(demo, new_poses: Mapping[str, Any] | Any, *, segments=None, bin
     if scene is None:
         raise ValidationError("the demonstration has no scene", field="demo", expected="a scene (object poses)")
     X_demo = {o.name: o.X_WO for o in scene.objects}
-    segs = list(segments) if segments is not None else list(_segments(None, demo, None))
+    if isinstance(segments, str):
+        segs = list(_segments(segments, demo, None))
+    else:
+        segs = list(segments) if segments is not None else list(_segments(None, demo, None))
     validate_segments(segs, demo.n_frames)
     for k, obj in (bindings or {}).items():
         segs[int(k)] = dataclasses.replace(segs[int(k)], obj=obj)

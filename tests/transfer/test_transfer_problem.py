@@ -76,3 +76,42 @@ def test_demo_file_relative_to_the_problem(tmp_path):
     p = _write(tmp_path, {"demo": {"file": "demos/d.npz"}, "new_poses": {"paper": [0.66, 0.0, -0.2]}})
     prob = load_problem(p)
     assert prob.demo.n_frames == demo.n_frames
+
+
+@pytest.mark.parametrize("task", ["board_rolling", "foam_block_flipping", "plate_scrubbing", "spoon_tilting",
+                                  "paper_stamping", "cup_pouring", "bricks_gluing"])
+def test_objects_are_bound_as_the_labels_bind_them(task):
+    """The binding rule (nearest footprint at the grasp / use, the support under a release, the next
+    contact's object for a transport) gives every segment the object its label names."""
+    import dataclasses
+
+    from tbbf_planner.data.generator import GeneratorConfig, generate_demonstration
+    from tbbf_planner.transfer.binding import bind_objects
+
+    d = generate_demonstration(task, "com", 0, index=0, config=GeneratorConfig(render_image=False))
+    got = bind_objects([dataclasses.replace(s, obj=None) for s in d.segments], d)
+    assert [s.obj for s in got] == [s.obj for s in d.segments]
+    assert sum(s.obj is not None for s in got) >= 5
+
+
+def test_segments_predicted_by_the_default_segmenter(tmp_path):
+    """``segments: predict`` runs the shipped segmenter on the demonstration (its labels unused), binds
+    the objects and solves; a missing checkpoint is a named error."""
+    from tbbf_planner.segmentation.inference import DEFAULT_CHECKPOINT
+    from tbbf_planner.transfer import TransferStatus, solve
+
+    if not DEFAULT_CHECKPOINT.exists():
+        pytest.skip("shipped checkpoint missing")
+    data = {"demo": {"generate": {"task": "board_rolling", "scenario": "sim", "seed": 0, "index": 0,
+                                  "duration": 60.0}},
+            "segments": "predict", "new_poses": {"dough_board": [0.5, 0.05, 0.3]}}
+    prob = load_problem(_write(tmp_path, data))
+    labels = make_problem(prob.demo, {}).segments
+    codes = [s.therblig.code for s in prob.segments]
+    assert codes == [s.therblig.code for s in labels]  # this demonstration is segmented without a miss
+    assert [s.obj for s in prob.segments] == [s.obj for s in labels]
+    assert all(abs(a.start - b.start) <= 5 for a, b in zip(prob.segments, labels))
+    assert solve(prob, diagnose=False).status is TransferStatus.SOLVED
+    data["segments"] = {"predict": "nope.pt"}
+    with pytest.raises(ValidationError, match="segments.predict"):
+        load_problem(_write(tmp_path, data))
