@@ -258,22 +258,9 @@ class _DilatedResidual(nn.Module):
         return (h + self.drop(self.out(torch.relu(self.conv(h))))) * m
 
 
-class _SingleStage(nn.Module):
-    def __init__(self, d_in: int, ch: int, layers: int, dropout: float):
-        super().__init__()
-        self.inp = nn.Conv1d(d_in, ch, 1)
-        self.layers = nn.ModuleList(_DilatedResidual(ch, 2 ** i, dropout) for i in range(layers))
-        self.head = nn.Conv1d(ch, NUM_THERBLIGS, 1)
-
-    def forward(self, x, m):  # x (B, d, n)
-        h = self.inp(x) * m
-        for layer in self.layers:
-            h = layer(h, m)
-        return self.head(h) * m
-
-
 class _TCNBranch(nn.Module):
-    """A dilated residual stack as a branch: ``(B, n, d)`` -> ``(B, n, ch)``, zero on padding."""
+    """A dilated residual stack (dilations 1..2^(L-1)) as a branch: ``(B, n, d)`` -> ``(B, n, ch)``,
+    zero on padding."""
 
     def __init__(self, d_in: int, ch: int, layers: int, dropout: float):
         super().__init__()
@@ -281,12 +268,25 @@ class _TCNBranch(nn.Module):
         self.layers = nn.ModuleList(_DilatedResidual(ch, 2 ** i, dropout) for i in range(layers))
         self.out_dim = ch
 
-    def forward(self, x, mask):
-        m = mask[:, None].to(x.dtype)
-        h = self.inp(x.transpose(1, 2)) * m
+    def features(self, x, m):  # x (B, d, n), m (B, 1, n) -> (B, ch, n)
+        h = self.inp(x) * m
         for layer in self.layers:
             h = layer(h, m)
-        return h.transpose(1, 2)
+        return h
+
+    def forward(self, x, mask):
+        return self.features(x.transpose(1, 2), mask[:, None].to(x.dtype)).transpose(1, 2)
+
+
+class _SingleStage(_TCNBranch):
+    """One MS-TCN stage: the dilated stack and a per-frame classifier, on ``(B, d, n)``."""
+
+    def __init__(self, d_in: int, ch: int, layers: int, dropout: float):
+        super().__init__(d_in, ch, layers, dropout)
+        self.head = nn.Conv1d(ch, NUM_THERBLIGS, 1)
+
+    def forward(self, x, m):  # x (B, d, n)
+        return self.head(self.features(x, m)) * m
 
 
 class TCN(nn.Module):

@@ -133,11 +133,10 @@ def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0
         if r.ok:
             cands[k].append(r.q)
     Q, ok = _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max)
-    # a contact segment the chosen sequence does not follow (a knot unreached or a jump of a branch
-    # switch inside it): knot-by-knot IK may have lost a path that tracking the whole segment from other
-    # starting postures follows (another wrist branch, say); its joint path joins the candidates, and so
-    # do the knots after and before it continued on that branch, then the sequence is chosen again
-
+    # a contact chain the chosen sequence does not follow (a knot unreached or a branch switch inside
+    # it): knot-by-knot IK may have lost a path that tracking the whole chain from other starting
+    # postures follows (another wrist branch, say); its joint path joins the candidates, and so do the
+    # knots after and before it continued on that branch, then the sequence is chosen again
     tracked = 0
     for seg in contact_chains(plan):
         if ok[seg.start:seg.stop].all():
@@ -229,14 +228,6 @@ def _clearance_shortfall(problem, plan, sp, Q) -> float:
     fam = ObjectClearance(plan, sp, problem.limits.clearance)
     g, rows = evaluate_numeric(fam, Q, sp)
     return float(np.maximum(rows.lb - g, 0.0).sum())
-
-
-def contact_segments(plan, obj: str) -> list:
-    """The Grasp / Use / Release segments (in knots) acting on ``obj``: their keyframes and paths are
-    fixed relative to ``obj`` by retargeting."""
-    from tbbf_planner.transfer.retarget import CONTACT
-
-    return [s for s in plan.knot_segments if s.obj == obj and s.therblig in CONTACT]
 
 
 def contact_chains(plan, obj: str | None = None) -> list:
