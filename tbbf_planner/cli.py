@@ -226,6 +226,10 @@ _STAGE_CLIS = ("tbbf_planner.segmentation.cli", "tbbf_planner.transfer.cli", "tb
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # started as a program: glibc's tcache sized for Drake's simulation (see _runtime)
+        from tbbf_planner._runtime import tune_allocator
+
+        tune_allocator()
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)

@@ -126,6 +126,10 @@ def _table(rows: list[dict]) -> list[dict]:
 
 
 def main(argv=None) -> int:
+    if argv is None:  # started as a program: glibc's tcache sized for Drake's simulation (see _runtime)
+        from tbbf_planner._runtime import tune_allocator
+
+        tune_allocator()
     ap = argparse.ArgumentParser(prog="python -m tbbf_planner.evaluation.benchmark")
     ap.add_argument("--layouts", type=int, default=20)
     ap.add_argument("--out", type=Path, default=Path("out/bench_success"))

@@ -24,6 +24,10 @@ def _scene_with_clutter(scene):
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # started as a program: glibc's tcache sized for Drake's simulation (see _runtime)
+        from tbbf_planner._runtime import tune_allocator
+
+        tune_allocator()
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--repeat", type=int, default=6, help="carries of the block (6 gives about 57 s)")
     p.add_argument("--html", metavar="OUT.html", help="also time a run that records a replay here")

@@ -95,6 +95,13 @@ class SimConfig:
             space and each other): correct stacking and distributed contact patches, but 2-4 times
             slower with a cluttered scene. Primitives with a dimension below ``thin_rigid`` m stay rigid
             (a compliant 2-mm box is unstable).
+        mesh_sagitta: m, the largest distance between a cylinder's circle and the polygon of its
+            hydroelastic mesh: the mesh's resolution hint is ``sqrt(8 r mesh_sagitta)`` (the chord whose
+            sagitta that is) unless the cylinder's smallest dimension is larger, and at least 5 mm. A
+            hint tied to the smallest dimension alone tessellates a flat 27-cm plate (2 cm thick) into
+            253 polygons against the table, every step: 0.8 x real time for plate scrubbing on this
+            machine; at a 2.5-mm sagitta (hint 5.2 cm, 100 polygons) the same run is twice as fast and
+            meets the same criteria to 1e-3 (session 7, see the README).
         kp, kd, ki: inverse-dynamics controller gains (1/s², 1/s, 1/s³), same for each joint.
         joint_stiffness: N·m/rad and joint_damping: N·m·s/rad, per arm joint, a joint impedance on top
             of the inverse-dynamics controller, as implicit actuator PDs (``PdControllerGains``) that SAP
@@ -150,6 +157,7 @@ class SimConfig:
     compliant_task_objects: bool = True
     finger_squeeze: float = 0.001
     thin_rigid: float = 0.01
+    mesh_sagitta: float = 0.0025
     log_dt: float = 0.01
     settle_time: float = 0.5
     kp: float = 400.0
@@ -201,8 +209,8 @@ class SimConfig:
                 object.__setattr__(self, name, tuple(arr))
         for name in ("time_step", "log_dt", "kp", "kd", "finger_kp", "finger_kd", "finger_speed", "friction",
                      "table_thickness", "max_weld_gap", "html_fps", "hydroelastic_modulus",
-                     "thin_rigid", "force_speed", "force_offset_max", "force_threshold", "force_filter_s",
-                     "force_period"):
+                     "thin_rigid", "mesh_sagitta", "force_speed", "force_offset_max", "force_threshold",
+                     "force_filter_s", "force_period"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValidationError(f"{name} = {v!r}", field=name, expected="a finite number > 0")
@@ -419,6 +427,18 @@ def default_criteria(scene, traj, **kw) -> SuccessCriteria:
 
 
 # ------------------------------------------------------------------------------------------ building
+def mesh_resolution_hint(min_size: float, radius: float | None, sagitta: float) -> float:
+    """m, the hydroelastic resolution hint of a primitive (see ``SimConfig.mesh_sagitta``).
+
+    ``min_size``: its smallest dimension; ``radius``: a cylinder's (None: a box, whose mesh ignores the
+    hint). A circle of radius r cut into chords of length h is off by the sagitta h² / (8 r) at most.
+    """
+    hint = max(float(min_size), 0.005)
+    if radius is not None and sagitta > 0:
+        hint = max(hint, math.sqrt(8.0 * float(radius) * float(sagitta)))
+    return hint
+
+
 class _Sim:
     """The built diagram and the handles the run loop needs."""
 
@@ -444,11 +464,11 @@ class _Sim:
             contact_model=cfg.contact_model), builder)
         hydro = cfg.contact_model != "point"
 
-        def props(min_size: float, compliant: bool, modulus=None, friction=None):
+        def props(min_size: float, compliant: bool, modulus=None, friction=None, radius=None):
             pr = ProximityProperties()
             mu = cfg.friction if friction is None else friction
             AddContactMaterial(friction=CoulombFriction(mu, mu), properties=pr)
-            hint = max(min_size, 0.005)  # coarse tessellation of cylinders (boxes ignore it): speed
+            hint = mesh_resolution_hint(min_size, radius, cfg.mesh_sagitta)  # boxes ignore it
             if hydro and compliant and min_size >= cfg.thin_rigid:
                 AddCompliantHydroelasticProperties(hint, modulus or cfg.hydroelastic_modulus, pr)
             elif hydro:
@@ -504,7 +524,8 @@ class _Sim:
                 plant.RegisterCollisionGeometry(body, X_OG, geom, f"{spec.name}_{k}",
                                                 props(min(dims), cfg.compliant_objects
                                                       or (cfg.compliant_task_objects and spec.name in involved),
-                                                      spec.contact_modulus, spec.friction))
+                                                      spec.contact_modulus, spec.friction,
+                                                      size[0] if shape == "cylinder" else None))
                 plant.RegisterVisualGeometry(body, X_OG, geom, f"{spec.name}_{k}_visual", np.r_[color, 1.0])
             self.bodies[spec.name] = body
 

@@ -238,3 +238,19 @@ def test_force_guard_config():
     with pytest.raises(ValidationError) as e:
         SimConfig(force_guard=0.0)
     assert e.value.field == "force_guard"
+
+
+def test_cylinder_mesh_hint_bounds_the_sagitta():
+    from tbbf_planner.sim.simulate import mesh_resolution_hint
+
+    # a flat 27-cm plate: the hint is the chord whose sagitta is mesh_sagitta, not the 2-cm thickness
+    h = mesh_resolution_hint(0.02, 0.135, 0.0025)
+    assert h == pytest.approx(np.sqrt(8 * 0.135 * 0.0025))
+    r = 0.135
+    assert r * (1 - np.cos(h / (2 * r))) <= 0.0025  # the exact sagitta of that chord
+    # a tall glue stick keeps its smallest dimension; a box ignores the radius rule; a floor of 5 mm
+    assert mesh_resolution_hint(0.05, 0.025, 0.0025) == 0.05
+    assert mesh_resolution_hint(0.02, None, 0.0025) == 0.02
+    assert mesh_resolution_hint(0.001, None, 0.0025) == 0.005
+    with pytest.raises(ValidationError, match="mesh_sagitta"):
+        SimConfig(mesh_sagitta=0.0)
