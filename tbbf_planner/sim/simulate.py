@@ -149,7 +149,7 @@ class SimConfig:
             the friction of a scrubbing brush). Motion along the surface, and up, is tracked as planned.
     """
 
-    time_step: float = 0.003
+    time_step: float = 0.004
     contact_approximation: str = "sap"
     contact_model: str = "hydroelastic_with_fallback"
     hydroelastic_modulus: float = 5e6
