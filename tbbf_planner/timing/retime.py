@@ -313,7 +313,7 @@ class _Retimer:
     def drake_toppra(self, q: np.ndarray, vscale: float) -> float | None:
         """Duration Drake's Toppra finds on the same (arc-length) path with the same kinematic limits."""
         try:
-            from pydrake.multibody.optimization import CalcGridPointsOptions, Toppra
+            from pydrake.multibody.optimization import Toppra
             from pydrake.trajectories import PiecewisePolynomial
 
             from tbbf_planner.robot import build_panda_plant
@@ -324,14 +324,17 @@ class _Retimer:
             q = _dedupe(q)
             if q.shape[0] < 2:
                 return 0.0
-            s = _arc_parameter(q)
+            # the path this planner's TOPPRA times: the same knots (with the midpoints that keep the
+            # cubic inside the joint limits), not-a-knot ends (Drake's default without end derivatives;
+            # clamped q' = 0 ends left a grid point next to the end with s-dot 4e-9, and Drake's Toppra
+            # then returned 1.1e6 s for a 1-s transport) and the same grid (knots, midpoints)
+            q, s = self._within_limits(q, _arc_parameter(q))
             nq = plant.num_positions()
             Q = np.zeros((nq, q.shape[0]))
             Q[:7] = q.T
             Q[7:] = 0.04 if nq > 7 else 0.0
-            pp = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(s, Q, np.zeros(nq), np.zeros(nq))
-            grid = np.linspace(0, 1, self.cfg.gridpoints)
-            tp = Toppra(pp, plant, grid)
+            pp = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(s, Q, False)
+            tp = Toppra(pp, plant, self._grid(s))
             big = np.full(nq - 7, 1e3)
             tp.AddJointVelocityLimit(np.r_[-self.vmax * vscale, -big], np.r_[self.vmax * vscale, big])
             tp.AddJointAccelerationLimit(np.r_[-self.amax, -big], np.r_[self.amax, big])

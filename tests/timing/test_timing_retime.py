@@ -280,3 +280,41 @@ def test_transport_cubic_stays_inside_the_joint_limits(kin):
     q2, s2 = rt._within_limits(q, s)
     fine = CubicSpline(s2, q2, axis=0, bc_type="not-a-knot")(np.linspace(0, 1, 2001))
     assert q2.shape[0] > 6 and fine[:, j].max() <= hi[j] + 1e-6
+
+
+_PLATE_TRANSPORTS = [  # two plate-scrubbing transports (session 7), joint knots
+    [[0.28038, 0.36487, 0.06323, -2.53628, -0.06737, 2.89607, 1.15687],
+     [0.27927, 0.36576, 0.06352, -2.53761, -0.0696, 2.90092, 1.15805],
+     [0.24833, 0.29149, 0.08738, -2.56287, -0.05579, 2.85816, 1.15346],
+     [0.1792, 0.18909, 0.07933, -2.54592, -0.02796, 2.72532, 1.14786],
+     [0.03997, 0.18994, 0.01692, -2.38975, -0.00657, 2.57292, 1.06484],
+     [-0.10016, 0.42184, -0.04366, -2.05551, 0.01848, 2.47839, 0.9737],
+     [-0.16447, 0.55901, -0.06214, -1.88343, 0.04665, 2.4457, 0.95536],
+     [-0.18064, 0.56119, -0.06411, -1.8827, 0.05697, 2.43661, 0.95303]],
+    [[-0.1121, 0.43732, -0.08195, -2.10161, 0.07136, 2.54084, 0.98779],
+     [-0.10128, 0.44425, -0.08703, -2.07857, 0.06, 2.52199, 0.98243],
+     [-0.08135, 0.40802, -0.07814, -2.08181, 0.04948, 2.48636, 0.96556],
+     [-0.03526, 0.29576, -0.06141, -2.18455, 0.01926, 2.48347, 0.95228],
+     [0.0528, 0.14397, -0.01684, -2.38967, -0.00342, 2.53375, 0.98892],
+     [0.15916, 0.10478, 0.04655, -2.53659, -0.00566, 2.64381, 1.05351],
+     [0.24178, 0.15292, 0.08219, -2.57236, -0.02187, 2.7187, 1.11476],
+     [0.2782, 0.18666, 0.07914, -2.56613, -0.03485, 2.75259, 1.14012],
+     [0.28043, 0.18586, 0.07679, -2.56747, -0.03668, 2.75449, 1.13821]]]
+
+
+@pytest.mark.parametrize("k", [0, 1])
+def test_drake_toppra_cross_check_on_transports_ending_in_short_knot_intervals(kin, k):
+    """With clamped (q' = 0) path ends and a uniform grid Drake's Toppra returned 1.1e6 s (and inf with
+    100 grid points) for the first; on the planner's own path and grid the two agree."""
+    from tbbf_planner.robot.limits import PandaLimits
+    from tbbf_planner.therbligs import Segment
+    from tbbf_planner.timing.retime import _Retimer
+
+    q = np.array(_PLATE_TRANSPORTS[k])
+    t = np.arange(len(q)) * 0.5
+    path = JointPath(q=q, t_demo=t, segment=np.zeros(len(q), int),
+                     segments=(Segment(Therblig.TRANSPORT_LOADED, 0, len(q)),))
+    rt = _Retimer(path, TimingConfig(), kin, PandaLimits.load())
+    _, T = rt.toppra(q, 1.0, np.zeros(6), t)
+    T_drake = rt.drake_toppra(q, 1.0)
+    assert T_drake is not None and 0.7 < T / T_drake < 1.4, (T, T_drake)
