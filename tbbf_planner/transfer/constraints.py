@@ -421,7 +421,9 @@ class ObjectClearance(Family):
         # the radial excess). With the vertical excess b over the top: outside, the Euclidean distance
         # from the two excesses (C1 wherever it is positive, which is where the bound lies); inside, the
         # larger (negative) excess, so that a solver is pushed out
-        row = lambda i: ca.DM(O[:, i]).T  # noqa: E731
+        # each column of the pair table once as a row DM (numpy -> DM costs ~50 ns an entry)
+        rows_O = [ca.DM(np.ascontiguousarray(O[:, i])).T for i in range(8)]
+        row = rows_O.__getitem__
         dx = Cs[0, :] - row(0)
         dy = Cs[1, :] - row(1)
         u = row(2) * dx + row(3) * dy

@@ -454,6 +454,14 @@ def build_plan(problem, turns=None, refine=()) -> Plan:
     events = []
     # object poses change when a held object is released
     poses = {k: np.asarray(v, dtype=float) for k, v in problem.X_WO_new.items()}
+    boxes: dict = {}  # (name, pose bytes) -> Obstacle: most segments see the same objects where they were
+
+    def box_of(nm: str) -> Obstacle:
+        key = (nm, poses[nm].tobytes())
+        if key not in boxes:
+            boxes[key] = _object_box(specs[nm], poses[nm])
+        return boxes[key]
+
     held_name, X_EO = None, None
     for i, s in enumerate(segs):
         ks = np.flatnonzero(seg_idx == i)
@@ -461,7 +469,7 @@ def build_plan(problem, turns=None, refine=()) -> Plan:
         excluded = {a, b, s.obj, held_name}
         if s.therblig is Therblig.GRASP:
             excluded.add(s.obj)
-        obs = tuple(_object_box(specs[nm], poses[nm]) for nm in poses if nm not in excluded and nm in specs)
+        obs = tuple(box_of(nm) for nm in poses if nm not in excluded and nm in specs)
         sph = np.zeros((0, 4)) if X_EO is None else _held_spheres(specs[held_name], X_EO)
         for k in ks:
             obstacles.append(obs)
