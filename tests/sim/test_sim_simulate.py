@@ -167,8 +167,11 @@ def test_task_scenes_rest_still_on_the_table(task):
                            (Segment(Therblig.REST, 0, 11),))
     r = simulate(scene, hold, config=SimConfig(settle_time=0.5))
     assert r.status is SimStatus.SUCCESS, r.diagnosis
+    # a rigid clutter cylinder on the table is a point contact at its rim, which settles by 1.4 mm at a
+    # 3-ms step and 2.2 mm at the 4-ms default (red_mug; every other object 0.1 mm): well short of the
+    # centimetre a box sank with point contact, which this test exists to catch
     for name, poses in r.log.object_poses.items():
-        assert np.linalg.norm(poses[-1][:3, 3] - poses[0][:3, 3]) < 2e-3, name
+        assert np.linalg.norm(poses[-1][:3, 3] - poses[0][:3, 3]) < 3e-3, name
 
 
 def test_grasp_missed_when_the_object_is_not_where_planned(short):
