@@ -12,7 +12,7 @@ def _fake_run(calls):
         calls.append((task, scenario, layout))
         return {"task": task, "scenario": scenario, "layout": layout, "success": layout % 2 == 0,
                 "transfer": "solved", "timing": "ok", "simulation": "success", "plan_s": 0.1, "retime_s": 0.1,
-                "sim_wall_s": 1.0, "wall_s": 1.2, "duration_s": 10.0, "demo_duration_s": 20.0,
+                "sim_wall_s": 1.0, "sim_cpu_s": 0.9, "wall_s": 1.2, "duration_s": 10.0, "demo_duration_s": 20.0,
                 "failed_criteria": "", "failed_stage": ""}
     return run_one
 
@@ -40,3 +40,13 @@ def test_a_crashed_run_is_a_result(tmp_path, monkeypatch):
     monkeypatch.setattr(benchmark, "run_one", boom)
     (row,) = benchmark.run_benchmark(1, tmp_path, ["board_rolling"], ("sim",))
     assert not row["success"] and "solver exploded" in row["failed_stage"]
+
+
+def test_the_table_reads_simulation_speed_from_cpu_time_where_recorded():
+    base = {"task": "board_rolling", "scenario": "sim", "success": True, "transfer": "solved", "plan_s": 0.1,
+            "retime_s": 0.1, "sim_wall_s": 10.0, "duration_s": 20.0, "demo_duration_s": 40.0, "failed_stage": ""}
+    rows = [dict(base, layout=0, sim_cpu_s=5.0), dict(base, layout=1, sim_cpu_s=8.0),
+            dict(base, layout=2)]  # cached before sim_cpu_s was recorded
+    (r,) = benchmark._table(rows)
+    assert r["median_sim_speed_x"] == 2.0  # 20 s of trajectory in 10 s of wall clock
+    assert r["median_sim_speed_cpu_x"] == (4.0 + 2.5) / 2  # the two runs with CPU time only

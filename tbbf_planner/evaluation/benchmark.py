@@ -52,6 +52,9 @@ def run_one(task: str, scenario: str, layout: int, out: Path) -> dict:
            "transfer": res.transfer_status, "timing": res.timing_status, "simulation": res.sim_status,
            "plan_s": res.times.get("transfer", float("nan")), "retime_s": res.times.get("timing", float("nan")),
            "sim_wall_s": res.times.get("simulation", float("nan")), "wall_s": wall,
+           # the simulation loop's own CPU seconds: unlike wall time, not inflated by other jobs' turns
+           "sim_cpu_s": float(res.sim.metrics.get("cpu_time", float("nan"))) if res.sim is not None
+           else float("nan"),
            "duration_s": res.timing.duration if res.timing is not None else float("nan"),
            "demo_duration_s": float(demo.duration),
            "failed_criteria": ";".join(c.name for c in res.sim.failed()) if res.sim is not None else ""}
@@ -112,6 +115,8 @@ def _table(rows: list[dict]) -> list[dict]:
         ok = [r for r in rs if r["success"]]
         planned = [r for r in rs if r["transfer"] == "solved"]
         med = lambda k, xs: float(np.nanmedian([x[k] for x in xs])) if xs else float("nan")  # noqa: E731
+        # runs cached before sim_cpu_s was recorded have none
+        cpu = [r["duration_s"] / r["sim_cpu_s"] for r in planned if np.isfinite(r.get("sim_cpu_s", np.nan))]
         out.append({"task": task, "scenario": scenario, "runs": len(rs), "success": len(ok),
                     "success_rate_%": 100.0 * len(ok) / len(rs), "transfer_solved": len(planned),
                     "median_plan_s": med("plan_s", planned), "median_retime_s": med("retime_s", planned),
@@ -120,6 +125,7 @@ def _table(rows: list[dict]) -> list[dict]:
                     "median_sim_speed_x": float(np.nanmedian([r["duration_s"] / r["sim_wall_s"] for r in planned
                                                               if r["sim_wall_s"] == r["sim_wall_s"]]))
                     if planned else float("nan"),
+                    "median_sim_speed_cpu_x": float(np.nanmedian(cpu)) if cpu else float("nan"),
                     "fail_transfer": sum(r["failed_stage"] == "transfer" for r in rs),
                     "fail_sim": sum(r["failed_stage"] == "simulation" for r in rs)})
     return out
