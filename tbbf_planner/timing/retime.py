@@ -210,31 +210,10 @@ class _Retimer:
         #   the grid (``grid_at_knots``, :meth:`_grid`) TOPPRA slows only where the path bends: on the
         #   69 plans of that benchmark the largest piece slow-down fell from 29x to 1.5x and every
         #   trajectory became shorter than with "demo_time".
-        if q.shape[0] < 2:
+        knots = self._path_knots(q, t_knots)
+        if knots is None:
             return _hold(q[0], 0.0), 0.0
-        mode = self.cfg.path_parameter
-        if t_knots is not None and np.all(np.diff(t_knots) > 0) and mode != "chord":
-            s = (t_knots - t_knots[0]) / (t_knots[-1] - t_knots[0])
-            if mode == "blend":
-                # a repeated knot (a hold the plan kept at a boundary) has no geometry, and between two
-                # copies of one point a cubic loops within a tiny parameter step
-                keep = _dedupe_index(q)
-                if keep.size < 2:
-                    return _hold(q[0], 0.0), 0.0
-                q, s = q[keep], s[keep]
-                s = (s - s[0]) / (s[-1] - s[0])
-                c = np.linalg.norm(np.diff(q, axis=0), axis=1)
-                dt = np.diff(s)
-                c = c / c.sum() if c.sum() > 0 else dt
-                ds = np.sqrt(dt * np.maximum(c, 1e-3 * dt))
-                s = np.concatenate([[0.0], np.cumsum(ds)])
-                s /= s[-1]
-        else:
-            q = _dedupe(q)
-            if q.shape[0] < 2:
-                return _hold(q[0], 0.0), 0.0
-            s = _arc_parameter(q)
-        q, s = self._within_limits(q, s)
+        q, s = knots
         # not-a-knot ends: a clamped (q' = 0) end makes the last grid points degenerate for TOPPRA
         geo = ta.SplineInterpolator(s, q, bc_type="not-a-knot")
         vlim = np.stack([-self.vmax * vscale, self.vmax * vscale], 1)
@@ -270,6 +249,36 @@ class _Retimer:
             return qs, qss * sdv[:, None], qsss * (sdv**2)[:, None] + qss * sddv[:, None]
 
         return f, T
+
+    def _path_knots(self, q: np.ndarray, t_knots: np.ndarray | None):
+        """The knots ``(q, s)`` of the geometric path TOPPRA times (``s`` from 0 to 1 by
+        ``TimingConfig.path_parameter``, see :meth:`toppra`; repeated knots removed, joint-limit
+        midpoints added), or None where the knots are one configuration (a hold)."""
+        if q.shape[0] < 2:
+            return None
+        mode = self.cfg.path_parameter
+        if t_knots is not None and np.all(np.diff(t_knots) > 0) and mode != "chord":
+            s = (t_knots - t_knots[0]) / (t_knots[-1] - t_knots[0])
+            if mode == "blend":
+                # a repeated knot (a hold the plan kept at a boundary) has no geometry, and between two
+                # copies of one point a cubic loops within a tiny parameter step
+                keep = _dedupe_index(q)
+                if keep.size < 2:
+                    return None
+                q, s = q[keep], s[keep]
+                s = (s - s[0]) / (s[-1] - s[0])
+                c = np.linalg.norm(np.diff(q, axis=0), axis=1)
+                dt = np.diff(s)
+                c = c / c.sum() if c.sum() > 0 else dt
+                ds = np.sqrt(dt * np.maximum(c, 1e-3 * dt))
+                s = np.concatenate([[0.0], np.cumsum(ds)])
+                s /= s[-1]
+        else:
+            q = _dedupe(q)
+            if q.shape[0] < 2:
+                return None
+            s = _arc_parameter(q)
+        return self._within_limits(q, s)
 
     def _within_limits(self, q: np.ndarray, s: np.ndarray, rounds: int = 6) -> tuple[np.ndarray, np.ndarray]:
         """Knots ``(q, s)`` whose cubic through them stays inside the joint position limits.
@@ -310,8 +319,9 @@ class _Retimer:
             grid[-1] = 1.0
         return grid
 
-    def drake_toppra(self, q: np.ndarray, vscale: float) -> float | None:
-        """Duration Drake's Toppra finds on the same (arc-length) path with the same kinematic limits."""
+    def drake_toppra(self, q: np.ndarray, vscale: float, t_knots: np.ndarray | None = None) -> float | None:
+        """Duration Drake's Toppra finds on the path :meth:`toppra` times (its knots and parameter,
+        ``t_knots`` as there), with the same kinematic limits."""
         try:
             from pydrake.multibody.optimization import Toppra
             from pydrake.trajectories import PiecewisePolynomial
@@ -321,14 +331,14 @@ class _Retimer:
             if not hasattr(self, "_drake_plant"):
                 self._drake_plant = build_panda_plant(with_scene_graph=False).plant
             plant = self._drake_plant
-            q = _dedupe(q)
-            if q.shape[0] < 2:
+            # the path this planner's TOPPRA times: the same knots and parameter (with the midpoints that
+            # keep the cubic inside the joint limits), not-a-knot ends (Drake's default without end
+            # derivatives; clamped q' = 0 ends left a grid point next to the end with s-dot 4e-9, and
+            # Drake's Toppra then returned 1.1e6 s for a 1-s transport) and the same grid
+            knots = self._path_knots(q, t_knots)
+            if knots is None:
                 return 0.0
-            # the path this planner's TOPPRA times: the same knots (with the midpoints that keep the
-            # cubic inside the joint limits), not-a-knot ends (Drake's default without end derivatives;
-            # clamped q' = 0 ends left a grid point next to the end with s-dot 4e-9, and Drake's Toppra
-            # then returned 1.1e6 s for a 1-s transport) and the same grid (knots, midpoints)
-            q, s = self._within_limits(q, _arc_parameter(q))
+            q, s = knots
             nq = plant.num_positions()
             Q = np.zeros((nq, q.shape[0]))
             Q[:7] = q.T
@@ -546,7 +556,7 @@ def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, lim
                 f, T = rt.toppra(q, 1.0, w, path.t_demo[a:b + 1])
                 piece = _Piece(seg, "toppra", T, f)
                 if cfg.cross_check_drake:
-                    piece.drake_duration = rt.drake_toppra(q, 1.0)
+                    piece.drake_duration = rt.drake_toppra(q, 1.0, path.t_demo[a:b + 1])
         except (_PieceError, ValueError, RuntimeError) as exc:  # toppra/ruckig raise plain errors
             msg = f"segment {i} ({seg.therblig.code}): {exc}"
             return TimingResult(TimingStatus.FAILED, None, message=msg, solve_time=time.perf_counter() - t_start)

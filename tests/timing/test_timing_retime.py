@@ -315,6 +315,7 @@ def test_drake_toppra_cross_check_on_transports_ending_in_short_knot_intervals(k
     path = JointPath(q=q, t_demo=t, segment=np.zeros(len(q), int),
                      segments=(Segment(Therblig.TRANSPORT_LOADED, 0, len(q)),))
     rt = _Retimer(path, TimingConfig(), kin, PandaLimits.load())
-    _, T = rt.toppra(q, 1.0, np.zeros(6), t)
-    T_drake = rt.drake_toppra(q, 1.0)
-    assert T_drake is not None and 0.7 < T / T_drake < 1.4, (T, T_drake)
+    for t_knots in (None, t):  # arc-length and blended parameter, as the planner's TOPPRA
+        _, T = rt.toppra(q, 1.0, np.zeros(6), t_knots)
+        T_drake = rt.drake_toppra(q, 1.0, t_knots)
+        assert T_drake is not None and 0.7 < T / T_drake < 1.4, (T, T_drake)
