@@ -4,7 +4,7 @@ glibc's malloc keeps at most 7 freed chunks per size class in its per-thread cac
 Drake's SAP solver builds its contact problem anew every step, one heap object per contact polygon, so a
 contact-rich simulation spends a third of its time in malloc / free falling through to the shared bins
 (``perf``, plate scrubbing, Drake 1.51: ``_int_malloc``, ``unlink_chunk``, ``malloc_consolidate``). A cache
-of 1024 chunks per class makes that run 10-20 % faster, at 80 MB more peak memory. The count is read from
+of 1024 chunks per class makes that run 10-20 % faster (peak memory 266 against 264 MB). The count is read from
 ``GLIBC_TUNABLES`` when the process starts, so :func:`tune_allocator` re-executes the program once with
 it set. Library users who want the same: start Python with
 ``GLIBC_TUNABLES=glibc.malloc.tcache_count=1024``. ``TBBF_TUNE_MALLOC=0`` turns it off.

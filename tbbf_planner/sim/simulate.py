@@ -99,7 +99,7 @@ class SimConfig:
             hydroelastic mesh: the mesh's resolution hint is ``sqrt(8 r mesh_sagitta)`` (the chord whose
             sagitta that is) unless the cylinder's smallest dimension is larger, and at least 5 mm. A
             hint tied to the smallest dimension alone tessellates a flat 27-cm plate (2 cm thick) into
-            253 polygons against the table, every step: 0.8 x real time for plate scrubbing on this
+            253 polygons against the table, every step: 0.8-1.4 x real time for plate scrubbing on this
             machine; at a 2.5-mm sagitta (hint 5.2 cm, 100 polygons) the same run is twice as fast and
             meets the same criteria to 1e-3 (session 7, see the README).
         kp, kd, ki: inverse-dynamics controller gains (1/s², 1/s, 1/s³), same for each joint.
