@@ -3,6 +3,8 @@ with no constraint of the transfer violated on the timed trajectory.
 
 A problem the planner cannot do yet is listed in ``KNOWN_FAILURES`` with the reason; it runs as a strict
 expected failure, so it is reported, and the day it passes the test says so (remove it from the list).
+A problem whose layout blocks a demonstrated grasp whichever way round (``BLOCKED``: the hand at the
+grasp's keyframes inside a distractor) cannot be done as demonstrated: its test is the diagnosis.
 """
 
 from __future__ import annotations
@@ -16,10 +18,13 @@ from tbbf_planner.pipeline import run_problem
 SUITE = Path(__file__).resolve().parents[1] / "problems" / "novel"
 
 #: problem -> why it fails today
-KNOWN_FAILURES: dict[str, str] = {
-    "foam_block_flipping_com": "the leaning grasp of foam_block_a needs the hand in the soda can beside it and "
-                               "link 7 against the cereal box: the transfer is infeasible at that Grasp, in "
-                               "conflict with object_clearance",
+KNOWN_FAILURES: dict[str, str] = {}
+
+#: problem -> (object whose grasp is blocked, the object the hand would be in)
+BLOCKED: dict[str, tuple[str, str]] = {
+    # the leaning grasp of foam_block_a: 36 mm into the soda can beside it one way round, and out of
+    # reach (joint limits) the other
+    "foam_block_flipping_com": ("foam_block_a", "soda_can"),
 }
 
 
@@ -34,6 +39,13 @@ def _params():
 @pytest.mark.parametrize("path", list(_params()))
 def test_suite_problem_succeeds_end_to_end(path, tmp_path):
     res = run_problem(path, tmp_path / "out", plots=False, diagnose=False)
+    if path.stem in BLOCKED:
+        obj, other = BLOCKED[path.stem]
+        assert res.transfer_status == "infeasible", res.transfer.message
+        got = [(b["object"], b["against"]) for b in res.transfer.blocking["blocked_objects"]]
+        assert got == [(obj, other)], res.transfer.message
+        assert f"{obj} comes" in res.transfer.message and other in res.transfer.message
+        return
     assert res.transfer_status == "solved", res.transfer.message
     assert res.timing_status in ("ok", "limits_slowed"), res.timing.message
     assert res.timed_report_satisfied, "a transfer constraint is violated on the timed trajectory"

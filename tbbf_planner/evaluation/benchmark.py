@@ -4,7 +4,10 @@ For each novel task and scenario, the one-shot demonstration (seed 0) is transfe
 random new layouts (every object moved, distractors too in ComScenario), retimed and simulated.
 Printed as a table and written to ``OUT/benchmark.csv`` and ``OUT/benchmark.md`` with the machine noted;
 finished runs are cached in ``OUT/runs/`` (resumable). Failures are attributed to the stage that
-failed first (transfer, timing, simulation) and, for simulation, to the criteria that failed.
+failed first (transfer, timing, simulation) and, for simulation, to the criteria that failed. A failed
+transfer whose layout blocks a demonstrated grasp — under every symmetric grasp the hand at the keyframes
+lies inside another object (:func:`tbbf_planner.transfer.pipeline.blocked_objects`) — is counted as such
+(``blocked_layouts``); it stays a failure.
 
     python -m tbbf_planner.evaluation.benchmark --layouts 20 --out out/bench_success
 
@@ -57,7 +60,11 @@ def run_one(task: str, scenario: str, layout: int, out: Path) -> dict:
            else float("nan"),
            "duration_s": res.timing.duration if res.timing is not None else float("nan"),
            "demo_duration_s": float(demo.duration),
-           "failed_criteria": ";".join(c.name for c in res.sim.failed()) if res.sim is not None else ""}
+           "failed_criteria": ";".join(c.name for c in res.sim.failed()) if res.sim is not None else "",
+           # objects whose demonstrated grasp the layout's other objects block, whichever way round
+           # (the hand at the keyframes inside another object): 'object:other;...'
+           "blocked_by": ";".join(f"{b['object']}:{b['against']}" for b in (
+               getattr(res.transfer, "blocking", None) or {}).get("blocked_objects", []))}
     if res.transfer_status != "solved":
         row["failed_stage"] = "transfer"
     elif res.timing_status not in ("ok", "limits_slowed"):
@@ -127,6 +134,9 @@ def _table(rows: list[dict]) -> list[dict]:
                     if planned else float("nan"),
                     "median_sim_speed_cpu_x": float(np.nanmedian(cpu)) if cpu else float("nan"),
                     "fail_transfer": sum(r["failed_stage"] == "transfer" for r in rs),
+                    # failed transfers whose layout blocks the demonstrated grasp (runs cached before
+                    # this was recorded count as not blocked)
+                    "blocked_layouts": sum(bool(r.get("blocked_by")) for r in rs),
                     "fail_sim": sum(r["failed_stage"] == "simulation" for r in rs)})
     return out
 
@@ -157,8 +167,11 @@ def main(argv=None) -> int:
         w.writeheader()
         w.writerows(table)
     total = sum(r["success"] for r in rows)
+    blocked = sum(bool(r.get("blocked_by")) for r in rows)
     lines = [f"# Planner success on random new layouts ({args.layouts} per task and scenario)", "",
-             f"Machine: {describe_machine()}. Overall: {total}/{len(rows)} successful.", "",
+             f"Machine: {describe_machine()}. Overall: {total}/{len(rows)} successful; {blocked} layouts block "
+             f"a demonstrated grasp whichever way round (the hand at its keyframes inside another object), "
+             f"{total}/{len(rows) - blocked} of the others successful.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in table:
         lines.append("| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r.values()) + " |")

@@ -45,13 +45,15 @@ INF = 1e20
 @dataclass
 class Rows:
     """Evaluated rows of one family: ``g (m,)`` (CasADi or numpy), ``lb, ub (m,)``, ``knot (m,)`` int,
-    ``item (m,)`` int (joint, sphere or axis index, for 'where')."""
+    ``item (m,)`` int (joint, sphere or axis index, for 'where'), and for a clearance family ``other (m,)``
+    the object each row keeps the sphere from (``None`` otherwise)."""
 
     g: object
     lb: np.ndarray
     ub: np.ndarray
     knot: np.ndarray
     item: np.ndarray
+    other: np.ndarray | None = None
 
 
 def _no_rows() -> Rows:
@@ -380,8 +382,10 @@ class ObjectClearance(Family):
         # corner, corner, height), padded: the pairs are built vectorised
         self._n_obs = np.array([len(o) for o in plan.obstacles], int)
         self._obs = np.zeros((plan.n, max(1, int(self._n_obs.max(initial=0))), 8))
+        self._names = np.full(self._obs.shape[:2], "", dtype=object)
         for k, obs in enumerate(plan.obstacles):
             for j, o in enumerate(obs):
+                self._names[k, j] = o.name
                 self._obs[k, j] = (o.xy[0], o.xy[1], math.cos(o.yaw), math.sin(o.yaw), o.half[0] - o.corner,
                                    o.half[1] - o.corner, o.corner, o.height)
 
@@ -413,7 +417,7 @@ class ObjectClearance(Family):
         jj = np.arange(cols.size) - np.repeat(np.cumsum(counts) - counts, counts)
         O = self._obs[kn[cols], jj]  # (pairs, 8), see __init__
         sel = np.arange(cols.size) if self.active is None else np.flatnonzero(self.active)
-        cols_a, O = cols[sel], O[sel]
+        cols_a, O, names = cols[sel], O[sel], self._names[kn[cols], jj][sel]
         Cs = take(C, slice(None), cols_a)
         # distance of a sphere centre to a flat-topped prism over a rounded rectangle, minus the sphere's
         # radius. In the obstacle's frame (u, v), q = |(u, v)| - inner half-sides; the signed distance to
@@ -436,7 +440,7 @@ class ObjectClearance(Family):
         ap, bp = ca.fmax(a, 0), ca.fmax(b, 0)
         d = ca.sqrt(ap * ap + bp * bp + 1e-18) - 1e-9 + ca.fmin(ca.fmax(a, b), 0) - ca.DM(r[cols_a]).T
         m = sel.size
-        return Rows(d.T, lb_c[cols_a], np.full(m, INF), kn[cols_a], ids[cols_a])
+        return Rows(d.T, lb_c[cols_a], np.full(m, INF), kn[cols_a], ids[cols_a], names)
 
 
 @dataclass(frozen=True)

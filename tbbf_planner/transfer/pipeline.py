@@ -12,7 +12,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -203,31 +203,46 @@ def _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max) -> tuple[np.ndarr
     return Q, (reached | free) & (jumps <= 1.0)
 
 
-def _warm_start_score(plan, kin, lim, margin: float, problem=None, sp=None) -> tuple[float, np.ndarray, np.ndarray]:
-    """How hard a plan's warm start looks: ``(score, Q0, ok)``; lower is better. Inverse-kinematics
+def _warm_start_score(plan, kin, lim, margin: float, problem=None, sp=None
+                      ) -> tuple[float, np.ndarray, np.ndarray, float]:
+    """How hard a plan's warm start looks: ``(score, Q0, ok, blocked)``; lower is better. Inverse-kinematics
     failures dominate, then postures inside the joint margin, then (with ``problem`` and ``sp``) how deep
     the arm's spheres reach into the other objects (``100`` per metre summed over the sphere-object pairs:
     a grasp from the side of a box that leaves the wrist in a can), then joint speeds over the datasheet
-    limits at the demonstration's timing, then how far the hands turn from the demonstration (a tie-break)."""
+    limits at the demonstration's timing, then how far the hands turn from the demonstration (a tie-break).
+    ``blocked`` (m) is the deepest the hand reaches into another object at a Grasp / Use / Release knot:
+    there the hand follows the object-relative keyframes, so no solver can move it out."""
     Q, ok = warm_start(plan, kin, lim, margin)
     lo, hi = np.asarray(lim.q_min) + margin, np.asarray(lim.q_max) - margin
     inside = np.maximum(np.maximum(lo - Q, Q - hi), 0.0).sum()
     v = np.abs(np.diff(Q, axis=0)) / np.diff(plan.t)[:, None] / np.asarray(lim.dq_max)
     over = np.maximum(v - 1.0, 0.0).sum()
     turn = sum(abs(a) for a in plan.symmetry_turn.values())
-    clash = _clearance_shortfall(problem, plan, sp, Q) if problem is not None and sp is not None else 0.0
-    return 100.0 * float((~ok).sum()) + 10.0 * float(inside) + 100.0 * clash + float(over) + 1e-3 * turn, Q, ok
+    clash, blocked = _clearance_shortfall(problem, plan, sp, Q) if problem is not None and sp is not None \
+        else (0.0, 0.0)
+    score = 100.0 * float((~ok).sum()) + 10.0 * float(inside) + 100.0 * clash + float(over) + 1e-3 * turn
+    return score, Q, ok, blocked
 
 
-def _clearance_shortfall(problem, plan, sp, Q) -> float:
-    """m, the object-clearance shortfall of ``Q`` summed over its sphere-object pairs."""
+def _clearance_shortfall(problem, plan, sp, Q) -> tuple[float, float]:
+    """``(total, hand)`` m: the object-clearance shortfall of ``Q`` summed over its sphere-object pairs,
+    and the largest of the hand's in contact (the rows with lower bound 0: the hand and fingers at a
+    Grasp / Use / Release knot, see :class:`ObjectClearance`)."""
+    g, rows = _object_clearance_rows(problem, plan, sp, Q)
+    if g is None:
+        return 0.0, 0.0
+    short = np.maximum(rows.lb - g, 0.0)
+    hand = rows.lb == 0.0
+    return float(short.sum()), float(short[hand].max(initial=0.0))
+
+
+def _object_clearance_rows(problem, plan, sp, Q):
+    """The numeric :class:`ObjectClearance` rows of ``Q`` (``(None, None)`` without obstacles)."""
     from tbbf_planner.transfer.constraints import ObjectClearance, evaluate_numeric
 
     if not any(plan.obstacles):
-        return 0.0
-    fam = ObjectClearance(plan, sp, problem.limits.clearance)
-    g, rows = evaluate_numeric(fam, Q, sp)
-    return float(np.maximum(rows.lb - g, 0.0).sum())
+        return None, None
+    return evaluate_numeric(ObjectClearance(plan, sp, problem.limits.clearance), Q, sp)
 
 
 def contact_chains(plan, obj: str | None = None) -> list:
@@ -291,28 +306,107 @@ def segment_trackable(plan, kin, seg, *, margin: float = 1e-4, dq_max=None, seed
     return bool(track_segment(plan, kin, seg, margin=margin, dq_max=dq_max, seeds=seeds, q_start=q_start))
 
 
+#: m: a hand deeper than this in another object at a Grasp / Use / Release knot marks a symmetry turn as
+#: blocked (:func:`turn_check`)
+HAND_BLOCK_TOL = 1e-3
+
+
+def _same_turn(a: float, b: float) -> bool:
+    """Whether two turns about z (rad) are the same rotation (``pi`` and ``-pi`` are)."""
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi) < 1e-9
+
+
+class TurnCheck(NamedTuple):
+    """An object's symmetry turn checked by :func:`turn_check`: IK follows its contact runs
+    (``trackable``); the hand's smallest clearance there (m) and the object it is nearest (or in)."""
+
+    trackable: bool
+    hand_clearance: float
+    against: str | None = None
+
+
+def turn_check(problem, kin, name: str, turn: float, sp=None) -> TurnCheck:
+    """:class:`TurnCheck` of object ``name`` taken at symmetry turn ``turn`` (rad).
+
+    Trackable: inverse kinematics follows every Grasp / Use / Release run acting on it
+    (:func:`contact_chains`) continuously, inside the problem's joint margins and at joint speeds within
+    the limits (:func:`track_segment`). With ``sp``, the hand's clearance is the smallest distance
+    between the hand's and fingers' spheres and the other objects along those runs (``inf`` without
+    obstacles, ``-inf`` when not trackable): the keyframes there fix the hand relative to the object, so
+    a hand in a can beside the block at the grasp is a collision no solver can remove; only a turn of the
+    grasp can."""
+    from tbbf_planner.transfer.retarget import build_plan
+
+    plan = build_plan(problem, {name: turn})
+    dq_max = np.asarray(problem.panda_limits().dq_max) * problem.limits.velocity_scale
+    Q = np.array(plan.q_demo, float)
+    chains = contact_chains(plan, name)
+    for ch in chains:
+        paths = track_segment(plan, kin, ch, margin=problem.limits.joint_margin, dq_max=dq_max)
+        if not paths:
+            return TurnCheck(False, -math.inf)
+        Q[ch.start:ch.stop] = paths[0]
+    if sp is None or not chains:
+        return TurnCheck(True, math.inf)
+    g, rows = _object_clearance_rows(problem, plan, sp, Q)
+    if g is None:
+        return TurnCheck(True, math.inf)
+    in_chain = np.zeros(plan.n, bool)
+    for ch in chains:
+        in_chain[ch.start:ch.stop] = True
+    sel = np.flatnonzero(in_chain[rows.knot] & (rows.lb == 0.0))
+    if sel.size == 0:
+        return TurnCheck(True, math.inf)
+    j = sel[int(np.argmin(g[sel]))]
+    return TurnCheck(True, float(g[j]), str(rows.other[j]))
+
+
 def reachable_turns(problem, kin) -> dict[str, list[float]]:
     """Per object acted on by a Grasp / Use / Release, its symmetry turns
     (:func:`tbbf_planner.transfer.retarget.symmetric_turns`, preferred first) under which inverse kinematics
     follows every keyframe and path pose fixed relative to it continuously, inside the problem's joint
-    margins and at joint speeds within the limits (:func:`segment_trackable`). An object mapped to ``[]`` cannot be acted
-    on as demonstrated at its new pose whatever grasp its symmetry allows: the layout is unreachable."""
-    from tbbf_planner.transfer.retarget import CONTACT, build_plan, symmetric_turns
+    margins and at joint speeds within the limits (:func:`turn_check`). An object mapped to ``[]`` cannot
+    be acted on as demonstrated at its new pose whatever grasp its symmetry allows: the layout is
+    unreachable."""
+    from tbbf_planner.transfer.retarget import CONTACT, symmetric_turns
 
     specs = {o.name: o.spec for o in problem.scene.objects}
-    dq_max = np.asarray(problem.panda_limits().dq_max) * problem.limits.velocity_scale
     out: dict[str, list[float]] = {}
     for s in problem.segments:
         name = s.obj
         if name is None or name in out or s.therblig not in CONTACT or name not in problem.X_WO_new:
             continue
-        ok = []
-        for a in symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name]):
-            plan = build_plan(problem, {name: a})
-            if all(segment_trackable(plan, kin, sg, margin=problem.limits.joint_margin, dq_max=dq_max)
-                   for sg in contact_chains(plan, name)):
-                ok.append(float(a))
-        out[name] = ok
+        out[name] = [float(a) for a in symmetric_turns(specs.get(name), problem.X_WO_new[name],
+                                                       problem.X_WO_demo[name])
+                     if turn_check(problem, kin, name, a).trackable]
+    return out
+
+
+def blocked_objects(problem, kin, sp) -> list[dict]:
+    """The objects a Grasp / Use / Release acts on that the layout's other objects block as demonstrated:
+    under every symmetry turn IK either loses their contact runs or the hand there comes into another
+    object (:func:`turn_check`), and at least one turn is of the second kind. Each entry: ``object``, the
+    best turn's ``hand_clearance_m`` (negative) and ``against``, and ``turns`` (``turn_rad``,
+    ``trackable``, ``hand_clearance_m`` (``None`` where not trackable), ``against``)."""
+    from tbbf_planner.transfer.retarget import CONTACT, symmetric_turns
+
+    specs = {o.name: o.spec for o in problem.scene.objects}
+    out, seen = [], set()
+    for s in problem.segments:
+        name = s.obj
+        if name is None or name in seen or s.therblig not in CONTACT or name not in problem.X_WO_new:
+            continue
+        seen.add(name)
+        checks = [(a, turn_check(problem, kin, name, a, sp))
+                  for a in symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])]
+        tracked = [c for _, c in checks if c.trackable]
+        if not tracked or any(c.hand_clearance >= -HAND_BLOCK_TOL for c in tracked):
+            continue
+        best = max(tracked, key=lambda c: c.hand_clearance)
+        out.append({"object": name, "hand_clearance_m": best.hand_clearance, "against": best.against,
+                    "turns": [{"turn_rad": float(a), "trackable": c.trackable,
+                               "hand_clearance_m": c.hand_clearance if c.trackable else None,
+                               "against": c.against} for a, c in checks]})
     return out
 
 
@@ -321,19 +415,23 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
 
     Retargeting first takes, per object, the symmetric equivalent of its new pose nearest the
     demonstrated heading (:func:`tbbf_planner.transfer.retarget.symmetric_frame`). When that warm start
-    shows unreachable knots or postures inside the joint margins, the symmetric equivalents under which
-    every keyframe and path pose of an object is reachable (:func:`reachable_turns`) are preferred — a
-    flip turned the other way round, a box grasped from its other side — and the other symmetric
-    equivalents of the objects the segments act on are tried, one object at a time in the order they are used, discrete symmetries first (a box: its half turn; a
-    cylinder: a grid of headings, and the headings of the other objects' frames, so that a held tool meets
-    its target as turned as it was grasped). Returns ``(plan, Q0, ok)``."""
+    shows unreachable knots or postures inside the joint margins, or (with ``sp``) a hand inside another
+    object at a contact knot, each object's symmetric equivalents are checked (:func:`turn_check`): those
+    under which every keyframe and path pose of the object is reachable and the hand clears the other
+    objects there are preferred, then those merely reachable — a flip turned the other way round, a box
+    grasped from its other side, away from the cereal box beside it. Then the other symmetric
+    equivalents of the objects the segments act on are tried, one object at a time in the order they are
+    used, discrete symmetries first (a box: its half turn; a cylinder: a grid of headings, and the
+    headings of the other objects' frames, so that a held tool meets its target as turned as it was
+    grasped). Returns ``(plan, Q0, ok)``."""
     from tbbf_planner.transfer.retarget import _yaw, build_plan, symmetric_turns, yaw_symmetry
 
     lim = problem.panda_limits()
     margin = problem.limits.joint_margin
     plan = plan if plan is not None else build_plan(problem)
-    best, Q0, ok = _warm_start_score(plan, kin, lim, margin, problem, sp)
-    if best < 10.0:  # every knot reached inside the joint margins: joint speeds are the solver's job
+    best, Q0, ok, blocked = _warm_start_score(plan, kin, lim, margin, problem, sp)
+    if best < 10.0 and blocked <= HAND_BLOCK_TOL:
+        # every knot reached inside the joint margins, the hand clear: joint speeds are the solver's job
         return plan, Q0, ok
     specs = {o.name: o.spec for o in problem.scene.objects}
     order = []
@@ -341,17 +439,36 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
         if s.obj is not None and s.obj not in order and s.obj in problem.X_WO_new:
             order.append(s.obj)
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in order}
-    reach = reachable_turns(problem, kin) if (~ok).any() else {}
+    checked: dict[tuple[str, float], TurnCheck] = {}
+    prefer: dict[str, tuple[list[float], bool]] = {}
+
+    def check(name, a):
+        key = (name, round(float((a + math.pi) % (2 * math.pi) - math.pi), 9))
+        if key not in checked:
+            checked[key] = turn_check(problem, kin, name, a, sp)
+        return checked[key]
+
+    def preferred(name):
+        """The turns of ``name`` worth choosing among, and whether they are the hand-clear ones."""
+        if name not in prefer:
+            cands = symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])
+            res = [(a, *check(name, a)[:2]) for a in cands] if len(cands) > 1 else []
+            clear = [a for a, t, c in res if t and c >= -HAND_BLOCK_TOL]
+            prefer[name] = (clear, True) if clear else ([a for a, t, _ in res if t], False)
+        return prefer[name]
 
     def allowed(name, a):
-        r = reach.get(name)
-        return not r or any(abs(a - b) < 1e-9 for b in r)
+        r, need_clear = preferred(name)
+        if not r or any(_same_turn(a, b) for b in r):
+            return True
+        t, c, _ = check(name, a)  # a heading off the grid (a cylinder turned as another object)
+        return t and (c >= -HAND_BLOCK_TOL or not need_clear)
 
-    fixed = {k: r[0] for k, r in reach.items() if r and not allowed(k, turns[k])}
-    if fixed:  # an object's keyframes unreachable at its default heading, reachable at another
+    fixed = {k: preferred(k)[0][0] for k in order if preferred(k)[0] and not allowed(k, turns[k])}
+    if fixed:  # an object unreachable, or its hand blocked, at its default heading, not at another
         trial = dict(turns, **fixed)
         p = build_plan(problem, trial)
-        sc, Q, o = _warm_start_score(p, kin, lim, margin, problem, sp)
+        sc, Q, o, _ = _warm_start_score(p, kin, lim, margin, problem, sp)
         best, plan, Q0, ok, turns = sc, p, Q, o, trial
     # the few discrete equivalents (boxes) before the many headings of continuous ones (cylinders)
     order.sort(key=lambda k: yaw_symmetry(specs[k]) == 0.0 if k in specs else True)
@@ -370,11 +487,11 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
                     dk = _yaw(np.asarray(problem.X_WO_new[other]) @ np.linalg.inv(np.asarray(problem.X_WO_demo[other])))
                     cands.append(float((dk + a - d + math.pi) % (2 * math.pi) - math.pi))
         for a in cands:
-            if abs(a - turns[name]) < 1e-9 or not allowed(name, a):
+            if _same_turn(a, turns[name]) or not allowed(name, a):
                 continue
             trial = dict(turns, **{name: a})
             p = build_plan(problem, trial)
-            sc, Q, o = _warm_start_score(p, kin, lim, margin, problem, sp)
+            sc, Q, o, _ = _warm_start_score(p, kin, lim, margin, problem, sp)
             if sc < best - 1e-9:
                 best, plan, Q0, ok, turns = sc, p, Q, o, trial
     log.info("symmetry turns %s (warm-start score %.3g)", {k: round(v, 3) for k, v in turns.items() if v}, best)
@@ -550,6 +667,11 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
             blocking["families_blocking"], blocking["families_conflicting"] = _diagnose(
                 problem, plan, families, sp, Q0, name, opts, report)
         unr = blocking["unreachable_keyframes"]
+        blocking["blocked_objects"] = blocked_objects(problem, sp.kin, sp) if any(plan.obstacles) else []
+        for b in blocking["blocked_objects"]:
+            message += (f"; the hand at the keyframes of {b['object']} comes {-1e3 * b['hand_clearance_m']:.1f} mm "
+                        f"into {b['against']} whichever way round it is taken (the layout blocks the grasp "
+                        "as demonstrated)")
         if unr:
             message += "; unreachable keyframes (IK) in segment(s) " + ", ".join(
                 sorted({f"{u['segment']} {u['therblig']}({u['object']})" for u in unr}))

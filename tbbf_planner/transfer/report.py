@@ -23,7 +23,8 @@ log = logging.getLogger(__name__)
 class ReportEntry:
     """One (segment, family) cell. ``worst_violation`` >= 0 in ``unit`` (0 if satisfied); ``margin`` the
     smallest distance to a bound (negative when violated); ``knot``/``frame``/``t_demo`` where the worst
-    row is; ``item`` the joint / sphere index; ``expressed`` whether the back-end optimised the family."""
+    row is; ``item`` the joint / sphere index; ``against`` the object a clearance row keeps the sphere from;
+    ``expressed`` whether the back-end optimised the family."""
 
     segment: int
     therblig: str
@@ -39,6 +40,7 @@ class ReportEntry:
     t_demo: float
     item: int
     expressed: bool
+    against: str | None = None
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -114,7 +116,8 @@ def build_report(problem, plan, families, sp, Q: np.ndarray, expressed: dict[str
                 segment=i, therblig=s.therblig.code, object=s.obj, family=f.name, unit=f.unit, rows=int(m.size),
                 worst_violation=wv, margin=float(margin[j]), satisfied=bool(wv <= f.report_tol), knot=k,
                 frame=int(plan.frames[k]), t_demo=float(plan.t[k]), item=int(rows.item[j]),
-                expressed=bool(expressed.get(f.name, False))))
+                expressed=bool(expressed.get(f.name, False)),
+                against=str(rows.other[j]) if rows.other is not None else None))
     not_expr = tuple(f.name for f in families if not expressed.get(f.name, False))
     from tbbf_planner.transfer.backends import FORMULATION
 
@@ -154,7 +157,8 @@ def print_report(out_dir: Path, console) -> None:
         if not e.expressed:
             mark += " [yellow](not optimised)[/]"
         table.add_row(str(e.segment), e.therblig, e.object or "", e.family, f"{e.worst_violation:.3g} {e.unit}",
-                      f"{e.margin:.3g} {e.unit}", f"{e.knot}/{e.frame}/{e.t_demo:.1f}s", mark)
+                      f"{e.margin:.3g} {e.unit}", f"{e.knot}/{e.frame}/{e.t_demo:.1f}s"
+                      + (f" vs {e.against}" if e.against else ""), mark)
     console.print(table)
     form = rep.meta.get("formulation", {})
     notes = {k: v for k, v in form.items() if v.startswith("NOT")}  # substitutes for a native constraint
