@@ -290,6 +290,8 @@ def _centres(Q, sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None):
     if K == 0:
         return ca.DM.zeros(3, 0), np.zeros(0), np.zeros(0, int), np.zeros(0, int)
     view = sp.view(Q)
+    if isinstance(view.chain(), ca.DM):
+        return _centres_numeric(view, sp, plan, np.asarray(knots, int), arm_mask)
     P = view.spheres(knots)  # (3, S*K), knot-major
     p, R = view.fk(knots)
     sel = np.arange(S) if arm_mask is None else np.flatnonzero(arm_mask)
@@ -317,6 +319,58 @@ def _centres(Q, sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None):
             c = c + take(R, slice(None), [3 * j + i for j in pos]) * ca.repmat(ca.DM(Hm[i][None, :]), 3, 1)
         cols.append(c)
     return ca.horzcat(*cols), np.array(radii), np.array(kn, int), np.array(ids, int)
+
+
+def _centres_numeric(view, sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None):
+    """:func:`_centres` of a numeric ``Q``, in numpy: ``C`` is a ``(3, M)`` array (the same values; the
+    clearance families then compute their rows in numpy, see :func:`_prism_gap`)."""
+    from tbbf_planner.transfer.kinematics import _as_numpy
+
+    Y = _as_numpy(view.chain())
+    S, K = sp.n_spheres, knots.size
+    sel = np.arange(S) if arm_mask is None else np.flatnonzero(arm_mask)
+    # sphere s of knot j: rows 12 + 3 s .. 12 + 3 s + 2 of the knot's chain vector
+    P = Y[12:12 + 3 * S, knots].T.reshape(K, S, 3)[:, sel, :]  # (K, |sel|, 3)
+    parts = [P.reshape(-1, 3).T]
+    radii = [np.tile(sp.sphere_radii[sel], K)]
+    kn = [np.repeat(knots, sel.size)]
+    ids = [np.tile(sel, K)]
+    held = [(j, k) for j, k in enumerate(knots) if plan.held[k].shape[0]]
+    if held:  # held-object spheres: c = p_k + R_k p_ES
+        for j, k in held:
+            H = plan.held[k]
+            R = Y[3:12, k].reshape(3, 3, order="F")
+            parts.append(Y[0:3, k][:, None] + R @ H[:, :3].T)
+            radii.append(H[:, 3])
+            kn.append(np.full(H.shape[0], k))
+            ids.append(S + np.arange(H.shape[0]))
+    return (np.hstack(parts), np.concatenate(radii), np.concatenate(kn).astype(int),
+            np.concatenate(ids).astype(int))
+
+
+def _prism_gap(ops, cx, cy, cz, O, r):
+    """Distance of sphere centres ``(cx, cy, cz)`` to flat-topped prisms over rounded rectangles, minus
+    the spheres' radii ``r``: ``O`` the prisms' 8 parameter rows (x, y, cos yaw, sin yaw, inner half-side
+    x, inner half-side y, corner, height; see :class:`ObjectClearance`). ``ops`` gives ``sqrt``, ``fmax``,
+    ``fmin``: CasADi's for the solver, numpy's for numbers — one formula for both.
+
+    In the prism's frame (u, v), q = |(u, v)| - inner half-sides; the signed distance to the rounded
+    rectangle is |max(q, 0)| + min(max(q), 0) - corner (a cylinder: inner half-sides 0, the radial excess).
+    With the vertical excess b over the top: outside, the Euclidean distance from the two excesses (C1
+    wherever it is positive, which is where the bound lies); inside, the larger (negative) excess, so that
+    a solver is pushed out."""
+    sqrt, fmax, fmin = ops
+    dx = cx - O[0]
+    dy = cy - O[1]
+    u = O[2] * dx + O[3] * dy
+    v = O[2] * dy - O[3] * dx
+    qx = sqrt(u * u + 1e-12) - O[4]
+    qy = sqrt(v * v + 1e-12) - O[5]
+    qxp, qyp = fmax(qx, 0), fmax(qy, 0)
+    a = sqrt(qxp * qxp + qyp * qyp + 1e-18) - 1e-9 + fmin(fmax(qx, qy), 0) - O[6]
+    b = cz - O[7]
+    ap, bp = fmax(a, 0), fmax(b, 0)
+    return sqrt(ap * ap + bp * bp + 1e-18) - 1e-9 + fmin(fmax(a, b), 0) - r
 
 
 class TableClearance(Family):
@@ -349,11 +403,11 @@ class TableClearance(Family):
             keep = np.flatnonzero((ids < sp.n_spheres) | plan.held_vs_table[k])
             if keep.size == 0:
                 continue
-            parts.append(take(C, [2], keep).T - ca.DM(r[keep]))
+            parts.append(C[2, keep] - r[keep] if isinstance(C, np.ndarray) else take(C, [2], keep).T - ca.DM(r[keep]))
             kn.append(k[keep])
             it.append(ids[keep])
             lb.append(np.full(keep.size, clear))
-        g = ca.vertcat(*parts)
+        g = np.concatenate(parts) if parts and isinstance(parts[0], np.ndarray) else ca.vertcat(*parts)
         kn_a, it_a = np.concatenate(kn), np.concatenate(it)
         return Rows(g, np.concatenate(lb), np.full(kn_a.size, INF), kn_a, it_a)
 
@@ -406,7 +460,8 @@ class ObjectClearance(Family):
             (_centres(Q, sp, plan, free, None) if free.size else None, self.clearance),
             (_centres(Q, sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None, self.clearance),
             (_centres(Q, sp, _NoHeld(plan), contact, self.hand) if contact.size else None, 0.0)) if p_ is not None]
-        C = ca.horzcat(*[p_[0] for p_, _ in parts])
+        numeric = isinstance(parts[0][0][0], np.ndarray)
+        C = np.hstack([p_[0] for p_, _ in parts]) if numeric else ca.horzcat(*[p_[0] for p_, _ in parts])
         r = np.concatenate([p_[1] for p_, _ in parts])
         kn = np.concatenate([p_[2] for p_, _ in parts])
         ids = np.concatenate([p_[3] for p_, _ in parts])
@@ -418,29 +473,17 @@ class ObjectClearance(Family):
         O = self._obs[kn[cols], jj]  # (pairs, 8), see __init__
         sel = np.arange(cols.size) if self.active is None else np.flatnonzero(self.active)
         cols_a, O, names = cols[sel], O[sel], self._names[kn[cols], jj][sel]
-        Cs = take(C, slice(None), cols_a)
-        # distance of a sphere centre to a flat-topped prism over a rounded rectangle, minus the sphere's
-        # radius. In the obstacle's frame (u, v), q = |(u, v)| - inner half-sides; the signed distance to
-        # the rounded rectangle is |max(q, 0)| + min(max(q), 0) - corner (a cylinder: inner half-sides 0,
-        # the radial excess). With the vertical excess b over the top: outside, the Euclidean distance
-        # from the two excesses (C1 wherever it is positive, which is where the bound lies); inside, the
-        # larger (negative) excess, so that a solver is pushed out
-        # each column of the pair table once as a row DM (numpy -> DM costs ~50 ns an entry)
-        rows_O = [ca.DM(np.ascontiguousarray(O[:, i])).T for i in range(8)]
-        row = rows_O.__getitem__
-        dx = Cs[0, :] - row(0)
-        dy = Cs[1, :] - row(1)
-        u = row(2) * dx + row(3) * dy
-        v = row(2) * dy - row(3) * dx
-        qx = ca.sqrt(u * u + 1e-12) - row(4)
-        qy = ca.sqrt(v * v + 1e-12) - row(5)
-        qxp, qyp = ca.fmax(qx, 0), ca.fmax(qy, 0)
-        a = ca.sqrt(qxp * qxp + qyp * qyp + 1e-18) - 1e-9 + ca.fmin(ca.fmax(qx, qy), 0) - row(6)
-        b = Cs[2, :] - row(7)
-        ap, bp = ca.fmax(a, 0), ca.fmax(b, 0)
-        d = ca.sqrt(ap * ap + bp * bp + 1e-18) - 1e-9 + ca.fmin(ca.fmax(a, b), 0) - ca.DM(r[cols_a]).T
+        if numeric:
+            Cs = C[:, cols_a]
+            d = _prism_gap((np.sqrt, np.maximum, np.minimum), Cs[0], Cs[1], Cs[2], O.T, r[cols_a])
+        else:
+            Cs = take(C, slice(None), cols_a)
+            # each column of the pair table once as a row DM (numpy -> DM costs ~50 ns an entry)
+            rows_O = [ca.DM(np.ascontiguousarray(O[:, i])).T for i in range(8)]
+            d = _prism_gap((ca.sqrt, ca.fmax, ca.fmin), Cs[0, :], Cs[1, :], Cs[2, :], rows_O,
+                           ca.DM(r[cols_a]).T).T
         m = sel.size
-        return Rows(d.T, lb_c[cols_a], np.full(m, INF), kn[cols_a], ids[cols_a], names)
+        return Rows(d, lb_c[cols_a], np.full(m, INF), kn[cols_a], ids[cols_a], names)
 
 
 @dataclass(frozen=True)
@@ -606,7 +649,7 @@ def evaluate_numeric(family: Family, Q: np.ndarray, sp) -> tuple[np.ndarray, Row
     if cached is not None and cached[0] == fkey:
         return cached[1], cached[2]
     rows = family.evaluate(_LAST_Q[1], sp)
-    g = np.asarray(ca.DM(rows.g), dtype=float).ravel()
+    g = np.asarray(rows.g if isinstance(rows.g, np.ndarray) else ca.DM(rows.g), dtype=float).ravel()
     family._numeric_cache = (fkey, g, rows)
     return g, rows
 

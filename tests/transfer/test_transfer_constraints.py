@@ -150,17 +150,57 @@ def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     r = np.concatenate([p[1] for p, _ in parts])
     kn = np.concatenate([p[2] for p, _ in parts])
     lbs = np.concatenate([np.full(p[2].size, lb) for p, lb in parts])
-    ref, ref_k, ref_lb = [], [], []
+    ref, ref_k, ref_lb, ref_o = [], [], [], []
     for m in range(kn.size):
         for ob in plan.obstacles[kn[m]]:
             ref.append(float(ob.signed_distance(C[:, m])[0]) - r[m])
             ref_k.append(kn[m])
             ref_lb.append(lbs[m])
+            ref_o.append(ob.name)
     np.testing.assert_allclose(g, ref, atol=1e-8, rtol=0)
     np.testing.assert_array_equal(rows.knot, ref_k)
     np.testing.assert_array_equal(rows.lb, ref_lb)
+    assert list(rows.other) == ref_o and len(set(ref_o)) > 2  # each row names the object it keeps off
     assert (rows.lb == 0.0).any() and (rows.lb == 0.01).any()
 
+
+
+@pytest.mark.parametrize("lifted", [False, True])
+def test_clearance_rows_in_numpy_equal_the_solver_expressions(sp, lifted):
+    """Numbers take a numpy path through the clearance families (the report, the active set, the warm
+    start); the solver gets CasADi expressions of the same code, plain or lifted (the kinematics as
+    symbols, :meth:`SymbolicPanda.bind`). Both give the same rows, held object included (cluttered
+    layout, the stamp carried), at an arbitrary configuration path."""
+    import casadi as ca
+
+    from tbbf_planner.transfer.constraints import ObjectClearance
+
+    d = _generated("paper_stamping", "com", 0, 0, 30.0)
+    o = d.scene_obj().object("stamp")
+    prob = make_problem(d, {"stamp": [o.x - 0.04, o.y + 0.03, o.yaw + 0.2]})
+    plan = build_plan(prob)
+    assert any(h.shape[0] for h in plan.held) and any(plan.obstacles)
+    rng = np.random.default_rng(0)
+    Qn = plan.q_demo + rng.normal(0.0, 0.05, plan.q_demo.shape)
+    for fam in (ObjectClearance(plan, sp, 0.01), TableClearance(plan, sp, 0.01)):
+        g_num, rows = evaluate_numeric(fam, Qn, sp)
+        assert isinstance(fam.evaluate(ca.DM(Qn.T), sp).g, np.ndarray)  # the numpy path was taken
+        X = ca.MX.sym("q", 7, plan.n)
+        if lifted:
+            Yc = ca.MX.sym("y", sp.ny_chain, plan.n)
+            sp.bind(X, Yc)
+            try:
+                sym = fam.evaluate(X, sp)
+            finally:
+                sp.unbind()
+            g_sym = ca.Function("g", [X, Yc], [sym.g])(Qn.T, sp.mapped("knot_chain", plan.n)(Qn.T))
+        else:
+            sym = fam.evaluate(X, sp)
+            g_sym = ca.Function("g", [X], [sym.g])(Qn.T)
+        np.testing.assert_allclose(np.asarray(g_sym).ravel(), g_num, atol=1e-12, rtol=0)
+        np.testing.assert_array_equal(sym.knot, rows.knot)
+        np.testing.assert_array_equal(sym.lb, rows.lb)
+        assert rows.other is None or list(sym.other) == list(rows.other)
 
 
 def test_obstacles_bound_boxes_by_rectangles_and_round_objects_by_circles():

@@ -104,3 +104,47 @@ def test_warm_start_follows_a_flip_on_another_wrist_branch(foam_sim, kin):
         assert np.abs(np.diff(Q[c.start:c.stop], axis=0)).max() < 1.0
     r = solve(p, diagnose=False)
     assert r.status is TransferStatus.SOLVED, r.message
+
+
+@pytest.fixture(scope="module")
+def foam_com():
+    return generate_demonstration("foam_block_flipping", "com", 0, index=0)
+
+
+def test_symmetry_takes_the_grasp_the_clutter_leaves_free(foam_com, kin):
+    """foam flipping com layout 3 (seed 1003): taken at its nearest heading, foam_block_a's leaning grasp
+    puts the hand into a distractor beside it (no solver can move it: the keyframe fixes the hand
+    relative to the block); the half turn clears it. The planner takes the half turn (it took the
+    blocked one, and the transfer was infeasible)."""
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.pipeline import HAND_BLOCK_TOL, blocked_objects, choose_symmetry, turn_check
+    from tbbf_planner.transfer.retarget import build_plan
+
+    p = make_problem(foam_com, new_layout_poses(foam_com, 1003, kin=kin))
+    sp = symbolic_panda()
+    default = build_plan(p).symmetry_turn["foam_block_a"]
+    blocked = turn_check(p, sp.kin, "foam_block_a", default, sp)
+    other = turn_check(p, sp.kin, "foam_block_a", default + np.pi, sp)
+    assert blocked.trackable and blocked.hand_clearance < -HAND_BLOCK_TOL and blocked.against
+    assert other.trackable and other.hand_clearance > 0.0
+    # without the sphere model only reachability is checked
+    assert turn_check(p, sp.kin, "foam_block_a", default).hand_clearance == np.inf
+    plan, _, _ = choose_symmetry(p, sp.kin, None, sp)
+    a = plan.symmetry_turn.get("foam_block_a", 0.0)
+    assert abs((a - default - np.pi + np.pi) % (2 * np.pi) - np.pi) < 1e-9
+    assert blocked_objects(p, sp.kin, sp) == []
+
+
+def test_a_grasp_blocked_whichever_way_round_is_named_with_its_obstacle(foam_com, kin):
+    """foam flipping com layout 18 (seed 1018): foam_block_a's grasp puts the hand 46 mm into the soda
+    can one way round and 66 mm into the cereal box the other."""
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.pipeline import blocked_objects
+
+    p = make_problem(foam_com, new_layout_poses(foam_com, 1018, kin=kin))
+    sp = symbolic_panda()
+    got = blocked_objects(p, sp.kin, sp)
+    assert [b["object"] for b in got] == ["foam_block_a"]
+    assert got[0]["against"] == "soda_can" and -0.06 < got[0]["hand_clearance_m"] < -0.03
+    assert {t["against"] for t in got[0]["turns"]} == {"soda_can", "cereal_box"}
+    assert all(t["trackable"] and t["hand_clearance_m"] < 0 for t in got[0]["turns"])

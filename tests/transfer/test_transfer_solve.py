@@ -27,6 +27,10 @@ def test_casadi_solves_a_moved_stamp(moved):
     assert not moved.report.not_expressed
     assert {e.family for e in moved.report.entries} >= {"keyframe_position", "torque", "object_clearance"}
     assert moved.report.worst("keyframe_position") <= 1e-5
+    # a clearance entry names the object its worst row keeps the arm off; other families name none
+    names = {o.name for o in load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml").scene.objects}
+    for e in moved.report.entries:
+        assert (e.against in names) if e.family == "object_clearance" else e.against is None, e
 
 
 def test_unreachable_pose_is_infeasible_and_names_the_grasp():
