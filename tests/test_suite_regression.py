@@ -22,7 +22,7 @@ KNOWN_FAILURES: dict[str, str] = {}
 
 #: problem -> (object whose grasp is blocked, the object the hand would be in)
 BLOCKED: dict[str, tuple[str, str]] = {
-    # the leaning grasp of foam_block_a: 36 mm into the soda can beside it one way round, and out of
+    # the leaning grasp of foam_block_a: the hand 36 mm into the soda can beside it one way round, out of
     # reach (joint limits) the other
     "foam_block_flipping_com": ("foam_block_a", "soda_can"),
 }
@@ -44,7 +44,7 @@ def test_suite_problem_succeeds_end_to_end(path, tmp_path):
         assert res.transfer_status == "infeasible", res.transfer.message
         got = [(b["object"], b["against"]) for b in res.transfer.blocking["blocked_objects"]]
         assert got == [(obj, other)], res.transfer.message
-        assert f"{obj} comes" in res.transfer.message and other in res.transfer.message
+        assert f"keyframes of {obj} is" in res.transfer.message and other in res.transfer.message
         return
     assert res.transfer_status == "solved", res.transfer.message
     assert res.timing_status in ("ok", "limits_slowed"), res.timing.message

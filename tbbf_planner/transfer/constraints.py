@@ -431,7 +431,19 @@ class ObjectClearance(Family):
         self.plan = plan
         self.clearance = float(clearance)
         self.hand = np.array([s.link in HAND_LINKS for s in sp.sphere_list])
+        #: spheres rigid with the TCP: the hand, the fingers and the link-7 flange they sit on
+        self.wrist = self.hand | np.array([s.link == "panda_link7" for s in sp.sphere_list])
         self.active: np.ndarray | None = None
+        # in contact (Grasp / Use / Release, and a transport's end knots) the hand and the held object
+        # follow the object-relative keyframes and path, close to what they act on: the arm links keep the
+        # clearance there, the hand and fingers must only stay out of the other objects (lower bound 0:
+        # a leaning grasp's hand went 2 cm into a can beside the block when the hand was not checked)
+        knots = np.array([k for k in range(plan.n) if plan.obstacles[k]], dtype=int)
+        free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & np.array(
+            [plan.held[k].shape[0] == 0 for k in knots], bool))]
+        self._knots, self._free = knots, free
+        self.contact = np.zeros(plan.n, bool)
+        self.contact[np.setdiff1d(knots, free)] = True
         # per knot, its obstacles as rows (x, y, cos yaw, sin yaw, half-side x - corner, half-side y -
         # corner, corner, height), padded: the pairs are built vectorised
         self._n_obs = np.array([len(o) for o in plan.obstacles], int)
@@ -446,16 +458,10 @@ class ObjectClearance(Family):
     def evaluate(self, Q, sp) -> Rows:
         ca = _ca()
         plan = self.plan
-        knots = np.array([k for k in range(plan.n) if plan.obstacles[k]], dtype=int)
+        knots, free = self._knots, self._free
         if knots.size == 0:
             return _no_rows()
-        # in contact (Grasp / Use / Release, and a transport's end knots) the hand and the held object
-        # follow the object-relative keyframes and path, close to what they act on: the arm links keep the
-        # clearance there, the hand and fingers must only stay out of the other objects (lower bound 0:
-        # a leaning grasp's hand went 2 cm into a can beside the block when the hand was not checked)
-        free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & np.array(
-            [plan.held[k].shape[0] == 0 for k in knots], bool))]
-        contact = np.setdiff1d(knots, free)
+        contact = np.flatnonzero(self.contact)
         parts = [(p_, lb_) for p_, lb_ in (
             (_centres(Q, sp, plan, free, None) if free.size else None, self.clearance),
             (_centres(Q, sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None, self.clearance),
@@ -484,6 +490,14 @@ class ObjectClearance(Family):
                            ca.DM(r[cols_a]).T).T
         m = sel.size
         return Rows(d, lb_c[cols_a], np.full(m, INF), kn[cols_a], ids[cols_a], names)
+
+    def keyframe_fixed(self, rows: Rows) -> np.ndarray:
+        """Which of ``rows`` (this family's) belong to spheres the contact keyframes fix: the hand's, the
+        fingers' and link 7's at Grasp / Use / Release knots. No posture of the arm moves them; only
+        another grasp (a symmetry turn of the object) can."""
+        S = self.wrist.size
+        it = np.asarray(rows.item, int)
+        return self.contact[rows.knot] & (it < S) & self.wrist[np.minimum(it, S - 1)]
 
 
 @dataclass(frozen=True)

@@ -210,8 +210,8 @@ def _warm_start_score(plan, kin, lim, margin: float, problem=None, sp=None
     the arm's spheres reach into the other objects (``100`` per metre summed over the sphere-object pairs:
     a grasp from the side of a box that leaves the wrist in a can), then joint speeds over the datasheet
     limits at the demonstration's timing, then how far the hands turn from the demonstration (a tie-break).
-    ``blocked`` (m) is the deepest the hand reaches into another object at a Grasp / Use / Release knot:
-    there the hand follows the object-relative keyframes, so no solver can move it out."""
+    ``blocked`` (m) is the largest clearance shortfall of the hand (and link 7) at a Grasp / Use / Release
+    knot: there the hand follows the object-relative keyframes, so no solver can move it out."""
     Q, ok = warm_start(plan, kin, lim, margin)
     lo, hi = np.asarray(lim.q_min) + margin, np.asarray(lim.q_max) - margin
     inside = np.maximum(np.maximum(lo - Q, Q - hi), 0.0).sum()
@@ -225,24 +225,24 @@ def _warm_start_score(plan, kin, lim, margin: float, problem=None, sp=None
 
 
 def _clearance_shortfall(problem, plan, sp, Q) -> tuple[float, float]:
-    """``(total, hand)`` m: the object-clearance shortfall of ``Q`` summed over its sphere-object pairs,
-    and the largest of the hand's in contact (the rows with lower bound 0: the hand and fingers at a
-    Grasp / Use / Release knot, see :class:`ObjectClearance`)."""
-    g, rows = _object_clearance_rows(problem, plan, sp, Q)
-    if g is None:
+    """``(total, fixed)`` m: the object-clearance shortfall of ``Q`` summed over its sphere-object pairs,
+    and the largest among the spheres the contact keyframes fix (:meth:`ObjectClearance.keyframe_fixed`)."""
+    fam, g, rows = _object_clearance_rows(problem, plan, sp, Q)
+    if fam is None:
         return 0.0, 0.0
     short = np.maximum(rows.lb - g, 0.0)
-    hand = rows.lb == 0.0
-    return float(short.sum()), float(short[hand].max(initial=0.0))
+    return float(short.sum()), float(short[fam.keyframe_fixed(rows)].max(initial=0.0))
 
 
 def _object_clearance_rows(problem, plan, sp, Q):
-    """The numeric :class:`ObjectClearance` rows of ``Q`` (``(None, None)`` without obstacles)."""
+    """``(family, g, rows)``: the numeric :class:`ObjectClearance` rows of ``Q`` (``None`` thrice without
+    obstacles)."""
     from tbbf_planner.transfer.constraints import ObjectClearance, evaluate_numeric
 
     if not any(plan.obstacles):
-        return None, None
-    return evaluate_numeric(ObjectClearance(plan, sp, problem.limits.clearance), Q, sp)
+        return None, None, None
+    fam = ObjectClearance(plan, sp, problem.limits.clearance)
+    return (fam, *evaluate_numeric(fam, Q, sp))
 
 
 def contact_chains(plan, obj: str | None = None) -> list:
@@ -306,8 +306,8 @@ def segment_trackable(plan, kin, seg, *, margin: float = 1e-4, dq_max=None, seed
     return bool(track_segment(plan, kin, seg, margin=margin, dq_max=dq_max, seeds=seeds, q_start=q_start))
 
 
-#: m: a hand deeper than this in another object at a Grasp / Use / Release knot marks a symmetry turn as
-#: blocked (:func:`turn_check`)
+#: m: a clearance shortfall of the hand (or link 7) larger than this at a Grasp / Use / Release knot
+#: marks a symmetry turn as blocked (:func:`turn_check`)
 HAND_BLOCK_TOL = 1e-3
 
 
@@ -318,10 +318,11 @@ def _same_turn(a: float, b: float) -> bool:
 
 class TurnCheck(NamedTuple):
     """An object's symmetry turn checked by :func:`turn_check`: IK follows its contact runs
-    (``trackable``); the hand's smallest clearance there (m) and the object it is nearest (or in)."""
+    (``trackable``); the smallest clearance margin there (m, negative: short of the clearance) of the
+    spheres the keyframes fix, and the object it is against."""
 
     trackable: bool
-    hand_clearance: float
+    hand_margin: float
     against: str | None = None
 
 
@@ -330,10 +331,11 @@ def turn_check(problem, kin, name: str, turn: float, sp=None) -> TurnCheck:
 
     Trackable: inverse kinematics follows every Grasp / Use / Release run acting on it
     (:func:`contact_chains`) continuously, inside the problem's joint margins and at joint speeds within
-    the limits (:func:`track_segment`). With ``sp``, the hand's clearance is the smallest distance
-    between the hand's and fingers' spheres and the other objects along those runs (``inf`` without
-    obstacles, ``-inf`` when not trackable): the keyframes there fix the hand relative to the object, so
-    a hand in a can beside the block at the grasp is a collision no solver can remove; only a turn of the
+    the limits (:func:`track_segment`). With ``sp``, the hand margin is the smallest object-clearance
+    margin along those runs of the spheres rigid with the TCP — hand, fingers (bound: out of the
+    object) and link 7 (bound: the clearance), :meth:`ObjectClearance.keyframe_fixed` — ``inf``
+    without obstacles, ``-inf`` when not trackable. The keyframes fix them relative to the object, so a
+    hand in a can beside the block at the grasp is a collision no solver can remove; only a turn of the
     grasp can."""
     from tbbf_planner.transfer.retarget import build_plan
 
@@ -348,17 +350,18 @@ def turn_check(problem, kin, name: str, turn: float, sp=None) -> TurnCheck:
         Q[ch.start:ch.stop] = paths[0]
     if sp is None or not chains:
         return TurnCheck(True, math.inf)
-    g, rows = _object_clearance_rows(problem, plan, sp, Q)
-    if g is None:
+    fam, g, rows = _object_clearance_rows(problem, plan, sp, Q)
+    if fam is None:
         return TurnCheck(True, math.inf)
     in_chain = np.zeros(plan.n, bool)
     for ch in chains:
         in_chain[ch.start:ch.stop] = True
-    sel = np.flatnonzero(in_chain[rows.knot] & (rows.lb == 0.0))
+    sel = np.flatnonzero(in_chain[rows.knot] & fam.keyframe_fixed(rows))
     if sel.size == 0:
         return TurnCheck(True, math.inf)
-    j = sel[int(np.argmin(g[sel]))]
-    return TurnCheck(True, float(g[j]), str(rows.other[j]))
+    m = g[sel] - rows.lb[sel]
+    j = int(np.argmin(m))
+    return TurnCheck(True, float(m[j]), str(rows.other[sel[j]]))
 
 
 def reachable_turns(problem, kin) -> dict[str, list[float]]:
@@ -385,9 +388,9 @@ def reachable_turns(problem, kin) -> dict[str, list[float]]:
 def blocked_objects(problem, kin, sp) -> list[dict]:
     """The objects a Grasp / Use / Release acts on that the layout's other objects block as demonstrated:
     under every symmetry turn IK either loses their contact runs or the hand there comes into another
-    object (:func:`turn_check`), and at least one turn is of the second kind. Each entry: ``object``, the
-    best turn's ``hand_clearance_m`` (negative) and ``against``, and ``turns`` (``turn_rad``,
-    ``trackable``, ``hand_clearance_m`` (``None`` where not trackable), ``against``)."""
+    object or short of its clearance (:func:`turn_check`), and at least one turn is of the second kind.
+    Each entry: ``object``, the best turn's ``hand_margin_m`` (negative) and ``against``, and ``turns``
+    (``turn_rad``, ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``)."""
     from tbbf_planner.transfer.retarget import CONTACT, symmetric_turns
 
     specs = {o.name: o.spec for o in problem.scene.objects}
@@ -400,12 +403,12 @@ def blocked_objects(problem, kin, sp) -> list[dict]:
         checks = [(a, turn_check(problem, kin, name, a, sp))
                   for a in symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])]
         tracked = [c for _, c in checks if c.trackable]
-        if not tracked or any(c.hand_clearance >= -HAND_BLOCK_TOL for c in tracked):
+        if not tracked or any(c.hand_margin >= -HAND_BLOCK_TOL for c in tracked):
             continue
-        best = max(tracked, key=lambda c: c.hand_clearance)
-        out.append({"object": name, "hand_clearance_m": best.hand_clearance, "against": best.against,
+        best = max(tracked, key=lambda c: c.hand_margin)
+        out.append({"object": name, "hand_margin_m": best.hand_margin, "against": best.against,
                     "turns": [{"turn_rad": float(a), "trackable": c.trackable,
-                               "hand_clearance_m": c.hand_clearance if c.trackable else None,
+                               "hand_margin_m": c.hand_margin if c.trackable else None,
                                "against": c.against} for a, c in checks]})
     return out
 
@@ -669,9 +672,9 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
         unr = blocking["unreachable_keyframes"]
         blocking["blocked_objects"] = blocked_objects(problem, sp.kin, sp) if any(plan.obstacles) else []
         for b in blocking["blocked_objects"]:
-            message += (f"; the hand at the keyframes of {b['object']} comes {-1e3 * b['hand_clearance_m']:.1f} mm "
-                        f"into {b['against']} whichever way round it is taken (the layout blocks the grasp "
-                        "as demonstrated)")
+            message += (f"; the hand at the keyframes of {b['object']} is {-1e3 * b['hand_margin_m']:.1f} mm short "
+                        f"of its clearance from {b['against']} whichever way round it is taken (the layout "
+                        "blocks the task as demonstrated)")
         if unr:
             message += "; unreachable keyframes (IK) in segment(s) " + ", ".join(
                 sorted({f"{u['segment']} {u['therblig']}({u['object']})" for u in unr}))

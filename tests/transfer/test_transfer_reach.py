@@ -125,10 +125,10 @@ def test_symmetry_takes_the_grasp_the_clutter_leaves_free(foam_com, kin):
     default = build_plan(p).symmetry_turn["foam_block_a"]
     blocked = turn_check(p, sp.kin, "foam_block_a", default, sp)
     other = turn_check(p, sp.kin, "foam_block_a", default + np.pi, sp)
-    assert blocked.trackable and blocked.hand_clearance < -HAND_BLOCK_TOL and blocked.against
-    assert other.trackable and other.hand_clearance > 0.0
+    assert blocked.trackable and blocked.hand_margin < -HAND_BLOCK_TOL and blocked.against
+    assert other.trackable and other.hand_margin > 0.0
     # without the sphere model only reachability is checked
-    assert turn_check(p, sp.kin, "foam_block_a", default).hand_clearance == np.inf
+    assert turn_check(p, sp.kin, "foam_block_a", default).hand_margin == np.inf
     plan, _, _ = choose_symmetry(p, sp.kin, None, sp)
     a = plan.symmetry_turn.get("foam_block_a", 0.0)
     assert abs((a - default - np.pi + np.pi) % (2 * np.pi) - np.pi) < 1e-9
@@ -145,6 +145,6 @@ def test_a_grasp_blocked_whichever_way_round_is_named_with_its_obstacle(foam_com
     sp = symbolic_panda()
     got = blocked_objects(p, sp.kin, sp)
     assert [b["object"] for b in got] == ["foam_block_a"]
-    assert got[0]["against"] == "soda_can" and -0.06 < got[0]["hand_clearance_m"] < -0.03
+    assert got[0]["against"] == "soda_can" and -0.06 < got[0]["hand_margin_m"] < -0.03
     assert {t["against"] for t in got[0]["turns"]} == {"soda_can", "cereal_box"}
-    assert all(t["trackable"] and t["hand_clearance_m"] < 0 for t in got[0]["turns"])
+    assert all(t["trackable"] and t["hand_margin_m"] < 0 for t in got[0]["turns"])
