@@ -226,6 +226,8 @@ class CasadiBackend:
         def knot_blocks(knots, ny, Jk):
             """``(ny K, 7n)`` with the ``ny x 7`` blocks ``Jk (ny, 7K)`` at (row block j, column block knot j)."""
             K = len(knots)
+            if K == n:  # every knot: block diagonal (built in C++, 40x faster than from triplets)
+                return ca.MX(ca.diagcat(*([ca.Sparsity.dense(ny, 7)] * n)), ca.vec(Jk))
             jb, j, i = np.meshgrid(np.arange(K), np.arange(7), np.arange(ny), indexing="ij")
             r_ = (ny * jb + i).ravel()
             c_ = (7 * np.asarray(knots, int)[jb] + j).ravel()
@@ -276,6 +278,8 @@ class CasadiBackend:
 
         def blockdiag(knots, Hk):
             """``(7n, 7n)`` with the 7 x 7 blocks ``Hk (7, 7K)`` at ``knots``."""
+            if len(knots) == n:
+                return ca.MX(ca.diagcat(*([ca.Sparsity.dense(7, 7)] * n)), ca.vec(Hk))
             kk, j, i = np.meshgrid(np.asarray(list(knots), int), np.arange(7), np.arange(7), indexing="ij")
             r_, c_ = (7 * kk + i).ravel(), (7 * kk + j).ravel()
             return ca.MX(ca.Sparsity.triplet(7 * n, 7 * n, r_.tolist(), c_.tolist()), ca.vec(Hk))
