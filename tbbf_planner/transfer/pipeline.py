@@ -501,6 +501,48 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
     return plan, Q0, ok
 
 
+def alternative_plans(problem, kin, sp, plan, limit: int = 2) -> list:
+    """Up to ``limit`` other plans than ``plan`` for a retry after a failed solve, best warm start first
+    (:func:`_warm_start_score`), each ``(plan, Q0, ok)``: every combination of the turns of the objects
+    with a discrete symmetry (a box's half turn) that the segments act on, each object among its
+    reachable turns whose hand clears the other objects (:func:`turn_check`; the reachable ones where
+    none clears); the other objects keep ``plan``'s turns."""
+    import itertools
+
+    from tbbf_planner.transfer.retarget import build_plan, symmetric_turns, yaw_symmetry
+
+    if limit <= 0:
+        return []
+    specs = {o.name: o.spec for o in problem.scene.objects}
+    base = dict(plan.symmetry_turn)
+    names, options = [], []
+    for s in problem.segments:
+        name = s.obj
+        if name is None or name in names or name not in problem.X_WO_new or name not in specs:
+            continue
+        if yaw_symmetry(specs[name]) == 0.0:  # continuous (a cylinder): keeps its heading
+            continue
+        cands = symmetric_turns(specs[name], problem.X_WO_new[name], problem.X_WO_demo[name])
+        if len(cands) <= 1:
+            continue
+        checks = [(a, turn_check(problem, kin, name, a, sp)) for a in cands]
+        ok = [a for a, c in checks if c.trackable and c.hand_margin >= -HAND_BLOCK_TOL] or \
+            [a for a, c in checks if c.trackable]
+        if ok:
+            names.append(name)
+            options.append(ok)
+    lim = problem.panda_limits()
+    scored = []
+    for combo in itertools.product(*options):
+        if all(_same_turn(a, base.get(k, 0.0)) for k, a in zip(names, combo)):
+            continue
+        p = build_plan(problem, dict(base, **dict(zip(names, combo))))
+        sc, Q, o, _ = _warm_start_score(p, kin, lim, problem.limits.joint_margin, problem, sp)
+        scored.append((sc, len(scored), p, Q, o))
+    scored.sort(key=lambda x: x[:2])
+    return [(p, Q, o) for _, _, p, Q, o in scored[:limit]]
+
+
 _OUTCOME = {"solved": TransferStatus.SOLVED, "infeasible": TransferStatus.INFEASIBLE,
             "iteration_limit": TransferStatus.ITERATION_LIMIT, "numerical_failure": TransferStatus.NUMERICAL_FAILURE}
 
@@ -601,13 +643,17 @@ def _run(problem, plan, families, sp, Q0, backend_name: str, options: dict):
     return res, report
 
 
-def solve(problem, *, backend: str | None = None, diagnose: bool = True, **options) -> TransferResult:
+def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries: int = 2,
+          **options) -> TransferResult:
     """Transfer the demonstration of ``problem`` to its new object poses.
 
     Args:
         problem: a :class:`TransferProblem` or the path of a problem YAML file.
         backend: ``"casadi"`` or ``"drake"`` (default: the problem's).
         diagnose: on failure, relax the violated families one at a time to name those that block.
+        retries: after a failed solve, how many other symmetric grasps to solve with in turn
+            (:func:`alternative_plans`); the first that solves is the result, else the first attempt's
+            failure is.
         options: back-end options overriding the problem's (``max_iter``, ``tol``, ...).
     """
     from tbbf_planner.transfer.kinematics import symbolic_panda
@@ -634,9 +680,10 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
     t1 = time.perf_counter()
     plan, Q0, ik_ok = choose_symmetry(problem, sp.kin, plan, sp)
     t_ws = time.perf_counter() - t1
-    n_knots0 = plan.n
-    families = build_families(problem, plan, sp)
-    try:
+
+    def attempt(plan, Q0, ik_ok):
+        n0 = plan.n
+        families = build_families(problem, plan, sp)
         res, report = _run(problem, plan, families, sp, Q0, name, opts)
         frames0 = plan.frames
         plan, families, res, report, Q0, gap = _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts)
@@ -644,6 +691,21 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
             ok_r = np.ones(plan.n, bool)
             ok_r[np.searchsorted(plan.frames, frames0)] = ik_ok
             ik_ok = ok_r
+        return plan, families, res, report, Q0, gap, ik_ok, n0
+
+    attempts = 1
+    try:
+        out = attempt(plan, Q0, ik_ok)
+        if not out[3].satisfied and retries > 0:
+            # another grasp: the next-best symmetry turns of the objects acted on, each solved in turn
+            for alt in alternative_plans(problem, sp.kin, sp, plan, limit=retries):
+                attempts += 1
+                again = attempt(*alt)
+                if again[3].satisfied:
+                    log.info("solved with symmetry turns %s (attempt %d)", alt[0].symmetry_turn, attempts)
+                    out = again
+                    break
+        plan, families, res, report, Q0, gap, ik_ok, n_knots0 = out
     except TbbfError as exc:
         return TransferResult(TransferStatus.INVALID_INPUT, message=str(exc))
     except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status, never a traceback
@@ -660,7 +722,7 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, **optio
              "plan_time_s": t_plan, "knots": plan.n, "keyframes": int(plan.keyframes.size),
              "demo_duration_s": float(problem.demo.duration), "warm_start_ik_failures": int((~ik_ok).sum()),
              "cost": res.cost, "symmetry_turns": {k: float(v) for k, v in plan.symmetry_turn.items()},
-             "refined_knots": int(plan.n - n_knots0), "interval_clearance_min_m": gap}
+             "refined_knots": int(plan.n - n_knots0), "interval_clearance_min_m": gap, "attempts": attempts}
     blocking: dict[str, list] = {}
     message = f"{status.value}: {name} ({res.raw_status}) in {res.solve_time:.2f} s, {plan.n} knots"
     if status is not TransferStatus.SOLVED:

@@ -148,3 +148,28 @@ def test_a_grasp_blocked_whichever_way_round_is_named_with_its_obstacle(foam_com
     assert got[0]["against"] == "soda_can" and -0.06 < got[0]["hand_margin_m"] < -0.03
     assert {t["against"] for t in got[0]["turns"]} == {"soda_can", "cereal_box"}
     assert all(t["trackable"] and t["hand_margin_m"] < 0 for t in got[0]["turns"])
+
+
+def test_alternative_plans_for_a_retry_keep_to_the_grasps_the_clutter_leaves_free(foam_com, kin):
+    """The retries after a failed solve (``solve(retries=...)``): other combinations of the boxes' half
+    turns, best warm start first, never the grasp of foam_block_a that puts the hand in the cereal box
+    (layout 3), never the plan already solved."""
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.pipeline import _same_turn, alternative_plans, choose_symmetry, turn_check
+
+    p = make_problem(foam_com, new_layout_poses(foam_com, 1003, kin=kin))
+    sp = symbolic_panda()
+    plan, _, _ = choose_symmetry(p, sp.kin, None, sp)
+    alts = alternative_plans(p, sp.kin, sp, plan, limit=3)
+    assert len(alts) == 3
+    keys = ("foam_block_a", "flip_pad", "foam_block_b")
+    seen = {tuple(round(plan.symmetry_turn.get(k, 0.0) % (2 * np.pi), 6) for k in keys)}
+    for alt, Q, ok in alts:
+        assert Q.shape == (alt.n, 7) and ok.shape == (alt.n,)
+        a = alt.symmetry_turn.get("foam_block_a", 0.0)
+        assert turn_check(p, sp.kin, "foam_block_a", a, sp).hand_margin > 0.0
+        key = tuple(round(alt.symmetry_turn.get(k, 0.0) % (2 * np.pi), 6) for k in keys)
+        assert key not in seen
+        seen.add(key)
+    assert alternative_plans(p, sp.kin, sp, plan, limit=0) == []
+    assert _same_turn(np.pi, -np.pi) and not _same_turn(0.0, np.pi)
