@@ -45,6 +45,14 @@ def test_suite_problem_succeeds_end_to_end(path, tmp_path):
         got = [(b["object"], b["against"]) for b in res.transfer.blocking["blocked_objects"]]
         assert got == [(obj, other)], res.transfer.message
         assert f"keyframes of {obj} is" in res.transfer.message and other in res.transfer.message
+        from rich.console import Console
+
+        from tbbf_planner.transfer.report import print_report
+
+        with open(tmp_path / "inspect.txt", "w") as fh:
+            print_report(tmp_path / "out", Console(file=fh, width=200))
+        text = (tmp_path / "inspect.txt").read_text()
+        assert f"layout blocks {obj}:" in text and other in text, text
         return
     assert res.transfer_status == "solved", res.transfer.message
     assert res.timing_status in ("ok", "limits_slowed"), res.timing.message

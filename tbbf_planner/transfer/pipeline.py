@@ -693,11 +693,14 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
             ik_ok = ok_r
         return plan, families, res, report, Q0, gap, ik_ok, n0
 
-    attempts = 1
+    attempts, blocked = 1, []
     try:
         out = attempt(plan, Q0, ik_ok)
-        if not out[3].satisfied and retries > 0:
+        if not out[3].satisfied and any(plan.obstacles):
+            blocked = blocked_objects(problem, sp.kin, sp)
+        if not out[3].satisfied and retries > 0 and not blocked:
             # another grasp: the next-best symmetry turns of the objects acted on, each solved in turn
+            # (none can help where the layout blocks an object whichever way round)
             for alt in alternative_plans(problem, sp.kin, sp, plan, limit=retries):
                 attempts += 1
                 again = attempt(*alt)
@@ -732,7 +735,7 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
             blocking["families_blocking"], blocking["families_conflicting"] = _diagnose(
                 problem, plan, families, sp, Q0, name, opts, report)
         unr = blocking["unreachable_keyframes"]
-        blocking["blocked_objects"] = blocked_objects(problem, sp.kin, sp) if any(plan.obstacles) else []
+        blocking["blocked_objects"] = blocked
         for b in blocking["blocked_objects"]:
             message += (f"; the hand at the keyframes of {b['object']} is {-1e3 * b['hand_margin_m']:.1f} mm short "
                         f"of its clearance from {b['against']} whichever way round it is taken (the layout "

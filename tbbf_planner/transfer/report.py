@@ -172,3 +172,11 @@ def print_report(out_dir: Path, console) -> None:
         console.print("[red]blocking:[/] " + "; ".join(
             f"segment {s['index']} {s['therblig']}({s['object'] or '-'}): {', '.join(s['families'])}"
             for s in blk["segments"]))
+    for b in blk.get("blocked_objects") or []:
+        turns = ", ".join(
+            f"{t['turn_rad']:+.2f} rad: " + (f"{1e3 * t['hand_margin_m']:+.1f} mm from {t['against']}"
+                                             if t.get("trackable") else "out of reach")
+            for t in b.get("turns", []))
+        console.print(f"[red]layout blocks {b['object']}:[/] the hand at its keyframes is "
+                      f"{-1e3 * b['hand_margin_m']:.1f} mm short of its clearance from {b['against']} "
+                      f"whichever way round ({turns})")
