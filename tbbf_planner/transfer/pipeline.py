@@ -1,4 +1,5 @@
-"""``solve(problem) -> TransferResult``: retarget, warm start, optimise, report, diagnose.
+"""``solve(problem) -> TransferResult``: retarget, choose the symmetric grasps, warm start, optimise,
+report; on failure retry with the next-best grasps, then diagnose.
 
 Config → Solver → Result: a :class:`TransferProblem` goes in; a :class:`TransferResult` with a
 :class:`TransferStatus` always comes out (never a traceback for bad input or an infeasible layout).
@@ -45,7 +46,9 @@ class TransferResult:
         stats: solver statistics (back-end, raw status, iterations, times in s, knots, rows).
         message: one line saying what happened (and which segments / families block, if any).
         blocking: for a failed solve, ``{"segments": [...], "families": [...], "unreachable_keyframes":
-            [...]}`` and, with the diagnosis, ``"families_blocking"`` (violated families whose removal
+            [...], "blocked_objects": [...]}`` (the objects whose demonstrated grasp the layout's other
+            objects block whichever way round, :func:`blocked_objects`) and, with the diagnosis,
+            ``"families_blocking"`` (violated families whose removal
             alone makes it feasible) and ``"families_conflicting"`` (satisfied families whose removal
             alone does: what the violated ones are up against), see :func:`_diagnose`.
     """
