@@ -203,7 +203,11 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
     kin = PandaKinematics()
     masses = {o.spec.name: float(o.spec.mass) for o in scene.objects}
     t0 = time.perf_counter()
-    tm = retime(tr.path, kin=kin, payload_masses=masses)
+    # the cubic TOPPRA times must not come closer to the objects than half the clearance (the transfer's
+    # own criterion between knots, see its knot refinement) where its joint-space chord does not
+    half = 0.5 * float(problem.limits.clearance)
+    check = (lambda Q, k: tr.clearance_at(Q, k) - half) if tr.clearance_at is not None else None
+    tm = retime(tr.path, kin=kin, payload_masses=masses, path_check=check)
     times["timing"] = time.perf_counter() - t0
     res.timing, res.timing_status = tm, tm.status.value
     _write_json(out / "timing.json", tm.to_dict())

@@ -178,15 +178,17 @@ def _dedupe(q: np.ndarray) -> np.ndarray:
 
 
 class _Retimer:
-    def __init__(self, path: JointPath, cfg: TimingConfig, kin, limits):
+    def __init__(self, path: JointPath, cfg: TimingConfig, kin, limits, path_check=None):
         self.path, self.cfg, self.kin, self.lim = path, cfg, kin, limits
+        self.path_check = path_check
         self.vmax = limits.dq_max * cfg.velocity_fraction
         self.amax = limits.ddq_max * cfg.acceleration_fraction
         self.jmax = limits.dddq_max * cfg.jerk_fraction
         self.tmax = limits.tau_max * cfg.torque_fraction
 
     # -- TOPPRA on a geometric path
-    def toppra(self, q: np.ndarray, vscale: float, wrench: np.ndarray, t_knots: np.ndarray | None = None):
+    def toppra(self, q: np.ndarray, vscale: float, wrench: np.ndarray, t_knots: np.ndarray | None = None,
+               first: int | None = None):
         import toppra as ta
         import toppra.algorithm as algo
         import toppra.constraint as constraint
@@ -210,7 +212,7 @@ class _Retimer:
         #   the grid (``grid_at_knots``, :meth:`_grid`) TOPPRA slows only where the path bends: on the
         #   69 plans of that benchmark the largest piece slow-down fell from 29x to 1.5x and every
         #   trajectory became shorter than with "demo_time".
-        knots = self._path_knots(q, t_knots)
+        knots = self._path_knots(q, t_knots, first)
         if knots is None:
             return _hold(q[0], 0.0), 0.0
         q, s = knots
@@ -250,12 +252,14 @@ class _Retimer:
 
         return f, T
 
-    def _path_knots(self, q: np.ndarray, t_knots: np.ndarray | None):
+    def _path_knots(self, q: np.ndarray, t_knots: np.ndarray | None, first: int | None = None):
         """The knots ``(q, s)`` of the geometric path TOPPRA times (``s`` from 0 to 1 by
-        ``TimingConfig.path_parameter``, see :meth:`toppra`; repeated knots removed, joint-limit
-        midpoints added), or None where the knots are one configuration (a hold)."""
+        ``TimingConfig.path_parameter``, see :meth:`toppra`; repeated knots removed, joint-limit and
+        clearance midpoints added, :meth:`_within_limits`), or None where the knots are one
+        configuration (a hold). ``first``: the path's knot index of ``q[0]`` (for the path check)."""
         if q.shape[0] < 2:
             return None
+        idx = np.arange(q.shape[0], dtype=float) + (0 if first is None else first)
         mode = self.cfg.path_parameter
         if t_knots is not None and np.all(np.diff(t_knots) > 0) and mode != "chord":
             s = (t_knots - t_knots[0]) / (t_knots[-1] - t_knots[0])
@@ -265,7 +269,7 @@ class _Retimer:
                 keep = _dedupe_index(q)
                 if keep.size < 2:
                     return None
-                q, s = q[keep], s[keep]
+                q, s, idx = q[keep], s[keep], idx[keep]
                 s = (s - s[0]) / (s[-1] - s[0])
                 c = np.linalg.norm(np.diff(q, axis=0), axis=1)
                 dt = np.diff(s)
@@ -274,22 +278,31 @@ class _Retimer:
                 s = np.concatenate([[0.0], np.cumsum(ds)])
                 s /= s[-1]
         else:
-            q = _dedupe(q)
+            keep = _dedupe_index(q)
+            q, idx = q[keep], idx[keep]
             if q.shape[0] < 2:
                 return None
             s = _arc_parameter(q)
-        return self._within_limits(q, s)
+        return self._within_limits(q, s, idx if first is not None else None)
 
-    def _within_limits(self, q: np.ndarray, s: np.ndarray, rounds: int = 6) -> tuple[np.ndarray, np.ndarray]:
-        """Knots ``(q, s)`` whose cubic through them stays inside the joint position limits.
+    def _within_limits(self, q: np.ndarray, s: np.ndarray, idx: np.ndarray | None = None,
+                       rounds: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        """Knots ``(q, s)`` whose cubic through them stays inside the joint position limits and, with a
+        path check (:func:`retime`'s ``path_check``) and ``idx`` (the path's knot index of each knot,
+        fractional for added ones), no closer to the objects than the joint-space chords between the
+        knots, which the transfer checked.
 
         A cubic through large joint steps overshoots between knots: a Transport plan with its knots
         inside the limits (by the problem's margin) swung joint 4 0.1 rad past its limit between two of
-        them, and the simulated arm hit the stop (tracking error 0.24 rad, 3.8x the joint torque). In
-        every knot interval where the cubic leaves the limits, the joint-space midpoint of the interval
-        (inside the limits, as both its knots are) becomes a knot; repeated until the cubic stays inside
-        or ``rounds`` run out (the 1 kHz verification then reports it)."""
+        them, and the simulated arm hit the stop (tracking error 0.24 rad, 3.8x the joint torque); in a
+        cluttered layout the cubic of a transport took link 6 3.4 mm into a cereal box that the
+        chords and knots cleared by the clearance, and the simulated arm knocked it over. In every knot
+        interval where the cubic leaves the limits, or comes too close to an object (the check's margin
+        negative) and closer than the chord does, the joint-space midpoint of the interval (inside the
+        limits, as both its knots are) becomes a knot; repeated until the cubic keeps both or ``rounds``
+        run out (the 1 kHz verification then reports the limits)."""
         lo, hi = np.asarray(self.lim.q_min), np.asarray(self.lim.q_max)
+        check = self.path_check if idx is not None else None
         for _ in range(rounds):
             if q.shape[0] < 3:  # a cubic through two knots is their straight line
                 break
@@ -298,12 +311,22 @@ class _Retimer:
             ss = (s[:-1, None] + np.diff(s)[:, None] * u[None, :]).ravel()
             x = sp(ss).reshape(s.size - 1, u.size, 7)
             bad = ((x < lo - 1e-6) | (x > hi + 1e-6)).any(axis=(1, 2))
-            if not bad.any():
+            near = np.zeros_like(bad)
+            if check is not None:
+                k = np.repeat(np.floor(idx[:-1] + 1e-9).astype(int), u.size)
+                chord = q[:-1, None, :] + u[None, :, None] * (q[1:] - q[:-1])[:, None, :]
+                m_c = np.asarray(check(x.reshape(-1, 7), k), float).reshape(bad.size, u.size).min(axis=1)
+                m_l = np.asarray(check(chord.reshape(-1, 7), k), float).reshape(bad.size, u.size).min(axis=1)
+                near = (m_c < 0.0) & (m_c < m_l - 1e-3)
+            if not (bad | near).any():
                 break
-            iv = np.flatnonzero(bad)
+            iv = np.flatnonzero(bad | near)
             q = np.insert(q, iv + 1, 0.5 * (q[iv] + q[iv + 1]), axis=0)
             s = np.insert(s, iv + 1, 0.5 * (s[iv] + s[iv + 1]))
-            logger.info("retiming: %d knot interval(s) left the joint limits; midpoints added", iv.size)
+            if idx is not None:
+                idx = np.insert(idx, iv + 1, 0.5 * (idx[iv] + idx[iv + 1]))
+            logger.info("retiming: %d knot interval(s) left the joint limits, %d came closer to an object "
+                        "than their chord; midpoints added", int(bad.sum()), int((near & ~bad).sum()))
         return q, s
 
     def _grid(self, s: np.ndarray) -> np.ndarray:
@@ -319,7 +342,8 @@ class _Retimer:
             grid[-1] = 1.0
         return grid
 
-    def drake_toppra(self, q: np.ndarray, vscale: float, t_knots: np.ndarray | None = None) -> float | None:
+    def drake_toppra(self, q: np.ndarray, vscale: float, t_knots: np.ndarray | None = None,
+                     first: int | None = None) -> float | None:
         """Duration Drake's Toppra finds on the path :meth:`toppra` times (its knots and parameter,
         ``t_knots`` as there), with the same kinematic limits."""
         try:
@@ -335,7 +359,7 @@ class _Retimer:
             # keep the cubic inside the joint limits), not-a-knot ends (Drake's default without end
             # derivatives; clamped q' = 0 ends left a grid point next to the end with s-dot 4e-9, and
             # Drake's Toppra then returned 1.1e6 s for a 1-s transport) and the same grid
-            knots = self._path_knots(q, t_knots)
+            knots = self._path_knots(q, t_knots, first)
             if knots is None:
                 return 0.0
             q, s = knots
@@ -500,7 +524,7 @@ def _payload_wrench(path: JointPath, seg: Segment, masses: dict[str, float] | No
 
 
 def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, limits=None,
-           payload_masses: dict[str, float] | None = None) -> TimingResult:
+           payload_masses: dict[str, float] | None = None, path_check=None) -> TimingResult:
     """Time-parameterise ``path`` (see the module docstring for the per-therblig rules).
 
     Args:
@@ -509,6 +533,11 @@ def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, lim
         kin: a :class:`tbbf_planner.robot.PandaKinematics` (built when None).
         limits: a :class:`tbbf_planner.robot.PandaLimits` (the kinematics' limits when None).
         payload_masses: kg per object name, for the torque limits while an object is held.
+        path_check: optional ``path_check(Q (M, 7), knot (M,)) -> (M,)`` m, a clearance margin
+            (negative: too close) of configurations lying in the knot intervals that start at ``knot``
+            (:func:`tbbf_planner.pipeline.run_problem` passes the transfer's clearance families). Where
+            the cubic of a TOPPRA piece comes closer than its joint-space chord and the margin is
+            negative, the interval gets a midpoint knot (:meth:`_Retimer._within_limits`).
 
     Returns:
         :class:`TimingResult`; a failure is a status with a message, not an exception.
@@ -521,7 +550,7 @@ def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, lim
 
         kin = PandaKinematics()
     lim = limits or kin.limits
-    rt = _Retimer(path, cfg, kin, lim)
+    rt = _Retimer(path, cfg, kin, lim, path_check)
     event_after = _events_by_segment(path)
     pieces: list[_Piece] = []
     wrenches: list[np.ndarray] = []
@@ -550,13 +579,13 @@ def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, lim
                 X_plan = kin.fk_batch(q)
                 dev = max(float(np.min(np.linalg.norm(X_plan[:, :3, 3] - p, axis=1))) for p in X_lin[:, :3, 3])
                 if dev > cfg.approach_path_tolerance and q.shape[0] > 2:
-                    f, T = rt.toppra(q, cfg.approach_speed_fraction, w, path.t_demo[a:b + 1])
+                    f, T = rt.toppra(q, cfg.approach_speed_fraction, w, path.t_demo[a:b + 1], a)
                     piece = _Piece(seg, "toppra", T, f, note=f"Ruckig line deviated {dev * 1e3:.1f} mm")
             else:
-                f, T = rt.toppra(q, 1.0, w, path.t_demo[a:b + 1])
+                f, T = rt.toppra(q, 1.0, w, path.t_demo[a:b + 1], a)
                 piece = _Piece(seg, "toppra", T, f)
                 if cfg.cross_check_drake:
-                    piece.drake_duration = rt.drake_toppra(q, 1.0, path.t_demo[a:b + 1])
+                    piece.drake_duration = rt.drake_toppra(q, 1.0, path.t_demo[a:b + 1], a)
         except (_PieceError, ValueError, RuntimeError) as exc:  # toppra/ruckig raise plain errors
             msg = f"segment {i} ({seg.therblig.code}): {exc}"
             return TimingResult(TimingStatus.FAILED, None, message=msg, solve_time=time.perf_counter() - t_start)

@@ -540,9 +540,26 @@ def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
     pos = np.array([k for k in ks for _ in samples], int)
     s = np.tile(np.asarray(samples, float), len(ks))
     Qv = (1.0 - s)[:, None] * Q[pos] + s[:, None] * Q[pos + 1]
+    np.minimum.at(out, pos, sample_clearance(plan, sp, Qv, pos, clearance))
+    return out
+
+
+def sample_clearance(plan: Plan, sp, Qv: np.ndarray, pos: np.ndarray, clearance: float) -> np.ndarray:
+    """m, per configuration ``Qv (M, 7)`` lying in the knot interval that starts at knot ``pos (M,)``,
+    its smallest distance to the table and the objects of that interval (and its held object's), as a
+    distance against the full ``clearance``: ``>= clearance`` is clear; rows with a lower bound of 0 (the
+    hand near a contact) count ``clearance`` less tight. ``inf`` where nothing is checked. The rows are the
+    clearance families' own (:func:`interval_clearance` samples the joint-space chords; the retiming
+    the cubic it times)."""
+    Qv = np.asarray(Qv, dtype=float).reshape(-1, 7)
+    pos = np.asarray(pos, int)
+    out = np.full(Qv.shape[0], np.inf)
+    if pos.size == 0:
+        return out
+    nxt = np.minimum(pos + 1, plan.n - 1)
     vplan = _IntervalPlan(tuple(plan.obstacles[k] for k in pos), tuple(plan.held[k] for k in pos),
-                          plan.held_vs_table[pos] & plan.held_vs_table[pos + 1],
-                          plan.hand_vs_table[pos] & plan.hand_vs_table[pos + 1])
+                          plan.held_vs_table[pos] & plan.held_vs_table[nxt],
+                          plan.hand_vs_table[pos] & plan.hand_vs_table[nxt])
     fams = [TableClearance(vplan, sp, clearance)]
     if any(vplan.obstacles):
         fams.append(ObjectClearance(vplan, sp, clearance))
@@ -550,9 +567,7 @@ def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
         g, rows = evaluate_numeric(fam, Qv, sp)
         if rows.knot.size == 0:
             continue
-        # as a distance against the full clearance: rows with a lower bound of 0 (the hand near a
-        # contact) count ``clearance`` less tight
-        np.minimum.at(out, pos[rows.knot], np.asarray(g, float).ravel() - rows.lb + clearance)
+        np.minimum.at(out, rows.knot, np.asarray(g, float).ravel() - rows.lb + clearance)
     return out
 
 

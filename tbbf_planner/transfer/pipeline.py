@@ -62,6 +62,10 @@ class TransferResult:
     #: ``evaluate(Q) -> ConstraintReport``: the same families, evaluated at other knot configurations
     #: (e.g. where the timed trajectory passes each knot); None for INVALID_INPUT
     evaluate: Any = field(default=None, repr=False, compare=False)
+    #: ``clearance_at(Q (M, 7), knot (M,)) -> (M,)`` m: the clearance of configurations lying in the knot
+    #: intervals starting at ``knot``, against the full clearance (see
+    #: :func:`tbbf_planner.transfer.constraints.sample_clearance`); for the retiming's path check
+    clearance_at: Any = field(default=None, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -760,7 +764,10 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
     from tbbf_planner.transfer.report import build_report
 
     evaluate = functools.partial(_evaluate_at, build_report, problem, plan, families, sp, res.expressed, name)
-    return TransferResult(status, path, report, stats, message, blocking, evaluate)
+    from tbbf_planner.transfer.constraints import sample_clearance
+
+    clearance_at = functools.partial(sample_clearance, plan, sp, clearance=problem.limits.clearance)
+    return TransferResult(status, path, report, stats, message, blocking, evaluate, clearance_at)
 
 
 #: rounds of knot refinement after a solve (each adds the midpoint frame of every Transport interval whose
