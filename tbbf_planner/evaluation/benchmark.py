@@ -5,8 +5,9 @@ random new layouts (every object moved, distractors too in ComScenario), retimed
 Printed as a table and written to ``OUT/benchmark.csv`` and ``OUT/benchmark.md`` with the machine noted;
 finished runs are cached in ``OUT/runs/`` (resumable). Failures are attributed to the stage that
 failed first (transfer, timing, simulation) and, for simulation, to the criteria that failed. A failed
-transfer whose layout blocks a demonstrated grasp — under every symmetric grasp the hand at the keyframes
-lies inside another object (:func:`tbbf_planner.transfer.pipeline.blocked_objects`) — is counted as such
+transfer whose layout blocks a demonstrated grasp — under every symmetric grasp the hand (or the link-7
+flange it sits on) at the keyframes lies inside another object or short of its clearance from it
+(:func:`tbbf_planner.transfer.pipeline.blocked_objects`) — is counted as such
 (``blocked_layouts``); it stays a failure.
 
     python -m tbbf_planner.evaluation.benchmark --layouts 20 --out out/bench_success
@@ -62,7 +63,7 @@ def run_one(task: str, scenario: str, layout: int, out: Path) -> dict:
            "demo_duration_s": float(demo.duration),
            "failed_criteria": ";".join(c.name for c in res.sim.failed()) if res.sim is not None else "",
            # objects whose demonstrated grasp the layout's other objects block, whichever way round
-           # (the hand at the keyframes inside another object): 'object:other;...'
+           # (the hand at the keyframes short of its clearance from another object): 'object:other;...'
            "blocked_by": ";".join(f"{b['object']}:{b['against']}" for b in (
                getattr(res.transfer, "blocking", None) or {}).get("blocked_objects", []))}
     if res.transfer_status != "solved":
@@ -170,7 +171,8 @@ def main(argv=None) -> int:
     blocked = sum(bool(r.get("blocked_by")) for r in rows)
     lines = [f"# Planner success on random new layouts ({args.layouts} per task and scenario)", "",
              f"Machine: {describe_machine()}. Overall: {total}/{len(rows)} successful; {blocked} layouts block "
-             f"a demonstrated grasp whichever way round (the hand at its keyframes inside another object), "
+             f"a demonstrated grasp whichever way round (the hand at its keyframes short of its clearance from "
+             f"another object), "
              f"{total}/{len(rows) - blocked} of the others successful.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in table:
