@@ -137,7 +137,8 @@ def test_symmetry_takes_the_grasp_the_clutter_leaves_free(foam_com, kin):
 
 def test_a_grasp_blocked_whichever_way_round_is_named_with_its_obstacle(foam_com, kin):
     """foam flipping com layout 18 (seed 1018): foam_block_a's grasp puts the hand 46 mm into the soda
-    can one way round and 66 mm into the cereal box the other."""
+    can (58 mm short of its clearance, link 7 included) one way round and 66 mm into the cereal box
+    the other."""
     from tbbf_planner.transfer.kinematics import symbolic_panda
     from tbbf_planner.transfer.pipeline import blocked_objects
 
