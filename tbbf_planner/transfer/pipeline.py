@@ -371,6 +371,35 @@ def turn_check(problem, kin, name: str, turn: float, sp=None) -> TurnCheck:
     return TurnCheck(True, float(m[j]), str(rows.other[sel[j]]))
 
 
+def _contact_objects(problem) -> list[str]:
+    """The objects a Grasp / Use / Release acts on (with a new pose), in the order they are first used."""
+    from tbbf_planner.transfer.retarget import CONTACT
+
+    out: list[str] = []
+    for s in problem.segments:
+        if s.obj is not None and s.obj not in out and s.therblig in CONTACT and s.obj in problem.X_WO_new:
+            out.append(s.obj)
+    return out
+
+
+def object_turn_checks(problem, kin, name: str, sp=None) -> list[tuple[float, TurnCheck]]:
+    """Every symmetry turn of object ``name`` worth trying
+    (:func:`tbbf_planner.transfer.retarget.symmetric_turns`, preferred first), each with its
+    :func:`turn_check`."""
+    from tbbf_planner.transfer.retarget import symmetric_turns
+
+    spec = next((o.spec for o in problem.scene.objects if o.name == name), None)
+    return [(float(a), turn_check(problem, kin, name, a, sp))
+            for a in symmetric_turns(spec, problem.X_WO_new[name], problem.X_WO_demo[name])]
+
+
+def _preferred_turns(checks: list[tuple[float, TurnCheck]]) -> tuple[list[float], bool]:
+    """The turns to choose among: those whose hand keeps its clearance (and whether it is those), else
+    the merely reachable ones."""
+    clear = [a for a, c in checks if c.trackable and c.hand_margin >= -HAND_BLOCK_TOL]
+    return (clear, True) if clear else ([a for a, c in checks if c.trackable], False)
+
+
 def reachable_turns(problem, kin) -> dict[str, list[float]]:
     """Per object acted on by a Grasp / Use / Release, its symmetry turns
     (:func:`tbbf_planner.transfer.retarget.symmetric_turns`, preferred first) under which inverse kinematics
@@ -378,18 +407,8 @@ def reachable_turns(problem, kin) -> dict[str, list[float]]:
     margins and at joint speeds within the limits (:func:`turn_check`). An object mapped to ``[]`` cannot
     be acted on as demonstrated at its new pose whatever grasp its symmetry allows: the layout is
     unreachable."""
-    from tbbf_planner.transfer.retarget import CONTACT, symmetric_turns
-
-    specs = {o.name: o.spec for o in problem.scene.objects}
-    out: dict[str, list[float]] = {}
-    for s in problem.segments:
-        name = s.obj
-        if name is None or name in out or s.therblig not in CONTACT or name not in problem.X_WO_new:
-            continue
-        out[name] = [float(a) for a in symmetric_turns(specs.get(name), problem.X_WO_new[name],
-                                                       problem.X_WO_demo[name])
-                     if turn_check(problem, kin, name, a).trackable]
-    return out
+    return {name: [a for a, c in object_turn_checks(problem, kin, name) if c.trackable]
+            for name in _contact_objects(problem)}
 
 
 def blocked_objects(problem, kin, sp) -> list[dict]:
@@ -398,23 +417,15 @@ def blocked_objects(problem, kin, sp) -> list[dict]:
     object or short of its clearance (:func:`turn_check`), and at least one turn is of the second kind.
     Each entry: ``object``, the best turn's ``hand_margin_m`` (negative) and ``against``, and ``turns``
     (``turn_rad``, ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``)."""
-    from tbbf_planner.transfer.retarget import CONTACT, symmetric_turns
-
-    specs = {o.name: o.spec for o in problem.scene.objects}
-    out, seen = [], set()
-    for s in problem.segments:
-        name = s.obj
-        if name is None or name in seen or s.therblig not in CONTACT or name not in problem.X_WO_new:
-            continue
-        seen.add(name)
-        checks = [(a, turn_check(problem, kin, name, a, sp))
-                  for a in symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])]
+    out = []
+    for name in _contact_objects(problem):
+        checks = object_turn_checks(problem, kin, name, sp)
         tracked = [c for _, c in checks if c.trackable]
         if not tracked or any(c.hand_margin >= -HAND_BLOCK_TOL for c in tracked):
             continue
         best = max(tracked, key=lambda c: c.hand_margin)
         out.append({"object": name, "hand_margin_m": best.hand_margin, "against": best.against,
-                    "turns": [{"turn_rad": float(a), "trackable": c.trackable,
+                    "turns": [{"turn_rad": a, "trackable": c.trackable,
                                "hand_margin_m": c.hand_margin if c.trackable else None,
                                "against": c.against} for a, c in checks]})
     return out
@@ -462,9 +473,7 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
         """The turns of ``name`` worth choosing among, and whether they are the hand-clear ones."""
         if name not in prefer:
             cands = symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])
-            res = [(a, *check(name, a)[:2]) for a in cands] if len(cands) > 1 else []
-            clear = [a for a, t, c in res if t and c >= -HAND_BLOCK_TOL]
-            prefer[name] = (clear, True) if clear else ([a for a, t, _ in res if t], False)
+            prefer[name] = _preferred_turns([(a, check(name, a)) for a in cands]) if len(cands) > 1 else ([], False)
         return prefer[name]
 
     def allowed(name, a):
@@ -511,30 +520,25 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
 def alternative_plans(problem, kin, sp, plan, limit: int = 2) -> list:
     """Up to ``limit`` other plans than ``plan`` for a retry after a failed solve, best warm start first
     (:func:`_warm_start_score`), each ``(plan, Q0, ok)``: every combination of the turns of the objects
-    with a discrete symmetry (a box's half turn) that the segments act on, each object among its
+    with a discrete symmetry (a box's half turn) that a Grasp / Use / Release acts on, each among its
     reachable turns whose hand clears the other objects (:func:`turn_check`; the reachable ones where
     none clears); the other objects keep ``plan``'s turns."""
     import itertools
 
-    from tbbf_planner.transfer.retarget import build_plan, symmetric_turns, yaw_symmetry
+    from tbbf_planner.transfer.retarget import build_plan, yaw_symmetry
 
     if limit <= 0:
         return []
     specs = {o.name: o.spec for o in problem.scene.objects}
     base = dict(plan.symmetry_turn)
     names, options = [], []
-    for s in problem.segments:
-        name = s.obj
-        if name is None or name in names or name not in problem.X_WO_new or name not in specs:
+    for name in _contact_objects(problem):
+        if name not in specs or yaw_symmetry(specs[name]) == 0.0:  # continuous (a cylinder): keeps its heading
             continue
-        if yaw_symmetry(specs[name]) == 0.0:  # continuous (a cylinder): keeps its heading
+        checks = object_turn_checks(problem, kin, name, sp)
+        if len(checks) <= 1:
             continue
-        cands = symmetric_turns(specs[name], problem.X_WO_new[name], problem.X_WO_demo[name])
-        if len(cands) <= 1:
-            continue
-        checks = [(a, turn_check(problem, kin, name, a, sp)) for a in cands]
-        ok = [a for a, c in checks if c.trackable and c.hand_margin >= -HAND_BLOCK_TOL] or \
-            [a for a, c in checks if c.trackable]
+        ok, _ = _preferred_turns(checks)
         if ok:
             names.append(name)
             options.append(ok)
