@@ -382,15 +382,20 @@ def _contact_objects(problem) -> list[str]:
     return out
 
 
-def object_turn_checks(problem, kin, name: str, sp=None) -> list[tuple[float, TurnCheck]]:
+def object_turn_checks(problem, kin, name: str, sp=None, memo: dict | None = None) -> list[tuple[float, TurnCheck]]:
     """Every symmetry turn of object ``name`` worth trying
     (:func:`tbbf_planner.transfer.retarget.symmetric_turns`, preferred first), each with its
-    :func:`turn_check`."""
+    :func:`turn_check`. ``memo`` (a dict kept by the caller, per problem and ``sp``) saves repeating them."""
     from tbbf_planner.transfer.retarget import symmetric_turns
 
+    if memo is not None and name in memo:
+        return memo[name]
     spec = next((o.spec for o in problem.scene.objects if o.name == name), None)
-    return [(float(a), turn_check(problem, kin, name, a, sp))
-            for a in symmetric_turns(spec, problem.X_WO_new[name], problem.X_WO_demo[name])]
+    out = [(float(a), turn_check(problem, kin, name, a, sp))
+           for a in symmetric_turns(spec, problem.X_WO_new[name], problem.X_WO_demo[name])]
+    if memo is not None:
+        memo[name] = out
+    return out
 
 
 def _preferred_turns(checks: list[tuple[float, TurnCheck]]) -> tuple[list[float], bool]:
@@ -411,7 +416,7 @@ def reachable_turns(problem, kin) -> dict[str, list[float]]:
             for name in _contact_objects(problem)}
 
 
-def blocked_objects(problem, kin, sp) -> list[dict]:
+def blocked_objects(problem, kin, sp, memo: dict | None = None) -> list[dict]:
     """The objects a Grasp / Use / Release acts on that the layout's other objects block as demonstrated:
     under every symmetry turn IK either loses their contact runs or the hand there comes into another
     object or short of its clearance (:func:`turn_check`), and at least one turn is of the second kind.
@@ -419,7 +424,7 @@ def blocked_objects(problem, kin, sp) -> list[dict]:
     (``turn_rad``, ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``)."""
     out = []
     for name in _contact_objects(problem):
-        checks = object_turn_checks(problem, kin, name, sp)
+        checks = object_turn_checks(problem, kin, name, sp, memo)
         tracked = [c for _, c in checks if c.trackable]
         if not tracked or any(c.hand_margin >= -HAND_BLOCK_TOL for c in tracked):
             continue
@@ -517,7 +522,7 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
     return plan, Q0, ok
 
 
-def alternative_plans(problem, kin, sp, plan, limit: int = 2) -> list:
+def alternative_plans(problem, kin, sp, plan, limit: int = 2, memo: dict | None = None) -> list:
     """Up to ``limit`` other plans than ``plan`` for a retry after a failed solve, best warm start first
     (:func:`_warm_start_score`), each ``(plan, Q0, ok)``: every combination of the turns of the objects
     with a discrete symmetry (a box's half turn) that a Grasp / Use / Release acts on, each among its
@@ -535,7 +540,7 @@ def alternative_plans(problem, kin, sp, plan, limit: int = 2) -> list:
     for name in _contact_objects(problem):
         if name not in specs or yaw_symmetry(specs[name]) == 0.0:  # continuous (a cylinder): keeps its heading
             continue
-        checks = object_turn_checks(problem, kin, name, sp)
+        checks = object_turn_checks(problem, kin, name, sp, memo)
         if len(checks) <= 1:
             continue
         ok, _ = _preferred_turns(checks)
@@ -704,15 +709,15 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
             ik_ok = ok_r
         return plan, families, res, report, Q0, gap, ik_ok, n0
 
-    attempts, blocked = 1, []
+    attempts, blocked, memo = 1, [], {}
     try:
         out = attempt(plan, Q0, ik_ok)
         if not out[3].satisfied and any(plan.obstacles):
-            blocked = blocked_objects(problem, sp.kin, sp)
+            blocked = blocked_objects(problem, sp.kin, sp, memo)
         if not out[3].satisfied and retries > 0 and not blocked:
             # another grasp: the next-best symmetry turns of the objects acted on, each solved in turn
             # (none can help where the layout blocks an object whichever way round)
-            for alt in alternative_plans(problem, sp.kin, sp, plan, limit=retries):
+            for alt in alternative_plans(problem, sp.kin, sp, plan, limit=retries, memo=memo):
                 attempts += 1
                 again = attempt(*alt)
                 if again[3].satisfied:
