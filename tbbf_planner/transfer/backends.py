@@ -113,10 +113,11 @@ class CasadiBackend:
 
     @staticmethod
     def _family_rows(families, Q, sp, masks):
-        """``(lbx, ubx, g list, lbg list, ubg list, expressed)`` of the families evaluated on ``Q``."""
+        """``(lbx, ubx, g list, lbg list, ubg list, expressed, linear list)`` of the families evaluated on
+        ``Q``; ``linear[i]``: block ``i`` of rows is linear in ``Q`` (a joint family)."""
         n = Q.shape[1]
         lbx, ubx = np.full(7 * n, -INF), np.full(7 * n, INF)
-        gs, lbg, ubg = [], [], []
+        gs, lbg, ubg, lin = [], [], [], []
         expressed = {}
         for f in families:
             mask = masks.get(f.name)
@@ -126,6 +127,14 @@ class CasadiBackend:
                 rows = f.evaluate(Q, sp)
                 f.active = None
                 mask = per[per.any(axis=1)].ravel()
+            elif mask is not None and getattr(f, "row_active", False):
+                # the family computes its active rows only (its expression graph holds no others)
+                f.active = mask
+                try:
+                    rows = f.evaluate(Q, sp)
+                finally:
+                    f.active = None
+                mask = None
             else:
                 rows = f.evaluate(Q, sp)
             expressed[f.name] = True
@@ -141,11 +150,13 @@ class CasadiBackend:
                 gs.append(rows.g[list(idx)])
                 lbg.append(rows.lb[idx])
                 ubg.append(rows.ub[idx])
+                lin.append(bool(f.linear))
                 continue
             gs.append(rows.g)
             lbg.append(rows.lb)
             ubg.append(rows.ub)
-        return lbx, ubx, gs, lbg, ubg, expressed
+            lin.append(bool(f.linear))
+        return lbx, ubx, gs, lbg, ubg, expressed, lin
 
     @staticmethod
     def _dyn_knots(families, n, masks, name) -> np.ndarray:
@@ -205,11 +216,18 @@ class CasadiBackend:
         ym = ca.MX.sym("y_manip", km.size)
         sp.bind(Q, ca.reshape(yc, nyc, n), ca.reshape(yt, nyt, kt.size), kt, ca.reshape(ym, 1, km.size), km)
         try:
-            lbx, ubx, gs, lbg, ubg, expressed = self._family_rows(families, Q, sp, masks)
+            lbx, ubx, gs, lbg, ubg, expressed, lin = self._family_rows(families, Q, sp, masks)
             J = objective(Q, sp, plan)
         finally:
             sp.unbind()
+        # the rows linear in Q (joint families: most rows, none reading the lifted symbols) first, so that
+        # the derivatives in the lifted symbols are taken of the other rows only (the order of g is the
+        # NLP's own: lbg / ubg follow it and only x leaves the solver)
+        order = [i for i in range(len(gs)) if lin[i]] + [i for i in range(len(gs)) if not lin[i]]
+        gs, lbg, ubg = [gs[i] for i in order], [lbg[i] for i in order], [ubg[i] for i in order]
+        n_lin = int(sum(int(gs[i].shape[0]) for i in range(len(gs)) if lin[order[i]]))
         g = ca.vertcat(*gs) if gs else ca.MX(0, 1)
+        g_nl = ca.vertcat(*[gs[i] for i in range(len(gs)) if not lin[order[i]]]) if gs else ca.MX(0, 1)
         ng = int(g.shape[0])
 
         def ymap(name, knots):
@@ -236,7 +254,8 @@ class CasadiBackend:
         # Jacobian of the constraints: dG/dQ + sum over the lifted y of dG/dy * dy/dQ (block per knot)
         ys = [yc, yt, ym]
         dG = ca.Function("transfer_dg", [X, yc, yt, ym],
-                         [g, ca.jacobian(g, X)] + [ca.jacobian(g, y) for y in ys])(X, *Y)
+                         [g, ca.jacobian(g, X)] + [ca.vertcat(ca.MX(n_lin, y.numel()), ca.jacobian(g_nl, y))
+                                                   for y in ys])(X, *Y)
         Jg = dG[1]
         for (name, knots, ny), dGy in zip((("knot_chain_jac", np.arange(n), nyc), ("knot_torque_jac", kt, nyt),
                                            ("knot_manip_jac", km, 1)), dG[2:]):
@@ -247,11 +266,12 @@ class CasadiBackend:
         # Hessian of the Lagrangian, knot by knot
         lf = ca.MX.sym("lam_f")
         lg = ca.MX.sym("lam_g", ng)
-        L = lf * J + (ca.dot(lg, g) if ng else 0)
+        # the joint rows are linear in Q and free of the Y symbols: L's derivatives in Y see the others only
+        L = lf * J + (ca.dot(lg[n_lin:], g_nl) if ng > n_lin else 0)
         # Q enters the rows only linearly (joint families; the kinematic families see Q through the Y
         # symbols), so the Q-Q block is the cost's (smoothness, posture)
         H_QQ = lf * ca.hessian(J, X)[0]
-        B = ca.hessian(L, yc)[0]
+        B, dL_dyc = ca.hessian(L, yc)
         Bc_sp = ca.diagcat(*([sp.chain_B_sparsity] * n))
         Bs_sp = ca.diagcat(*([sp.sphere_B_sparsity] * n))
         if not B.sparsity().is_subset(Bc_sp + Bs_sp):
@@ -261,7 +281,7 @@ class CasadiBackend:
         rr, cc = np.asarray(rr, int), np.asarray(cc, int)
         sph = (rr % nyc) >= 12
         ks = np.unique(cc[sph] // nyc)
-        parts = [H_QQ, ca.reshape(ca.gradient(L, yc), nyc, n),
+        parts = [H_QQ, ca.reshape(dL_dyc, nyc, n),
                  ca.reshape(ca.project(B, Bc_sp).nz[:], sp.chain_B_sparsity.nnz(), n)]
         if ks.size:
             nzs = sp.sphere_B_sparsity.nnz()
@@ -321,7 +341,7 @@ class CasadiBackend:
         sym = ca.SX if options.get("symbolic", "MX") == "SX" else ca.MX
         X = sym.sym("q", 7 * n)
         Q = ca.reshape(X, 7, n)
-        lbx, ubx, gs, lbg, ubg, expressed = self._family_rows(families, Q, sp, masks)
+        lbx, ubx, gs, lbg, ubg, expressed, _ = self._family_rows(families, Q, sp, masks)
         J = objective(Q, sp, plan)
         nlp = {"x": X, "f": J, "g": ca.vertcat(*gs) if gs else sym(0, 1)}
         # expand: faster iterations, slower build

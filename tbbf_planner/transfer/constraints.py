@@ -280,72 +280,87 @@ class Torque(Family):
                     np.tile(np.arange(7), n))
 
 
+@dataclass(frozen=True)
+class CentreMap:
+    """Sphere centres at some knots as LINEAR functions of the knots' chain vectors ``y_k``
+    (:attr:`SymbolicPanda.knot_chain`): an arm sphere's centre is three entries of ``y_k``, a held-object
+    sphere's ``c = p_WE + R_WE p_ES``. Coordinate ``i`` of centre ``m`` is
+    ``sum_t coef[m, i, t] * y_(knot[m])[index[m, i, t]]``.
+
+    The clearance families evaluate only the centres their (active) rows need, as one sparse linear map
+    of the chain vectors — a single product in a solver's expression graph, whose derivative is the
+    constant map — and numbers with the same sums in numpy."""
+
+    radius: np.ndarray  # (M,)
+    knot: np.ndarray  # (M,)
+    item: np.ndarray  # (M,) arm spheres 0..S-1, held-object spheres S..
+    index: np.ndarray  # (M, 3, 4)
+    coef: np.ndarray  # (M, 3, 4)
+
+    @property
+    def size(self) -> int:
+        return int(self.radius.size)
+
+    @staticmethod
+    def concat(maps) -> "CentreMap":
+        return CentreMap(*(np.concatenate([getattr(m, f) for m in maps]) for f in
+                           ("radius", "knot", "item", "index", "coef")))
+
+    def centres(self, view, cols=None, coords=(0, 1, 2)):
+        """Coordinates ``coords`` of the centres ``cols`` (default: all) at the knot kinematics of
+        ``view`` (a :class:`KnotView`): ``(len(coords), len(cols))``, numpy for numbers, else CasADi."""
+        ca = _ca()
+        cols = np.arange(self.size) if cols is None else np.asarray(cols, int)
+        coords = list(coords)
+        Y = view.chain()
+        ny = int(Y.shape[0])
+        flat = self.knot[cols][:, None, None] * ny + self.index[cols][:, coords, :]  # (K, c, 4)
+        coef = self.coef[cols][:, coords, :]
+        if isinstance(Y, ca.DM):
+            from tbbf_planner.transfer.kinematics import _as_numpy
+
+            Yf = _as_numpy(Y).ravel(order="F")
+            return (coef * Yf[flat]).sum(axis=2).T
+        nz = coef != 0.0
+        row = np.broadcast_to(np.arange(cols.size * len(coords)).reshape(cols.size, len(coords), 1), flat.shape)
+        M = ca.DM.triplet(row[nz].tolist(), flat[nz].tolist(), coef[nz].tolist(), cols.size * len(coords),
+                          int(Y.numel()))
+        return ca.reshape(ca.mtimes(M, ca.vec(Y)), len(coords), cols.size)
+
+
+def _centre_map(sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None) -> CentreMap:
+    """The :class:`CentreMap` of the arm spheres (those of ``arm_mask``, default all) at ``knots``,
+    knot-major, followed by the spheres of the object held at each of them (``plan.held``)."""
+    S = sp.n_spheres
+    knots = np.asarray(knots, int)
+    K = knots.size
+    sel = np.arange(S) if arm_mask is None else np.flatnonzero(arm_mask)
+    m = K * sel.size
+    index = np.zeros((m, 3, 4), int)
+    coef = np.zeros((m, 3, 4))
+    # sphere s of a knot: rows 12 + 3 s .. 12 + 3 s + 2 of its chain vector
+    index[:, :, 0] = 12 + 3 * np.tile(sel, K)[:, None] + np.arange(3)[None, :]
+    coef[:, :, 0] = 1.0
+    maps = [CentreMap(np.tile(sp.sphere_radii[sel], K), np.repeat(knots, sel.size), np.tile(sel, K), index, coef)]
+    for k in knots:
+        H = plan.held[k]
+        if H.shape[0] == 0:
+            continue
+        h = H.shape[0]
+        # c_i = p_i + sum_j R_ij h_j: p at rows 0..2, R column-major at rows 3..11 (R_ij at 3 + 3 j + i)
+        idx = np.broadcast_to(np.arange(3)[:, None] + np.array([0, 3, 6, 9])[None, :], (h, 3, 4)).copy()
+        cf = np.ones((h, 3, 4))
+        cf[:, :, 1:] = H[:, None, :3]
+        maps.append(CentreMap(H[:, 3].copy(), np.full(h, k), S + np.arange(h), idx, cf))
+    return CentreMap.concat(maps)
+
+
 def _centres(Q, sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None):
     """Sphere centres ``C (3, M)`` and radii ``(M,)``, knot ``(M,)`` and sphere id ``(M,)`` (arm spheres
-    0..S-1, held-object spheres S..) for the listed knots."""
-    ca = _ca()
-    S = sp.n_spheres
-    K = len(knots)
-    cols, radii, kn, ids = [], [], [], []
-    if K == 0:
-        return ca.DM.zeros(3, 0), np.zeros(0), np.zeros(0, int), np.zeros(0, int)
-    view = sp.view(Q)
-    if isinstance(view.chain(), ca.DM):
-        return _centres_numeric(view, sp, plan, np.asarray(knots, int), arm_mask)
-    P = view.spheres(knots)  # (3, S*K), knot-major
-    p, R = view.fk(knots)
-    sel = np.arange(S) if arm_mask is None else np.flatnonzero(arm_mask)
-    idx = []
-    for j, k in enumerate(knots):
-        idx += list(j * S + sel)
-        radii += list(sp.sphere_radii[sel])
-        kn += [k] * sel.size
-        ids += list(sel)
-    cols.append(take(P, slice(None), idx))
-    # held-object spheres, vectorised over knots: c = p_k + R_k p_ES
-    pos, hs = [], []
-    for j, k in enumerate(knots):
-        H = plan.held[k]
-        for m in range(H.shape[0]):
-            pos.append(j)
-            hs.append(H[m, :3])
-            radii.append(H[m, 3])
-            kn.append(k)
-            ids.append(S + m)
-    if pos:
-        Hm = np.array(hs).T  # (3, M)
-        c = take(p, slice(None), pos)
-        for i in range(3):
-            c = c + take(R, slice(None), [3 * j + i for j in pos]) * ca.repmat(ca.DM(Hm[i][None, :]), 3, 1)
-        cols.append(c)
-    return ca.horzcat(*cols), np.array(radii), np.array(kn, int), np.array(ids, int)
-
-
-def _centres_numeric(view, sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None):
-    """:func:`_centres` of a numeric ``Q``, in numpy: ``C`` is a ``(3, M)`` array (the same values; the
-    clearance families then compute their rows in numpy, see :func:`_prism_gap`)."""
-    from tbbf_planner.transfer.kinematics import _as_numpy
-
-    Y = _as_numpy(view.chain())
-    S, K = sp.n_spheres, knots.size
-    sel = np.arange(S) if arm_mask is None else np.flatnonzero(arm_mask)
-    # sphere s of knot j: rows 12 + 3 s .. 12 + 3 s + 2 of the knot's chain vector
-    P = Y[12:12 + 3 * S, knots].T.reshape(K, S, 3)[:, sel, :]  # (K, |sel|, 3)
-    parts = [P.reshape(-1, 3).T]
-    radii = [np.tile(sp.sphere_radii[sel], K)]
-    kn = [np.repeat(knots, sel.size)]
-    ids = [np.tile(sel, K)]
-    held = [(j, k) for j, k in enumerate(knots) if plan.held[k].shape[0]]
-    if held:  # held-object spheres: c = p_k + R_k p_ES
-        for j, k in held:
-            H = plan.held[k]
-            R = Y[3:12, k].reshape(3, 3, order="F")
-            parts.append(Y[0:3, k][:, None] + R @ H[:, :3].T)
-            radii.append(H[:, 3])
-            kn.append(np.full(H.shape[0], k))
-            ids.append(S + np.arange(H.shape[0]))
-    return (np.hstack(parts), np.concatenate(radii), np.concatenate(kn).astype(int),
-            np.concatenate(ids).astype(int))
+    0..S-1, held-object spheres S..) for the listed knots (see :func:`_centre_map`); ``C`` is numpy for a
+    numeric ``Q``."""
+    cm = _centre_map(sp, plan, knots, arm_mask)
+    return cm.centres(sp.view(Q)), cm.radius, cm.knot, cm.item
 
 
 def _prism_gap(ops, cx, cy, cz, O, r):
@@ -376,18 +391,20 @@ def _prism_gap(ops, cx, cy, cz, O, r):
 class TableClearance(Family):
     name, unit = "table_clearance", "m"
     report_tol = 1e-5
+    #: ``active`` masks the rows themselves (see :meth:`CasadiBackend._family_rows`)
+    row_active = True
 
     def __init__(self, plan: Plan, sp, clearance: float):
         self.plan = plan
         self.clearance = float(clearance)
         self.hand = np.array([s.link in ("panda_hand", "panda_link7") for s in sp.sphere_list])
         self.finger = np.array([s.link in HAND_LINKS and s.link != "panda_hand" for s in sp.sphere_list])
+        self.active: np.ndarray | None = None
 
-    def evaluate(self, Q, sp) -> Rows:
-        ca = _ca()
+    def _rows_map(self, sp) -> tuple[CentreMap, np.ndarray]:
+        """The centres of this family's rows, in row order, and each row's lower bound."""
         plan = self.plan
-        parts = []
-        lb, kn, it = [], [], []
+        maps, lb = [], []
         free = np.flatnonzero(plan.hand_vs_table)
         contact = np.flatnonzero(~plan.hand_vs_table)
         # at contact knots (Grasp, Use, Release) the hand works close to the table: the other arm spheres
@@ -399,17 +416,30 @@ class TableClearance(Family):
                                    (contact, self.hand, 0.0)):
             if len(knots) == 0:
                 continue
-            C, r, k, ids = _centres(Q, sp, _NoHeld(plan) if mask is not None else plan, knots, mask)
-            keep = np.flatnonzero((ids < sp.n_spheres) | plan.held_vs_table[k])
+            cm = _centre_map(sp, _NoHeld(plan) if mask is not None else plan, knots, mask)
+            keep = np.flatnonzero((cm.item < sp.n_spheres) | plan.held_vs_table[cm.knot])
             if keep.size == 0:
                 continue
-            parts.append(C[2, keep] - r[keep] if isinstance(C, np.ndarray) else take(C, [2], keep).T - ca.DM(r[keep]))
-            kn.append(k[keep])
-            it.append(ids[keep])
+            maps.append(CentreMap(*(getattr(cm, f)[keep] for f in ("radius", "knot", "item", "index", "coef"))))
             lb.append(np.full(keep.size, clear))
-        g = np.concatenate(parts) if parts and isinstance(parts[0], np.ndarray) else ca.vertcat(*parts)
-        kn_a, it_a = np.concatenate(kn), np.concatenate(it)
-        return Rows(g, np.concatenate(lb), np.full(kn_a.size, INF), kn_a, it_a)
+        if not maps:
+            return CentreMap(np.zeros(0), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 4), int),
+                             np.zeros((0, 3, 4))), np.zeros(0)
+        return CentreMap.concat(maps), np.concatenate(lb)
+
+    def evaluate(self, Q, sp) -> Rows:
+        """Sphere heights over the table less their radii; ``active`` (a mask over every row) optionally
+        restricts the rows computed (a solver's active set)."""
+        ca = _ca()
+        key = id(sp)
+        if getattr(self, "_map_key", None) != key:
+            self._map, self._lb = self._rows_map(sp)
+            self._map_key = key
+        cm, lb = self._map, self._lb
+        sel = np.arange(cm.size) if self.active is None else np.flatnonzero(self.active)
+        z = cm.centres(sp.view(Q), sel, coords=(2,))
+        g = z[0] - cm.radius[sel] if isinstance(z, np.ndarray) else (z - ca.DM(cm.radius[sel]).T).T
+        return Rows(g, lb[sel], np.full(sel.size, INF), cm.knot[sel], cm.item[sel])
 
 
 class _NoHeld:
@@ -462,28 +492,29 @@ class ObjectClearance(Family):
         if knots.size == 0:
             return _no_rows()
         contact = np.flatnonzero(self.contact)
-        parts = [(p_, lb_) for p_, lb_ in (
-            (_centres(Q, sp, plan, free, None) if free.size else None, self.clearance),
-            (_centres(Q, sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None, self.clearance),
-            (_centres(Q, sp, _NoHeld(plan), contact, self.hand) if contact.size else None, 0.0)) if p_ is not None]
-        numeric = isinstance(parts[0][0][0], np.ndarray)
-        C = np.hstack([p_[0] for p_, _ in parts]) if numeric else ca.horzcat(*[p_[0] for p_, _ in parts])
-        r = np.concatenate([p_[1] for p_, _ in parts])
-        kn = np.concatenate([p_[2] for p_, _ in parts])
-        ids = np.concatenate([p_[3] for p_, _ in parts])
-        lb_c = np.concatenate([np.full(p_[2].size, lb_) for p_, lb_ in parts])
-        # pairs (centre m, obstacle j of its knot), centre-major
-        counts = self._n_obs[kn]
-        cols = np.repeat(np.arange(kn.size), counts)
-        jj = np.arange(cols.size) - np.repeat(np.cumsum(counts) - counts, counts)
-        O = self._obs[kn[cols], jj]  # (pairs, 8), see __init__
+        key = id(sp)
+        if getattr(self, "_map_key", None) != key:
+            groups = [(g_, lb_) for g_, lb_ in (
+                (_centre_map(sp, plan, free, None) if free.size else None, self.clearance),
+                (_centre_map(sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None, self.clearance),
+                (_centre_map(sp, _NoHeld(plan), contact, self.hand) if contact.size else None, 0.0))
+                if g_ is not None]
+            cm = CentreMap.concat([g_ for g_, _ in groups])
+            lb_c = np.concatenate([np.full(g_.size, lb_) for g_, lb_ in groups])
+            # pairs (centre m, obstacle j of its knot), centre-major
+            counts = self._n_obs[cm.knot]
+            cols = np.repeat(np.arange(cm.size), counts)
+            jj = np.arange(cols.size) - np.repeat(np.cumsum(counts) - counts, counts)
+            self._pairs = (cm, lb_c, cols, self._obs[cm.knot[cols], jj], self._names[cm.knot[cols], jj])
+            self._map_key = key
+        cm, lb_c, cols, O_all, names_all = self._pairs
+        kn, ids, r = cm.knot, cm.item, cm.radius
         sel = np.arange(cols.size) if self.active is None else np.flatnonzero(self.active)
-        cols_a, O, names = cols[sel], O[sel], self._names[kn[cols], jj][sel]
-        if numeric:
-            Cs = C[:, cols_a]
+        cols_a, O, names = cols[sel], O_all[sel], names_all[sel]
+        Cs = cm.centres(sp.view(Q), cols_a)
+        if isinstance(Cs, np.ndarray):
             d = _prism_gap((np.sqrt, np.maximum, np.minimum), Cs[0], Cs[1], Cs[2], O.T, r[cols_a])
         else:
-            Cs = take(C, slice(None), cols_a)
             # each column of the pair table once as a row DM (numpy -> DM costs ~50 ns an entry)
             rows_O = [ca.DM(np.ascontiguousarray(O[:, i])).T for i in range(8)]
             d = _prism_gap((ca.sqrt, ca.fmax, ca.fmin), Cs[0, :], Cs[1, :], Cs[2, :], rows_O,
