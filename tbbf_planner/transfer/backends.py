@@ -184,7 +184,8 @@ class CasadiBackend:
                 "ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes",
                 "ipopt.bound_push": 1e-8, "ipopt.bound_frac": 1e-8}
 
-    def build_lifted(self, families: list[Family], sp, plan, masks: dict | None = None):
+    def build_lifted(self, families: list[Family], sp, plan, masks: dict | None = None,
+                     custom_derivatives: bool = True):
         """The NLP in lifted form, for :meth:`_solve_lifted` and the tests.
 
         Every nonlinear family reads the kinematics only through :class:`KnotView`, and each of its rows
@@ -199,7 +200,10 @@ class CasadiBackend:
         the terms in ``Q`` itself (the joint families are linear, the smoothness / posture costs
         quadratic). Assumed, and checked by the tests against CasADi's own AD of the NLP: no row mixes
         ``Q`` and ``Y`` nonlinearly, the rows are linear in ``Y_torque`` / ``Y_manip``; ``B`` outside its
-        per-knot pattern raises. Returns ``(nlp, hess_lag, jac_g, lbx, ubx, lbg, ubg, expressed)``."""
+        per-knot pattern raises. The cost's gradient is assembled the same way (``grad_f``). With
+        ``custom_derivatives`` the NLP's values read the compiled chain (``knot_chain_value``), which
+        CasADi cannot differentiate: IPOPT must then be given ``jac_g``, ``grad_f`` and ``hess_lag``.
+        Returns ``(nlp, hess_lag, jac_g, grad_f, lbx, ubx, lbg, ubg, expressed)``."""
         import casadi as ca
 
         from tbbf_planner.transfer.constraints import objective
@@ -235,7 +239,10 @@ class CasadiBackend:
                 return ca.MX(0, 1)
             return ca.vec(sp.mapped(name, int(knots.size))(Q[:, list(knots)]))
 
-        Y = [ymap("knot_chain", np.arange(n)), ymap("knot_torque", kt), ymap("knot_manip", km)]
+        # the chain's values compiled: every derivative IPOPT asks for is assembled below from the kernels,
+        # so CasADi never differentiates them (an interpreted chain where it must: custom_derivatives off)
+        chain = "knot_chain_value" if custom_derivatives else "knot_chain"
+        Y = [ymap(chain, np.arange(n)), ymap("knot_torque", kt), ymap("knot_manip", km)]
         G = ca.Function("transfer_fg", [X, yc, yt, ym], [J, g])
         f_x, g_x = G(X, *Y)
         nlp = {"x": X, "f": f_x, "g": g_x}
@@ -263,6 +270,20 @@ class CasadiBackend:
                 Jy = sp.mapped(name, int(knots.size))(Q[:, list(knots)])
                 Jg = Jg + ca.mtimes(dGy, knot_blocks(knots, ny, Jy))
         jac_g = ca.Function("nlp_jac_g", [X, pp], [dG[0], Jg], ["x", "p"], ["g", "jac_g_x"])
+        # gradient of the cost: dJ/dQ + the chain rule through the TCP poses it reads (12 entries of y_chain
+        # at the knots it weighs)
+        gJ_X, gJ_y = ca.gradient(J, X), ca.gradient(J, yc)
+        rows_y = np.flatnonzero(ca.which_depends(J, yc, 1, False))
+        kf = np.unique(rows_y // nyc)
+        if rows_y.size and (rows_y % nyc).max() >= 12:
+            raise RuntimeError("the cost reads more of the chain than the TCP pose the lifted gradient assumes")
+        sel_y = (nyc * kf[:, None] + np.arange(12)[None, :]).ravel().tolist()
+        GF = ca.Function("transfer_gf", [X, yc, yt, ym], [J, gJ_X, gJ_y[sel_y]])(X, *Y)
+        grad = GF[1]
+        if kf.size:
+            grad = grad + ca.mtimes(knot_blocks(kf, 12, sp.mapped("knot_pose_jac", int(kf.size))(Q[:, list(kf)])).T,
+                                    GF[2])
+        grad_f = ca.Function("nlp_grad_f", [X, pp], [GF[0], grad], ["x", "p"], ["f", "grad_f_x"])
         # Hessian of the Lagrangian, knot by knot
         lf = ca.MX.sym("lam_f")
         lg = ca.MX.sym("lam_g", ng)
@@ -314,17 +335,24 @@ class CasadiBackend:
         hess = ca.Function("nlp_hess_l", [X, pp, lf, lg], [ca.triu(H)], ["x", "p", "lam_f", "lam_g"],
                            ["triu_hess_gamma_x_x"])
         cat = (lambda v: np.concatenate(v) if v else np.zeros(0))
-        return nlp, hess, jac_g, lbx, ubx, cat(lbg), cat(ubg), expressed
+        return nlp, hess, jac_g, grad_f, lbx, ubx, cat(lbg), cat(ubg), expressed
 
     def _solve_lifted(self, families, sp, plan, Q0, options, masks) -> BackendResult:
         import casadi as ca
 
         t0 = time.perf_counter()
         n = plan.n
-        nlp, hess, jac_g, lbx, ubx, lbg, ubg, expressed = self.build_lifted(families, sp, plan, masks)
         opts = self._ipopt_opts(options)
+        custom = bool(options.get("custom_jacobian", True)) and opts["ipopt.hessian_approximation"] == "exact"
+        nlp, hess, jac_g, grad_f, lbx, ubx, lbg, ubg, expressed = self.build_lifted(
+            families, sp, plan, masks, custom_derivatives=custom)
         if options.get("custom_jacobian", True):
             opts["jac_g"] = jac_g
+            opts["grad_f"] = grad_f
+        if custom:
+            # the bound multipliers are not used (and their gradient function would not be built)
+            opts["calc_lam_p"] = False
+            opts["calc_lam_x"] = False
         if opts["ipopt.hessian_approximation"] == "exact":
             opts["hess_lag"] = hess
         solver = ca.nlpsol("transfer", "ipopt", nlp, opts)

@@ -320,7 +320,11 @@ class CentreMap:
             from tbbf_planner.transfer.kinematics import _as_numpy
 
             Yf = _as_numpy(Y).ravel(order="F")
-            return (coef * Yf[flat]).sum(axis=2).T
+            out = coef[:, :, 0] * Yf[flat[:, :, 0]]
+            multi = np.flatnonzero((coef[:, 0, 1:] != 0.0).any(axis=1))  # held-object spheres
+            if multi.size:
+                out[multi] += (coef[multi, :, 1:] * Yf[flat[multi, :, 1:]]).sum(axis=2)
+            return out.T
         nz = coef != 0.0
         row = np.broadcast_to(np.arange(cols.size * len(coords)).reshape(cols.size, len(coords), 1), flat.shape)
         M = ca.DM.triplet(row[nz].tolist(), flat[nz].tolist(), coef[nz].tolist(), cols.size * len(coords),
@@ -511,7 +515,9 @@ class ObjectClearance(Family):
         kn, ids, r = cm.knot, cm.item, cm.radius
         sel = np.arange(cols.size) if self.active is None else np.flatnonzero(self.active)
         cols_a, O, names = cols[sel], O_all[sel], names_all[sel]
-        Cs = cm.centres(sp.view(Q), cols_a)
+        view = sp.view(Q)
+        # numbers: every centre once, then the pairs' columns; symbols: the active pairs' centres only
+        Cs = cm.centres(view)[:, cols_a] if isinstance(view.chain(), ca.DM) else cm.centres(view, cols_a)
         if isinstance(Cs, np.ndarray):
             d = _prism_gap((np.sqrt, np.maximum, np.minimum), Cs[0], Cs[1], Cs[2], O.T, r[cols_a])
         else:

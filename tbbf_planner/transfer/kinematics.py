@@ -208,6 +208,11 @@ class SymbolicPanda:
             Hs = Hs + ca.mtimes([Js.T, ca.reshape(Bs[9 * s_:9 * s_ + 9], 3, 3), Js])
         self.knot_sphere_hess = ca.Function("knot_sphere_hess", [q, Bs], [ca.densify(Hs)], ["q", "B_nz"], ["H"])
         self.knot_chain_jac = ca.Function("knot_chain_jac", [q], [ca.densify(ca.jacobian(y_c, q))], ["q"], ["dy_dq"])
+        # the TCP pose rows of y_chain only (the objective's gradient), and y_chain's values compiled (the
+        # lifted NLP, whose derivatives are all assembled from the kernels, never differentiates them)
+        self.knot_pose_jac = ca.Function("knot_pose_jac", [q], [ca.densify(ca.jacobian(y_c[:12], q))], ["q"],
+                                         ["dy_dq"])
+        self.knot_chain_value = ca.Function("knot_chain_value", [q], [y_c], ["q"], ["y"])
         self.knot_torque_jac = ca.Function("knot_torque_jac", [q], [ca.densify(ca.jacobian(y_t, q))], ["q"], ["dy_dq"])
         self.knot_manip_jac = ca.Function("knot_manip_jac", [q], [ca.densify(ca.jacobian(y_m, q))], ["q"], ["dy_dq"])
         mu_t = ca.SX.sym("mu", self.ny_torque)
@@ -221,7 +226,7 @@ class SymbolicPanda:
                                            [ca.densify(ca.hessian(mu_m * _ldl_det(JJt), q)[0])], ["q", "mu"], ["H"])
         log.debug("SymbolicPanda: %d collision spheres", self.n_spheres)
         for name in COMPILED_KERNELS:
-            setattr(self, name, compiled(getattr(self, name)))
+            setattr(self, name, compiled(getattr(self, name), with_reverse=name == "knot_chain_value"))
 
     def view(self, Q) -> "KnotView":
         """Per-knot quantities of ``Q (7, N)`` computed once and shared by every family evaluated on the
@@ -250,11 +255,12 @@ class SymbolicPanda:
         return getattr(self, name).map(n)
 
 
-#: The derivative kernels of the lifted formulation (IPOPT's constraint Jacobian and Hessian of the
-#: Lagrangian, evaluated at every iteration) that :func:`compiled` turns into C; the value kernels stay
-#: CasADi SX functions (CasADi differentiates through them for the objective's gradient).
-COMPILED_KERNELS = ("knot_chain_jac", "knot_torque_jac", "knot_manip_jac", "knot_chain_hess", "knot_sphere_hess",
-                    "knot_torque_hess", "knot_manip_hess")
+#: The kernels of the lifted formulation (IPOPT's constraint Jacobian, objective gradient and Hessian of
+#: the Lagrangian, evaluated at every iteration, and the chain's values) that :func:`compiled` turns into
+#: C; ``knot_chain`` and the other value kernels stay CasADi SX functions, which CasADi differentiates
+#: (the plain formulation, the Drake back-end).
+COMPILED_KERNELS = ("knot_chain_jac", "knot_pose_jac", "knot_torque_jac", "knot_manip_jac", "knot_chain_hess",
+                    "knot_sphere_hess", "knot_torque_hess", "knot_manip_hess", "knot_chain_value")
 
 
 def _kernel_cache() -> "Path":
@@ -268,7 +274,7 @@ def _kernel_cache() -> "Path":
     return Path(root) / f"casadi-{ca.__version__}"
 
 
-def compiled(f):
+def compiled(f, with_reverse: bool = False):
     """``f`` (an SX :class:`casadi.Function`) as C: generated with CasADi's code generator, built once
     with the system C compiler (``cc -O1``) into a shared library cached under ``TBBF_CACHE_DIR``
     (default ``~/.cache/tbbf_planner``), keyed by the function's serialised graph, and loaded as a
@@ -290,7 +296,7 @@ def compiled(f):
         log.info("no C compiler: CasADi kernels stay interpreted")
         return f
     name = f.name()
-    key = hashlib.sha1(f.serialize().encode()).hexdigest()[:16]
+    key = hashlib.sha1((f.serialize() + ("+adj1" if with_reverse else "")).encode()).hexdigest()[:16]
     lib = _kernel_cache() / f"{name}_{key}.so"
     try:
         if not lib.exists():
@@ -300,6 +306,8 @@ def compiled(f):
                 src = os.path.join(tmp, f"{name}.c")
                 cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
                 cg.add(f)
+                if with_reverse:  # "adj1_<name>": CasADi's external loader finds it, f becomes differentiable
+                    cg.add(f.reverse(1))
                 cg.generate(tmp + os.sep)
                 out = os.path.join(tmp, f"{name}.so")
                 subprocess.run([cc, "-O1", "-fPIC", "-shared", src, "-o", out, "-lm"], check=True,
