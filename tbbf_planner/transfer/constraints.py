@@ -554,7 +554,7 @@ class _IntervalPlan:
 
 
 def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
-                       samples: tuple[float, ...] = (0.25, 0.5, 0.75)) -> np.ndarray:
+                       samples: tuple[float, ...] = (0.25, 0.5, 0.75), max_step: float | None = None) -> np.ndarray:
     """Clearance BETWEEN the knots: ``(N - 1,)`` m, per interval ``(k, k + 1)`` of a Transport the
     smallest sphere-to-object and sphere-to-table distance (less the row's lower bound, plus
     ``clearance``) at the configurations ``(1 - s) q_k + s q_(k+1)`` (``inf`` where the interval is not
@@ -564,7 +564,14 @@ def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
     Transport's knots can lie 15-20 cm of hand travel apart in a new layout, so a path that clears an
     object at every knot can cut through it between two - or, with the wrist turning 1.6 rad in the first
     interval after a grasp near the table, take the held block through the table. The rows are the
-    families' own, evaluated at the samples."""
+    families' own, evaluated at the samples.
+
+    ``max_step`` (m): an interval whose farthest-moving sphere (arm or held object) travels ``D`` between
+    its knots is sampled evenly at ``max(len(samples), ceil(D / max_step) - 1)`` interior points instead,
+    so that no sphere moves much more than ``max_step`` between two samples (the distance is 1-Lipschitz
+    in a sphere's centre: the chord's minimum is then at most about ``max_step / 2`` below the samples').
+    Three fixed samples missed a held block swinging 1.3 rad of joint motion through a soda can between
+    the 0.75 sample and the knot (the simulated block hit the can)."""
     from tbbf_planner.transfer.retarget import TRANSPORT
 
     Q = np.asarray(Q, dtype=float)
@@ -574,11 +581,37 @@ def interval_clearance(plan: Plan, sp, Q: np.ndarray, clearance: float,
           and seg_of[plan.seg[k]].therblig in TRANSPORT]
     if not ks:
         return out
-    pos = np.array([k for k in ks for _ in samples], int)
-    s = np.tile(np.asarray(samples, float), len(ks))
+    ks_a = np.asarray(ks, int)
+    m = np.full(ks_a.size, len(samples))
+    if max_step is not None and max_step > 0.0:
+        m = np.maximum(m, np.ceil(_sphere_travel(plan, sp, Q, ks_a) / max_step).astype(int) - 1)
+    fixed = m == len(samples)
+    pos = np.repeat(ks_a, m)
+    s = np.concatenate([np.asarray(samples, float) if f else np.arange(1, mi + 1) / (mi + 1.0)
+                        for f, mi in zip(fixed, m)])
     Qv = (1.0 - s)[:, None] * Q[pos] + s[:, None] * Q[pos + 1]
     np.minimum.at(out, pos, sample_clearance(plan, sp, Qv, pos, clearance))
     return out
+
+
+def _sphere_travel(plan: Plan, sp, Q: np.ndarray, ks: np.ndarray) -> np.ndarray:
+    """m, per knot interval ``(k, k + 1)`` of ``ks``: the largest distance any arm sphere centre, or any
+    sphere of the object held at ``k``, moves between the two knots (straight-line, end to end)."""
+    ca = _ca()
+    Qa = np.asarray(Q, float)
+    Y = np.asarray(sp.mapped("knot_chain", 2 * ks.size)(ca.DM(np.vstack([Qa[ks], Qa[ks + 1]]).T)))
+    Ya, Yb = Y[:, :ks.size], Y[:, ks.size:]
+    S = sp.n_spheres
+    Pa = Ya[12:12 + 3 * S].T.reshape(-1, S, 3)
+    Pb = Yb[12:12 + 3 * S].T.reshape(-1, S, 3)
+    D = np.linalg.norm(Pa - Pb, axis=2).max(axis=1)
+    for j, k in enumerate(ks):
+        H = plan.held[k]
+        if H.shape[0]:
+            ca_ = Ya[0:3, j][:, None] + Ya[3:12, j].reshape(3, 3, order="F") @ H[:, :3].T
+            cb_ = Yb[0:3, j][:, None] + Yb[3:12, j].reshape(3, 3, order="F") @ H[:, :3].T
+            D[j] = max(D[j], float(np.linalg.norm(ca_ - cb_, axis=0).max()))
+    return D
 
 
 def sample_clearance(plan: Plan, sp, Qv: np.ndarray, pos: np.ndarray, clearance: float) -> np.ndarray:

@@ -7,8 +7,14 @@ TCP frame's placement, the link inertias (mass, centre of mass) and gravity. Tes
 to 1e-9.
 
 Collision geometry is the URDF's own primitive collision model (``panda_collision.urdf``: each link a
-cylinder with a sphere at both ends, i.e. a capsule), resampled as spheres spaced one radius apart along
-each capsule axis. Only links 3..7, the hand and its two fingers (locked at the model's opening, the
+cylinder with a sphere at both ends, i.e. a capsule), resampled as spheres that COVER each capsule:
+centres evenly spaced along its axis from end to end, ``d`` apart, each of radius ``sqrt(r² + (d/2)²)``
+(the capsule's cross-section halfway between two centres is inside both spheres), with ``d`` the largest
+spacing that keeps that radius within :data:`SPHERE_COVER_SLACK` of the capsule's. A clearance of the
+spheres is then a clearance of the capsules the simulator collides (the same URDF), at most that slack
+conservative; spheres of the capsule's own radius one radius apart, as before, left the capsule up to
+0.13 r outside them — 10.7 mm on link 6, more than the 10-mm clearance, and the simulated link 6 hit a
+cereal box the spheres cleared by 6 mm. Only links 3..7, the hand and its two fingers (locked at the model's opening, the
 widest) are kept: links 0..2 stay around the base column, which no object or table point can reach
 inside the workspace. The fingers are part of the hand (:data:`HAND_LINKS`): where the hand works in
 contact (Grasp, Use, Release) the clearance families leave them out, as they touch what they grasp;
@@ -44,6 +50,9 @@ log = logging.getLogger(__name__)
 #: Links whose collision capsules become spheres (see module docstring).
 COLLISION_LINKS = ("panda_link3", "panda_link4", "panda_link5", "panda_link6", "panda_link7", "panda_hand",
                    "panda_leftfinger", "panda_rightfinger")
+#: m: how much larger than its capsule's radius a covering sphere may be (see module docstring); it sets
+#: the spheres' spacing (40 spheres for the Panda's capsules)
+SPHERE_COVER_SLACK = 0.003
 #: The links that make the hand: in contact segments they may touch (see module docstring).
 HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 
@@ -82,11 +91,14 @@ def _capsule_spheres(urdf_path, kin) -> list[CollisionSphere]:
             rpy = [float(v) for v in (org.get("rpy", "0 0 0") if org is not None else "0 0 0").split()]
             r, length = float(cyl.get("radius")), float(cyl.get("length"))
             axis = rpy_to_matrix(rpy)[:, 2]
-            n = max(2, int(np.ceil(length / r)) + 1)
+            # covering spheres: spacing d with sqrt(r² + d²/4) <= r + slack
+            d_max = 2.0 * np.sqrt(2.0 * r * SPHERE_COVER_SLACK + SPHERE_COVER_SLACK ** 2)
+            n = max(2, int(np.ceil(length / d_max - 1e-9)) + 1)
+            r_cover = float(np.sqrt(r ** 2 + (0.5 * length / (n - 1)) ** 2))
             for s in np.linspace(-length / 2, length / 2, n):
                 p_L = xyz + s * axis
                 p_J = X_JL[:3, :3] @ p_L + X_JL[:3, 3]
-                out.append(CollisionSphere(name, int(frame.parentJoint), p_J, r))
+                out.append(CollisionSphere(name, int(frame.parentJoint), p_J, r_cover))
     if not out:
         raise ModelError("no collision cylinders found for the Panda links", file=urdf_path,
                          expected=f"<collision><cylinder> on {', '.join(COLLISION_LINKS)}")

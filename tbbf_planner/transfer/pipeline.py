@@ -790,7 +790,8 @@ def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
     The clearance families bound the distance at the knots; between two Transport knots (the joint path
     is interpolated there) the arm or the held object can pass through an object the knots clear — in a
     new layout a transport's knots lie up to ~20 cm of hand travel apart. After a solve whose report is
-    satisfied, :func:`~tbbf_planner.transfer.constraints.interval_clearance` samples each interval; where
+    satisfied, :func:`~tbbf_planner.transfer.constraints.interval_clearance` samples each interval (densely
+    enough that no sphere moves more than the clearance between two samples); where
     the distance falls below half the clearance, the demonstration frame midway between the two knots
     becomes a knot tied to their chord (the ``refined_knot`` family: a free knot there would only let the
     path jump past the object next to it), the plan is rebuilt with the same symmetry turns, and the
@@ -803,7 +804,7 @@ def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
     clearance = problem.limits.clearance
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}
     triplets: list[tuple[int, int, int]] = []
-    gaps = interval_clearance(plan, sp, res.Q, clearance)
+    gaps = interval_clearance(plan, sp, res.Q, clearance, max_step=clearance)
     for round_ in range(REFINE_ROUNDS):
         if not report.satisfied:
             break
@@ -820,7 +821,7 @@ def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
         families = build_families(problem, plan_r, sp)
         plan = plan_r
         res, report = _run(problem, plan, families, sp, Q0, name, opts)
-        gaps = interval_clearance(plan, sp, res.Q, clearance)
+        gaps = interval_clearance(plan, sp, res.Q, clearance, max_step=clearance)
     finite = gaps[np.isfinite(gaps)]
     return plan, families, res, report, Q0, (float(finite.min()) if finite.size else None)
 

@@ -44,6 +44,54 @@ def test_collision_spheres_follow_the_links(sp):
         np.testing.assert_allclose(P[:, j], X[:3, :3] @ s.p_JS + X[:3, 3], atol=ATOL, rtol=0)
 
 
+def test_the_spheres_cover_every_capsule_of_the_collision_model(sp):
+    """Every point of each URDF collision capsule (cylinder and end caps) is inside a sphere of its link,
+    and no sphere is more than SPHERE_COVER_SLACK larger than its capsule: a sphere clearance is a
+    clearance of the geometry the simulator collides, at most that much conservative."""
+    import xml.etree.ElementTree as ET
+
+    from tbbf_planner.robot.description import rpy_to_matrix
+    from tbbf_planner.transfer.kinematics import COLLISION_LINKS, SPHERE_COVER_SLACK
+
+    kin = sp.kin
+    q = kin.q_nominal
+    P = np.asarray(sp.spheres(q))
+    radii = sp.sphere_radii
+    links = np.array([s.link for s in sp.sphere_list])
+    root = ET.parse(str(kin.description.urdf_path)).getroot()
+    n_caps = 0
+    for link in root.findall("link"):
+        if link.get("name") not in COLLISION_LINKS:
+            continue
+        X_WL = kin.frame_pose(q, link.get("name"))
+        for col in link.findall("collision"):
+            cyl = col.find("geometry").find("cylinder")
+            if cyl is None:
+                continue
+            n_caps += 1
+            org = col.find("origin")
+            xyz = np.array([float(v) for v in org.get("xyz", "0 0 0").split()]) if org is not None else np.zeros(3)
+            R = rpy_to_matrix([float(v) for v in org.get("rpy", "0 0 0").split()]) if org is not None else np.eye(3)
+            r, L = float(cyl.get("radius")), float(cyl.get("length"))
+            c = X_WL[:3, :3] @ xyz + X_WL[:3, 3]
+            u, v, a = (X_WL[:3, :3] @ R).T
+            th = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+            ring = np.cos(th)[:, None] * u + np.sin(th)[:, None] * v
+            pts = [c + t * a + r * ring for t in np.linspace(-L / 2, L / 2, 41)]
+            for end in (-1.0, 1.0):  # the end caps' hemispheres
+                for phi in np.linspace(0.0, np.pi / 2, 7):
+                    pts.append(c + end * (L / 2) * a + r * (np.cos(phi) * ring + end * np.sin(phi) * a))
+            pts = np.concatenate(pts)
+            own = np.flatnonzero(links == link.get("name"))
+            gap = np.linalg.norm(pts[:, None, :] - P[:, own].T[None, :, :], axis=2) - radii[own][None, :]
+            assert gap.min(axis=1).max() <= 1e-9, link.get("name")
+            # the link's spheres of this capsule: centred on its axis, at most the slack larger
+            on_axis = np.linalg.norm(np.cross(P[:, own].T - c, a), axis=1) < 1e-9
+            assert on_axis.any()
+            assert np.all(radii[own][on_axis] <= r + SPHERE_COVER_SLACK + 1e-12)
+    assert n_caps >= 8
+
+
 def test_the_open_fingers_are_in_the_sphere_model(sp):
     """Each finger's capsule (at the model's opening) is covered: its spheres lie along the finger, in the
     hand's links (left out in contact), the lowest reaching below the TCP."""
