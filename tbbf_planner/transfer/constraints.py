@@ -346,16 +346,18 @@ def _centre_map(sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None) 
     index[:, :, 0] = 12 + 3 * np.tile(sel, K)[:, None] + np.arange(3)[None, :]
     coef[:, :, 0] = 1.0
     maps = [CentreMap(np.tile(sp.sphere_radii[sel], K), np.repeat(knots, sel.size), np.tile(sel, K), index, coef)]
-    for k in knots:
-        H = plan.held[k]
-        if H.shape[0] == 0:
-            continue
+    hk = [int(k) for k in knots if plan.held[k].shape[0]]
+    if hk:
+        Hs = [plan.held[k] for k in hk]
+        counts = np.array([H.shape[0] for H in Hs])
+        H = np.concatenate(Hs)
         h = H.shape[0]
         # c_i = p_i + sum_j R_ij h_j: p at rows 0..2, R column-major at rows 3..11 (R_ij at 3 + 3 j + i)
         idx = np.broadcast_to(np.arange(3)[:, None] + np.array([0, 3, 6, 9])[None, :], (h, 3, 4)).copy()
         cf = np.ones((h, 3, 4))
         cf[:, :, 1:] = H[:, None, :3]
-        maps.append(CentreMap(H[:, 3].copy(), np.full(h, k), S + np.arange(h), idx, cf))
+        item = S + np.arange(h) - np.repeat(np.cumsum(counts) - counts, counts)
+        maps.append(CentreMap(H[:, 3].copy(), np.repeat(hk, counts), item, idx, cf))
     return CentreMap.concat(maps)
 
 
@@ -483,11 +485,18 @@ class ObjectClearance(Family):
         self._n_obs = np.array([len(o) for o in plan.obstacles], int)
         self._obs = np.zeros((plan.n, max(1, int(self._n_obs.max(initial=0))), 8))
         self._names = np.full(self._obs.shape[:2], "", dtype=object)
+        rows_of: dict[int, tuple] = {}  # per distinct obstacle tuple (knots share them): its rows, names
         for k, obs in enumerate(plan.obstacles):
-            for j, o in enumerate(obs):
-                self._names[k, j] = o.name
-                self._obs[k, j] = (o.xy[0], o.xy[1], math.cos(o.yaw), math.sin(o.yaw), o.half[0] - o.corner,
-                                   o.half[1] - o.corner, o.corner, o.height)
+            if not obs:
+                continue
+            key = id(obs)
+            if key not in rows_of:
+                rows_of[key] = (np.array([(o.xy[0], o.xy[1], math.cos(o.yaw), math.sin(o.yaw), o.half[0] - o.corner,
+                                           o.half[1] - o.corner, o.corner, o.height) for o in obs]),
+                                np.array([o.name for o in obs], dtype=object), obs)
+            R, names, _ = rows_of[key]
+            self._obs[k, :len(obs)] = R
+            self._names[k, :len(obs)] = names
 
     def evaluate(self, Q, sp) -> Rows:
         ca = _ca()
