@@ -204,8 +204,9 @@ class CasadiBackend:
         quadratic). Assumed, and checked by the tests against CasADi's own AD of the NLP: no row mixes
         ``Q`` and ``Y`` nonlinearly, the rows are linear in ``Y_torque`` / ``Y_manip``; ``B`` outside its
         per-knot pattern raises. The cost's gradient is assembled the same way (``grad_f``). With
-        ``custom_derivatives`` the NLP's values read the compiled chain (``knot_chain_value``), which
-        CasADi cannot differentiate: IPOPT must then be given ``jac_g``, ``grad_f`` and ``hess_lag``.
+        ``custom_derivatives`` the NLP's values read the compiled chain (``knot_chain_value``; only its
+        first reverse derivative is compiled with it, so IPOPT is to be given ``jac_g``, ``grad_f`` and
+        ``hess_lag``); without, the interpreted ``knot_chain`` (CasADi's own derivatives, the tests' reference).
         Returns ``(nlp, hess_lag, jac_g, grad_f, lbx, ubx, lbg, ubg, expressed)``."""
         import casadi as ca
 

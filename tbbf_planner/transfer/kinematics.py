@@ -14,9 +14,9 @@ spacing that keeps that radius within :data:`SPHERE_COVER_SLACK` of the capsule'
 spheres is then a clearance of the capsules the simulator collides (the same URDF), at most that slack
 conservative; spheres of the capsule's own radius one radius apart, as before, left the capsule up to
 0.13 r outside them — 10.7 mm on link 6, more than the 10-mm clearance, and the simulated link 6 hit a
-cereal box the spheres cleared by 6 mm. Only links 3..7, the hand and its two fingers (locked at the model's opening, the
-widest) are kept: links 0..2 stay around the base column, which no object or table point can reach
-inside the workspace. The fingers are part of the hand (:data:`HAND_LINKS`): where the hand works in
+cereal box the spheres cleared by 6 mm. Only links 3..7, the hand and its two fingers (locked at the
+model's opening, the widest) are kept: links 0..2 stay around the base column, which no object or
+table point can reach inside the workspace. The fingers are part of the hand (:data:`HAND_LINKS`): where the hand works in
 contact (Grasp, Use, Release) the clearance families leave them out, as they touch what they grasp;
 everywhere else they keep the clearance like the links (an open finger swept a standing foam block over
 when the fingers were not in the model).
@@ -238,6 +238,7 @@ class SymbolicPanda:
                                            [ca.densify(ca.hessian(mu_m * _ldl_det(JJt), q)[0])], ["q", "mu"], ["H"])
         log.debug("SymbolicPanda: %d collision spheres", self.n_spheres)
         for name in COMPILED_KERNELS:
+            # the chain's values with their first reverse derivative (CasADi builds a gradient of the NLP)
             setattr(self, name, compiled(getattr(self, name), with_reverse=name == "knot_chain_value"))
 
     def view(self, Q) -> "KnotView":
@@ -291,7 +292,9 @@ def compiled(f, with_reverse: bool = False):
     with the system C compiler (``cc -O1``) into a shared library cached under ``TBBF_CACHE_DIR``
     (default ``~/.cache/tbbf_planner``), keyed by the function's serialised graph, and loaded as a
     :func:`casadi.external`. The same arithmetic as the SX virtual machine (no fast-math): 3-10 times
-    faster on the derivative kernels, which IPOPT evaluates at every iteration. Returns ``f`` itself
+    faster on the derivative kernels, which IPOPT evaluates at every iteration. ``with_reverse``: the
+    library also holds ``f``'s first reverse derivative (``adj1_<name>``, which CasADi's external loader
+    finds), so the loaded function can be differentiated once in reverse mode. Returns ``f`` itself
     where no compiler is found, the build fails, or ``TBBF_CODEGEN=0``."""
     import hashlib
     import os
