@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tbbf_planner.transfer.kinematics import HAND_LINKS, take
+from tbbf_planner.transfer.kinematics import HAND_LINKS
 from tbbf_planner.transfer.retarget import Plan
 
 __all__ = ["Family", "Rows", "build_families", "evaluate_numeric", "objective", "FAMILY_UNITS"]
@@ -493,8 +493,8 @@ class ObjectClearance(Family):
             if key not in rows_of:
                 rows_of[key] = (np.array([(o.xy[0], o.xy[1], math.cos(o.yaw), math.sin(o.yaw), o.half[0] - o.corner,
                                            o.half[1] - o.corner, o.corner, o.height) for o in obs]),
-                                np.array([o.name for o in obs], dtype=object), obs)
-            R, names, _ = rows_of[key]
+                                np.array([o.name for o in obs], dtype=object))
+            R, names = rows_of[key]
             self._obs[k, :len(obs)] = R
             self._names[k, :len(obs)] = names
 
