@@ -333,8 +333,9 @@ class TurnCheck(NamedTuple):
     against: str | None = None
 
 
-def turn_check(problem, kin, name: str, turn: float, sp=None) -> TurnCheck:
-    """:class:`TurnCheck` of object ``name`` taken at symmetry turn ``turn`` (rad).
+def turn_check(problem, kin, name: str, turn: float, sp=None, rolls=None) -> TurnCheck:
+    """:class:`TurnCheck` of object ``name`` taken at symmetry turn ``turn`` (rad) (and the grasps turned
+    about the fingers' axis by ``rolls``, object -> rad: :func:`~tbbf_planner.transfer.retarget.rolled_grasps`).
 
     Trackable: inverse kinematics follows every Grasp / Use / Release run acting on it
     (:func:`contact_chains`) continuously, inside the problem's joint margins and at joint speeds within
@@ -346,7 +347,7 @@ def turn_check(problem, kin, name: str, turn: float, sp=None) -> TurnCheck:
     grasp can."""
     from tbbf_planner.transfer.retarget import build_plan
 
-    plan = build_plan(problem, {name: turn})
+    plan = build_plan(problem, {name: turn}, rolls=rolls)
     dq_max = np.asarray(problem.panda_limits().dq_max) * problem.limits.velocity_scale
     Q = np.array(plan.q_demo, float)
     chains = contact_chains(plan, name)
@@ -382,7 +383,8 @@ def _contact_objects(problem) -> list[str]:
     return out
 
 
-def object_turn_checks(problem, kin, name: str, sp=None, memo: dict | None = None) -> list[tuple[float, TurnCheck]]:
+def object_turn_checks(problem, kin, name: str, sp=None, memo: dict | None = None,
+                       rolls=None) -> list[tuple[float, TurnCheck]]:
     """Every symmetry turn of object ``name`` worth trying
     (:func:`tbbf_planner.transfer.retarget.symmetric_turns`, preferred first), each with its
     :func:`turn_check`. ``memo`` (a dict kept by the caller, per problem and ``sp``) saves repeating them."""
@@ -391,7 +393,7 @@ def object_turn_checks(problem, kin, name: str, sp=None, memo: dict | None = Non
     if memo is not None and name in memo:
         return memo[name]
     spec = next((o.spec for o in problem.scene.objects if o.name == name), None)
-    out = [(float(a), turn_check(problem, kin, name, a, sp))
+    out = [(float(a), turn_check(problem, kin, name, a, sp, rolls))
            for a in symmetric_turns(spec, problem.X_WO_new[name], problem.X_WO_demo[name])]
     if memo is not None:
         memo[name] = out
@@ -416,7 +418,7 @@ def reachable_turns(problem, kin) -> dict[str, list[float]]:
             for name in _contact_objects(problem)}
 
 
-def blocked_objects(problem, kin, sp, memo: dict | None = None) -> list[dict]:
+def blocked_objects(problem, kin, sp, memo: dict | None = None, rolls=None) -> list[dict]:
     """The objects a Grasp / Use / Release acts on that the layout's other objects block as demonstrated:
     under every symmetry turn IK either loses their contact runs or the hand there comes into another
     object or short of its clearance (:func:`turn_check`), and at least one turn is of the second kind.
@@ -424,7 +426,7 @@ def blocked_objects(problem, kin, sp, memo: dict | None = None) -> list[dict]:
     (``turn_rad``, ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``)."""
     out = []
     for name in _contact_objects(problem):
-        checks = object_turn_checks(problem, kin, name, sp, memo)
+        checks = object_turn_checks(problem, kin, name, sp, memo, rolls)
         tracked = [c for _, c in checks if c.trackable]
         if not tracked or any(c.hand_margin >= -HAND_BLOCK_TOL for c in tracked):
             continue
@@ -492,8 +494,8 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
     if fixed:  # an object unreachable, or its hand blocked, at its default heading, not at another
         trial = dict(turns, **fixed)
         p = build_plan(problem, trial)
-        sc, Q, o, _ = _warm_start_score(p, kin, lim, margin, problem, sp)
-        best, plan, Q0, ok, turns = sc, p, Q, o, trial
+        sc, Q, o, bl = _warm_start_score(p, kin, lim, margin, problem, sp)
+        best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
     # the few discrete equivalents (boxes) before the many headings of continuous ones (cylinders)
     order.sort(key=lambda k: yaw_symmetry(specs[k]) == 0.0 if k in specs else True)
     for name in order:
@@ -515,11 +517,83 @@ def choose_symmetry(problem, kin, plan=None, sp=None):
                 continue
             trial = dict(turns, **{name: a})
             p = build_plan(problem, trial)
-            sc, Q, o, _ = _warm_start_score(p, kin, lim, margin, problem, sp)
+            sc, Q, o, bl = _warm_start_score(p, kin, lim, margin, problem, sp)
             if sc < best - 1e-9:
-                best, plan, Q0, ok, turns = sc, p, Q, o, trial
+                best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
     log.info("symmetry turns %s (warm-start score %.3g)", {k: round(v, 3) for k, v in turns.items() if v}, best)
+    if blocked > HAND_BLOCK_TOL and sp is not None:
+        return roll_grasps(problem, kin, sp, plan, Q0, ok, best, blocked)
     return plan, Q0, ok
+
+
+#: rad, the turns of a grasp about the fingers' closing axis tried where the layout blocks the hand at the
+#: demonstrated grasp (:func:`roll_grasps`), the smallest first
+GRASP_ROLLS = (0.15, -0.15, 0.3, -0.3, 0.45, -0.45, 0.6, -0.6)
+
+
+def _hand_table_shortfall(problem, plan, sp, Q) -> float:
+    """m, how far the hand or link 7 reaches into the table at the contact knots of ``Q`` (the
+    ``table_clearance`` rows there have bound 0 and follow the keyframes: a grasp turned flat over a low
+    block puts the palm into the table)."""
+    from tbbf_planner.transfer.constraints import TableClearance, evaluate_numeric
+
+    fam = TableClearance(plan, sp, problem.limits.clearance)
+    g, rows = evaluate_numeric(fam, Q, sp)
+    S = fam.hand.size
+    it = np.asarray(rows.item, int)
+    sel = ~plan.hand_vs_table[rows.knot] & (it < S) & fam.hand[np.minimum(it, S - 1)]
+    return float(np.maximum(rows.lb[sel] - g[sel], 0.0).max(initial=0.0))
+
+
+def roll_grasps(problem, kin, sp, plan, Q0, ok, score: float, blocked: float):
+    """Where the layout blocks the hand at the demonstrated grasps whichever way round the objects are
+    taken (``blocked`` m, :func:`_warm_start_score`): the grasps turned about the fingers' closing axis.
+
+    A parallel-jaw grasp holds its object between the same two faces whatever its turn about the axis
+    joining the fingers, and retargeting keeps the object's own motion
+    (:func:`~tbbf_planner.transfer.retarget.rolled_grasps`): a hand leaning over a block's edge can lean
+    less, or more, away from the box beside it. Each grasped object in the order of use, its turns
+    :data:`GRASP_ROLLS` at each of its discrete symmetry turns, is scored like a symmetry turn; the first
+    object's best is kept before the next is tried, and the search stops once nothing blocks. A candidate
+    must leave the hand clear of the other objects and out of the table at its contact knots
+    (:func:`_hand_table_shortfall`); the best by (blocked, warm-start score) wins over ``plan`` only if it
+    is better. Returns ``(plan, Q0, ok)``."""
+    from tbbf_planner.therbligs import Therblig
+    from tbbf_planner.transfer.retarget import build_plan, yaw_symmetry
+
+    lim, margin = problem.panda_limits(), problem.limits.joint_margin
+    specs = {o.name: o.spec for o in problem.scene.objects}
+    grasped: list[str] = []
+    for s in problem.segments:
+        if s.therblig is Therblig.GRASP and s.obj in problem.X_WO_new and s.obj not in grasped:
+            grasped.append(s.obj)
+    turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}
+    rolls: dict[str, float] = {}
+    best = (blocked > HAND_BLOCK_TOL, score, plan, Q0, ok, blocked)
+    for name in grasped:
+        sym = yaw_symmetry(specs[name]) if name in specs else 0.0
+        alts = [turns[name]]
+        if sym > 0.0 and abs(sym - math.pi) < 1e-9:  # a box: its half turn too
+            alts.append(float((turns[name] + 2 * math.pi) % (2 * math.pi) - math.pi))
+        choice = None
+        for tr in alts:
+            for a in GRASP_ROLLS:
+                t_, r_ = dict(turns, **{name: tr}), dict(rolls, **{name: a})
+                p = build_plan(problem, t_, rolls=r_)
+                sc, Q, o, bl = _warm_start_score(p, kin, lim, margin, problem, sp)
+                bl = max(bl, _hand_table_shortfall(problem, p, sp, Q))
+                key = (bl > HAND_BLOCK_TOL, sc)
+                if key < best[:2]:
+                    best, choice = (*key, p, Q, o, bl), (t_, r_)
+        if choice is not None:
+            turns, rolls = choice
+        if not best[0]:
+            break
+    if best[2] is not plan:
+        log.info("grasps turned about the fingers' axis %s (symmetry turns %s; warm-start score %.3g, hand %.1f mm "
+                 "short of its clearance, was %.3g / %.1f mm)", {k: round(v, 3) for k, v in rolls.items()},
+                 {k: round(v, 3) for k, v in turns.items() if v}, best[1], 1e3 * best[5], score, 1e3 * blocked)
+    return best[2], best[3], best[4]
 
 
 def alternative_plans(problem, kin, sp, plan, limit: int = 2, memo: dict | None = None) -> list:
@@ -540,7 +614,7 @@ def alternative_plans(problem, kin, sp, plan, limit: int = 2, memo: dict | None 
     for name in _contact_objects(problem):
         if name not in specs or yaw_symmetry(specs[name]) == 0.0:  # continuous (a cylinder): keeps its heading
             continue
-        checks = object_turn_checks(problem, kin, name, sp, memo)
+        checks = object_turn_checks(problem, kin, name, sp, memo, plan.grasp_roll)
         if len(checks) <= 1:
             continue
         ok, _ = _preferred_turns(checks)
@@ -552,7 +626,7 @@ def alternative_plans(problem, kin, sp, plan, limit: int = 2, memo: dict | None 
     for combo in itertools.product(*options):
         if all(_same_turn(a, base.get(k, 0.0)) for k, a in zip(names, combo)):
             continue
-        p = build_plan(problem, dict(base, **dict(zip(names, combo))))
+        p = build_plan(problem, dict(base, **dict(zip(names, combo))), rolls=plan.grasp_roll)
         sc, Q, o, _ = _warm_start_score(p, kin, lim, problem.limits.joint_margin, problem, sp)
         scored.append((sc, len(scored), p, Q, o))
     scored.sort(key=lambda x: x[:2])
@@ -713,7 +787,7 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
     try:
         out = attempt(plan, Q0, ik_ok)
         if not out[3].satisfied and any(plan.obstacles):
-            blocked = blocked_objects(problem, sp.kin, sp, memo)
+            blocked = blocked_objects(problem, sp.kin, sp, memo, plan.grasp_roll)
         if not out[3].satisfied and retries > 0 and not blocked:
             # another grasp: the next-best symmetry turns of the objects acted on, each solved in turn
             # (none can help where the layout blocks an object whichever way round)
@@ -741,6 +815,7 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
              "plan_time_s": t_plan, "knots": plan.n, "keyframes": int(plan.keyframes.size),
              "demo_duration_s": float(problem.demo.duration), "warm_start_ik_failures": int((~ik_ok).sum()),
              "cost": res.cost, "symmetry_turns": {k: float(v) for k, v in plan.symmetry_turn.items()},
+             "grasp_rolls": {k: float(v) for k, v in plan.grasp_roll.items()},
              "refined_knots": int(plan.n - n_knots0), "interval_clearance_min_m": gap, "attempts": attempts}
     blocking: dict[str, list] = {}
     message = f"{status.value}: {name} ({res.raw_status}) in {res.solve_time:.2f} s, {plan.n} knots"
@@ -816,7 +891,7 @@ def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
         log.info("knot refinement %d: %d interval(s) closer than %.3f m to an object (worst %.3f m); %d knot(s) added",
                  round_ + 1, bad.size, 0.5 * clearance, float(gaps.min()), len(new))
         triplets += new
-        plan_r = build_plan(problem, turns, triplets)
+        plan_r = build_plan(problem, turns, triplets, rolls=plan.grasp_roll)
         Q0 = np.stack([np.interp(plan_r.frames, plan.frames, res.Q[:, j]) for j in range(7)], axis=1)
         families = build_families(problem, plan_r, sp)
         plan = plan_r

@@ -119,6 +119,9 @@ class Plan:
     #: object -> rad, the turn about the object's own z axis (a symmetry of its shape) applied to its new
     #: pose before retargeting (0 where none was needed)
     symmetry_turn: dict = field(default_factory=dict)
+    #: object -> rad, the turn of its grasp about the fingers' closing axis (:func:`rolled_grasps`; 0
+    #: where the demonstrated grasp is kept)
+    grasp_roll: dict = field(default_factory=dict)
     #: ``(T, 3)`` int: knots ``(a, m, b)`` added by the transfer's knot refinement, knot ``m`` on the chord
     #: ``(q_a + q_b) / 2`` of the interval it splits (the RefinedKnot family)
     ties: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), int))
@@ -331,6 +334,70 @@ def _contact_frame(demo, s: Segment) -> int:
     return int(s.start + int(np.argmin(z)))
 
 
+#: The Panda hand closes its fingers along the TCP frame's y axis: a parallel grasp turned about that axis
+#: (through the TCP) keeps its contacts on the same two faces of the object.
+FINGER_AXIS_E = np.array([0.0, 1.0, 0.0])
+
+
+def _line_rotation(X_c: np.ndarray, angle: float) -> np.ndarray:
+    """The rigid motion (4, 4) turning by ``angle`` about the finger axis of the hand pose ``X_c`` (the line
+    through its TCP along its y axis): ``X_c · R_y(angle) · X_c⁻¹``."""
+    from scipy.spatial.transform import Rotation
+
+    R = np.eye(4)
+    R[:3, :3] = Rotation.from_rotvec(float(angle) * FINGER_AXIS_E).as_matrix()
+    return X_c @ R @ pose_inv(X_c)
+
+
+def rolled_grasps(Xd: np.ndarray, demo, segs, rolls: dict) -> np.ndarray:
+    """The demonstration's hand poses ``Xd (F, 4, 4)`` with the grasps of ``rolls`` (object -> rad) turned
+    about the fingers' closing axis (:data:`FINGER_AXIS_E`), a copy.
+
+    The object's own motion is kept: while it is held (from the Grasp's contact frame to the Release's)
+    each hand pose turns about its own finger axis, ``X(t) · R_y(a)``, so the object's pose ``X(t) X_EO`` -
+    and with it every object-relative keyframe and path of the Use and Release - is the demonstrated
+    one; before the grasp and after the release the hand turns rigidly about the finger axis of the grasp
+    (place) pose, so the approach and the retreat keep their lines relative to the object. The turn ramps
+    in (smoothstep) over the last Transport before the Grasp and out over the first one after the Release.
+    A parallel-jaw grasp turned so still holds the object between the same faces; a hand leaning over a
+    block's edge can lean less (or more), away from a box beside it."""
+    out = np.array(Xd, dtype=float, copy=True)
+    F = out.shape[0]
+    for i, s in enumerate(segs):
+        a = float(rolls.get(s.obj, 0.0)) if s.therblig is Therblig.GRASP else 0.0
+        if a == 0.0:
+            continue
+        c1 = _contact_frame(demo, s)
+        j = next((j for j in range(i + 1, len(segs)) if segs[j].therblig is Therblig.RELEASE), None)
+        c2 = _contact_frame(demo, segs[j]) if j is not None else F
+        before = next((k for k in range(i - 1, -1, -1) if segs[k].therblig in TRANSPORT), None)
+        after = next((k for k in range(j + 1, len(segs)) if segs[k].therblig in TRANSPORT), None) \
+            if j is not None else None
+        M = np.tile(np.eye(4), (F, 1, 1))
+        f0 = segs[before].start if before is not None else 0
+        if before is not None:  # ramp in
+            t0, t1 = segs[before].start, segs[before].stop
+            for f in range(t0, t1):
+                u = (f - t0) / max(t1 - 1 - t0, 1)
+                M[f] = _line_rotation(Xd[c1], a * (3 * u * u - 2 * u ** 3))
+            f0 = t1
+        G1 = _line_rotation(Xd[c1], a)
+        M[f0:c1] = G1
+        for f in range(c1, min(c2 + 1, F)):
+            M[f] = _line_rotation(Xd[f], a)
+        if c2 < F:
+            G2 = _line_rotation(Xd[c2], a)
+            f1 = segs[after].start if after is not None else F
+            M[c2 + 1:f1] = G2
+            if after is not None:  # ramp out
+                t0, t1 = segs[after].start, segs[after].stop
+                for f in range(t0, t1):
+                    u = (f - t0) / max(t1 - 1 - t0, 1)
+                    M[f] = _line_rotation(Xd[c2], a * (1.0 - (3 * u * u - 2 * u ** 3)))
+        out = M @ out
+    return out
+
+
 #: N, the prominence of a contact-force peak of a Use segment that becomes a knot (a press's peak lasts a
 #: few demonstration frames: a knot every contact_stride-th frame would miss it, and with it the force)
 PEAK_PROMINENCE = 2.0
@@ -349,14 +416,15 @@ def _contact_peaks(demo, s: Segment) -> list[int]:
     return [int(s.start + p) for p in peaks]
 
 
-def build_plan(problem, turns=None, refine=()) -> Plan:
+def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
     """Knots, references and per-knot geometry of ``problem`` (a :class:`TransferProblem`).
 
     ``turns``: object -> rad, a symmetry turn to use instead of :func:`symmetric_frame`'s choice (it must
     be a multiple of the object's :func:`yaw_symmetry`). ``refine``: demonstration-frame triplets
     ``(a, m, b)``: frame ``m`` becomes a knot tied to the chord of the knots at frames ``a`` and ``b``
     (:attr:`Plan.ties`; the transfer's knot refinement adds them where a path cuts an object between two
-    knots)."""
+    knots). ``rolls``: object -> rad, its grasp turned about the fingers' closing axis
+    (:func:`rolled_grasps`)."""
     from scipy.spatial.transform import Rotation
 
     demo = problem.demo
@@ -365,6 +433,10 @@ def build_plan(problem, turns=None, refine=()) -> Plan:
     Xd_all = np.tile(np.eye(4), (demo.n_frames, 1, 1))
     Xd_all[:, :3, 3] = demo.p_WE
     Xd_all[:, :3, :3] = Rotation.from_rotvec(demo.rvec_WE).as_matrix()
+    R_demo_all = Xd_all[:, :3, :3].copy()  # the demonstrated wrench's frame (a turned grasp keeps it in W)
+    rolls = {k: float(v) for k, v in (rolls or {}).items() if float(v) != 0.0}
+    if rolls:
+        Xd_all = rolled_grasps(Xd_all, demo, segs, rolls)
     specs = {o.name: o.spec for o in problem.scene.objects}
     # retarget each object through its symmetric equivalent nearest the demonstrated heading
     sym = {k: symmetric_frame(specs.get(k), problem.X_WO_new[k], problem.X_WO_demo[k]) for k in problem.X_WO_demo}
@@ -492,7 +564,7 @@ def build_plan(problem, turns=None, refine=()) -> Plan:
 
     # wrench on the hand in W, moved with T, clamped
     w_E = demo.wrench_E[frames_a]
-    R = X_demo[:, :3, :3]
+    R = R_demo_all[frames_a]
     f_W = np.einsum("nij,nj->ni", T[:, :3, :3] @ R, w_E[:, :3])
     m_W = np.einsum("nij,nj->ni", T[:, :3, :3] @ R, w_E[:, 3:])
     fn = np.linalg.norm(f_W, axis=1)
@@ -503,4 +575,4 @@ def build_plan(problem, turns=None, refine=()) -> Plan:
                 path=path, free=free, hold_pairs=hold_pairs, obstacles=tuple(obstacles), held=tuple(held),
                 held_vs_table=held_tab, hand_vs_table=hand_tab, wrench_W=wrench, events=tuple(events), retreat=retreat,
                 q_demo=demo.q[frames_a], symmetry_turn={k: v[1] for k, v in sym.items() if v[1] != 0.0},
-                ties=ties)
+                ties=ties, grasp_roll=rolls)

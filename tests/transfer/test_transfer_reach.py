@@ -174,3 +174,23 @@ def test_alternative_plans_for_a_retry_keep_to_the_grasps_the_clutter_leaves_fre
         seen.add(key)
     assert alternative_plans(p, sp.kin, sp, plan, limit=0) == []
     assert _same_turn(np.pi, -np.pi) and not _same_turn(0.0, np.pi)
+
+
+def test_a_grasp_blocked_both_ways_round_is_turned_about_the_fingers(foam_com, kin):
+    """foam flipping com layout 9 (seed 1009): foam_block_a's leaning grasp puts the hand into the tissue
+    box whichever way round the block is taken. Turned about the fingers' axis (leaning a little less
+    or more, :func:`roll_grasps`) the hand clears it at every keyframe; the planner takes such a turn,
+    and the object is no longer reported blocked under it. (The transfer was reported infeasible; it
+    now solves and succeeds in the simulator.)"""
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.pipeline import (GRASP_ROLLS, HAND_BLOCK_TOL, _warm_start_score, blocked_objects,
+                                                choose_symmetry)
+
+    p = make_problem(foam_com, new_layout_poses(foam_com, 1009, kin=kin))
+    sp = symbolic_panda()
+    assert [b["object"] for b in blocked_objects(p, sp.kin, sp)] == ["foam_block_a"]
+    plan, _, _ = choose_symmetry(p, sp.kin, None, sp)
+    assert set(plan.grasp_roll) == {"foam_block_a"} and plan.grasp_roll["foam_block_a"] in GRASP_ROLLS
+    _, _, _, short = _warm_start_score(plan, sp.kin, p.panda_limits(), p.limits.joint_margin, p, sp)
+    assert short <= HAND_BLOCK_TOL
+    assert blocked_objects(p, sp.kin, sp, rolls=plan.grasp_roll) == []

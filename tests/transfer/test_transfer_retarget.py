@@ -51,3 +51,60 @@ def test_held_object_spheres_cover_its_box():
             assert inside.all(), (task.name, name, g[~inside][:3])
             ext = np.sort(hi - lo)
             assert S[:, 3].max() <= 1.12 * 0.5 * np.hypot(ext[0], ext[1]), (task.name, name)
+
+
+def test_a_rolled_grasp_keeps_the_object_motion_and_the_approach_line():
+    """A grasp turned about the fingers' axis (:func:`rolled_grasps`): while the block is held, the hand
+    turns about its own finger axis through the TCP, so the TCP and the held object's poses - every
+    object-relative keyframe of the flip and the place - are the demonstrated ones; before the grasp the
+    hand turns rigidly about the grasp pose's finger axis (the approach keeps its line relative to the
+    block); the hand returns to the demonstrated poses once the following transports end; roll 0 is the
+    plain plan."""
+    from scipy.spatial.transform import Rotation
+
+    from tbbf_planner.geometry import pose_inv
+    from tbbf_planner.transfer.retarget import FINGER_AXIS_E, _contact_frame, rolled_grasps
+
+    demo = generate_demonstration("foam_block_flipping", "sim", 0, index=0)
+    prob = make_problem(demo, new_layout_poses(demo, 1000, check_transfer=False))
+    segs = list(demo.segments)
+    Xd = np.tile(np.eye(4), (demo.n_frames, 1, 1))
+    Xd[:, :3, 3] = demo.p_WE
+    Xd[:, :3, :3] = Rotation.from_rotvec(demo.rvec_WE).as_matrix()
+    a = 0.3
+    Xr = rolled_grasps(Xd, demo, segs, {"foam_block_a": a})
+    i_g = next(i for i, s in enumerate(segs) if s.therblig is Therblig.GRASP and s.obj == "foam_block_a")
+    i_r = next(i for i in range(i_g, len(segs)) if segs[i].therblig is Therblig.RELEASE)
+    c1, c2 = _contact_frame(demo, segs[i_g]), _contact_frame(demo, segs[i_r])
+    R_y = Rotation.from_rotvec(a * FINGER_AXIS_E).as_matrix()
+    for f in range(c1, c2 + 1):  # held: the same TCP, the hand turned about its own finger axis
+        np.testing.assert_allclose(Xr[f, :3, 3], Xd[f, :3, 3], atol=1e-12)
+        np.testing.assert_allclose(Xr[f, :3, :3], Xd[f, :3, :3] @ R_y, atol=1e-12)
+    # the approach: the hand's pose relative to the grasp pose turned rigidly with it
+    G = Xr[c1] @ pose_inv(Xd[c1])
+    for f in range(segs[i_g].start, c1):
+        np.testing.assert_allclose(Xr[f], G @ Xd[f], atol=1e-12)
+    # the turn is a smooth ramp in the transport before the grasp, none before it and after the ramp out
+    i_t = i_g - 1
+    assert segs[i_t].therblig is Therblig.TRANSPORT_EMPTY
+    np.testing.assert_allclose(Xr[:segs[i_t].start + 1], Xd[:segs[i_t].start + 1], atol=1e-12)
+    i_after = next(i for i in range(i_r + 1, len(segs)) if segs[i].therblig in (
+        Therblig.TRANSPORT_EMPTY, Therblig.TRANSPORT_LOADED))
+    np.testing.assert_allclose(Xr[segs[i_after].stop - 1:], Xd[segs[i_after].stop - 1:], atol=1e-12)
+    step = np.linalg.norm(np.diff(Xr[:, :3, :3], axis=0), axis=(1, 2)) - np.linalg.norm(
+        np.diff(Xd[:, :3, :3], axis=0), axis=(1, 2))
+    assert step.max() < 0.1  # no jump anywhere
+    # in the plan: the held object's spheres (fixed in the hand) follow the demonstrated object poses
+    p0, p1 = build_plan(prob), build_plan(prob, rolls={"foam_block_a": a})
+    p00 = build_plan(prob, rolls={"foam_block_a": 0.0})
+    np.testing.assert_array_equal(p00.X_ref, p0.X_ref)
+    assert p1.grasp_roll == {"foam_block_a": a} and p0.grasp_roll == {}
+    # (the retreat knots follow the turned hand's rise: compare at the frames both plans have)
+    common, i0, i1 = np.intersect1d(p0.frames, p1.frames, return_indices=True)
+    held = (common > c1) & (common < c2)
+    assert held.sum() > 5
+    for j0, j1 in zip(i0[held], i1[held]):
+        S0 = p0.X_ref[j0, :3, :3] @ p0.held[j0][:, :3].T + p0.X_ref[j0, :3, 3:4]
+        S1 = p1.X_ref[j1, :3, :3] @ p1.held[j1][:, :3].T + p1.X_ref[j1, :3, 3:4]
+        np.testing.assert_allclose(S1, S0, atol=1e-9)
+    np.testing.assert_allclose(p1.wrench_W[i1], p0.wrench_W[i0], atol=1e-9)  # the wrench in W is the object's
