@@ -856,7 +856,7 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
 
 #: rounds of knot refinement after a solve (each adds the midpoint frame of every Transport interval whose
 #: path comes closer to an object than half the clearance between its knots)
-REFINE_ROUNDS = 3
+REFINE_ROUNDS = 6
 
 
 def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
@@ -871,9 +871,12 @@ def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
     becomes a knot tied to their chord (the ``refined_knot`` family: a free knot there would only let the
     path jump past the object next to it), the plan is rebuilt with the same symmetry turns, and the
     solver restarts from the solution interpolated onto the new knots. The refined problem's result is kept whatever it is (a
-    path through an object is not a solution). Returns ``(plan, families, res, report, Q0, gap)`` with
+    path through an object is not a solution: the report's ``between_knot_clearance`` entries
+    (:func:`~tbbf_planner.transfer.report.with_between_knot_clearance`) fail where a chord still enters an
+    object or the table). Returns ``(plan, families, res, report, Q0, gap)`` with
     ``gap`` the smallest between-knot clearance of the final path (m; ``None`` if none was checked)."""
     from tbbf_planner.transfer.constraints import build_families, interval_clearance
+    from tbbf_planner.transfer.report import with_between_knot_clearance
     from tbbf_planner.transfer.retarget import build_plan
 
     clearance = problem.limits.clearance
@@ -898,6 +901,9 @@ def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
         res, report = _run(problem, plan, families, sp, Q0, name, opts)
         gaps = interval_clearance(plan, sp, res.Q, clearance, max_step=clearance)
     finite = gaps[np.isfinite(gaps)]
+    if finite.size and finite.min() < 0.5 * clearance:
+        log.info("knot refinement: the path still comes %.3f m close to an object between two knots", finite.min())
+    report = with_between_knot_clearance(report, plan, gaps)
     return plan, families, res, report, Q0, (float(finite.min()) if finite.size else None)
 
 

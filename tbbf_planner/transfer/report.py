@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ReportEntry", "ConstraintReport", "build_report", "print_report"]
+__all__ = ["ReportEntry", "ConstraintReport", "build_report", "print_report", "with_between_knot_clearance"]
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +125,39 @@ def build_report(problem, plan, families, sp, Q: np.ndarray, expressed: dict[str
     meta = {"formulation": {f.name: (form.get(f.name, "?") if expressed.get(f.name, False) else "not optimised")
                             for f in families}}
     return ConstraintReport(tuple(entries), backend, not_expr, meta)
+
+
+#: The report-only family of the path BETWEEN the knots (see :func:`with_between_knot_clearance`)
+BETWEEN_KNOTS = "between_knot_clearance"
+
+
+def with_between_knot_clearance(report: ConstraintReport, plan, gaps: np.ndarray) -> ConstraintReport:
+    """``report`` with the ``between_knot_clearance`` entries: per Transport segment, the smallest
+    clearance of the collision model (arm spheres, held object) from the table and the other objects
+    along the joint-space chords between its knots (``gaps`` (N - 1,) m per interval, as
+    :func:`~tbbf_planner.transfer.constraints.interval_clearance` gives them: the knots' own rows, less
+    their lower bound, plus the clearance). Bound 0: no sphere inside an object or the table. Both
+    back-ends enforce it the same way, by knot refinement: the clearance families bound the knots, and
+    the transfer adds knots where a chord comes closer than half the clearance and solves again
+    (:func:`~tbbf_planner.transfer.pipeline._refine_knots`); a path that still cuts an object between
+    two knots is not a solution."""
+    gaps = np.asarray(gaps, float)
+    entries = list(report.entries)
+    seg = plan.seg[:-1] if gaps.size else np.zeros(0, int)
+    for i, s in enumerate(plan.segments):
+        m = np.flatnonzero((seg == i) & np.isfinite(gaps))
+        if m.size == 0:
+            continue
+        k = int(m[int(np.argmin(gaps[m]))])
+        g = float(gaps[k])
+        entries.append(ReportEntry(
+            segment=i, therblig=s.therblig.code, object=s.obj, family=BETWEEN_KNOTS, unit="m", rows=int(m.size),
+            worst_violation=max(-g, 0.0), margin=g, satisfied=g >= 0.0, knot=k, frame=int(plan.frames[k]),
+            t_demo=float(plan.t[k]), item=-1, expressed=True))
+    meta = dict(report.meta)
+    meta["formulation"] = dict(meta.get("formulation", {}), **{
+        BETWEEN_KNOTS: "knot refinement: a knot tied to the chord where it comes closer than half the clearance"})
+    return ConstraintReport(tuple(entries), report.backend, report.not_expressed, meta)
 
 
 def print_report(out_dir: Path, console) -> None:

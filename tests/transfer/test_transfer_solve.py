@@ -120,3 +120,29 @@ def test_knot_refinement_keeps_a_transport_clear_between_its_knots():
     assert r.status is TransferStatus.SOLVED, r.message
     assert r.stats["refined_knots"] >= 1
     assert r.stats["interval_clearance_min_m"] >= 0.5 * prob.limits.clearance - 1e-6
+    # the report holds it, per Transport segment, and it is satisfied
+    bk = [e for e in r.report.entries if e.family == "between_knot_clearance"]
+    assert bk and all(e.satisfied and e.therblig in ("TE", "TL") for e in bk)
+    assert min(e.margin for e in bk) == pytest.approx(r.stats["interval_clearance_min_m"])
+
+
+def test_a_path_that_cuts_an_object_between_knots_is_not_a_solution():
+    """The ``between_knot_clearance`` entries: a chord into an object (gap < 0) fails its segment's entry,
+    with the depth and the interval's first knot; a chord short of the clearance but outside is
+    satisfied with its margin; segments without checked intervals get none."""
+    from tbbf_planner.transfer.report import ConstraintReport, with_between_knot_clearance
+    from tbbf_planner.transfer.retarget import build_plan
+
+    plan = build_plan(load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml"))
+    trans = [i for i, s in enumerate(plan.knot_segments) if s.therblig.code in ("TE", "TL") and s.stop - s.start >= 3]
+    a, b = plan.knot_segments[trans[0]], plan.knot_segments[trans[1]]
+    gaps = np.full(plan.n - 1, np.inf)
+    gaps[a.start + 1], gaps[b.start] = -0.004, 0.003
+    rep = with_between_knot_clearance(ConstraintReport((), "casadi"), plan, gaps)
+    assert not rep.satisfied
+    by_seg = {e.segment: e for e in rep.entries}
+    assert set(by_seg) == {trans[0], trans[1]}
+    bad, ok = by_seg[trans[0]], by_seg[trans[1]]
+    assert not bad.satisfied and bad.worst_violation == pytest.approx(0.004) and bad.knot == a.start + 1
+    assert ok.satisfied and ok.margin == pytest.approx(0.003) and ok.worst_violation == 0.0
+    assert rep.violated_families() == ["between_knot_clearance"]
