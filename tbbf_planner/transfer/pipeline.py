@@ -742,8 +742,9 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
         backend: ``"casadi"`` or ``"drake"`` (default: the problem's).
         diagnose: on failure, relax the violated families one at a time to name those that block.
         retries: after a failed solve, how many other symmetric grasps to solve with in turn
-            (:func:`alternative_plans`); the first that solves is the result, else the first attempt's
-            failure is.
+            (:func:`alternative_plans`), then (with ``retries > 0``) the grasps turned about the
+            fingers' axis (:func:`roll_grasps`) where that gives a better warm start; the first that
+            solves is the result, else the first attempt's failure is.
         options: back-end options overriding the problem's (``max_iter``, ``tol``, ...).
     """
     from tbbf_planner.transfer.kinematics import symbolic_panda
@@ -798,6 +799,17 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
                     log.info("solved with symmetry turns %s (attempt %d)", alt[0].symmetry_turn, attempts)
                     out = again
                     break
+        if not out[3].satisfied and retries > 0 and not blocked and not plan.grasp_roll:
+            # then the grasps turned about the fingers' axis, where that gives a better warm start
+            sc, _, _, short = _warm_start_score(plan, sp.kin, problem.panda_limits(), problem.limits.joint_margin,
+                                                problem, sp)
+            alt = roll_grasps(problem, sp.kin, sp, plan, Q0, ik_ok, sc, short)
+            if alt[0] is not plan:
+                attempts += 1
+                again = attempt(*alt)
+                if again[3].satisfied:
+                    log.info("solved with the grasps turned %s (attempt %d)", alt[0].grasp_roll, attempts)
+                    out = again
         plan, families, res, report, Q0, gap, ik_ok, n_knots0 = out
     except TbbfError as exc:
         return TransferResult(TransferStatus.INVALID_INPUT, message=str(exc))
