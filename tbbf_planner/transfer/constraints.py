@@ -764,11 +764,16 @@ def evaluate_numeric(family: Family, Q: np.ndarray, sp) -> tuple[np.ndarray, Row
 
 def objective(Q, sp, plan: Plan, *, w_position: float = 100.0, w_rotation: float = 1.0,
               w_smooth: float = 1.0, w_posture: float = 0.01):
-    """Shape-keeping cost: the retargeted reference of the free knots (Transport, Rest, Delay), plus joint
-    smoothness (squared finite-difference velocity, weighted by the knot spacing) and a weak pull to the
-    demonstrated posture."""
+    """Shape-keeping cost: the retargeted reference of the free knots (Transport, Rest, Delay) and of the
+    contact path knots (Grasp / Use / Release between their keyframes), plus joint smoothness (squared
+    finite-difference velocity, weighted by the knot spacing) and a weak pull to the demonstrated posture.
+
+    The path knots' own constraint only keeps them inside the path tolerance; without a pull to the
+    reference, smoothness drove every one to the tolerance's edge, and along a press's normal that 2 mm
+    is force: the simulated stamp's press peaked at 48-54 N against the demonstration's 35 N (paper
+    stamping sim layouts 0, 4, 5); held to the reference, at 41-43 N."""
     ca = _ca()
-    free = plan.free
+    free = np.union1d(plan.free, plan.path)
     J = 0
     if free.size:
         p, R = sp.view(Q).fk(free)

@@ -841,8 +841,9 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
         blocking["blocked_objects"] = blocked
         for b in blocking["blocked_objects"]:
             message += (f"; the hand at the keyframes of {b['object']} is {-1e3 * b['hand_margin_m']:.1f} mm short "
-                        f"of its clearance from {b['against']} whichever way round it is taken (the layout "
-                        "blocks the task as demonstrated)")
+                        f"of its clearance from {b['against']} whichever way round it is taken, its grasp turned "
+                        f"about the fingers' axis by up to {max(GRASP_ROLLS):.2f} rad or not (the layout blocks the "
+                        "task as demonstrated)")
         if unr:
             message += "; unreachable keyframes (IK) in segment(s) " + ", ".join(
                 sorted({f"{u['segment']} {u['therblig']}({u['object']})" for u in unr}))
