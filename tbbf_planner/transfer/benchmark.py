@@ -1,14 +1,17 @@
 """Benchmark: solve time vs demonstration length, and the planner vs rigid retargeting.
 
-``python -m tbbf_planner.transfer.benchmark [--durations 30 60 120] [--drake [S ...]] [--plain]
-[--out out/bench_transfer]`` prints a table and writes ``transfer_benchmark.csv`` and ``.md`` (machine
+``python -m tbbf_planner.transfer.benchmark [--durations 30 60 120] [--layouts N] [--drake [S ...]]
+[--plain] [--out out/bench_transfer]`` prints a table and writes ``transfer_benchmark.csv`` and ``.md`` (machine
 noted). ``time_s``: warm start + problem build + solver of the last active-set round (as before);
 ``total_s``: the whole ``solve`` call (every round, the report) — the figure the 0.5-s target is about;
 ``cpu_s``: the process CPU time of that call (the same figure, unaffected by other jobs on the machine).
 ``--plain`` adds the CasADi back-end's direct formulation (CasADi's own AD of the whole NLP, the former
 default) next to the lifted default, on the same machine and load; with ``--drake`` the feasibility
 verdicts of the two back-ends are compared at the end. Problems: paper stamping
-(novel task) in the sim and com layouts with the stamp moved by a fixed offset.
+(novel task) in the sim and com layouts with the stamp moved by a fixed offset, and with ``--layouts N``
+by N - 1 more seeded random ones (:func:`stamp_offsets`); the summary gives per demonstration length the
+median over all its problems (IPOPT's iteration count on one problem changes by 2-3x with small changes
+of the problem - a median over one sim and one com problem is a thin figure).
 
 Rigid retargeting (baseline): one transform for the whole demonstration — that of the first grasped object
 — applied to every TCP pose, then IK along the path; its keyframe errors are measured against the
@@ -28,14 +31,31 @@ from pathlib import Path
 import numpy as np
 
 
-def _problems(durations):
+#: the stamp's displacement of layout 0 (x, y in m, yaw in rad); the others are drawn by :func:`stamp_offsets`
+FIXED_OFFSET = (-0.04, 0.03, 0.2)
+
+
+def stamp_offsets(n: int, seed: int = 0) -> list[tuple[float, float, float]]:
+    """``n`` displacements of the stamp: layout 0 is :data:`FIXED_OFFSET`, layout ``i > 0`` is drawn from
+    ``default_rng(seed + i)``, x and y uniform in +-6 cm, yaw in +-0.4 rad."""
+    out = [FIXED_OFFSET]
+    for i in range(1, n):
+        g = np.random.default_rng(seed + i)
+        out.append((float(g.uniform(-0.06, 0.06)), float(g.uniform(-0.06, 0.06)), float(g.uniform(-0.4, 0.4))))
+    return out[:n]
+
+
+def _problems(durations, layouts: int = 1):
+    """``(name, problem)``: per duration, scenario and layout, paper stamping with the stamp displaced."""
     from tbbf_planner.transfer.problem import _generated, make_problem
 
     for dur in durations:
         for sc in ("sim", "com"):
             d = _generated("paper_stamping", sc, 0, 0, float(dur))
             o = d.scene_obj().object("stamp")
-            yield f"paper_stamping_{sc}_{dur:.0f}s", make_problem(d, {"stamp": [o.x - 0.04, o.y + 0.03, o.yaw + 0.2]})
+            for i, (dx, dy, dyaw) in enumerate(stamp_offsets(layouts)):
+                name = f"paper_stamping_{sc}_{dur:.0f}s" + (f"_L{i}" if i else "")
+                yield name, make_problem(d, {"stamp": [o.x + dx, o.y + dy, o.yaw + dyaw]})
 
 
 def problem_tol(problem) -> float:
@@ -120,6 +140,25 @@ def _dmp(problem, sp):
 
 
 
+def duration_summary(rows: list[dict], durations: dict[str, float]) -> list[str]:
+    """One line per demonstration length: the median (and the range) of ``total_s`` and ``cpu_s`` of the
+    ``planner/casadi`` rows of that length, and how many solved."""
+    by: dict[float, list[dict]] = {}
+    for r in rows:
+        if r["method"] == "planner/casadi":
+            by.setdefault(round(durations[r["problem"]]), []).append(r)
+    out = []
+    for dur in sorted(by):
+        rs = by[dur]
+        tot = np.array([r["total_s"] for r in rs], float)
+        cpu = np.array([r["cpu_s"] for r in rs], float)
+        solved = sum(r["status"] == "solved" for r in rs)
+        out.append(f"{dur:.0f}-s demonstration: median total {np.median(tot):.3f} s (range {tot.min():.3f}-"
+                   f"{tot.max():.3f}), median CPU {np.median(cpu):.3f} s, over {len(rs)} problems; "
+                   f"{solved}/{len(rs)} solved")
+    return out
+
+
 def main(argv=None) -> int:
     from rich.console import Console
     from rich.table import Table
@@ -132,6 +171,9 @@ def main(argv=None) -> int:
     ap.add_argument("--drake", type=float, nargs="*", default=None, metavar="S",
                     help="also run the Drake back-end (slow) on the demonstrations of these durations (none: all)")
     ap.add_argument("--repeat", type=int, default=3, help="planner solves per problem (the median is shown)")
+    ap.add_argument("--layouts", type=int, default=1,
+                    help="stamp displacements per scenario and duration: the fixed one, then seeded random ones "
+                         "(+-6 cm, +-0.4 rad); the summary's median is over all of them")
     ap.add_argument("--plain", action="store_true",
                     help="also time the CasADi back-end's direct ('plain') formulation, CasADi's own derivatives "
                          "of the whole NLP, next to the default lifted one (row planner/casadi-plain)")
@@ -139,8 +181,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     sp = symbolic_panda()
     rows = []
-    for name, prob in _problems(a.durations):
+    durations = {}
+    for name, prob in _problems(a.durations, a.layouts):
         dur = float(prob.demo.duration + prob.demo.dt)
+        durations[name] = dur
         use_drake = a.drake is not None and (not a.drake or any(abs(dur - d) < 1.0 for d in a.drake))
         runs = [("casadi", {})] + ([("casadi-plain", {"formulation": "plain"})] if a.plain else []) \
             + ([("drake", {})] if use_drake else [])
@@ -211,6 +255,10 @@ def main(argv=None) -> int:
         line = f"Drake vs CasADi feasibility verdicts: {agree}/{len(both)} problems agree"
         Console().print(line)
         md += ["", line]
+    md += ["", "Per demonstration length, over its problems (scenarios x layouts), the CasADi back-end:", ""]
+    for line in duration_summary(rows, durations):
+        Console().print(line)
+        md.append(f"- {line}")
     (out / "transfer_benchmark.md").write_text("\n".join(md) + "\n")
     return 0
 

@@ -572,9 +572,9 @@ def roll_grasps(problem, kin, sp, plan, Q0, ok, score: float, blocked: float):
     best = (blocked > HAND_BLOCK_TOL, score, plan, Q0, ok, blocked)
     for name in grasped:
         sym = yaw_symmetry(specs[name]) if name in specs else 0.0
-        alts = [turns[name]]
+        alts = [turns.get(name, 0.0)]
         if sym > 0.0 and abs(sym - math.pi) < 1e-9:  # a box: its half turn too
-            alts.append(float((turns[name] + 2 * math.pi) % (2 * math.pi) - math.pi))
+            alts.append(float((alts[0] + 2 * math.pi) % (2 * math.pi) - math.pi))
         choice = None
         for tr in alts:
             for a in GRASP_ROLLS:
