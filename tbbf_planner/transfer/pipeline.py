@@ -741,7 +741,8 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
         problem: a :class:`TransferProblem` or the path of a problem YAML file.
         backend: ``"casadi"`` or ``"drake"`` (default: the problem's).
         diagnose: on failure, relax the violated families one at a time to name those that block.
-        retries: after a failed solve, how many other symmetric grasps to solve with in turn
+        retries: after a failed solve (with ``retries > 0``, first continued once from its last iterate if
+            IPOPT ran out of iterations), how many other symmetric grasps to solve with in turn
             (:func:`alternative_plans`), then (with ``retries > 0``) the grasps turned about the
             fingers' axis (:func:`roll_grasps`) where that gives a better warm start; the first that
             solves is the result, else the first attempt's failure is.
@@ -789,6 +790,14 @@ def solve(problem, *, backend: str | None = None, diagnose: bool = True, retries
         out = attempt(plan, Q0, ik_ok)
         if not out[3].satisfied and any(plan.obstacles):
             blocked = blocked_objects(problem, sp.kin, sp, memo, plan.grasp_roll)
+        if not out[3].satisfied and retries > 0 and not blocked and out[2].outcome == "iteration_limit":
+            # IPOPT ran out of iterations: continued once from its last iterate (a fresh barrier from a
+            # point near feasibility: foam flipping com layout 13, 300 iterations, then solved in 91)
+            attempts += 1
+            again = attempt(out[0], out[2].Q, out[6])
+            if again[3].satisfied:
+                log.info("solved from the last iterate of the first attempt (attempt %d)", attempts)
+                out = (*again[:7], out[7])  # knots refined since the first plan: counted from it
         if not out[3].satisfied and retries > 0 and not blocked:
             # another grasp: the next-best symmetry turns of the objects acted on, each solved in turn
             # (none can help where the layout blocks an object whichever way round)
@@ -894,7 +903,8 @@ def _refine_knots(problem, plan, families, sp, res, report, Q0, name, opts):
 
     clearance = problem.limits.clearance
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}
-    triplets: list[tuple[int, int, int]] = []
+    # knots a previous refinement added stay (a solve continued from a refined plan's last iterate)
+    triplets: list[tuple[int, int, int]] = [tuple(int(plan.frames[k]) for k in t) for t in plan.ties]
     gaps = interval_clearance(plan, sp, res.Q, clearance, max_step=clearance)
     for round_ in range(REFINE_ROUNDS):
         if not report.satisfied:
