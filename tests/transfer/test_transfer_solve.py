@@ -146,3 +146,16 @@ def test_a_path_that_cuts_an_object_between_knots_is_not_a_solution():
     assert not bad.satisfied and bad.worst_violation == pytest.approx(0.004) and bad.knot == a.start + 1
     assert ok.satisfied and ok.margin == pytest.approx(0.003) and ok.worst_violation == 0.0
     assert rep.violated_families() == ["between_knot_clearance"]
+
+
+def test_an_iteration_limit_is_continued_from_the_last_iterate(moved):
+    """With half the iterations the moved stamp needs, IPOPT stops short; the transfer continues once
+    from that iterate (a fresh barrier) and solves, as the second attempt; without retries it reports
+    the iteration limit."""
+    prob = load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml")
+    half = max(moved.stats["iterations"] // 2, 2)
+    r = solve(prob, diagnose=False, max_iter=half)
+    assert r.status is TransferStatus.SOLVED, r.message
+    assert r.stats["attempts"] == 2 and r.stats["iterations"] <= half
+    r0 = solve(prob, diagnose=False, max_iter=half, retries=0)
+    assert r0.status is TransferStatus.ITERATION_LIMIT and r0.stats["attempts"] == 1
