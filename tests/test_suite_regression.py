@@ -23,7 +23,7 @@ KNOWN_FAILURES: dict[str, str] = {}
 #: problem -> (object whose grasp is blocked, the object the hand would be in)
 BLOCKED: dict[str, tuple[str, str]] = {
     # the leaning grasp of foam_block_a: the hand 36 mm into the soda can beside it one way round, out of
-    # reach (joint limits) the other
+    # reach (joint limits) the other; turned about the fingers' axis by up to 0.6 rad, still 41 mm short
     "foam_block_flipping_com": ("foam_block_a", "soda_can"),
 }
 
@@ -41,7 +41,9 @@ def test_suite_problem_succeeds_end_to_end(path, tmp_path):
     res = run_problem(path, tmp_path / "out", plots=False, diagnose=False)
     if path.stem in BLOCKED:
         obj, other = BLOCKED[path.stem]
-        assert res.transfer_status == "infeasible", res.transfer.message
+        # (the status is the solver's - infeasible, or the iteration limit with the grasp turned about the
+        # fingers as far as it helps: no turn clears it); the diagnosis is the test
+        assert res.transfer_status in ("infeasible", "iteration_limit"), res.transfer.message
         got = [(b["object"], b["against"]) for b in res.transfer.blocking["blocked_objects"]]
         assert got == [(obj, other)], res.transfer.message
         assert f"keyframes of {obj} is" in res.transfer.message and other in res.transfer.message
