@@ -764,23 +764,30 @@ def evaluate_numeric(family: Family, Q: np.ndarray, sp) -> tuple[np.ndarray, Row
 
 def objective(Q, sp, plan: Plan, *, w_position: float = 100.0, w_rotation: float = 1.0,
               w_smooth: float = 1.0, w_posture: float = 0.01):
-    """Shape-keeping cost: the retargeted reference of the free knots (Transport, Rest, Delay) and of the
-    contact path knots (Grasp / Use / Release between their keyframes), plus joint smoothness (squared
+    """Shape-keeping cost: the retargeted reference of the free knots (Transport, Rest, Delay) and the
+    positions of the contact path knots (Grasp / Use / Release between their keyframes), plus joint smoothness (squared
     finite-difference velocity, weighted by the knot spacing) and a weak pull to the demonstrated posture.
 
     The path knots' own constraint only keeps them inside the path tolerance; without a pull to the
-    reference, smoothness drove every one to the tolerance's edge, and along a press's normal that 2 mm
-    is force: the simulated stamp's press peaked at 48-54 N against the demonstration's 35 N (paper
-    stamping sim layouts 0, 4, 5); held to the reference, at 41-43 N."""
+    reference, the cost drove every one to the tolerance's edge, and along a press's normal that 2 mm is
+    force: the simulated stamp's press peaked at 48-54 N against the demonstration's 35 N (paper stamping
+    sim layouts 0, 4, 5); held to the reference, at 41-43 N. They are pulled to the demonstration
+    low-passed (:attr:`Plan.p_track`), and their orientation only to within its tolerance: held to
+    the raw demonstration, positions and turns, a rolling pin followed the hand's tremor as sampled at
+    its knots and bounced on the board."""
     ca = _ca()
-    free = np.union1d(plan.free, plan.path)
+    free = plan.free
+    tracked = np.union1d(free, plan.path)
     J = 0
+    if tracked.size:
+        p, _ = sp.view(Q).fk(tracked)
+        p_track = plan.X_ref[:, :3, 3] if plan.p_track is None else plan.p_track
+        J = J + w_position * ca.sumsqr(p - ca.DM(p_track[tracked].T))
     if free.size:
-        p, R = sp.view(Q).fk(free)
-        e = p - ca.DM(plan.X_ref[free, :3, 3].T)
+        _, R = sp.view(Q).fk(free)
         R_ref = np.concatenate([plan.X_ref[k, :3, :3] for k in free], axis=1)
         tr = ca.sum1(ca.reshape(ca.sum1(R * ca.DM(R_ref)), 3, free.size))
-        J = J + w_position * ca.sumsqr(e) + w_rotation * ca.sum2(3.0 - tr)
+        J = J + w_rotation * ca.sum2(3.0 - tr)
     dt = np.diff(plan.t)
     D = (Q[:, 1:] - Q[:, :-1]) / ca.repmat(ca.DM(np.sqrt(dt)).T, 7, 1)
     J = J + w_smooth * ca.sumsqr(D) / max(plan.t[-1], 1e-9)

@@ -125,6 +125,10 @@ class Plan:
     #: ``(T, 3)`` int: knots ``(a, m, b)`` added by the transfer's knot refinement, knot ``m`` on the chord
     #: ``(q_a + q_b) / 2`` of the interval it splits (the RefinedKnot family)
     ties: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), int))
+    #: ``(N, 3)`` m, the TCP positions the shape-keeping cost pulls the knots to: the reference's, except
+    #: at the contact path knots, where it is the demonstration low-passed within its segment
+    #: (:data:`PATH_SMOOTHING_S`) then retargeted (``None``: ``X_ref``'s positions)
+    p_track: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -334,6 +338,26 @@ def _contact_frame(demo, s: Segment) -> int:
     return int(s.start + int(np.argmin(z)))
 
 
+#: s, the standard deviation of the Gaussian that low-passes the demonstrated TCP path of each Grasp /
+#: Use / Release before its path knots (every ``contact_stride``-th frame) are pulled to it: the hand's
+#: tremor and sensor noise at 10 Hz, sampled at the knots, is no shape to keep (tracked exactly, a rolling
+#: pin's 0.3-s knots bounced it on the board), a press's 1-s descent is
+PATH_SMOOTHING_S = 0.15
+
+
+def _smoothed_path(Xd: np.ndarray, segs, dt: float) -> np.ndarray:
+    """``(F, 3)`` the TCP positions of ``Xd (F, 4, 4)``, each Grasp / Use / Release segment low-passed on its
+    own (zero-phase Gaussian of :data:`PATH_SMOOTHING_S`, its ends held)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    P = np.array(Xd[:, :3, 3], dtype=float, copy=True)
+    sigma = PATH_SMOOTHING_S / max(float(dt), 1e-9)
+    for s in segs:
+        if s.therblig in CONTACT and s.stop - s.start >= 3:
+            P[s.start:s.stop] = gaussian_filter1d(Xd[s.start:s.stop, :3, 3], sigma, axis=0, mode="nearest")
+    return P
+
+
 #: The Panda hand closes its fingers along the TCP frame's y axis: a parallel grasp turned about that axis
 #: (through the TCP) keeps its contacts on the same two faces of the object.
 FINGER_AXIS_E = np.array([0.0, 1.0, 0.0])
@@ -506,6 +530,7 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
             T[k] = T_of(b)
     X_demo = Xd_all[frames_a]
     X_ref = T @ X_demo
+    p_smooth = _smoothed_path(Xd_all, segs, float(demo.dt))[frames_a]
     keyframes = np.array([k for k, f in enumerate(frames_a) if f in key_frames], dtype=int)
     # per retreat knot, the knot of the Release it leaves (that segment's last knot)
     rset = set(retreat_frames)
@@ -514,6 +539,8 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
     contact = np.isin(seg_idx, [i for i, s in enumerate(segs) if s.therblig in CONTACT])
     path = np.array([k for k in np.flatnonzero(contact) if k not in set(keyframes)], dtype=int)
     free = np.flatnonzero(~contact)
+    p_track = X_ref[:, :3, 3].copy()
+    p_track[path] = np.einsum("nij,nj->ni", T[path, :3, :3], p_smooth[path]) + T[path, :3, 3]
     hold = []
     for i, s in enumerate(segs):
         if s.therblig in HOLD:
@@ -575,4 +602,4 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
                 path=path, free=free, hold_pairs=hold_pairs, obstacles=tuple(obstacles), held=tuple(held),
                 held_vs_table=held_tab, hand_vs_table=hand_tab, wrench_W=wrench, events=tuple(events), retreat=retreat,
                 q_demo=demo.q[frames_a], symmetry_turn={k: v[1] for k, v in sym.items() if v[1] != 0.0},
-                ties=ties, grasp_roll=rolls)
+                ties=ties, grasp_roll=rolls, p_track=p_track)

@@ -108,3 +108,20 @@ def test_a_rolled_grasp_keeps_the_object_motion_and_the_approach_line():
         S1 = p1.X_ref[j1, :3, :3] @ p1.held[j1][:, :3].T + p1.X_ref[j1, :3, 3:4]
         np.testing.assert_allclose(S1, S0, atol=1e-9)
     np.testing.assert_allclose(p1.wrench_W[i1], p0.wrench_W[i0], atol=1e-9)  # the wrench in W is the object's
+
+
+def test_contact_path_knots_are_pulled_to_the_low_passed_demonstration():
+    """The cost's positions (:attr:`Plan.p_track`): the reference's at free knots; at the contact path
+    knots the demonstration low-passed within its segment - within a few mm of the reference, and the
+    rolling strokes' knot-to-knot tremor (second differences along the press normal) smaller."""
+    demo = generate_demonstration("board_rolling", "sim", 0, index=0)
+    plan = build_plan(make_problem(demo, new_layout_poses(demo, 1000, check_transfer=False)))
+    np.testing.assert_allclose(plan.p_track[plan.free], plan.X_ref[plan.free, :3, 3])
+    path = set(plan.path.tolist())
+    for use in (s for s in plan.knot_segments if s.therblig is Therblig.USE):
+        ks = [k for k in range(use.start, use.stop) if k in path]
+        d = plan.p_track[ks] - plan.X_ref[ks, :3, 3]
+        assert np.abs(d).max() < 0.01
+        mid = ks[len(ks) // 4: 3 * len(ks) // 4]  # the strokes, on the board
+        zt, zr = plan.p_track[mid, 2], plan.X_ref[mid, 2, 3]
+        assert np.abs(np.diff(zt, 2)).sum() < 0.7 * np.abs(np.diff(zr, 2)).sum()
