@@ -960,7 +960,13 @@ def _diagnose(problem, plan, families, sp, Q0, name, opts, report) -> tuple[list
     blocking, conflicting = [], []
     opts = dict(opts, max_iter=min(int(opts.get("max_iter", 300)), 150),
                 max_cpu_time=min(float(opts.get("max_cpu_time", 20.0)), 5.0))
-    violated = set(report.violated_families())
+    from tbbf_planner.transfer.report import BETWEEN_KNOTS
+
+    # the between-knot clearance is no family of the NLP (knot refinement enforces it): nothing to relax
+    violated = set(report.violated_families()) - {BETWEEN_KNOTS}
+    if not violated:
+        log.info("diagnosis: only the between-knot clearance fails (the path cuts an object between knots)")
+        return blocking, conflicting
     present = {f.name for f in families}
 
     def satisfiable_without(members) -> bool:

@@ -159,3 +159,19 @@ def test_an_iteration_limit_is_continued_from_the_last_iterate(moved):
     assert r.stats["attempts"] == 2 and r.stats["iterations"] <= half
     r0 = solve(prob, diagnose=False, max_iter=half, retries=0)
     assert r0.status is TransferStatus.ITERATION_LIMIT and r0.stats["attempts"] == 1
+
+
+def test_a_between_knot_failure_alone_is_not_diagnosed_by_relaxing_families():
+    """Knot refinement, not a family of the NLP, enforces the between-knot clearance: where it is all that
+    fails, the diagnosis has nothing to relax (and runs no trial solve)."""
+    from tbbf_planner.transfer.pipeline import _diagnose
+    from tbbf_planner.transfer.report import ConstraintReport, with_between_knot_clearance
+    from tbbf_planner.transfer.retarget import build_plan
+
+    prob = load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml")
+    plan = build_plan(prob)
+    k = next(s for s in plan.knot_segments if s.therblig.code in ("TE", "TL") and s.stop - s.start >= 3).start
+    gaps = np.full(plan.n - 1, np.inf)
+    gaps[k] = -0.01
+    rep = with_between_knot_clearance(ConstraintReport((), "casadi"), plan, gaps)
+    assert _diagnose(prob, plan, None, None, None, "casadi", {}, rep) == ([], [])
