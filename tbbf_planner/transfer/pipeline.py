@@ -656,7 +656,11 @@ def _joint_path(problem, plan, Q, backend: str):
 PRUNE = {"torque": ("rel", 0.6),
          "table_clearance": ("abs", 0.10), "singularity": ("abs", 0.02)}
 PRUNE_DRAKE = dict(PRUNE, joint_velocity=("rel", 0.5), joint_acceleration=("rel", 0.5))
-OBJECT_MARGIN = 0.12
+#: m, beyond the clearance: the sphere-object pairs of the object-clearance family given to the solver are
+#: those this close at the warm start (the rest join the active set where a solve comes near them). 0.12
+#: gave IPOPT a third more rows and, on the ten 60-s benchmark problems, 19-64 iterations against 19-29
+#: with 0.06 (the CPU time of the set 6.8 s -> 4.3 s)
+OBJECT_MARGIN = 0.06
 
 
 def _initial_masks(families, Q0, sp, prune=None) -> dict:
