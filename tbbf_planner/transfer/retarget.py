@@ -341,7 +341,7 @@ def _contact_frame(demo, s: Segment) -> int:
 #: s, the standard deviation of the Gaussian that low-passes the demonstrated TCP path of each Grasp /
 #: Use / Release before its path knots (every ``contact_stride``-th frame) are pulled to it: the hand's
 #: tremor and sensor noise at 10 Hz, sampled at the knots, is no shape to keep (tracked exactly, a rolling
-#: pin's 0.3-s knots bounced it on the board), a press's 1-s descent is
+#: pin's 0.3-s knots bounced it on the board), a press's 1-s descent is kept
 PATH_SMOOTHING_S = 0.15
 
 
@@ -373,6 +373,16 @@ def _line_rotation(X_c: np.ndarray, angle: float) -> np.ndarray:
     return X_c @ R @ pose_inv(X_c)
 
 
+def _ramp(M: np.ndarray, X_c: np.ndarray, angle: float, seg, rising: bool) -> None:
+    """``M[f]`` over the frames of ``seg``: the turn about ``X_c``'s finger axis by ``angle`` times a
+    smoothstep from 0 to 1 (``rising``) or from 1 to 0."""
+    t0, t1 = seg.start, seg.stop
+    for f in range(t0, t1):
+        u = (f - t0) / max(t1 - 1 - t0, 1)
+        w = 3 * u * u - 2 * u ** 3
+        M[f] = _line_rotation(X_c, angle * (w if rising else 1.0 - w))
+
+
 def rolled_grasps(Xd: np.ndarray, demo, segs, rolls: dict) -> np.ndarray:
     """The demonstration's hand poses ``Xd (F, 4, 4)`` with the grasps of ``rolls`` (object -> rad) turned
     about the fingers' closing axis (:data:`FINGER_AXIS_E`), a copy.
@@ -400,11 +410,8 @@ def rolled_grasps(Xd: np.ndarray, demo, segs, rolls: dict) -> np.ndarray:
         M = np.tile(np.eye(4), (F, 1, 1))
         f0 = segs[before].start if before is not None else 0
         if before is not None:  # ramp in
-            t0, t1 = segs[before].start, segs[before].stop
-            for f in range(t0, t1):
-                u = (f - t0) / max(t1 - 1 - t0, 1)
-                M[f] = _line_rotation(Xd[c1], a * (3 * u * u - 2 * u ** 3))
-            f0 = t1
+            _ramp(M, Xd[c1], a, segs[before], rising=True)
+            f0 = segs[before].stop
         G1 = _line_rotation(Xd[c1], a)
         M[f0:c1] = G1
         for f in range(c1, min(c2 + 1, F)):
@@ -414,10 +421,7 @@ def rolled_grasps(Xd: np.ndarray, demo, segs, rolls: dict) -> np.ndarray:
             f1 = segs[after].start if after is not None else F
             M[c2 + 1:f1] = G2
             if after is not None:  # ramp out
-                t0, t1 = segs[after].start, segs[after].stop
-                for f in range(t0, t1):
-                    u = (f - t0) / max(t1 - 1 - t0, 1)
-                    M[f] = _line_rotation(Xd[c2], a * (1.0 - (3 * u * u - 2 * u ** 3)))
+                _ramp(M, Xd[c2], a, segs[after], rising=False)
         out = M @ out
     return out
 
