@@ -36,8 +36,6 @@ from __future__ import annotations
 import csv
 import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -45,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from tbbf_planner.errors import ValidationError
+from tbbf_planner.io import atomic_write_bytes
 from tbbf_planner.therbligs import NUM_THERBLIGS, Segment, Therblig, labels_to_segments
 
 __all__ = [
@@ -58,7 +57,6 @@ __all__ = [
     "TORQUE_E",
     "WRENCH_E",
     "Demonstration",
-    "atomic_write_bytes",
 ]
 
 logger = logging.getLogger(__name__)
@@ -83,27 +81,6 @@ RVEC_WE = slice(17, 20)
 FORCE_E = slice(20, 23)
 TORQUE_E = slice(23, 26)
 WRENCH_E = slice(20, 26)
-
-
-def atomic_write_bytes(path: str | Path, data: bytes, *, overwrite: bool = True) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise ValidationError("refusing to overwrite an existing file", file=path,
-                              expected="a new path, or overwrite=True")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a result file is as readable as any other
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 @dataclass(frozen=True, eq=False)

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tbbf_planner.demo import DQ, FORCE_E, P_WE, Q, TORQUE_E, Demonstration, atomic_write_bytes
+from tbbf_planner.demo import DQ, FORCE_E, P_WE, Q, TORQUE_E, Demonstration
+from tbbf_planner.io import atomic_write_bytes
 from tbbf_planner.therbligs import THERBLIG_COLORS, Therblig, labels_to_segments
 
 __all__ = ["plot_demonstration", "plot_tcp_paths"]

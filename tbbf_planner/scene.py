@@ -11,30 +11,32 @@ Frames (Drake monogram notation, SI units, poses as 4x4 homogeneous numpy arrays
 * P — a part frame of a composite object: at the bottom face centre of the part's primitive, z along the
   primitive's axis; posed in O by ``Part.xyz`` (m) and ``Part.rpy`` (rad, Drake's RollPitchYaw convention
   ``R = Rz(yaw) Ry(pitch) Rx(roll)``).
-* C — the camera frame, OpenCV convention: z forward along the optical axis, x right, y down in the image.
-  ``Camera.X_BC`` is the eye-to-hand calibration (camera fixed in the base frame).
+* C — the camera frame, OpenCV convention (:class:`tbbf_planner.camera.Camera`, whose ``X_BC`` is the
+  eye-to-hand calibration).
 
 Every class is a frozen dataclass validated on construction; ``to_dict``/``from_dict`` round-trip exactly
-through JSON. This module imports only numpy (and the texture-name table), so it is cheap to import.
+through JSON. This module imports only numpy (and the package's numpy-only camera, field validators and
+texture-name table), so it is cheap to import.
+Random layouts of a task's objects and clutter: :func:`tbbf_planner.data.layouts.sample_layout`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tbbf_planner.data.textures import TEXTURE_NAMES
+from tbbf_planner._validate import (check_pose, check_str, finite_float, float_tuple, json_seq, pose_to_list,
+                                    prefixed, require)
+from tbbf_planner.camera import Camera, backproject_to_plane, project_points
 from tbbf_planner.errors import ValidationError
-
-logger = logging.getLogger(__name__)
+from tbbf_planner.textures import TEXTURE_NAMES
 
 __all__ = [
     "SHAPES",
@@ -45,14 +47,10 @@ __all__ = [
     "ObjectSpec",
     "SceneObject",
     "Table",
-    "Camera",
     "Workspace",
     "Scene",
-    "DISTRACTOR_LIBRARY",
-    "sample_layout",
     "pose_from_xyz_rpy",
     "pose_from_xy_yaw",
-    "look_at",
 ]
 
 SHAPES: tuple[str, ...] = ("box", "cylinder", "composite")
@@ -67,71 +65,8 @@ _RIM_SAMPLES = 128
 
 
 # ---------------------------------------------------------------------------------------------------------
-# small helpers
+# pose helpers
 # ---------------------------------------------------------------------------------------------------------
-
-
-def _finite_float(value: Any, field_name: str, where: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValidationError(f"{where}{field_name} is {value!r}, not a number", field=field_name,
-                              expected="a finite float") from None
-    if isinstance(value, bool) or not math.isfinite(v):
-        raise ValidationError(f"{where}{field_name} is {value!r}", field=field_name, expected="a finite float")
-    return v
-
-
-def _float_tuple(value: Any, n: int | None, field_name: str, where: str, *, positive: bool = False,
-                 lo: float | None = None, hi: float | None = None, what: str = "") -> tuple[float, ...]:
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
-        raise ValidationError(f"{where}{field_name} is {value!r}, not a sequence", field=field_name,
-                              expected=what or f"{n} numbers")
-    vals = tuple(_finite_float(v, field_name, where) for v in value)
-    if n is not None and len(vals) != n:
-        raise ValidationError(f"{where}{field_name} has {len(vals)} values", field=field_name,
-                              expected=what or f"{n} numbers")
-    for v in vals:
-        if positive and not v > 0.0:
-            raise ValidationError(f"{where}{field_name} = {vals} has a value <= 0", field=field_name,
-                                  expected=what or "positive values")
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
-            raise ValidationError(f"{where}{field_name} = {vals} is out of range", field=field_name,
-                                  expected=what or f"values in [{lo}, {hi}]")
-    return vals
-
-
-def _check_str(value: Any, field_name: str, where: str, choices: Sequence[str] | None = None) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise ValidationError(f"{where}{field_name} is {value!r}", field=field_name, expected="a non-empty string")
-    if choices is not None and value not in choices:
-        shown = ", ".join(choices) if len(choices) <= 12 else ", ".join(choices[:12]) + ", ..."
-        raise ValidationError(f"{where}{field_name} is {value!r}", field=field_name, expected=f"one of {shown}")
-    return value
-
-
-def _pose(value: Any, field_name: str, where: str = "") -> np.ndarray:
-    """Validate a 4x4 rigid transform; return a read-only float64 copy."""
-    try:
-        X = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValidationError(f"{where}{field_name} is not numeric", field=field_name,
-                              expected="a 4x4 homogeneous transform") from None
-    if X.shape != (4, 4):
-        raise ValidationError(f"{where}{field_name} has shape {X.shape}", field=field_name,
-                              expected="a 4x4 homogeneous transform")
-    if not np.all(np.isfinite(X)):
-        raise ValidationError(f"{where}{field_name} has non-finite entries", field=field_name,
-                              expected="a 4x4 homogeneous transform")
-    if not np.allclose(X[3], [0.0, 0.0, 0.0, 1.0], atol=1e-12):
-        raise ValidationError(f"{where}{field_name} last row is {X[3].tolist()}", field=field_name,
-                              expected="last row [0, 0, 0, 1]")
-    R = X[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0.0:
-        raise ValidationError(f"{where}{field_name} rotation block is not a proper rotation", field=field_name,
-                              expected="an orthonormal 3x3 block with determinant +1")
-    X.setflags(write=False)
-    return X
 
 
 def _rot_z(yaw: float) -> np.ndarray:
@@ -159,55 +94,6 @@ def pose_from_xy_yaw(x: float, y: float, yaw: float) -> np.ndarray:
     return X
 
 
-def look_at(eye: Sequence[float], target: Sequence[float], up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
-    """Pose ``X_BC`` of an OpenCV camera (z forward, x right, y down) at ``eye`` looking at ``target``.
-
-    Args:
-        eye, target: positions in the base frame, m, shape (3,).
-        up: the direction that appears "up" in the image (must not be parallel to the viewing direction).
-    """
-    eye_a = np.asarray(eye, dtype=np.float64)
-    z = np.asarray(target, dtype=np.float64) - eye_a
-    if np.linalg.norm(z) < 1e-9:
-        raise ValidationError("eye and target coincide", field="target", expected="a point away from eye")
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, dtype=np.float64))
-    if np.linalg.norm(x) < 1e-9:
-        raise ValidationError("viewing direction is parallel to up", field="up",
-                              expected="an up vector not parallel to target - eye")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    X = np.eye(4)
-    X[:3, :3] = np.stack([x, y, z], axis=1)
-    X[:3, 3] = eye_a
-    return X
-
-
-def _pose_to_list(X: np.ndarray) -> list[list[float]]:
-    return [[float(v) for v in row] for row in np.asarray(X)]
-
-
-def _require(d: Any, key: str, where: str) -> Any:
-    if not isinstance(d, Mapping):
-        raise ValidationError(f"{where or 'value'} is {type(d).__name__}, not a mapping", field=where or key,
-                              expected="a JSON object")
-    if key not in d:
-        path = f"{where}.{key}" if where else key
-        raise ValidationError(f"missing key '{key}'", field=path, expected=f"a '{key}' entry")
-    return d[key]
-
-
-def _seq(v: Any) -> Any:
-    """A list from JSON becomes a tuple; anything else is passed on for the validator to reject."""
-    return tuple(v) if isinstance(v, (list, tuple)) else v
-
-
-def _prefixed(e: ValidationError, prefix: str, file: str | Path | None = None) -> ValidationError:
-    """The same error with ``prefix`` put in front of its field (``objects[2]`` + ``size``)."""
-    fld = f"{prefix}.{e.field}" if e.field else prefix
-    return ValidationError(e.message, file=file if file is not None else e.file, field=fld, expected=e.expected)
-
-
 def _yaw_diff_ok(yaw_range: tuple[float, float]) -> bool:
     return yaw_range[0] <= yaw_range[1] and yaw_range[1] - yaw_range[0] <= _TWO_PI + 1e-12
 
@@ -232,10 +118,10 @@ def _primitive_points(shape: str, size: tuple[float, ...]) -> np.ndarray:
 
 def _check_size(shape: str, size: Any, where: str) -> tuple[float, ...]:
     if shape == "box":
-        return _float_tuple(size, 3, "size", where, positive=True, what="(sx, sy, sz) > 0 in m for a box")
+        return float_tuple(size, 3, "size", where, positive=True, what="(sx, sy, sz) > 0 in m for a box")
     if shape == "cylinder":
-        return _float_tuple(size, 2, "size", where, positive=True, what="(radius, height) > 0 in m for a cylinder")
-    vals = _float_tuple(size, None, "size", where)
+        return float_tuple(size, 2, "size", where, positive=True, what="(radius, height) > 0 in m for a cylinder")
+    vals = float_tuple(size, None, "size", where)
     if vals:
         raise ValidationError(f"{where}size is {vals} for a composite", field="size",
                               expected="() for a composite: its size comes from its parts")
@@ -253,7 +139,7 @@ class Part:
         xyz: position of the part frame P in the object frame O, m.
         rpy: orientation of P in O, roll-pitch-yaw, rad.
         color: RGB tint in 0..1.
-        texture: a name from :data:`tbbf_planner.data.textures.TEXTURE_NAMES`.
+        texture: a name from :data:`tbbf_planner.textures.TEXTURE_NAMES`.
     """
 
     shape: str
@@ -265,13 +151,13 @@ class Part:
 
     def __post_init__(self) -> None:
         where = "part: "
-        _check_str(self.shape, "shape", where, PRIMITIVE_SHAPES)
+        check_str(self.shape, "shape", where, PRIMITIVE_SHAPES)
         object.__setattr__(self, "size", _check_size(self.shape, self.size, where))
-        object.__setattr__(self, "xyz", _float_tuple(self.xyz, 3, "xyz", where, what="(x, y, z) in m"))
-        object.__setattr__(self, "rpy", _float_tuple(self.rpy, 3, "rpy", where, what="(roll, pitch, yaw) in rad"))
-        object.__setattr__(self, "color", _float_tuple(self.color, 3, "color", where, lo=0.0, hi=1.0,
+        object.__setattr__(self, "xyz", float_tuple(self.xyz, 3, "xyz", where, what="(x, y, z) in m"))
+        object.__setattr__(self, "rpy", float_tuple(self.rpy, 3, "rpy", where, what="(roll, pitch, yaw) in rad"))
+        object.__setattr__(self, "color", float_tuple(self.color, 3, "color", where, lo=0.0, hi=1.0,
                                                        what="(r, g, b) in 0..1"))
-        _check_str(self.texture, "texture", where, TEXTURE_NAMES)
+        check_str(self.texture, "texture", where, TEXTURE_NAMES)
 
     @property
     def X_OP(self) -> np.ndarray:
@@ -289,9 +175,9 @@ class Part:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Part:
-        return cls(shape=_require(d, "shape", ""), size=_seq(_require(d, "size", "")),
-                   xyz=_seq(d.get("xyz", (0.0, 0.0, 0.0))), rpy=_seq(d.get("rpy", (0.0, 0.0, 0.0))),
-                   color=_seq(d.get("color", (0.8, 0.8, 0.8))), texture=d.get("texture", "plain"))
+        return cls(shape=require(d, "shape", ""), size=json_seq(require(d, "size", "")),
+                   xyz=json_seq(d.get("xyz", (0.0, 0.0, 0.0))), rpy=json_seq(d.get("rpy", (0.0, 0.0, 0.0))),
+                   color=json_seq(d.get("color", (0.8, 0.8, 0.8))), texture=d.get("texture", "plain"))
 
 
 @dataclass(frozen=True)
@@ -332,26 +218,26 @@ class ObjectSpec:
     friction: float | None = None
 
     def __post_init__(self) -> None:
-        _check_str(self.name, "name", "object: ")
+        check_str(self.name, "name", "object: ")
         where = f"object '{self.name}': "
         for fld, what in (("contact_modulus", "a modulus > 0 in Pa, or null"),
                           ("friction", "a friction coefficient > 0, or null")):
             v = getattr(self, fld)
             if v is not None:
-                e = _finite_float(v, fld, where)
+                e = finite_float(v, fld, where)
                 if e <= 0.0:
                     raise ValidationError(f"{where}{fld} is {e}", field=fld, expected=what)
                 object.__setattr__(self, fld, e)
-        _check_str(self.shape, "shape", where, SHAPES)
+        check_str(self.shape, "shape", where, SHAPES)
         object.__setattr__(self, "size", _check_size(self.shape, self.size, where))
-        mass = _finite_float(self.mass, "mass", where)
+        mass = finite_float(self.mass, "mass", where)
         if mass <= 0.0:
             raise ValidationError(f"{where}mass is {mass}", field="mass", expected="a mass > 0 in kg")
         object.__setattr__(self, "mass", mass)
-        object.__setattr__(self, "color", _float_tuple(self.color, 3, "color", where, lo=0.0, hi=1.0,
+        object.__setattr__(self, "color", float_tuple(self.color, 3, "color", where, lo=0.0, hi=1.0,
                                                        what="(r, g, b) in 0..1"))
-        _check_str(self.texture, "texture", where, TEXTURE_NAMES)
-        _check_str(self.category, "category", where)
+        check_str(self.texture, "texture", where, TEXTURE_NAMES)
+        check_str(self.category, "category", where)
         parts = tuple(self.parts)
         for i, p in enumerate(parts):
             if not isinstance(p, Part):
@@ -370,7 +256,7 @@ class ObjectSpec:
             raise ValidationError(f"{where}a {self.shape} has {len(parts)} parts", field="parts",
                                   expected="parts only for shape 'composite'")
         object.__setattr__(self, "parts", parts)
-        yr = _float_tuple(self.yaw_range, 2, "yaw_range", where, what="(lo, hi) rad with lo <= hi <= lo + 2 pi")
+        yr = float_tuple(self.yaw_range, 2, "yaw_range", where, what="(lo, hi) rad with lo <= hi <= lo + 2 pi")
         if not _yaw_diff_ok(yr):  # type: ignore[arg-type]
             raise ValidationError(f"{where}yaw_range is {yr}", field="yaw_range",
                                   expected="(lo, hi) rad with lo <= hi <= lo + 2 pi")
@@ -423,12 +309,12 @@ class ObjectSpec:
             try:
                 parts.append(Part.from_dict(pd))
             except ValidationError as e:
-                raise _prefixed(e, f"parts[{i}]") from None
-        return cls(name=_require(d, "name", ""), shape=_require(d, "shape", ""),
-                   size=_seq(_require(d, "size", "")), mass=_require(d, "mass", ""),
-                   color=_seq(d.get("color", (0.8, 0.8, 0.8))), texture=d.get("texture", "plain"),
+                raise prefixed(e, f"parts[{i}]") from None
+        return cls(name=require(d, "name", ""), shape=require(d, "shape", ""),
+                   size=json_seq(require(d, "size", "")), mass=require(d, "mass", ""),
+                   color=json_seq(d.get("color", (0.8, 0.8, 0.8))), texture=d.get("texture", "plain"),
                    parts=tuple(parts), category=d.get("category", "object"),
-                   yaw_range=_seq(d.get("yaw_range", (-math.pi, math.pi))),
+                   yaw_range=json_seq(d.get("yaw_range", (-math.pi, math.pi))),
                    contact_modulus=d.get("contact_modulus"), friction=d.get("friction"))
 
 
@@ -452,7 +338,7 @@ class SceneObject:
             raise ValidationError(f"spec is {type(self.spec).__name__}", field="spec", expected="an ObjectSpec")
         where = f"object '{self.spec.name}': "
         for f in ("x", "y", "yaw"):
-            object.__setattr__(self, f, _finite_float(getattr(self, f), f, where))
+            object.__setattr__(self, f, finite_float(getattr(self, f), f, where))
 
     @property
     def name(self) -> str:
@@ -469,10 +355,10 @@ class SceneObject:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> SceneObject:
         try:
-            spec = ObjectSpec.from_dict(_require(d, "spec", ""))
+            spec = ObjectSpec.from_dict(require(d, "spec", ""))
         except ValidationError as e:
-            raise e if e.field == "spec" else _prefixed(e, "spec") from None
-        return cls(spec=spec, x=_require(d, "x", ""), y=_require(d, "y", ""), yaw=_require(d, "yaw", ""))
+            raise e if e.field == "spec" else prefixed(e, "spec") from None
+        return cls(spec=spec, x=require(d, "x", ""), y=require(d, "y", ""), yaw=require(d, "yaw", ""))
 
 
 @dataclass(frozen=True)
@@ -496,18 +382,18 @@ class Table:
 
     def __post_init__(self) -> None:
         where = "table: "
-        object.__setattr__(self, "size", _float_tuple(self.size, 2, "size", where, positive=True,
+        object.__setattr__(self, "size", float_tuple(self.size, 2, "size", where, positive=True,
                                                       what="(length_x, width_y) > 0 in m"))
-        object.__setattr__(self, "center_xy", _float_tuple(self.center_xy, 2, "center_xy", where,
+        object.__setattr__(self, "center_xy", float_tuple(self.center_xy, 2, "center_xy", where,
                                                            what="(x, y) in m"))
-        hb = _finite_float(self.height_below, "height_below", where)
+        hb = finite_float(self.height_below, "height_below", where)
         if hb <= 0.0:
             raise ValidationError(f"{where}height_below is {hb}", field="height_below", expected="> 0 m")
         object.__setattr__(self, "height_below", hb)
-        object.__setattr__(self, "color", _float_tuple(self.color, 3, "color", where, lo=0.0, hi=1.0,
+        object.__setattr__(self, "color", float_tuple(self.color, 3, "color", where, lo=0.0, hi=1.0,
                                                        what="(r, g, b) in 0..1"))
-        _check_str(self.texture, "texture", where, TEXTURE_NAMES)
-        _check_str(self.floor_texture, "floor_texture", where, TEXTURE_NAMES)
+        check_str(self.texture, "texture", where, TEXTURE_NAMES)
+        check_str(self.floor_texture, "floor_texture", where, TEXTURE_NAMES)
 
     @property
     def bounds_xy(self) -> tuple[float, float, float, float]:
@@ -530,160 +416,11 @@ class Table:
         if not isinstance(d, Mapping):
             raise ValidationError("table is not a mapping", field="table", expected="a JSON object")
         default = cls()
-        return cls(size=_seq(d.get("size", default.size)), center_xy=_seq(d.get("center_xy", default.center_xy)),
+        return cls(size=json_seq(d.get("size", default.size)),
+                   center_xy=json_seq(d.get("center_xy", default.center_xy)),
                    height_below=d.get("height_below", default.height_below),
-                   color=_seq(d.get("color", default.color)), texture=d.get("texture", default.texture),
+                   color=json_seq(d.get("color", default.color)), texture=d.get("texture", default.texture),
                    floor_texture=d.get("floor_texture", default.floor_texture))
-
-
-_DEFAULT_EYE = (1.15, 0.0, 0.85)
-_DEFAULT_TARGET = (0.5, 0.0, 0.0)
-_DEFAULT_F = 460.0  # px at 640 px width: 69 deg horizontal field of view, like a RealSense D435 colour camera
-
-
-@dataclass(frozen=True, eq=False)
-class Camera:
-    """A pinhole camera fixed in the robot base frame (eye-to-hand).
-
-    Attributes:
-        width_px, height_px: image size, px.
-        fx, fy: focal lengths, px; cx, cy: principal point, px (pixel centres at integer coordinates).
-        X_BC: pose of the camera frame C (OpenCV: z forward, x right, y down) in the base frame B — the
-            hand-eye calibration. Methods here work in B; :class:`Scene` maps W through ``Scene.X_WB``.
-    """
-
-    width_px: int = 640
-    height_px: int = 480
-    fx: float = _DEFAULT_F
-    fy: float = _DEFAULT_F
-    cx: float = 319.5
-    cy: float = 239.5
-    X_BC: np.ndarray = field(default_factory=lambda: look_at(_DEFAULT_EYE, _DEFAULT_TARGET))
-
-    def __post_init__(self) -> None:
-        where = "camera: "
-        for f in ("width_px", "height_px"):
-            v = getattr(self, f)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= int(v) <= 16384:
-                if isinstance(v, float) and v.is_integer() and 1 <= v <= 16384:
-                    v = int(v)
-                else:
-                    raise ValidationError(f"{where}{f} is {v!r}", field=f, expected="an integer in 1..16384 px")
-            object.__setattr__(self, f, int(v))
-        for f in ("fx", "fy"):
-            v = _finite_float(getattr(self, f), f, where)
-            if v <= 0.0:
-                raise ValidationError(f"{where}{f} is {v}", field=f, expected="a focal length > 0 px")
-            object.__setattr__(self, f, v)
-        for f in ("cx", "cy"):
-            object.__setattr__(self, f, _finite_float(getattr(self, f), f, where))
-        object.__setattr__(self, "X_BC", _pose(self.X_BC, "X_BC", where))
-
-    @classmethod
-    def default(cls) -> Camera:
-        """640x480, f = 460 px, at (1.15, 0, 0.85) m looking at (0.5, 0, 0): the workspace seen from the front-top."""
-        return cls()
-
-    @classmethod
-    def looking_at(cls, eye: Sequence[float], target: Sequence[float], *, width_px: int = 640,
-                   height_px: int = 480, fx: float = _DEFAULT_F, fy: float | None = None,
-                   up: Sequence[float] = (0.0, 0.0, 1.0)) -> Camera:
-        """A camera at ``eye`` (m, base frame) looking at ``target``, principal point at the image centre."""
-        return cls(width_px, height_px, fx, fx if fy is None else fy, (width_px - 1) / 2, (height_px - 1) / 2,
-                   look_at(eye, target, up))
-
-    @property
-    def K(self) -> np.ndarray:
-        """The 3x3 intrinsic matrix."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    @property
-    def p_BC(self) -> np.ndarray:
-        """Camera centre in B, m, shape (3,)."""
-        return np.array(self.X_BC[:3, 3])
-
-    def project(self, p_B: np.ndarray) -> np.ndarray:
-        """Project points given in the base frame into the image.
-
-        Args:
-            p_B: positions in B, m, shape (N, 3) or (3,).
-
-        Returns:
-            pixel coordinates (u, v) (u right, v down, pixel centres at integers), shape (N, 2) or (2,).
-            Points at or behind the camera plane give NaN.
-        """
-        return _project(self.K, np.linalg.inv(self.X_BC), p_B)
-
-    def depth(self, p_B: np.ndarray) -> np.ndarray:
-        """Depth (z in C, m) of points given in B, shape (N,) or ()."""
-        p = np.asarray(p_B, dtype=np.float64)
-        X_CB = np.linalg.inv(self.X_BC)
-        return p @ X_CB[:3, :3].T[:, 2] + X_CB[2, 3]
-
-    def backproject(self, uv: np.ndarray, plane_z: float = 0.0) -> np.ndarray:
-        """Intersect the viewing rays of pixels with the horizontal plane z = ``plane_z`` of B.
-
-        Args:
-            uv: pixel coordinates, shape (N, 2) or (2,).
-            plane_z: height of the plane in B, m (0 = the table top when W = B).
-
-        Returns:
-            points in B, m, shape (N, 3) or (3,); NaN where a ray is parallel to the plane or meets it
-            behind the camera.
-        """
-        return _backproject(self.K, self.X_BC, uv, plane_z)
-
-    def in_image(self, uv: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
-        """Whether pixel coordinates (N, 2) lie inside the image by at least ``margin_px``; bool (N,)."""
-        uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
-        return ((uv[:, 0] >= -0.5 + margin_px) & (uv[:, 0] <= self.width_px - 0.5 - margin_px)
-                & (uv[:, 1] >= -0.5 + margin_px) & (uv[:, 1] <= self.height_px - 0.5 - margin_px))
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Camera):
-            return NotImplemented
-        return self.to_dict() == other.to_dict()
-
-    def __hash__(self) -> int:
-        return hash(json.dumps(self.to_dict(), sort_keys=True))
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"width_px": self.width_px, "height_px": self.height_px, "fx": self.fx, "fy": self.fy,
-                "cx": self.cx, "cy": self.cy, "X_BC": _pose_to_list(self.X_BC)}
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> Camera:
-        return cls(**{k: _require(d, k, "") for k in ("width_px", "height_px", "fx", "fy", "cx", "cy")},
-                   X_BC=_require(d, "X_BC", ""))
-
-
-def _project(K: np.ndarray, X_CF: np.ndarray, p_F: np.ndarray) -> np.ndarray:
-    p = np.asarray(p_F, dtype=np.float64)
-    single = p.ndim == 1
-    p = np.atleast_2d(p)
-    if p.shape[-1] != 3:
-        raise ValidationError(f"points have shape {np.shape(p_F)}", field="p", expected="shape (N, 3) or (3,)")
-    pc = p @ X_CF[:3, :3].T + X_CF[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(pc[:, 2] > 1e-9, pc[:, 2], np.nan)
-        uv = np.stack([K[0, 0] * pc[:, 0] / z + K[0, 2], K[1, 1] * pc[:, 1] / z + K[1, 2]], axis=1)
-    return uv[0] if single else uv
-
-
-def _backproject(K: np.ndarray, X_FC: np.ndarray, uv: np.ndarray, plane_z: float) -> np.ndarray:
-    q = np.asarray(uv, dtype=np.float64)
-    single = q.ndim == 1
-    q = np.atleast_2d(q)
-    if q.shape[-1] != 2:
-        raise ValidationError(f"pixels have shape {np.shape(uv)}", field="uv", expected="shape (N, 2) or (2,)")
-    d_C = np.stack([(q[:, 0] - K[0, 2]) / K[0, 0], (q[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(q))], axis=1)
-    d_F = d_C @ X_FC[:3, :3].T
-    o_F = X_FC[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (float(plane_z) - o_F[2]) / d_F[:, 2]
-    t = np.where(np.isfinite(t) & (t > 0.0), t, np.nan)
-    p = o_F + t[:, None] * d_F
-    return p[0] if single else p
 
 
 @dataclass(frozen=True)
@@ -702,7 +439,7 @@ class Workspace:
     def __post_init__(self) -> None:
         where = "workspace: "
         for f in ("r_min", "r_max", "x_min", "y_abs_max"):
-            object.__setattr__(self, f, _finite_float(getattr(self, f), f, where))
+            object.__setattr__(self, f, finite_float(getattr(self, f), f, where))
         if not 0.0 <= self.r_min < self.r_max:
             raise ValidationError(f"{where}r_min = {self.r_min}, r_max = {self.r_max}", field="r_max",
                                   expected="0 <= r_min < r_max")
@@ -751,7 +488,7 @@ class Scene:
                                       expected="unique object names")
             seen.add(o.name)
         object.__setattr__(self, "objects", objs)
-        object.__setattr__(self, "X_WB", _pose(self.X_WB, "X_WB", "scene: "))
+        object.__setattr__(self, "X_WB", check_pose(self.X_WB, "X_WB", "scene: "))
 
     # frames ------------------------------------------------------------------------------------------------
     @property
@@ -761,11 +498,11 @@ class Scene:
 
     def project(self, p_W: np.ndarray) -> np.ndarray:
         """Project points given in W (m, (N, 3) or (3,)) to pixels ((N, 2) or (2,)); NaN behind the camera."""
-        return _project(self.camera.K, np.linalg.inv(self.X_WC), p_W)
+        return project_points(self.camera.K, np.linalg.inv(self.X_WC), p_W)
 
     def backproject(self, uv: np.ndarray, plane_z: float = 0.0) -> np.ndarray:
         """Pixels ((N, 2) or (2,)) to points (m, in W) on the plane z = ``plane_z`` of W (0: the table top)."""
-        return _backproject(self.camera.K, self.X_WC, uv, plane_z)
+        return backproject_to_plane(self.camera.K, self.X_WC, uv, plane_z)
 
     # objects -----------------------------------------------------------------------------------------------
     @property
@@ -807,7 +544,7 @@ class Scene:
     def to_dict(self) -> dict[str, Any]:
         return {"format": SCENE_FORMAT, "version": SCENE_VERSION, "table": self.table.to_dict(),
                 "objects": [o.to_dict() for o in self.objects], "camera": self.camera.to_dict(),
-                "X_WB": _pose_to_list(self.X_WB)}
+                "X_WB": pose_to_list(self.X_WB)}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], *, file: str | Path | None = None) -> Scene:
@@ -836,7 +573,7 @@ class Scene:
         except ValidationError as e:
             if not current:  # scene-level field (X_WB, duplicate names) already names itself
                 raise ValidationError(e.message, file=file, field=e.field, expected=e.expected) from None
-            raise _prefixed(e, current, file) from None
+            raise prefixed(e, current, file) from None
 
     def to_json(self, indent: int | None = 2) -> str:
         """JSON text (floats written with full precision: the round trip is exact)."""
@@ -865,252 +602,3 @@ class Scene:
             raise ValidationError(f"cannot read scene: {e.strerror}", file=p, field="scene",
                                   expected="a readable JSON scene file") from None
         return cls.from_json(text, file=p)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# distractor library
-# ---------------------------------------------------------------------------------------------------------
-
-_HALF = (-math.pi / 2, math.pi / 2)
-_FULL = (-math.pi, math.pi)
-
-#: Household clutter for the "com" (complex) scenario: distinct shapes, colours and textures, unrelated to
-#: the tasks. Every entry has its own photo texture, so no two look alike or match each other.
-DISTRACTOR_LIBRARY: tuple[ObjectSpec, ...] = (
-    ObjectSpec("red_mug", "composite", (), 0.30, (0.85, 0.2, 0.15), "coffee", parts=(
-        Part("cylinder", (0.040, 0.095), color=(0.9, 0.35, 0.3), texture="coffee"),
-        Part("box", (0.030, 0.012, 0.060), xyz=(0.052, 0.0, 0.018), color=(0.85, 0.25, 0.2), texture="plain"),
-    ), category="distractor"),
-    ObjectSpec("soda_can", "cylinder", (0.033, 0.122), 0.35, (0.9, 0.9, 0.95), "coins_silver",
-               category="distractor"),
-    ObjectSpec("blue_book", "box", (0.21, 0.15, 0.035), 0.45, (0.6, 0.7, 1.0), "astronaut_suit",
-               category="distractor"),
-    ObjectSpec("green_book", "box", (0.18, 0.125, 0.028), 0.35, (0.7, 1.0, 0.7), "chelsea", category="distractor"),
-    ObjectSpec("cereal_box", "box", (0.16, 0.06, 0.22), 0.40, (1.0, 0.95, 0.8), "rocket", category="distractor"),
-    ObjectSpec("orange", "cylinder", (0.038, 0.070), 0.18, (1.0, 0.6, 0.2), "sponge", category="distractor",
-               yaw_range=_FULL),
-    ObjectSpec("green_apple", "cylinder", (0.040, 0.075), 0.20, (0.6, 0.95, 0.4), "grass", category="distractor"),
-    ObjectSpec("water_bottle", "composite", (), 0.55, (0.7, 0.85, 1.0), "gravel_blue", parts=(
-        Part("cylinder", (0.034, 0.19), color=(0.75, 0.9, 1.0), texture="gravel_blue"),
-        Part("cylinder", (0.016, 0.045), xyz=(0.0, 0.0, 0.19), color=(0.95, 0.95, 0.95), texture="plain"),
-    ), category="distractor"),
-    ObjectSpec("tissue_box", "box", (0.22, 0.115, 0.09), 0.15, (1.0, 1.0, 1.0), "ihc_b", category="distractor"),
-    ObjectSpec("notebook", "box", (0.24, 0.17, 0.012), 0.30, (1.0, 1.0, 1.0), "text_note", category="distractor"),
-    ObjectSpec("tape_roll", "composite", (), 0.12, (0.95, 0.95, 0.9), "moon", parts=(
-        Part("cylinder", (0.050, 0.048), color=(0.95, 0.95, 0.9), texture="moon"),
-        Part("cylinder", (0.020, 0.050), color=(0.55, 0.4, 0.25), texture="cardboard"),
-    ), category="distractor"),
-    ObjectSpec("pen_holder", "composite", (), 0.40, (0.3, 0.3, 0.35), "brick_grey", parts=(
-        Part("box", (0.14, 0.08, 0.03), color=(0.5, 0.5, 0.55), texture="brick_grey"),
-        Part("cylinder", (0.025, 0.11), xyz=(-0.035, 0.0, 0.03), color=(0.3, 0.3, 0.4), texture="metal"),
-        Part("cylinder", (0.018, 0.14), xyz=(0.040, 0.01, 0.03), rpy=(0.0, 0.0, 0.0), color=(0.9, 0.8, 0.2),
-             texture="plain"),
-    ), category="distractor"),
-    ObjectSpec("jam_jar", "composite", (), 0.45, (0.8, 0.3, 0.4), "ihc", parts=(
-        Part("cylinder", (0.042, 0.10), color=(0.85, 0.5, 0.55), texture="ihc"),
-        Part("cylinder", (0.044, 0.018), xyz=(0.0, 0.0, 0.10), color=(0.9, 0.8, 0.3), texture="metal"),
-    ), category="distractor"),
-    ObjectSpec("photo_frame", "composite", (), 0.35, (0.4, 0.25, 0.15), "motorcycle_b", parts=(
-        Part("box", (0.14, 0.03, 0.012), color=(0.45, 0.3, 0.2), texture="wood_dark"),
-        Part("box", (0.13, 0.008, 0.10), xyz=(0.0, 0.005, 0.008), rpy=(-0.35, 0.0, 0.0), color=(1.0, 1.0, 1.0),
-             texture="motorcycle_b"),
-    ), category="distractor"),
-    ObjectSpec("toy_blocks", "composite", (), 0.25, (0.9, 0.5, 0.2), "hubble_b", parts=(
-        Part("box", (0.07, 0.07, 0.05), color=(1.0, 0.8, 0.5), texture="hubble_b"),
-        Part("box", (0.05, 0.05, 0.045), xyz=(0.0, 0.0, 0.05), rpy=(0.0, 0.0, 0.6), color=(0.6, 0.8, 1.0),
-             texture="retina"),
-    ), category="distractor"),
-)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# layout sampling
-# ---------------------------------------------------------------------------------------------------------
-
-_BATCH = 64
-# Generic part materials that distractors may share with task objects without looking alike.
-_SHAREABLE_TEXTURES = frozenset({"plain", "metal", "wood_dark", "cardboard"})
-
-
-def _place_one(spec: ObjectSpec, placed: list[tuple[float, float, float]], rng: np.random.Generator,
-               ws: Workspace, table: Table, clearance: float, max_tries: int,
-               reachable: Callable[[ObjectSpec, float, float, float], bool] | None,
-               ) -> tuple[float, float, float] | None:
-    """Try up to ``max_tries`` random poses for ``spec``; return (x, y, yaw) or None."""
-    r = spec.footprint_radius
-    x_lo, x_hi = ws.x_min, ws.r_max
-    y_lo, y_hi = -ws.y_abs_max, ws.y_abs_max
-    tx0, tx1, ty0, ty1 = table.bounds_xy
-    P = np.array(placed, dtype=np.float64).reshape(-1, 3)
-    tries = 0
-    while tries < max_tries:
-        n = min(_BATCH, max_tries - tries)
-        xs = rng.uniform(x_lo, x_hi, n)
-        ys = rng.uniform(y_lo, y_hi, n)
-        yaws = rng.uniform(spec.yaw_range[0], spec.yaw_range[1], n)
-        ok = ws.contains(xs, ys)
-        ok &= (xs - r >= tx0) & (xs + r <= tx1) & (ys - r >= ty0) & (ys + r <= ty1)
-        if len(P):
-            dist = np.hypot(xs[:, None] - P[None, :, 0], ys[:, None] - P[None, :, 1])
-            ok &= np.all(dist >= r + P[None, :, 2] + clearance, axis=1)
-        for k in range(n):
-            tries += 1
-            if not ok[k]:
-                continue
-            x, y, yaw = float(xs[k]), float(ys[k]), float(yaws[k])
-            if reachable is not None and not reachable(spec, x, y, yaw):
-                continue
-            return x, y, yaw
-    return None
-
-
-def sample_layout(
-    task_objects: Sequence[ObjectSpec],
-    scenario: str,
-    rng: np.random.Generator,
-    *,
-    distractors: int | Sequence[ObjectSpec] | None = None,
-    reachable: Callable[[ObjectSpec, float, float, float], bool] | None = None,
-    fixed: Mapping[str, tuple[float, float, float]] | None = None,
-    max_tries: int = 2000,
-    restarts: int = 10,
-    clearance: float = 0.03,
-    workspace: Workspace | None = None,
-    table: Table | None = None,
-    camera: Camera | None = None,
-) -> Scene:
-    """Sample a random, collision-free table layout.
-
-    Object centres are drawn uniformly in the workspace (default: 0.30..0.75 m from the base, x >= 0.25 m,
-    |y| <= 0.45 m), yaw uniformly in each object's ``yaw_range``; footprint circles keep at least
-    ``clearance`` (m) between them and lie on the table. Objects are placed largest first; when one cannot be
-    placed in ``max_tries`` draws the whole layout is restarted (up to ``restarts`` times).
-
-    Args:
-        task_objects: the objects the task acts on (always placed; the scene lists them first, in order).
-        scenario: "sim" — only the task objects; "com" — plus 3..6 distractors from
-            :data:`DISTRACTOR_LIBRARY` (those sharing a name or a non-generic texture with a task object are
-            skipped, so clutter never looks like a task object).
-        rng: the only source of randomness; the same generator state gives the same scene.
-        distractors: "com" only: an int (how many, drawn from the library) or explicit specs; None draws
-            3..6 at random.
-        reachable: optional check ``(spec, x, y, yaw) -> bool`` (e.g. robot IK for a grasp), applied to task
-            objects; a pose it rejects is resampled.
-        fixed: task-object name -> (x, y, yaw) for objects whose pose is prescribed (not checked against the
-            workspace or ``reachable``, but others keep clear of them).
-        max_tries: pose draws per object per attempt.
-        restarts: whole-layout retries after a failure.
-        clearance: minimum gap between footprint circles, m.
-        workspace, table, camera: defaults are :class:`Workspace`, :class:`Table`, :meth:`Camera.default`.
-
-    Returns:
-        A :class:`Scene` with ``X_WB`` = identity.
-
-    Raises:
-        ValidationError: bad arguments, or an object that could not be placed (named, with the tries made).
-    """
-    if not isinstance(rng, np.random.Generator):
-        raise ValidationError(f"rng is {type(rng).__name__}", field="rng", expected="a numpy.random.Generator")
-    _check_str(scenario, "scenario", "", SCENARIOS)
-    ws = workspace or Workspace()
-    table = table or Table()
-    camera = camera or Camera.default()
-    fixed = dict(fixed or {})
-    clearance = _finite_float(clearance, "clearance", "")
-    if clearance < 0.0:
-        raise ValidationError(f"clearance is {clearance}", field="clearance", expected=">= 0 m")
-    if int(max_tries) < 1 or int(restarts) < 0:
-        raise ValidationError(f"max_tries = {max_tries}, restarts = {restarts}", field="max_tries",
-                              expected="max_tries >= 1 and restarts >= 0")
-    tasks = list(task_objects)
-    names = [s.name for s in tasks]
-    for i, s in enumerate(tasks):
-        if not isinstance(s, ObjectSpec):
-            raise ValidationError(f"task_objects[{i}] is {type(s).__name__}", field=f"task_objects[{i}]",
-                                  expected="an ObjectSpec")
-    if len(set(names)) != len(names):
-        raise ValidationError(f"task object names repeat: {names}", field="task_objects", expected="unique names")
-    for n in fixed:
-        if n not in names:
-            raise ValidationError(f"fixed pose for unknown object {n!r}", field="fixed",
-                                  expected=f"names among the task objects: {', '.join(names)}")
-
-    # distractors
-    extra: list[ObjectSpec] = []
-    if scenario == "sim":
-        if distractors not in (None, 0) and not (isinstance(distractors, Sequence) and len(distractors) == 0):
-            raise ValidationError("scenario 'sim' has only the task objects", field="distractors",
-                                  expected="None or 0 for 'sim' (use scenario 'com' for clutter)")
-    else:
-        used_tex: set[str] = set().union(*(s.textures for s in tasks)) if tasks else set()
-        pool = [s for s in DISTRACTOR_LIBRARY
-                if s.name not in names and not ((s.textures - _SHAREABLE_TEXTURES) & used_tex)]
-        if distractors is None or isinstance(distractors, (int, np.integer)):
-            k = int(rng.integers(3, 7)) if distractors is None else int(distractors)
-            if not 0 <= k <= len(pool):
-                raise ValidationError(f"{k} distractors requested, {len(pool)} available", field="distractors",
-                                      expected=f"0..{len(pool)} (library entries not sharing a name or texture "
-                                               "with a task object)")
-            idx = rng.choice(len(pool), size=k, replace=False)
-            extra = [pool[int(i)] for i in idx]
-        else:
-            extra = list(distractors)
-            for i, s in enumerate(extra):
-                if not isinstance(s, ObjectSpec):
-                    raise ValidationError(f"distractors[{i}] is {type(s).__name__}", field=f"distractors[{i}]",
-                                          expected="an ObjectSpec")
-            dn = [s.name for s in extra]
-            if len(set(dn + names)) != len(dn) + len(names):
-                raise ValidationError(f"distractor names {dn} repeat or clash with task objects {names}",
-                                      field="distractors", expected="unique names")
-
-    # an object that cannot fit anywhere: fail fast
-    for s in tasks + extra:
-        if s.name in fixed:
-            continue
-        r = s.footprint_radius
-        if 2 * r > min(table.size) or r > ws.r_max:
-            raise ValidationError(f"object {s.name!r} (footprint radius {r:.3f} m) cannot fit in the workspace",
-                                  field="task_objects", expected="objects smaller than the workspace")
-
-    fixed_placed: dict[str, tuple[float, float, float]] = {}
-    for n, pose in fixed.items():
-        x, y, yaw = _float_tuple(pose, 3, "fixed", f"object '{n}': ", what="(x, y, yaw)")
-        spec = tasks[names.index(n)]
-        for m, (x2, y2, _) in fixed_placed.items():
-            r2 = tasks[names.index(m)].footprint_radius
-            if math.hypot(x - x2, y - y2) < spec.footprint_radius + r2 + clearance:
-                raise ValidationError(f"fixed poses of {n!r} and {m!r} overlap", field="fixed",
-                                      expected=f"footprints at least {clearance} m apart")
-        fixed_placed[n] = (x, y, yaw)
-
-    # order: task objects (largest first), then distractors (largest first)
-    free_tasks = sorted((s for s in tasks if s.name not in fixed), key=lambda s: -s.footprint_radius)
-    order = [(s, True) for s in free_tasks] + [(s, False) for s in sorted(extra, key=lambda s: -s.footprint_radius)]
-    last_fail: ObjectSpec | None = None
-    for attempt in range(int(restarts) + 1):
-        poses = dict(fixed_placed)
-        placed = [(x, y, tasks[names.index(n)].footprint_radius) for n, (x, y, _) in fixed_placed.items()]
-        for spec, is_task in order:
-            pose = _place_one(spec, placed, rng, ws, table, clearance, int(max_tries),
-                              reachable if is_task else None)
-            if pose is None:
-                last_fail = spec
-                logger.debug("layout attempt %d: %r could not be placed", attempt, spec.name)
-                break
-            poses[spec.name] = pose
-            placed.append((pose[0], pose[1], spec.footprint_radius))
-        else:
-            objs = [SceneObject(s, *poses[s.name]) for s in tasks] + [SceneObject(s, *poses[s.name]) for s in extra]
-            logger.info("sampled %s layout: %d task objects, %d distractors (attempt %d)", scenario, len(tasks),
-                        len(extra), attempt + 1)
-            return Scene(table=table, objects=tuple(objs), camera=camera, X_WB=np.eye(4))
-    assert last_fail is not None
-    total = int(max_tries) * (int(restarts) + 1)
-    raise ValidationError(
-        f"could not place object {last_fail.name!r} (footprint radius {last_fail.footprint_radius:.3f} m) after "
-        f"{int(max_tries)} tries in each of {int(restarts) + 1} attempts ({total} draws)",
-        field="task_objects" if last_fail in tasks else "distractors",
-        expected=f"a layout with >= {clearance} m between footprints inside the workspace"
-                 + (" that the reachability check accepts" if reachable is not None else ""),
-    )

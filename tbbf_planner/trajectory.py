@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from tbbf_planner.demo import atomic_write_bytes
+from tbbf_planner.io import atomic_write_bytes
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.therbligs import Segment
 
@@ -70,6 +70,21 @@ def _load_npz(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dict]
         raise ValidationError(f"this is a {meta.get('kind', 'unknown')!r} file", file=path, field="kind",
                               expected=kind)
     return data, meta
+
+
+def npz_kind(path: str | Path) -> str | None:
+    """The ``kind`` an artefact .npz declares in its metadata (``"joint_path"``, ``"timed_trajectory"``;
+    None for demonstrations, unreadable and other files)."""
+    path = Path(path)
+    if path.suffix.lower() != ".npz" or not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "meta_json" not in z.files:
+                return None
+            return json.loads(str(z["meta_json"])).get("kind")
+    except Exception:  # noqa: BLE001 - unreadable files are reported by the loader
+        return None
 
 
 def _check_q(q: np.ndarray, name: str, n: int | None = None) -> None:

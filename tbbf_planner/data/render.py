@@ -29,9 +29,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from tbbf_planner.data.textures import get_texture
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.scene import Scene
+from tbbf_planner.textures import get_texture
 
 logger = logging.getLogger(__name__)
 

@@ -137,13 +137,6 @@ class TaskSpec:
     def object_names(self) -> tuple[str, ...]:
         return tuple(o["name"] for o in self.objects)
 
-    def object_dict(self, name: str) -> Mapping:
-        for o in self.objects:
-            if o["name"] == name:
-                return o
-        raise ValidationError(f"task {self.name} has no object {name!r}", field="object",
-                              expected="one of " + ", ".join(self.object_names))
-
 
 def _box(name, size, mass, color, texture, category="tool", **material):
     return MappingProxyType({"name": name, "shape": "box", "size": tuple(size), "mass": mass,
@@ -281,9 +274,8 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         "foam_block_flipping", "Foam-block flipping", True,
         objects=(_box("foam_block_a", (0.09, 0.07, 0.06), 0.03, (0.2, 0.7, 0.9), "hubble"),
                  _box("foam_block_b", (0.09, 0.07, 0.06), 0.03, (0.9, 0.4, 0.7), "motorcycle"),
-                 # a 1-cm rubber mat (1 MPa): at the simulator's default 5 MPa this thin compliant pad
-                 # under a block set on its end was numerically unstable at the 3-ms step - pad and block
-                 # jumped and were thrown off after the release (the same trajectory at 1 ms succeeded)
+                 # a 1-cm rubber mat (1 MPa): softer than the simulator's default 5 MPa, at which a thin
+                 # compliant pad under a block standing on its end is numerically unstable at a 3-ms step
                  _box("flip_pad", (0.26, 0.16, 0.01), 0.1, (0.3, 0.3, 0.3), "camera", "surface",
                       contact_modulus=1e6)),
         # the hand leans 45 deg over the block's top edge (palm clear of it) and turns 90 deg about the
@@ -305,8 +297,8 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         # a 9 x 5 cm dish brush on a 27-cm dinner plate: each scrubbing area (circles of 2 cm about
         # x = -/+4 cm, advancing 2 cm) keeps the brush's whole face on the plate
         # wet bristles on glazed ceramic: the brush's friction 0.3 meets the plate's 0.8 as Drake's
-        # 2 mu1 mu2 / (mu1 + mu2) = 0.44, and the demonstration's wrench has the same mu 0.45 (at
-        # mu >= 0.7 the pressed brush stick-slipped once per circle in the simulator)
+        # 2 mu1 mu2 / (mu1 + mu2) = 0.44, and the demonstration's wrench has the same mu 0.45 (a pressed
+        # brush at mu >= 0.7 stick-slips once per circle in the simulator)
         objects=(_box("scrub_brush", (0.09, 0.05, 0.05), 0.12, (0.2, 0.6, 0.3), "rocket",
                       contact_modulus=3e4, friction=0.3),
                  _cyl("plate", 0.135, 0.02, 0.5, (0.95, 0.95, 0.9), "ihc", "surface")),

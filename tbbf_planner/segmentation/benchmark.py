@@ -99,7 +99,7 @@ def run_one(kind, model_name, size, seed, items, novel, cfg, out: Path) -> dict:
         rec["novel_per_task"] = nov.per_task_recall
         rec["novel_per_class"] = nov.per_class_recall
     path = _run_path(out, kind, model_name, size, seed)
-    from tbbf_planner.demo import atomic_write_bytes
+    from tbbf_planner.io import atomic_write_bytes
 
     atomic_write_bytes(path, json.dumps(rec, indent=1).encode())
     return rec
@@ -118,7 +118,7 @@ def _ms(v: list[float], nd: int) -> str:
 def _machine_line() -> str:
     import torch
 
-    from tbbf_planner.evaluation.machine import describe_machine
+    from tbbf_planner.machine import describe_machine
 
     return describe_machine(f"torch {torch.__version__}, 1 torch thread per run, nice 10")
 
@@ -210,7 +210,7 @@ def report(out: Path, args, cfg) -> Path:
               + (" (" + ", ".join(f"{k}:{m}:{n}:s{s}" for k, m, n, s in missing[:40])
                  + (" ..." if len(missing) > 40 else "") + ")" if missing else "") + "."]
     md = out / "benchmark.md"
-    from tbbf_planner.demo import atomic_write_bytes
+    from tbbf_planner.io import atomic_write_bytes
 
     atomic_write_bytes(md, ("\n".join(lines) + "\n").encode())
     buf = io.StringIO()

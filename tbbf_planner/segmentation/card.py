@@ -88,7 +88,7 @@ def main(argv=None) -> int:
             p.error(f"--extra {e!r}: expected NAME=DIR")
         extra[k] = Path(d)
     logging.basicConfig(level=logging.INFO)
-    from tbbf_planner.demo import atomic_write_bytes
+    from tbbf_planner.io import atomic_write_bytes
     from tbbf_planner.segmentation.metrics import plot_confusion
 
     res = measure(Path(args.checkpoint), Path(args.data), Path(args.novel) if args.novel else None, args.seed,

@@ -71,7 +71,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_predict(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from tbbf_planner.demo import Demonstration, atomic_write_bytes
+    from tbbf_planner.demo import Demonstration
+    from tbbf_planner.io import atomic_write_bytes
     from tbbf_planner.errors import TbbfError
     from tbbf_planner.segmentation.inference import SegmentationStatus, segment
 

@@ -211,7 +211,7 @@ def plot_confusion(cm: np.ndarray, path: str | Path, title: str = "therblig conf
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from tbbf_planner.demo import atomic_write_bytes
+    from tbbf_planner.io import atomic_write_bytes
 
     codes = [t.code for t in Therblig]
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -21,7 +21,7 @@ def plot_segmentation(demo, result, path: str | Path) -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
 
-    from tbbf_planner.demo import atomic_write_bytes
+    from tbbf_planner.io import atomic_write_bytes
     from tbbf_planner.therbligs import labels_to_segments
 
     rows = [("predicted", result.labels)]

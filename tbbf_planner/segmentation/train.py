@@ -199,7 +199,7 @@ def save_checkpoint(model: SegmentationModel, path: str | Path, extra: dict | No
     """Write a checkpoint (weights, model name, normaliser, feature names, info) atomically."""
     import torch
 
-    from tbbf_planner.demo import atomic_write_bytes
+    from tbbf_planner.io import atomic_write_bytes
 
     payload = {"version": CHECKPOINT_VERSION, "model": model.name, "state_dict": model.net.state_dict(),
                "normalizer": model.normalizer.to_dict(), "feature_names": list(FEATURE_NAMES),

@@ -9,10 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
+from tbbf_planner.data.layouts import sample_layout
 from tbbf_planner.data.render import Lighting, RenderResult, render
-from tbbf_planner.data.textures import MATERIAL_TEXTURES, TEXTURE_NAMES, get_texture
 from tbbf_planner.errors import ValidationError
-from tbbf_planner.scene import ObjectSpec, Scene, SceneObject, sample_layout
+from tbbf_planner.scene import ObjectSpec, Scene, SceneObject
+from tbbf_planner.textures import MATERIAL_TEXTURES, TEXTURE_NAMES, get_texture
 
 TASK = [
     ObjectSpec("stamp", "box", (0.06, 0.04, 0.07), 0.1, (0.9, 0.9, 0.9), "astronaut", category="tool"),
