@@ -16,7 +16,8 @@ import time
 
 
 def _scene_with_clutter(scene):
-    from tbbf_planner.scene import DISTRACTOR_LIBRARY, SceneObject
+    from tbbf_planner.data.distractors import DISTRACTOR_LIBRARY
+    from tbbf_planner.scene import SceneObject
 
     spots = [(0.30, 0.40), (0.55, 0.42), (0.75, 0.35), (0.30, -0.40), (0.55, -0.42), (0.75, -0.35)]
     extra = [SceneObject(spec, x, y, 0.3) for spec, (x, y) in zip(DISTRACTOR_LIBRARY, spots)]
@@ -37,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from tbbf_planner.sim import SimConfig, pick_place_example, simulate
+    from tbbf_planner.sim import ContactConfig, SimConfig, pick_place_example, simulate
 
     ex = pick_place_example(repeat=args.repeat)
     scene = _scene_with_clutter(ex.scene)
@@ -46,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     configs += [(f"{ts * 1e3:g} ms, point", SimConfig(time_step=ts), None) for ts in (0.002, 0.003, 0.004)
                 if ts != default.time_step]
     if args.compliant:
-        configs.append(("2 ms, compliant hydroelastic objects", SimConfig(time_step=0.002, compliant_objects=True),
-                        None))
+        compliant = SimConfig(time_step=0.002, contact=ContactConfig(compliant_objects=True))
+        configs.append(("2 ms, compliant hydroelastic objects", compliant, None))
     if args.html:
         configs.append((f"{default.time_step * 1e3:g} ms, point, with HTML replay", default, args.html))
     table = Table(title=f"simulation speed: {ex.traj.duration:.1f}-s task, {len(scene.objects)} objects, "

@@ -224,7 +224,7 @@ class SuccessCriteria:
     def save(self, path) -> Any:
         import json
 
-        from tbbf_planner.demo import atomic_write_bytes
+        from tbbf_planner.io import atomic_write_bytes
 
         return atomic_write_bytes(path, (json.dumps(self.to_dict(), indent=2) + "\n").encode())
 

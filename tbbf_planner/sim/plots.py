@@ -25,7 +25,7 @@ def plot_sim(report, out: str | Path, *, criteria=None, segments=None, dpi: int 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tbbf_planner.demo import atomic_write_bytes
+    from tbbf_planner.io import atomic_write_bytes
     from tbbf_planner.therbligs import THERBLIG_COLORS, Therblig
 
     log = report.log

@@ -135,7 +135,7 @@ class SimLog:
     def save_npz(self, path: str | Path) -> Path:
         import io
 
-        from tbbf_planner.demo import atomic_write_bytes
+        from tbbf_planner.io import atomic_write_bytes
 
         arrays = {"t": self.t, "q": self.q, "q_des": self.q_des, "tau": self.tau, "tau_max": self.tau_max,
                   "finger": self.finger, "env_force": self.env_force, "p_WE": self.p_WE}
@@ -199,37 +199,40 @@ class SimReport:
 
     def save(self, path: str | Path, *, overwrite: bool = True) -> Path:
         """Write :meth:`to_dict` as JSON, atomically."""
-        from tbbf_planner.demo import atomic_write_bytes
+        from tbbf_planner.io import atomic_write_bytes
 
         return atomic_write_bytes(path, (self.to_json() + "\n").encode(), overwrite=overwrite)
 
 
 # ------------------------------------------------------------------------------------------ evaluation
+#: per trajectory segment ``(index, therblig code, object, t_start, t_stop)`` in s.
+SegTimes = list[tuple[int, str, str | None, float, float]]
+
+
 def _angle_deg(R: np.ndarray) -> float:
     c = (np.trace(R) - 1.0) / 2.0
     return math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
 
 
-def _segment_of(t: float, seg_times: list[tuple[int, str, str | None, float, float]]) -> int | None:
+def _segment_of(t: float, seg_times: SegTimes) -> int | None:
     for i, _th, _o, a, b in seg_times:
         if a <= t < b:
             return i
     return seg_times[-1][0] if seg_times and t >= seg_times[-1][4] else None
 
 
-def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: list[tuple[int, str, str | None, float, float]],
-             metrics: dict[str, Any]) -> SimReport:
+def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: SegTimes, metrics: dict[str, Any]) -> SimReport:
     """Check ``criteria`` on ``log``.
 
     Args:
         seg_times: per trajectory segment ``(index, therblig code, object, t_start, t_stop)`` in s.
         metrics: figures of the run, copied into the report.
+
+    Returns:
+        The :class:`SimReport`: the criteria in the order final poses, Use bands, untouchable objects,
+        tracking, torques; SUCCESS iff all of them passed.
     """
-    results: list[CriterionResult] = []
-    t = log.t
-    err = log.tracking_error
-    ratio = log.torque_ratio
-    seg_of = np.array([-1 if (s := _segment_of(float(x), seg_times)) is None else s for x in t])
+    seg_of = np.array([-1 if (s := _segment_of(float(x), seg_times)) is None else s for x in log.t])
 
     def seg_info(k: int) -> tuple[int | None, str | None]:
         s = int(seg_of[k])
@@ -237,7 +240,20 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: list[tuple[int, 
             return None, None
         return s, next(th for i, th, *_ in seg_times if i == s)
 
-    # final poses
+    results = _final_pose_results(criteria, log)
+    results += _use_band_results(criteria, log, seg_times)
+    contacts, untouched = _untouched_results(criteria, log, seg_info)
+    results += untouched
+    results += _tracking_and_torque_results(criteria, log, seg_info)
+    segments = _segment_reports(log, seg_times, seg_of, results, contacts)
+    diagnosis = _diagnosis(results)
+    status = SimStatus.SUCCESS if not diagnosis else SimStatus.FAILED
+    return SimReport(status, tuple(results), tuple(segments), tuple(contacts), tuple(diagnosis), dict(metrics), log)
+
+
+def _final_pose_results(criteria: SuccessCriteria, log: SimLog) -> list[CriterionResult]:
+    """Position and orientation of each target object's last logged pose against its target."""
+    results = []
     for tp in criteria.targets:
         X = log.object_poses[tp.obj][-1]
         dp = float(np.linalg.norm(X[:3, 3] - tp.X_WO[:3, 3]))
@@ -247,8 +263,14 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: list[tuple[int, 
                                         "m", detail=where))
         results.append(CriterionResult(f"final_orientation[{tp.obj}]", da, tp.angle_tol_deg,
                                         da <= tp.angle_tol_deg, "deg"))
+    return results
 
-    # Use bands
+
+def _use_band_results(criteria: SuccessCriteria, log: SimLog, seg_times: SegTimes) -> list[CriterionResult]:
+    """Per Use band: the contact force in the band (its peak for a press, else the fraction of samples),
+    and the TCP's path relative to the object where the band has one."""
+    results = []
+    t = log.t
     for i, b in enumerate(criteria.use_bands):
         m = (t >= b.t_start) & (t < b.t_stop)
         seg = b.segment if b.segment is not None else _segment_of(0.5 * (b.t_start + b.t_stop), seg_times)
@@ -278,9 +300,16 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: list[tuple[int, 
             dev = float(np.linalg.norm(p_OE - ref, axis=1).max())
             results.append(CriterionResult(f"tool_path[{i}]", dev, b.path_tol, dev <= b.path_tol, "m", "<=", seg, "U",
                                            f"TCP relative to {b.obj}"))
+    return results
 
-    # untouchable objects
+
+def _untouched_results(criteria: SuccessCriteria, log: SimLog, seg_info
+                       ) -> tuple[list[ContactEvent], list[CriterionResult]]:
+    """Per untouchable object: its largest contact force from the robot side, and the first contact
+    above ``touch_force_min``."""
     contacts: list[ContactEvent] = []
+    results = []
+    t = log.t
     for name in criteria.untouchable:
         f = log.touches.get(name)
         hit = np.flatnonzero(f > criteria.touch_force_min) if f is not None else np.zeros(0, int)
@@ -294,22 +323,31 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: list[tuple[int, 
                                            th, f"touched by {body} at t = {t[k]:.2f} s"))
         else:
             results.append(CriterionResult(f"untouched[{name}]", fmax, criteria.touch_force_min, True, "N"))
+    return contacts, results
 
-    # tracking and torques (worst sample, with its segment)
+
+def _tracking_and_torque_results(criteria: SuccessCriteria, log: SimLog, seg_info) -> list[CriterionResult]:
+    """The worst tracking error and torque ratio (against ``log.tau_max``), with their sample's segment."""
+    t, err, ratio = log.t, log.tracking_error, log.torque_ratio
     k = int(np.argmax(err))
     s, th = seg_info(k)
     joint = int(np.argmax(np.abs(log.q[k] - log.q_des[k]))) + 1
-    results.append(CriterionResult("tracking_error", float(err[k]), criteria.max_tracking_error,
-                                   bool(err[k] <= criteria.max_tracking_error), "rad", "<=", s, th,
-                                   f"worst at t = {t[k]:.2f} s, joint {joint}"))
+    tracking = CriterionResult("tracking_error", float(err[k]), criteria.max_tracking_error,
+                               bool(err[k] <= criteria.max_tracking_error), "rad", "<=", s, th,
+                               f"worst at t = {t[k]:.2f} s, joint {joint}")
     k = int(np.argmax(ratio))
     s, th = seg_info(k)
     joint = int(np.argmax(np.abs(log.tau[k]) / log.tau_max)) + 1
-    results.append(CriterionResult("joint_torque", float(ratio[k]), criteria.torque_ratio_max,
-                                   bool(ratio[k] <= criteria.torque_ratio_max), "ratio of tau_max", "<=", s, th,
-                                   f"worst at t = {t[k]:.2f} s, joint {joint}"))
+    torque = CriterionResult("joint_torque", float(ratio[k]), criteria.torque_ratio_max,
+                             bool(ratio[k] <= criteria.torque_ratio_max), "ratio of tau_max", "<=", s, th,
+                             f"worst at t = {t[k]:.2f} s, joint {joint}")
+    return [tracking, torque]
 
-    # per segment
+
+def _segment_reports(log: SimLog, seg_times: SegTimes, seg_of: np.ndarray, results: list[CriterionResult],
+                     contacts: list[ContactEvent]) -> list[SegmentReport]:
+    """One :class:`SegmentReport` per segment: its worst figures, who it touched, whether it passed."""
+    t, err, ratio = log.t, log.tracking_error, log.torque_ratio
     segments = []
     failed_segs = {c.segment for c in results if not c.passed and c.segment is not None}
     for i, th, obj, a, b in seg_times:
@@ -321,12 +359,15 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: list[tuple[int, 
             i, th, obj, float(a), float(b),
             float(err[m].max()) if m.any() else 0.0, float(ratio[m].max()) if m.any() else 0.0,
             float(log.env_force[m].max()) if m.any() else 0.0, touched, i not in failed_segs))
+    return segments
 
+
+def _diagnosis(results: list[CriterionResult]) -> list[str]:
+    """One line per failed criterion."""
     diagnosis = []
     for c in results:
         if not c.passed:
             where = f" (segment {c.segment} {c.therblig})" if c.segment is not None else ""
             diagnosis.append(f"{c.name}{where}: {c.value:.4g} {c.unit} vs {c.sense} {c.threshold:g}"
                              + (f"; {c.detail}" if c.detail else ""))
-    status = SimStatus.SUCCESS if not diagnosis else SimStatus.FAILED
-    return SimReport(status, tuple(results), tuple(segments), tuple(contacts), tuple(diagnosis), dict(metrics), log)
+    return diagnosis

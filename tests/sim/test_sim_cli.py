@@ -39,7 +39,7 @@ def test_register_is_light():
     import subprocess
     import sys
 
-    code = ("import sys, argparse; from tbbf_planner.sim.cli import register; "
+    code = ("import sys, argparse; from tbbf_planner.stage_cli import register; "
             "p = argparse.ArgumentParser(); register(p.add_subparsers()); "
             "print('pydrake' in sys.modules, 'pinocchio' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

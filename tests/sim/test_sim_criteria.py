@@ -8,7 +8,7 @@ import pytest
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.scene import ObjectSpec, Part
 from tbbf_planner.sim import SuccessCriteria, TargetPose, UseBand
-from tbbf_planner.sim.simulate import _mass_properties
+from tbbf_planner.sim.bodies import mass_properties
 
 ATOL = 1e-12
 
@@ -56,8 +56,8 @@ def test_composite_mass_properties_match_the_single_box():
     halves = ObjectSpec("h", "composite", (), 0.6, parts=(
         Part("box", (0.05, 0.04, 0.06), xyz=(-0.025, 0.0, 0.0)),
         Part("box", (0.05, 0.04, 0.06), xyz=(0.025, 0.0, 0.0))))
-    m1, c1, I1 = _mass_properties(whole)
-    m2, c2, I2 = _mass_properties(halves)
+    m1, c1, I1 = mass_properties(whole)
+    m2, c2, I2 = mass_properties(halves)
     assert m1 == m2 == 0.6
     np.testing.assert_allclose(c1, [0.0, 0.0, 0.03], atol=ATOL, rtol=0)
     np.testing.assert_allclose(c2, c1, atol=ATOL, rtol=0)
@@ -68,15 +68,15 @@ def test_lying_cylinder_inertia_is_rotated():
     upright = ObjectSpec("u", "cylinder", (0.02, 0.2), 0.5)
     lying = ObjectSpec("l", "composite", (), 0.5, parts=(
         Part("cylinder", (0.02, 0.2), xyz=(-0.1, 0.0, 0.021), rpy=(0.0, np.pi / 2, 0.0)),))
-    _, _, Iu = _mass_properties(upright)
-    _, c, Il = _mass_properties(lying)
+    _, _, Iu = mass_properties(upright)
+    _, c, Il = mass_properties(lying)
     np.testing.assert_allclose(c, [0.0, 0.0, 0.021], atol=1e-12, rtol=0)
     np.testing.assert_allclose(np.diag(Il), [Iu[2, 2], Iu[0, 0], Iu[1, 1]], atol=1e-12, rtol=0)
 
 
 def test_criteria_for_task_from_the_script():
     from tbbf_planner.data.tasks import get_task, task_objects
-    from tbbf_planner.scene import sample_layout
+    from tbbf_planner.data.layouts import sample_layout
     from tbbf_planner.sim import criteria_for_task
     from tbbf_planner.therbligs import Segment, Therblig
     from tbbf_planner.trajectory import TimedTrajectory
@@ -106,7 +106,7 @@ def test_sustained_contact_band_covers_the_planned_contact():
     import dataclasses
 
     from tbbf_planner.data.tasks import get_task, task_objects
-    from tbbf_planner.scene import sample_layout
+    from tbbf_planner.data.layouts import sample_layout
     from tbbf_planner.sim import criteria_for_task
     from tbbf_planner.therbligs import Segment, Therblig
     from tbbf_planner.trajectory import TimedTrajectory
@@ -169,9 +169,8 @@ def test_press_band_needs_the_peak_in_the_band():
 
 def test_a_block_released_over_a_pad_is_put_down_on_the_pad_not_the_table():
     """The planned final pose of a released object drops it onto what is under it: the pad's top where
-    the pad's footprint holds it, the table beside the pad (a 1-cm pad once sent every flipped foam block's
-    target 1 cm into it)."""
-    from tbbf_planner.sim.simulate import _support_height
+    the pad's footprint holds it, the table beside the pad."""
+    from tbbf_planner.sim.planned import _support_height
 
     block = ObjectSpec("block", "box", (0.09, 0.07, 0.06), 0.03)
     pad = ObjectSpec("pad", "box", (0.26, 0.16, 0.01), 0.1)
@@ -192,7 +191,7 @@ def test_a_block_released_over_a_pad_is_put_down_on_the_pad_not_the_table():
 
 def test_a_block_set_down_slightly_tilted_settles_on_its_nearest_face():
     from tbbf_planner.geometry import make_pose
-    from tbbf_planner.sim.simulate import _settle_on_face
+    from tbbf_planner.sim.planned import _settle_on_face
 
     block = ObjectSpec("block", "box", (0.09, 0.07, 0.06), 0.03)
     # standing on its 7 x 6 end (body x axis down), tilted 4 deg about the world y axis and turned in yaw

@@ -12,7 +12,8 @@ import pytest
 pytest.importorskip("pydrake")
 pytest.importorskip("pinocchio")
 
-from tbbf_planner.sim import (SimConfig, SimStatus, SuccessCriteria, UseBand, default_criteria,  # noqa: E402
+from tbbf_planner.sim import (ArmControlConfig, ContactConfig, ForceConfig, ReplayConfig,  # noqa: E402
+                              SimConfig, SimStatus, SuccessCriteria, UseBand, default_criteria,
                               pick_place_example, simulate)
 from tbbf_planner.errors import ValidationError  # noqa: E402
 from tbbf_planner.sim.report import evaluate  # noqa: E402
@@ -113,7 +114,8 @@ def test_deterministic(short):
 
 def test_html_replay_is_self_contained(short, tmp_path):
     out = tmp_path / "replay.html"
-    r = simulate(short.scene, short.traj, config=SimConfig(settle_time=0.1, html_fps=10.0), html=out)
+    r = simulate(short.scene, short.traj, config=SimConfig(settle_time=0.1, replay=ReplayConfig(fps=10.0)),
+                 html=out)
     assert r.html == str(out) and out.exists()
     text = out.read_text()
     assert "<html" in text.lower() and "three" in text.lower()
@@ -156,7 +158,7 @@ def test_task_scenes_rest_still_on_the_table(task):
     the arm holds still: no sinking into the table, no launch."""
     from tbbf_planner.data.tasks import get_task, task_objects
     from tbbf_planner.robot import load_description
-    from tbbf_planner.scene import sample_layout
+    from tbbf_planner.data.layouts import sample_layout
     from tbbf_planner.therbligs import Segment, Therblig
     from tbbf_planner.trajectory import TimedTrajectory
 
@@ -222,29 +224,37 @@ def test_force_loop_tracks_a_planned_constant_press_force():
     assert r.criterion("tracking_error").passed
 
 
-@pytest.mark.parametrize(("kwargs", "field"), [
-    ({"joint_stiffness": (600.0,) * 6}, "joint_stiffness"),
-    ({"joint_damping": (1.0,) * 6 + (-1.0,)}, "joint_damping"),
-    ({"joint_stiffness": None}, "joint_damping"),
-    ({"force_speed": 0.0}, "force_speed"),
-    ({"force_admittance": -1.0}, "force_admittance"),
+@pytest.mark.parametrize(("part", "kwargs", "field"), [
+    ("arm", {"joint_stiffness": (600.0,) * 6}, "arm.joint_stiffness"),
+    ("arm", {"joint_damping": (1.0,) * 6 + (-1.0,)}, "arm.joint_damping"),
+    ("arm", {"joint_stiffness": None}, "arm.joint_damping"),
+    ("force", {"speed": 0.0}, "force.speed"),
+    ("force", {"admittance": -1.0}, "force.admittance"),
 ])
-def test_sim_config_validation_names_the_field(kwargs, field):
+def test_sim_config_validation_names_the_field(part, kwargs, field):
+    parts = {"arm": ArmControlConfig, "force": ForceConfig}
     with pytest.raises(ValidationError) as e:
-        SimConfig(**kwargs)
+        SimConfig(**{part: parts[part](**kwargs)})
     assert e.value.field == field
+
+
+def test_sim_config_parts_must_be_their_configs():
+    with pytest.raises(ValidationError) as e:
+        SimConfig(force={"guard": None})
+    assert e.value.field == "force"
+    assert SimConfig(force=None).force is None  # no force loop
 
 
 
 def test_force_guard_config():
-    assert SimConfig().force_guard == 15.0 and SimConfig(force_guard=None).force_guard is None
+    assert SimConfig().force.guard == 15.0 and SimConfig(force=ForceConfig(guard=None)).force.guard is None
     with pytest.raises(ValidationError) as e:
-        SimConfig(force_guard=0.0)
-    assert e.value.field == "force_guard"
+        ForceConfig(guard=0.0)
+    assert e.value.field == "force.guard"
 
 
 def test_cylinder_mesh_hint_bounds_the_sagitta():
-    from tbbf_planner.sim.simulate import mesh_resolution_hint
+    from tbbf_planner.sim.bodies import mesh_resolution_hint
 
     # a flat 27-cm plate: the hint is the chord whose sagitta is mesh_sagitta, not the 2-cm thickness
     h = mesh_resolution_hint(0.02, 0.135, 0.0025)
@@ -256,4 +266,22 @@ def test_cylinder_mesh_hint_bounds_the_sagitta():
     assert mesh_resolution_hint(0.02, None, 0.0025) == 0.02
     assert mesh_resolution_hint(0.001, None, 0.0025) == 0.005
     with pytest.raises(ValidationError, match="mesh_sagitta"):
-        SimConfig(mesh_sagitta=0.0)
+        SimConfig(contact=ContactConfig(mesh_sagitta=0.0))
+
+
+def test_torques_are_checked_against_the_given_limits(short):
+    """``simulate(limits=...)``: the same run, its torque ratio against the given ``tau_max``."""
+    from tbbf_planner.robot import PandaLimits
+
+    datasheet = PandaLimits.load()
+    half = dataclasses.replace(datasheet, tau_max=datasheet.tau_max / 2)
+    cfg = SimConfig(settle_time=0.2)
+    r1 = simulate(short.scene, short.traj, config=cfg)
+    r2 = simulate(short.scene, short.traj, config=cfg, limits=half)
+    np.testing.assert_array_equal(r1.log.tau_max, datasheet.tau_max)
+    np.testing.assert_array_equal(r2.log.tau_max, datasheet.tau_max / 2)
+    np.testing.assert_array_equal(r2.log.tau, r1.log.tau)  # the limits change the check, not the run
+    np.testing.assert_allclose(r2.log.torque_ratio, 2 * r1.log.torque_ratio, rtol=1e-12, atol=0)
+    assert r2.criterion("joint_torque").value == pytest.approx(2 * r1.criterion("joint_torque").value, rel=1e-12)
+    with pytest.raises(ValidationError, match="limits"):
+        simulate(short.scene, short.traj, limits="limits.yaml")

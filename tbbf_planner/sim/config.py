@@ -1,0 +1,275 @@
+"""Settings of the simulation check: :class:`SimConfig` and its parts.
+
+:class:`SimConfig` holds the run (plant step, logging, settling, wall-clock budget) and one part per
+concern: :class:`ContactConfig` (Drake's contact model and the objects' proximity properties),
+:class:`ArmControlConfig` (inverse dynamics and joint impedance), :class:`GraspConfig` (the Franka Hand's
+finger PDs and the weld grasps), :class:`ForceConfig` (the admittance force loop of planned contact) and
+:class:`ReplayConfig` (the Meshcat recording). Every part validates its fields when built; an invalid
+value raises :class:`~tbbf_planner.errors.ValidationError` naming the field as ``part.field`` (for example
+``force.guard``). Only ``math`` is imported here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from tbbf_planner.errors import ValidationError
+
+__all__ = ["SimConfig", "ContactConfig", "ArmControlConfig", "GraspConfig", "ForceConfig", "ReplayConfig"]
+
+CONTACT_MODELS = ("hydroelastic_with_fallback", "point")
+CONTACT_APPROXIMATIONS = ("sap", "lagged", "similar")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def _require_positive(obj, prefix: str, names: tuple[str, ...]) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if not (_is_number(v) and v > 0):
+            raise ValidationError(f"{prefix}{name} = {v!r}", field=f"{prefix}{name}", expected="a finite number > 0")
+
+
+def _require_non_negative(obj, prefix: str, names: tuple[str, ...]) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if not (_is_number(v) and v >= 0):
+            raise ValidationError(f"{prefix}{name} = {v!r}", field=f"{prefix}{name}", expected="a finite number >= 0")
+
+
+def _require_positive_or_none(obj, prefix: str, name: str, expected: str) -> None:
+    v = getattr(obj, name)
+    if v is not None and not (_is_number(v) and v > 0):
+        raise ValidationError(f"{prefix}{name} = {v!r}", field=f"{prefix}{name}", expected=expected)
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Contact of the plant (``MultibodyPlantConfig``) and the proximity properties of the objects.
+
+    The table collides as the half space z <= 0, rigid. Every object is a rigid point contact unless it
+    is compliant hydroelastic: all of them with ``compliant_objects``, the objects the trajectory acts
+    on with ``compliant_task_objects``. With ``model = "hydroelastic_with_fallback"`` a rigid-rigid pair
+    falls back to point contact.
+
+    Attributes:
+        model: Drake's ``contact_model``, "hydroelastic_with_fallback" or "point".
+        approximation: Drake's ``discrete_contact_approximation``, "sap", "lagged" or "similar" (the
+            grasp welds are SAP constraints).
+        friction: Coulomb friction of the table and of an object without its own
+            ``ObjectSpec.friction`` (static = dynamic).
+        hydroelastic_modulus: Pa, of a compliant object without its own ``ObjectSpec.contact_modulus``.
+        compliant_objects: make every object compliant hydroelastic (against the rigid half space and
+            each other): correct stacking and distributed contact patches, 2-4 times slower in a
+            cluttered scene.
+        compliant_task_objects: make the objects the trajectory acts on (grasped, or named by a segment)
+            compliant hydroelastic even without ``compliant_objects``. Drake's point contact lets a box
+            resting on the half space sink about 1.5 cm into it (whatever its stiffness) and presses a
+            tool onto a box at one jumping corner point; compliant hydroelastic contact rests at the
+            right height and gives a distributed, steady patch.
+        thin_rigid: m, a primitive with a dimension below this stays rigid (a compliant 2-mm box is
+            unstable).
+        mesh_sagitta: m, the largest distance between a cylinder's circle and the polygon of its
+            hydroelastic mesh (:func:`~tbbf_planner.sim.bodies.mesh_resolution_hint`): a flat plate
+            gets a mesh as coarse as its roundness allows, instead of one tied to its thickness.
+    """
+
+    model: str = "hydroelastic_with_fallback"
+    approximation: str = "sap"
+    friction: float = 0.8
+    hydroelastic_modulus: float = 5e6
+    compliant_objects: bool = False
+    compliant_task_objects: bool = True
+    thin_rigid: float = 0.01
+    mesh_sagitta: float = 0.0025
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "contact.", ("friction", "hydroelastic_modulus", "thin_rigid", "mesh_sagitta"))
+        if self.model not in CONTACT_MODELS:
+            raise ValidationError(f"{self.model!r}", field="contact.model",
+                                  expected="'hydroelastic_with_fallback' or 'point'")
+        if self.approximation not in CONTACT_APPROXIMATIONS:
+            raise ValidationError(f"{self.approximation!r}", field="contact.approximation",
+                                  expected="'sap', 'lagged' or 'similar' (weld constraints need a SAP solver)")
+
+
+@dataclass(frozen=True)
+class ArmControlConfig:
+    """The arm's control: an ``InverseDynamicsController`` tracking the trajectory, and a joint impedance.
+
+    Attributes:
+        kp, kd, ki: inverse-dynamics gains (1/s², 1/s, 1/s³), the same for each joint.
+        joint_stiffness: N·m/rad and joint_damping: N·m·s/rad, per arm joint, a joint impedance on top
+            of the inverse dynamics, as actuator PDs (``PdControllerGains``) that SAP integrates
+            implicitly (default: the gains of Franka's joint impedance example). The inverse-dynamics
+            gains act through the mass matrix, so the light wrist joints get almost no stiffness from
+            them. Both None: inverse dynamics only.
+    """
+
+    kp: float = 400.0
+    kd: float = 40.0
+    ki: float = 0.0
+    joint_stiffness: tuple[float, ...] | None = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
+    joint_damping: tuple[float, ...] | None = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
+
+    def __post_init__(self) -> None:
+        if (self.joint_stiffness is None) != (self.joint_damping is None):
+            raise ValidationError("joint_stiffness and joint_damping go together", field="arm.joint_damping",
+                                  expected="both None or both 7 numbers")
+        for name in ("joint_stiffness", "joint_damping"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            try:
+                arr = [float(x) for x in v]
+            except (TypeError, ValueError):
+                arr = []
+            if len(arr) != 7 or not all(math.isfinite(x) and x >= 0 for x in arr):
+                raise ValidationError(f"arm.{name} = {v!r}", field=f"arm.{name}", expected="7 finite numbers >= 0")
+            object.__setattr__(self, name, tuple(arr))
+        _require_positive(self, "arm.", ("kp", "kd"))
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """The Franka Hand's fingers (PD-controlled actuators) and the weld constraints that hold a grasp.
+
+    Attributes:
+        finger_kp: N/m, finger_kd: N·s/m, the finger PD gains.
+        finger_speed: m/s, of the commanded opening and closing.
+        finger_closed: m, the smallest opening a close event commands.
+        finger_squeeze: m, per finger, how far inside the object's width (along the hand's finger axis,
+            at the planned grasp pose) a close event commands the fingers. The weld holds the object;
+            fingers commanded shut would squeeze it with ``finger_kp`` times the width and shoot it out
+            of the grip when the weld is released.
+        max_weld_gap: m, a close event welds the object only if the object lies within this distance of
+            the pose the weld holds it at (the hand's simulated pose times the planned ``X_HO``) and the
+            planned TCP is within this distance of the object's bounding box; otherwise the grasp
+            misses and the object stays where it is.
+    """
+
+    finger_kp: float = 1000.0
+    finger_kd: float = 20.0
+    finger_speed: float = 0.05
+    finger_closed: float = 0.0
+    finger_squeeze: float = 0.001
+    max_weld_gap: float = 0.02
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "grasp.", ("finger_kp", "finger_kd", "finger_speed", "max_weld_gap"))
+
+
+@dataclass(frozen=True)
+class ForceConfig:
+    """The admittance force loop of planned contact (:class:`~tbbf_planner.sim.force_loop.ForceLoop`).
+
+    While the plan expects contact, the joint set-point moves along the planned force direction,
+    integrating the error between the planned and the measured contact force; in guarded phases it
+    yields upwards when the support force grows.
+
+    Attributes:
+        admittance: m/(N·s), the loop's gain (set-point speed per newton of force error).
+        speed: m/s, the top speed of the set-point offset; offset_max: m, its largest size.
+        threshold: N, planned contact force above which the loop is active.
+        filter_s: s, time constant of the low-pass of the measured force.
+        period: s, the loop's update period (at least the plant's step).
+        contact_min: N, measured force along the planned direction below which there is no contact: the
+            set-point then searches towards the surface at ``search`` times the top speed, at most
+            ``search_depth`` m deep (a plan whose contact is not real in the simulation is not dragged
+            off its path).
+        guard: N, during Grasp, Release and a Use without planned force, the largest upward support
+            force of the environment on the hand and the held object before the set-point yields
+            upwards (an object placed onto a surface it meets a few millimetres early is set down, not
+            pressed in). None: no guard.
+        ff_ramp: s, the contact feed-forward ``-Jᵀw`` of a contact phase starts only once the loop
+            measures the contact, ramps in over this time, and stays on until the planned contact ends
+            (the arm approaches the surface under position control and does not push on thin air).
+            None: the feed-forward follows the plan's timing alone.
+        hold_normal: once the loop measures the contact, the planned path's further motion down into
+            the surface is dropped for the rest of that contact: along the surface normal (the world's
+            z, as every contact surface of a scene is the top of an object on the table) the force loop
+            alone moves the set-point (hybrid force/position control). Motion along the surface, and
+            up, is tracked as planned.
+    """
+
+    admittance: float = 0.002
+    speed: float = 0.03
+    offset_max: float = 0.02
+    threshold: float = 1.0
+    filter_s: float = 0.02
+    period: float = 0.006
+    contact_min: float = 0.5
+    search: float = 0.2
+    search_depth: float = 0.01
+    guard: float | None = 15.0
+    ff_ramp: float | None = 0.15
+    hold_normal: bool = True
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "force.", ("speed", "offset_max", "threshold", "filter_s", "period"))
+        _require_positive_or_none(self, "force.", "guard", "a force > 0 in N, or None")
+        _require_positive_or_none(self, "force.", "ff_ramp", "a time > 0 in s, or None")
+        _require_non_negative(self, "force.", ("admittance", "contact_min", "search"))
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """The Meshcat recording (``simulate(html=...)``) and what only it shows.
+
+    Attributes:
+        fps: frames per second of the recording.
+        table_thickness: m, of the table's visual box (its collision geometry is the half space z <= 0).
+    """
+
+    fps: float = 30.0
+    table_thickness: float = 0.05
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "replay.", ("fps", "table_thickness"))
+
+
+_PARTS = {"contact": ContactConfig, "arm": ArmControlConfig, "grasp": GraspConfig, "force": ForceConfig,
+          "replay": ReplayConfig}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Settings of the simulation check.
+
+    Attributes:
+        time_step: s, the discrete plant's step.
+        log_dt: s, the logging period (at least ``time_step``).
+        settle_time: s simulated after the trajectory's end, the arm holding its last sample.
+        realtime_rate: target real-time rate of the simulator; 0 = as fast as possible.
+        max_wall_time: s of wall-clock time after which the run stops with status SIM_ERROR and the
+            simulated time it reached (None: no limit).
+        contact: :class:`ContactConfig`. arm: :class:`ArmControlConfig`. grasp: :class:`GraspConfig`.
+        force: :class:`ForceConfig`, or None for no force loop (the contact feed-forward then follows
+            the plan's timing alone). replay: :class:`ReplayConfig`.
+    """
+
+    time_step: float = 0.004
+    log_dt: float = 0.01
+    settle_time: float = 0.5
+    realtime_rate: float = 0.0
+    max_wall_time: float | None = None
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    arm: ArmControlConfig = field(default_factory=ArmControlConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    force: ForceConfig | None = field(default_factory=ForceConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+
+    def __post_init__(self) -> None:
+        _require_positive_or_none(self, "", "max_wall_time", "None or a finite number of seconds > 0")
+        _require_positive(self, "", ("time_step", "log_dt"))
+        if self.log_dt < self.time_step:
+            raise ValidationError(f"log_dt {self.log_dt} < time_step {self.time_step}", field="log_dt",
+                                  expected=">= time_step")
+        for name, cls in _PARTS.items():
+            v = getattr(self, name)
+            if not (isinstance(v, cls) or (name == "force" and v is None)):
+                raise ValidationError(f"{name} is {type(v).__name__}", field=name,
+                                      expected=f"a {cls.__name__}" + (" or None" if name == "force" else ""))

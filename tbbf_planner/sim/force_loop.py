@@ -1,0 +1,184 @@
+"""The admittance force loop of planned contact, a Drake ``LeafSystem`` (:class:`ForceLoop`).
+
+Imported only when a simulation is built (it imports pydrake).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import ContactResults
+from pydrake.systems.framework import LeafSystem
+
+from tbbf_planner.robot import PandaKinematics
+from tbbf_planner.sim.config import ForceConfig
+from tbbf_planner.sim.contacts import BodyLabels, env_force_on_robot
+from tbbf_planner.therbligs import Therblig
+
+__all__ = ["ForceLoop"]
+
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+class ForceLoop(LeafSystem):
+    """Admittance force loop of a contact phase: it moves the arm's set-point along the planned force
+    direction until the measured contact force is the planned one.
+
+    While the plan expects contact (``|f_plan(t)| > threshold``, ``f_plan`` the force part of
+    ``TimedTrajectory.wrench_W``: the force of the environment on the hand), it measures the
+    (low-passed) contact force ``f`` of the environment on the hand and the held object, and integrates
+    the error of its component along ``n = f_plan / |f_plan|``: ``ż = admittance (|f_plan| - n·f)`` (m/s,
+    clamped to ``±speed``), ``z`` in ``[-offset_max, offset_max]``. The set-point of the joint
+    controllers moves by ``Δq = J(q_plan)⁺ [-z n; 0]`` (damped least squares): pushing into the surface
+    while the force is short of the plan, backing off while it is over. Without measured contact
+    (``n·f < contact_min``) it searches at ``search`` times the top speed. Outside contact ``z`` returns
+    to 0 at ``speed``. In a guarded phase (Grasp, Release, a Use without planned force) the upward
+    support force is kept below ``guard`` by lifting the set-point. A position offset instead of an
+    extra torque keeps the loop independent of the joint stiffness, as a Panda's force task is commonly
+    run: an admittance outer loop on an impedance-controlled arm. All parameters are those of
+    :class:`~tbbf_planner.sim.config.ForceConfig`.
+
+    Discrete, every ``max(period, time_step)`` s: deterministic. Inputs: the plant's state (``nx``) and
+    its ``ContactResults``. Outputs: ``dx_desired`` ``[Δq; 0]`` (14), added to the desired state
+    ``[q; dq]``, and ``tau_feedforward`` (7), the share of ``tau_ff`` (a trajectory of ``-Jᵀw``) that the
+    measured contact lets in (zeros without ``tau_ff``).
+
+    ``held`` (the held object's name) and ``labels`` (:class:`~tbbf_planner.sim.contacts.BodyLabels`)
+    are set by the run loop and the diagram builder.
+    """
+
+    def __init__(self, traj, cfg: ForceConfig, time_step: float, nx: int, tau_ff=None) -> None:
+        super().__init__()
+        self.kin = PandaKinematics()
+        self.traj = traj
+        self.t_k = np.asarray(traj.t, dtype=float)
+        self.F_k = np.asarray(traj.wrench_W, dtype=float)[:, :3]
+        self.on_k = np.linalg.norm(self.F_k, axis=1) > cfg.threshold
+        # guarded samples: Grasp, Release and contact-free Use (the hand or a held object meets a
+        # surface by plan, without a planned force)
+        codes = np.array([traj.segments[int(i)].therblig for i in np.asarray(traj.segment)], dtype=object)
+        self.guard_k = np.isin(codes, [Therblig.GRASP, Therblig.RELEASE, Therblig.USE]) & ~self.on_k
+        if cfg.guard is None:
+            self.guard_k[:] = False
+        self.cfg = cfg
+        self.held = ""
+        self.labels = BodyLabels({}, {}, {})
+        self.dt = max(cfg.period, time_step)
+        self.DeclareVectorInputPort("state", nx)
+        self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
+        # [z (m), filtered measured force along n (N), n (3), feed-forward share s (0..1),
+        #  contact latched (0/1), planned TCP position at the contact p0 (3, m)]
+        self.xd = self.DeclareDiscreteState(10)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
+        self.DeclareVectorOutputPort("dx_desired", 14, self._out, {self.discrete_state_ticket(self.xd)})
+        self.tau_ff = tau_ff
+        self.DeclareVectorOutputPort("tau_feedforward", 7, self._out_ff,
+                                     {self.discrete_state_ticket(self.xd), self.time_ticket()})
+
+    def _plan(self, t: float) -> tuple[np.ndarray, float]:
+        f = np.array([np.interp(t, self.t_k, self.F_k[:, c]) for c in range(3)])
+        return f, float(np.linalg.norm(f))
+
+    def _measured(self, context) -> np.ndarray:
+        return env_force_on_robot(self.get_input_port(1).Eval(context), self.labels, self.held)
+
+    def _update(self, context, xd) -> None:
+        cfg = self.cfg
+        x = np.array(context.get_discrete_state(self.xd).get_value())
+        z, f_f, n, share, latched, p0 = x[0], x[1], x[2:5], x[5], x[6], x[7:10]
+        t = context.get_time()
+        k = int(np.searchsorted(self.t_k, t))
+        if z == 0.0 and share == 0.0 and latched == 0.0 and not np.any(n) and not self.on_k[max(k - 1, 0):k + 1].any() \
+                and not self.guard_k[max(k - 1, 0):k + 1].any():
+            return  # idle, and no planned contact or guarded phase around t: the state stays (fast path)
+        f_plan, mag = self._plan(t)
+        if mag <= cfg.threshold:
+            # the planned contact is over: the next one starts without feed-forward, unlatched; the
+            # dropped normal motion becomes part of the offset, which then returns to 0 smoothly
+            if latched:
+                z -= self._dropped(t, p0) / max(float(n[2]), 0.5)
+            share, latched, p0 = 0.0, 0.0, np.zeros(3)
+        guard = mag <= cfg.threshold and bool(self.guard_k[min(max(k - 1, 0), self.guard_k.size - 1)])
+        if guard and (z == 0.0 or np.allclose(n, _UP)):
+            z, f_f, n = self._guard_step(context, z, f_f)
+        elif mag > cfg.threshold:
+            z, f_f, n, share, latched, p0 = self._contact_step(context, t, f_plan / mag, mag, z, f_f, n, share,
+                                                               latched, p0)
+        else:
+            dz = cfg.speed * self.dt
+            z = float(np.clip(0.0, z - dz, z + dz))
+            f_f = 0.0
+            if z == 0.0:
+                n = np.zeros(3)
+        xd.get_mutable_vector(self.xd).SetFromVector(np.r_[z, f_f, n, share, latched, p0])
+
+    def _guard_step(self, context, z: float, f_f: float) -> tuple[float, float, np.ndarray]:
+        """Force guard: the upward support force of the environment on the hand and the held object is
+        kept below ``guard`` by lifting the set-point (as an impedance-controlled arm yields when a
+        placed object meets its surface a few millimetres early). Returns ``(z, f_f, n)``."""
+        cfg, dt = self.cfg, self.dt
+        dz = cfg.speed * dt
+        a = dt / (cfg.filter_s + dt)
+        f_f = f_f + a * (float(_UP @ self._measured(context)) - f_f)
+        n = _UP
+        if f_f > cfg.guard:
+            z = float(max(z + max(cfg.admittance * (cfg.guard - f_f) * dt, -dz), -cfg.offset_max))
+        elif f_f < 0.5 * cfg.guard:
+            z = float(min(z + dz, 0.0))
+        if z == 0.0 and f_f < 0.5 * cfg.guard:
+            n, f_f = np.zeros(3), 0.0
+        return z, f_f, n
+
+    def _contact_step(self, context, t: float, n_new: np.ndarray, mag: float, z: float, f_f: float,
+                      n: np.ndarray, share: float, latched: float, p0: np.ndarray):
+        """Planned contact along ``n_new`` with ``mag`` N: search for the surface until the measured force
+        along ``n_new`` reaches ``contact_min``, then ramp the feed-forward in, latch the contact point
+        (``hold_normal``) and move ``z`` by the force error. Returns ``(z, f_f, n, share, latched, p0)``."""
+        cfg, dt = self.cfg, self.dt
+        dz = cfg.speed * dt
+        a = dt / (cfg.filter_s + dt)
+        fn = float(n_new @ self._measured(context))
+        f_f = fn if not np.any(n) else f_f + a * (fn - f_f)
+        if f_f < cfg.contact_min and share == 0.0:  # no contact yet: search towards it
+            z = max(z, min(z + cfg.search * dz, cfg.search_depth))
+        else:
+            if cfg.ff_ramp is not None:  # contact made: the feed-forward ramps in and stays
+                share = min(1.0, share + dt / cfg.ff_ramp)
+            if latched == 0.0 and cfg.hold_normal:
+                latched, p0 = 1.0, self._p_plan(t)
+            if f_f < cfg.contact_min:  # contact lost: search again
+                z = max(z, min(z + cfg.search * dz, cfg.search_depth))
+            else:
+                step = float(np.clip(cfg.admittance * (mag - f_f) * dt, -dz, dz))
+                z = float(np.clip(z + step, -cfg.offset_max, cfg.offset_max))
+        return z, f_f, n_new, share, latched, p0
+
+    def _p_plan(self, t: float) -> np.ndarray:
+        q = self.traj.at(float(np.clip(t, self.t_k[0], self.t_k[-1])))[0]
+        return self.kin.fk(q)[:3, 3].copy()
+
+    def _dropped(self, t: float, p0: np.ndarray) -> float:
+        """m, how far the plan has moved down into the surface since the contact at ``p0``."""
+        return max(float(p0[2] - self._p_plan(t)[2]), 0.0)
+
+    def _out_ff(self, context, output) -> None:
+        share = float(context.get_discrete_state(self.xd).get_value()[5])
+        if self.tau_ff is None or share == 0.0:
+            output.SetFromVector(np.zeros(7))
+            return
+        output.SetFromVector(share * np.asarray(self.tau_ff.value(context.get_time())).ravel())
+
+    def _out(self, context, output) -> None:
+        x = context.get_discrete_state(self.xd).get_value()
+        if (x[0] == 0.0 and x[6] == 0.0) or not np.any(x[2:5]):
+            output.SetFromVector(np.zeros(14))
+            return
+        t = float(np.clip(context.get_time(), self.t_k[0], self.t_k[-1]))
+        q = self.traj.at(t)[0]
+        J = self.kin.jacobian(q)
+        n = np.asarray(x[2:5])
+        dx = np.r_[-float(x[0]) * n, 0.0, 0.0, 0.0]
+        if x[6] > 0.0:  # contact latched: drop the plan's motion down into the surface since the contact
+            dx[2] += max(float(x[9]) - float(self.kin.fk(q)[2, 3]), 0.0)
+        dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), dx)
+        output.SetFromVector(np.r_[dq, np.zeros(7)])
