@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tbbf_planner.demo import atomic_write_bytes
+from tbbf_planner.io import atomic_write_bytes
 from tbbf_planner.therbligs import THERBLIG_COLORS
 from tbbf_planner.trajectory import TimedTrajectory
 

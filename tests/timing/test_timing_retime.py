@@ -100,7 +100,7 @@ def test_bad_config_is_named():
 def test_boundaries_never_collapse_a_segment():
     """Moving boundaries to rest points keeps every piece at least one knot interval long."""
     from tbbf_planner.therbligs import Segment
-    from tbbf_planner.timing.retime import _rest_boundaries
+    from tbbf_planner.timing.segments import rest_boundaries
 
     rng = np.random.default_rng(3)
     n = 40
@@ -110,7 +110,7 @@ def test_boundaries_never_collapse_a_segment():
     segs = tuple(Segment(t, a, b) for t, a, b in zip(th, bounds[:-1], bounds[1:]))
     seg_idx = np.concatenate([np.full(b - a, i) for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))])
     path = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs)
-    moved = _rest_boundaries(path, 3)
+    moved = rest_boundaries(path, 3)
     new = [0] + [moved.get(b, b) for b in bounds[1:-1]] + [n - 1]
     assert all(b > a for a, b in zip(new, new[1:])), new
     res = retime(path, config=TimingConfig(cross_check_drake=False))
@@ -133,17 +133,15 @@ def test_blend_parameter_keeps_uneven_steps_near_their_chords(kin):
     demonstration times. Parameterised by demonstration time the cubic swings off the polyline; the
     blend of time and joint arc length (the default) keeps closer to it."""
     from tbbf_planner.robot import PandaLimits
-    from tbbf_planner.therbligs import Segment
-    from tbbf_planner.timing.retime import _Retimer
+    from tbbf_planner.timing.toppra_piece import ToppraRetimer
 
     q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])
     e1, e2 = np.eye(7)[0], np.eye(7)[3]
     q = np.array([q0, q0 + 0.005 * e1, q0 + 0.1 * e1, q0 + 0.1 * e1 + 0.3 * e2, q0 + 0.1 * e1 + 0.6 * e2])
     t = np.arange(5) * 0.5
-    path = JointPath(q=q, t_demo=t, segment=np.zeros(5, int), segments=(Segment(Therblig.TRANSPORT_EMPTY, 0, 5),))
     dev = {}
     for mode in ("demo_time", "blend"):
-        rt = _Retimer(path, TimingConfig(path_parameter=mode, cross_check_drake=False), kin, PandaLimits.load())
+        rt = ToppraRetimer(TimingConfig(path_parameter=mode, cross_check_drake=False), kin, PandaLimits.load())
         f, T = rt.toppra(q, 1.0, np.zeros(6), t)
         dev[mode] = _chord_deviation(f, T, q)
     assert dev["blend"] < 0.8 * dev["demo_time"], dev  # 2.8 vs 3.8 cm
@@ -193,17 +191,14 @@ def test_repeated_knots_do_not_slow_a_transport(kin):
 
 def test_toppra_grid_holds_every_knot_and_midpoint(kin):
     from tbbf_planner.robot import PandaLimits
-    from tbbf_planner.therbligs import Segment
-    from tbbf_planner.timing.retime import _Retimer
+    from tbbf_planner.timing.toppra_piece import ToppraRetimer
 
-    path = JointPath(q=_REPEATED_KNOTS_Q, t_demo=_REPEATED_KNOTS_T, segment=np.zeros(14, int),
-                     segments=(Segment(Therblig.TRANSPORT_EMPTY, 0, 14),))
     s = np.array([0.0, 0.001, 0.0010000001, 0.3, 0.95, 1.0])
-    g = _Retimer(path, TimingConfig(gridpoints=20), kin, PandaLimits.load())._grid(s)
+    g = ToppraRetimer(TimingConfig(gridpoints=20), kin, PandaLimits.load()).grid(s)
     assert g[0] == 0.0 and g[-1] == 1.0 and np.all(np.diff(g) > 1e-6)
     for x in np.concatenate([s, 0.5 * (s[1:] + s[:-1])]):
         assert np.min(np.abs(g - x)) <= 1e-6
-    assert len(_Retimer(path, TimingConfig(gridpoints=20, grid_at_knots=False), kin, PandaLimits.load())._grid(s)) == 20
+    assert len(ToppraRetimer(TimingConfig(gridpoints=20, grid_at_knots=False), kin, PandaLimits.load()).grid(s)) == 20
 
 
 def test_a_piece_over_the_torque_limit_is_slowed_until_it_holds():
@@ -227,7 +222,7 @@ def test_boundaries_at_gripper_events_stay():
     """A Grasp's end is where the fingers close: moving it to a slower knot of the Transport after it
     timed the close event where the hand had already left the block (foam flipping, sim layout 4)."""
     from tbbf_planner.therbligs import Segment
-    from tbbf_planner.timing.retime import _rest_boundaries
+    from tbbf_planner.timing.segments import rest_boundaries
     from tbbf_planner.trajectory import GripperEvent
 
     n = 30
@@ -240,13 +235,13 @@ def test_boundaries_at_gripper_events_stay():
     segs = tuple(Segment(t, a, b) for t, a, b in zip(th, bounds[:-1], bounds[1:]))
     seg_idx = np.concatenate([np.full(b - a, i) for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))])
     free = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs)
-    assert _rest_boundaries(free, 3).get(20, 20) != 20  # without an event the boundary moves
+    assert rest_boundaries(free, 3).get(20, 20) != 20  # without an event the boundary moves
     held = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs,
                      events=(GripperEvent(19, "close", "block"),))
-    assert 17 <= _rest_boundaries(held, 3)[20] <= 19  # the piece ends by the time the fingers close
+    assert 17 <= rest_boundaries(held, 3)[20] <= 19  # the piece ends by the time the fingers close
     at_stop = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs,
                         events=(GripperEvent(20, "close", "block"),))
-    assert 17 <= _rest_boundaries(at_stop, 3)[20] <= 20
+    assert 17 <= rest_boundaries(at_stop, 3)[20] <= 20
 
 
 def test_transport_cubic_stays_inside_the_joint_limits(kin):
@@ -271,13 +266,13 @@ def test_transport_cubic_stays_inside_the_joint_limits(kin):
     pos = [v for v in res.verification if v["family"] == "position"]
     assert pos and max(v["max_ratio"] for v in pos) <= 1.0
     # the fixture is a real test: the plain cubic through these knots leaves the limit
-    from tbbf_planner.timing.retime import _Retimer
+    from tbbf_planner.timing.toppra_piece import ToppraRetimer
 
-    rt = _Retimer(path, TimingConfig(), kin, lim)
+    rt = ToppraRetimer(TimingConfig(), kin, lim)
     s = np.linspace(0, 1, 6) ** 0.5
     plain = CubicSpline(s, q, axis=0, bc_type="not-a-knot")(np.linspace(0, 1, 2001))
     assert plain[:, j].max() > hi[j]
-    q2, s2 = rt._within_limits(q, s)
+    q2, s2 = rt.within_limits(q, s)
     fine = CubicSpline(s2, q2, axis=0, bc_type="not-a-knot")(np.linspace(0, 1, 2001))
     assert q2.shape[0] > 6 and fine[:, j].max() <= hi[j] + 1e-6
 
@@ -307,14 +302,11 @@ def test_drake_toppra_cross_check_on_transports_ending_in_short_knot_intervals(k
     """With clamped (q' = 0) path ends and a uniform grid Drake's Toppra returned 1.1e6 s (and inf with
     100 grid points) for the first; on the planner's own path and grid the two agree."""
     from tbbf_planner.robot.limits import PandaLimits
-    from tbbf_planner.therbligs import Segment
-    from tbbf_planner.timing.retime import _Retimer
+    from tbbf_planner.timing.toppra_piece import ToppraRetimer
 
     q = np.array(_PLATE_TRANSPORTS[k])
     t = np.arange(len(q)) * 0.5
-    path = JointPath(q=q, t_demo=t, segment=np.zeros(len(q), int),
-                     segments=(Segment(Therblig.TRANSPORT_LOADED, 0, len(q)),))
-    rt = _Retimer(path, TimingConfig(), kin, PandaLimits.load())
+    rt = ToppraRetimer(TimingConfig(), kin, PandaLimits.load())
     for t_knots in (None, t):  # arc-length and blended parameter, as the planner's TOPPRA
         _, T = rt.toppra(q, 1.0, np.zeros(6), t_knots)
         T_drake = rt.drake_toppra(q, 1.0, t_knots)

@@ -1,0 +1,83 @@
+"""From the path's therblig segments to the pieces' knot ranges: boundaries moved to rest points, the
+gripper event each segment ends with, and the payload the hand carries."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tbbf_planner.therbligs import Therblig
+from tbbf_planner.trajectory import GripperEvent, JointPath
+
+__all__ = ["GRAVITY", "events_by_segment", "rest_boundaries", "knot_range", "payload_wrench"]
+
+GRAVITY = 9.81
+
+
+def events_by_segment(path: JointPath) -> dict[int, GripperEvent]:
+    """Which segment each gripper event ends: the Grasp (close) or Release (open) segment whose knot
+    range holds the event's knot (its last knot or the next segment's first), else the segment holding it."""
+    out: dict[int, GripperEvent] = {}
+    want = {"close": Therblig.GRASP, "open": Therblig.RELEASE}
+    for e in path.events:
+        at = int(round(e.at))
+        cands = [j for j, s in enumerate(path.segments) if s.start <= at <= s.stop]
+        pref = [j for j in cands if path.segments[j].therblig is want[e.action]]
+        if pref or cands:
+            out[(pref or cands)[0]] = e
+    return out
+
+
+def rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
+    """Move each segment boundary to the slowest knot (in demonstration timing) within ``window``
+    knots, so that every piece starts and ends where the demonstrated arm was (nearly) at rest.
+
+    Labelled boundaries come from an annotator or a segmenter and may sit a few frames into a
+    motion; a rest-to-rest piece planned from there would have to stop the arm abruptly.
+
+    A boundary at a gripper event (the knot of a close or open event, or the one after it) may move
+    back but not past the event's knot: the event is timed at its piece's end, and moved later it
+    would close or open the fingers after the hand has left the object. Every piece keeps at least one
+    knot interval.
+
+    Returns:
+        ``{labelled boundary knot: moved knot}`` for the boundaries between segments that have room.
+    """
+    q, t = path.q, path.t_demo
+    n = q.shape[0]
+    speed = np.full(n, np.inf)
+    if n >= 3:
+        dt = np.maximum(t[2:] - t[:-2], 1e-9)
+        speed[1:-1] = np.linalg.norm(q[2:] - q[:-2], axis=1) / dt
+    out: dict[int, int] = {}
+    starts = [s.start for s in path.segments] + [n]
+    pinned = {int(round(e.at)) + d: int(round(e.at)) for e in path.events for d in (0, 1)}
+    prev = starts[0]
+    for j in range(1, len(starts) - 1):
+        b = starts[j]
+        # never reach the previous (moved) boundary
+        lo = max(prev + 1, starts[j - 1] + 1, b - window)
+        hi = min(starts[j + 1] - 1, b + window, pinned.get(b, n))
+        if lo > hi:
+            continue
+        cand = np.arange(lo, hi + 1)
+        out[b] = int(cand[np.argmin(speed[cand])])
+        prev = out[b]
+    return out
+
+
+def knot_range(path: JointPath, bounds: dict[int, int], i: int) -> tuple[int, int]:
+    """The knots ``(a, b)`` (inclusive) the piece of segment ``i`` runs between, with the boundaries
+    moved by ``bounds`` (:func:`rest_boundaries`); the last segment runs to the last knot."""
+    seg = path.segments[i]
+    n = path.n_knots
+    a = bounds.get(seg.start, seg.start)
+    b = bounds.get(seg.stop, seg.stop) if i + 1 < len(path.segments) else n - 1
+    return a, min(b, n - 1)
+
+
+def payload_wrench(masses: dict[str, float] | None, held: str | None) -> np.ndarray:
+    """External wrench ``[f; tau]`` on the hand during a piece: the held payload's weight at the TCP
+    (zero where nothing is held or its mass is unknown)."""
+    if held is None or not masses or held not in masses:
+        return np.zeros(6)
+    return np.array([0.0, 0.0, -masses[held] * GRAVITY, 0.0, 0.0, 0.0])
