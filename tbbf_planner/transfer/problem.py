@@ -7,9 +7,10 @@ A problem file (every key but ``demo`` and ``new_poses``/``new_scene`` is option
       generate: {task: paper_stamping, scenario: com, seed: 0, index: 0, duration: 60.0}
       # file: demos/mine.npz       # relative to this YAML file
     segments: from_demo            # or a list of {therblig: G, start: 93, stop: 127, object: stamp},
-                                   # or predict (the default segmenter; {predict: model.pt} for another):
-                                   # objects bound by tbbf_planner.transfer.binding
-    bindings: {2: stamp}           # segment index -> object (overrides the demo's labels)
+                                   # or predict (the default segmenter; {predict: model.pt} for another;
+                                   # needs a segmenter, see below): objects bound by
+                                   # tbbf_planner.transfer.binding
+    bindings: {2: stamp}           # segment index -> object (overrides the labels, the list, the binder)
     new_poses:                     # object -> [x m, y m, yaw rad]; objects not named keep their demo pose
       stamp: [0.45, -0.20, 0.3]
     # new_scene: scene.json        # alternatively a whole scene file (relative to this YAML file)
@@ -18,6 +19,15 @@ A problem file (every key but ``demo`` and ``new_poses``/``new_scene`` is option
     knots: {stride: 6, contact_stride: 3}                       # see :class:`KnotConfig`
     backend: {name: casadi, options: {max_iter: 300}}
 
+A file becomes a :class:`TransferProblem` in steps: :func:`read_problem_spec` (the raw mapping),
+:func:`problem_demo` (the demonstration), :func:`problem_segments` (segmentation: the file's segments, or
+a segmenter's for ``predict``), :func:`bind_problem_segments` (binding,
+:func:`tbbf_planner.transfer.binding.bind_segments`) and :func:`build_problem` (poses and settings,
+validated). :func:`load_problem` runs them; :func:`tbbf_planner.stages.prepare_problem` runs them with the
+shipped segmenter and saves each step's artefact. This module does not import the segmenter: a caller
+injects one (``segmenter(demo, checkpoint or None) -> segments``). :func:`make_problem` builds a problem
+from a demonstration in memory through the same binding and validation.
+
 Errors are :class:`tbbf_planner.errors.ValidationError` naming the file, the field and what was expected.
 """
 
@@ -25,26 +35,44 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 
 from tbbf_planner.errors import TbbfError, ValidationError
 from tbbf_planner.therbligs import Segment, Therblig, validate_segments
+from tbbf_planner.transfer.binding import Bindings, BindingSource, bind_segments
 
-__all__ = ["Limits", "Tolerances", "KnotConfig", "BackendConfig", "DemoSpec", "TransferProblem",
-           "load_problem", "make_problem", "save_problem", "BACKENDS"]
+if TYPE_CHECKING:
+    from tbbf_planner.demo import Demonstration
+    from tbbf_planner.robot import PandaLimits
+    from tbbf_planner.scene import Scene
 
-log = logging.getLogger(__name__)
+__all__ = ["Limits", "Tolerances", "KnotConfig", "BackendConfig", "DemoSpec", "TransferProblem", "ProblemSpec",
+           "SegmentsSpec", "Segmenter", "read_problem_spec", "problem_demo", "segments_spec", "check_segments",
+           "given_segments", "problem_segments", "bind_problem_segments", "build_problem", "load_demo",
+           "load_problem", "make_problem", "problem_to_dict", "save_problem", "BACKENDS", "PROBLEM_KEYS",
+           "LIMIT_RANGES"]
 
 BACKENDS = ("casadi", "drake")
 PROBLEM_FORMAT = "tbbf.transfer_problem"
+#: The top-level keys of a problem file.
+PROBLEM_KEYS = ("format", "demo", "segments", "bindings", "new_poses", "new_scene", "limits", "tolerances",
+                "knots", "backend")
+
+#: The :class:`Limits` fields bounded beyond ``>= 0``, name -> ``(lo, hi)`` (every other number of limits
+#: and tolerances is ``>= 0``, every knot setting an integer ``>= 1``).
+LIMIT_RANGES: dict[str, tuple[float, float]] = {
+    "torque_margin": (0.0, 0.95), "velocity_scale": (1e-6, 1.0), "acceleration_scale": (1e-6, 1.0),
+    "force_max": (0.0, 1000.0), "retreat_slope": (1e-3, 10.0), "retreat_finger_slope": (1e-3, 10.0)}
+
+#: ``segmenter(demo, checkpoint or None) -> segments``: the therbligs of a demonstration (objects unset).
+Segmenter = Callable[["Demonstration", Path | None], Sequence[Segment]]
 
 
 def _num(value: Any, name: str, file, *, lo: float | None = None, hi: float | None = None,
@@ -109,8 +137,8 @@ class Limits:
             sphere model does not hold, would otherwise sweep it off sideways. The cone is about the hand's
             approach axis at the place pose (vertical for a hand pointing down). 0 height: no retreat.
         retreat_finger_slope: the cone's slope along the fingers' closing axis (the hand's y axis),
-            where the open fingers clear the object by about a centimetre: sideways by ``retreat_slope``
-            there a finger caught a 30-g foam block standing 9 cm tall and knocked it over.
+            narrower than ``retreat_slope``: there the open fingers clear the object by only about a
+            centimetre.
     """
 
     file: str | None = None
@@ -130,8 +158,7 @@ class Limits:
 class Tolerances:
     """Pose tolerances: hard keyframes (Grasp approach/grasp, Release place, Use ends) and the Use / Grasp /
     Release path (m, rad). The path's 2 mm / 0.02 rad keep a press's depth and a flat tool flat on its
-    surface (with 5 mm the optimiser shaved a 20-mm press to a hover above the pad, and with 0.05 rad it
-    tilted a scrubbing brush onto one edge); the simulated force loop makes up the last millimetres."""
+    surface; the simulated force loop makes up the last millimetres."""
 
     keyframe_position: float = 0.001
     keyframe_rotation: float = 0.01
@@ -187,7 +214,8 @@ def _generated(task: str, scenario: str, seed: int, index: int, duration: float)
     return generate_demonstration(task, scenario, seed, index=index, config=cfg)
 
 
-def _load_demo(spec: DemoSpec, file):
+def load_demo(spec: DemoSpec, file: str | Path | None = None) -> Demonstration:
+    """The demonstration ``spec`` names: loaded from its file, or generated (cached per process)."""
     from tbbf_planner.demo import Demonstration
 
     if spec.generate is not None:
@@ -212,7 +240,8 @@ def _load_demo(spec: DemoSpec, file):
 
 @dataclass(frozen=True, eq=False)
 class TransferProblem:
-    """A validated transfer problem (build with :func:`load_problem` or :func:`make_problem`).
+    """A validated transfer problem (build with :func:`load_problem`, :func:`make_problem` or
+    :func:`tbbf_planner.stages.prepare_problem`).
 
     Attributes:
         demo: the :class:`tbbf_planner.demo.Demonstration`; demo_spec: where it came from.
@@ -235,17 +264,7 @@ class TransferProblem:
     backend: BackendConfig = field(default_factory=BackendConfig)
     source: str | None = None
 
-    def with_backend(self, name: str, **options) -> TransferProblem:
-        if name not in BACKENDS:
-            raise ValidationError(f"got {name!r}", field="backend.name", expected=" or ".join(BACKENDS))
-        return dataclasses.replace(self, backend=BackendConfig(name, dict(self.backend.options, **options)))
-
-    def with_new_poses(self, poses: Mapping[str, Any]) -> TransferProblem:
-        new = dict(self.X_WO_new)
-        new.update(_parse_poses(poses, self.X_WO_demo, self.source, "new_poses"))
-        return dataclasses.replace(self, X_WO_new=new)
-
-    def panda_limits(self):
+    def panda_limits(self) -> PandaLimits:
         from tbbf_planner.robot import PandaLimits
 
         return PandaLimits.load(self.limits.file)
@@ -272,42 +291,117 @@ def _parse_poses(raw: Any, known: Mapping[str, np.ndarray], file, name: str) -> 
     return out
 
 
-def predicted_segments(demo, model=None, file=None) -> tuple[Segment, ...]:
-    """The demonstration's therbligs as the segmenter sees them (``model``: a checkpoint path, or None for
-    the shipped default), each bound to the object it acts on (:func:`tbbf_planner.transfer.binding.bind_objects`);
-    the demonstration's labels, if any, are not used."""
-    from tbbf_planner.segmentation.inference import SegmentationStatus, segment
-    from tbbf_planner.transfer.binding import bind_objects
+# ----------------------------------------------------------------------------- the steps of a problem file
 
-    res = segment(demo, model)
-    if res.status is not SegmentationStatus.OK:
-        raise ValidationError(f"the segmenter failed: {res.message}", file=file, field="segments",
-                              expected="a demonstration the segmenter can read, or segments given as a list")
-    segs = bind_objects(res.segments, demo)
-    log.info("segments predicted by %s: %d therbligs (%s)", res.model, len(segs),
-             " ".join(sg.therblig.code for sg in segs))
-    return tuple(segs)
+@dataclass(frozen=True)
+class ProblemSpec:
+    """A problem file's raw mapping (top-level keys checked), the file (None for a mapping given in code)
+    and the folder its relative paths are resolved against."""
+
+    raw: Mapping[str, Any]
+    file: str | None
+    base: Path
 
 
-def _segments(raw: Any, demo, file) -> tuple[Segment, ...]:
+@dataclass(frozen=True)
+class SegmentsSpec:
+    """The ``segments`` field: ``kind`` ``"from_demo"`` (the demonstration's labels), ``"list"``
+    (``entries``, the file's own) or ``"predict"`` (a segmenter's, ``model`` the checkpoint or None for
+    the shipped default)."""
+
+    kind: str
+    model: Path | None = None
+    entries: tuple[Any, ...] = ()
+
+
+def read_problem_spec(source: str | Path | Mapping[str, Any]) -> ProblemSpec:
+    """The raw spec of a problem YAML file, or of a mapping in its format (paths relative to the working
+    directory); only the top level is checked here.
+
+    Raises:
+        ValidationError: no such file, not YAML, not a mapping, an unknown key.
+    """
+    if isinstance(source, Mapping):
+        raw, file, base = source, None, Path.cwd()
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise ValidationError("no such file", file=path, expected="a transfer problem .yaml")
+        try:
+            raw = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            raise ValidationError(f"not valid YAML ({exc})", file=path) from None
+        file, base = str(path), path.parent
+    if not isinstance(raw, Mapping):
+        raise ValidationError(f"top level is {type(raw).__name__}", file=file, expected="a mapping")
+    for k in raw:
+        if k not in PROBLEM_KEYS:
+            raise ValidationError(f"unknown key {k!r}", file=file, field=k,
+                                  expected="one of " + ", ".join(sorted(PROBLEM_KEYS)))
+    return ProblemSpec(raw, file, base)
+
+
+def problem_demo(spec: ProblemSpec) -> tuple[DemoSpec, Demonstration]:
+    """The ``demo`` field: where the demonstration comes from, and the demonstration (generated ones cached)."""
+    file = spec.file
+    d = spec.raw.get("demo")
+    if not isinstance(d, Mapping) or (("file" in d) == ("generate" in d)):
+        raise ValidationError(f"got {d!r}", file=file, field="demo",
+                              expected="a mapping with exactly one of 'file' (path) or 'generate' ({task, ...})")
+    if "file" in d:
+        if not isinstance(d["file"], str):
+            raise ValidationError(f"got {d['file']!r}", file=file, field="demo.file", expected="a path")
+        demo_spec = DemoSpec(file=str((spec.base / d["file"]).resolve()))
+    else:
+        if not isinstance(d["generate"], Mapping):
+            raise ValidationError(f"got {d['generate']!r}", file=file, field="demo.generate",
+                                  expected="{task, scenario, seed, index, duration}")
+        demo_spec = DemoSpec(generate=dict(d["generate"]))
+    return demo_spec, load_demo(demo_spec, file)
+
+
+def segments_spec(raw: Any, file: str | Path | None = None, base: Path | None = None) -> SegmentsSpec:
+    """Parse a ``segments`` field (None: ``from_demo``); a ``{predict: CHECKPOINT}`` is resolved against
+    ``base`` and must exist."""
     if raw == "predict" or (isinstance(raw, Mapping) and set(raw) == {"predict"}):
         model = None
         if isinstance(raw, Mapping) and raw["predict"] is not None:
             model = Path(str(raw["predict"]))
-            if file is not None and not model.is_absolute():
-                model = Path(file).parent / model
+            if base is not None and not model.is_absolute():
+                model = base / model
             if not model.exists():
                 raise ValidationError(f"no checkpoint at {model}", file=file, field="segments.predict",
                                       expected="a segmentation checkpoint (.pt), or null for the shipped default")
-        return predicted_segments(demo, model, file)
+        return SegmentsSpec("predict", model)
     if raw is None or raw == "from_demo":
+        return SegmentsSpec("from_demo")
+    if isinstance(raw, list):
+        return SegmentsSpec("list", entries=tuple(raw))
+    raise ValidationError(f"got {raw!r}", file=file, field="segments",
+                          expected="'from_demo', 'predict', {predict: CHECKPOINT} or a list")
+
+
+def check_segments(segments: Sequence[Segment], demo: Demonstration, file: str | Path | None = None) -> tuple[Segment, ...]:
+    """``segments`` if they cover the demonstration's frames contiguously (:func:`validate_segments`)."""
+    segs = tuple(segments)
+    try:
+        validate_segments(segs, demo.n_frames)
+    except ValidationError as exc:
+        raise ValidationError(exc.message, file=file, field=exc.field or "segments", frame=exc.frame,
+                              therblig=exc.therblig, expected=exc.expected) from None
+    return segs
+
+
+def given_segments(sspec: SegmentsSpec, demo: Demonstration, file: str | Path | None = None) -> tuple[Segment, ...]:
+    """The segments of a ``from_demo`` or ``list`` field (checked), objects as given."""
+    if sspec.kind == "from_demo":
         segs = demo.segments
         if not segs:
             raise ValidationError("the demonstration has no labels", file=file, field="segments",
                                   expected="a list of segments, or a labelled demonstration")
-    elif isinstance(raw, list):
+    elif sspec.kind == "list":
         segs = []
-        for i, d in enumerate(raw):
+        for i, d in enumerate(sspec.entries):
             if not isinstance(d, Mapping):
                 raise ValidationError(f"got {d!r}", file=file, field=f"segments[{i}]",
                                       expected="{therblig, start, stop, object}")
@@ -317,57 +411,104 @@ def _segments(raw: Any, demo, file) -> tuple[Segment, ...]:
                 raise ValidationError(exc.message, file=file, field=f"segments[{i}]", expected=exc.expected,
                                       therblig=exc.therblig) from None
     else:
-        raise ValidationError(f"got {raw!r}", file=file, field="segments",
-                              expected="'from_demo', 'predict', {predict: CHECKPOINT} or a list")
-    try:
-        validate_segments(segs, demo.n_frames)
-    except ValidationError as exc:
-        raise ValidationError(exc.message, file=file, field=exc.field or "segments", frame=exc.frame,
-                              therblig=exc.therblig, expected=exc.expected) from None
-    return tuple(segs)
+        raise ValidationError("segments: predict needs a segmenter", file=file, field="segments",
+                              expected="a problem loaded with tbbf_planner.load_problem or "
+                                       "tbbf_planner.stages.prepare_problem, which run the shipped segmenter "
+                                       "(in code: segmenter=tbbf_planner.stages.mgsf_segmenter)")
+    return check_segments(segs, demo, file)
 
 
-def _build(raw: Mapping[str, Any], file, base: Path) -> TransferProblem:
+def problem_segments(spec: ProblemSpec, demo: Demonstration, segmenter: Segmenter | None = None) -> tuple[Segment, ...]:
+    """The segmentation step of a problem file: its ``segments`` field, running ``segmenter`` (called as
+    ``segmenter(demo, checkpoint or None)``) only if it says ``predict``.
+
+    Raises:
+        ValidationError: a ``predict`` field and no ``segmenter`` (use :func:`tbbf_planner.load_problem`
+            or :func:`tbbf_planner.stages.prepare_problem`), or segments that do not cover the demonstration.
+    """
+    sspec = segments_spec(spec.raw.get("segments"), spec.file, spec.base)
+    if sspec.kind == "predict" and segmenter is not None:
+        try:
+            segs = segmenter(demo, sspec.model)
+        except ValidationError as exc:
+            if exc.file is not None:
+                raise
+            raise ValidationError(exc.message, file=spec.file, field=exc.field or "segments", frame=exc.frame,
+                                  therblig=exc.therblig, expected=exc.expected) from None
+        return check_segments(segs, demo, spec.file)
+    return given_segments(sspec, demo, spec.file)
+
+
+def bind_problem_segments(spec: ProblemSpec, demo: Demonstration, segments: Sequence[Segment], *,
+                          scene: Scene | None = None) -> Bindings:
+    """The binding step of a problem file: the objects its segments came with (the demonstration's labels,
+    the file's list), the binding rule for predicted segments, then the file's ``bindings`` (which
+    override); on ``scene`` (default: the demonstration's own)."""
+    kind = segments_spec(spec.raw.get("segments"), spec.file, spec.base).kind
+    origin = {"from_demo": BindingSource.LABELS, "list": BindingSource.FILE}.get(kind, BindingSource.GIVEN)
+    return bind_segments(segments, demo, origin=origin, use_rule=kind == "predict",
+                         overrides=spec.raw.get("bindings") or None, scene=scene, file=spec.file)
+
+
+def build_problem(spec: ProblemSpec, demo_spec: DemoSpec, demo: Demonstration,
+                  segments: Sequence[Segment]) -> TransferProblem:
+    """The build step of a problem file: its new poses (or new scene), back-end, limits, tolerances and
+    knots around the bound ``segments``, validated as :func:`make_problem` validates.
+
+    Raises:
+        ValidationError: naming the file, the field and what was expected.
+    """
     from tbbf_planner.scene import Scene
 
-    if not isinstance(raw, Mapping):
-        raise ValidationError(f"top level is {type(raw).__name__}", file=file, expected="a mapping")
-    known = {"format", "demo", "segments", "bindings", "new_poses", "new_scene", "limits", "tolerances",
-             "knots", "backend"}
-    for k in raw:
-        if k not in known:
-            raise ValidationError(f"unknown key {k!r}", file=file, field=k, expected="one of " + ", ".join(sorted(known)))
-    d = raw.get("demo")
-    if not isinstance(d, Mapping) or (("file" in d) == ("generate" in d)):
-        raise ValidationError(f"got {d!r}", file=file, field="demo",
-                              expected="a mapping with exactly one of 'file' (path) or 'generate' ({task, ...})")
-    if "file" in d:
-        if not isinstance(d["file"], str):
-            raise ValidationError(f"got {d['file']!r}", file=file, field="demo.file", expected="a path")
-        spec = DemoSpec(file=str((base / d["file"]).resolve()))
+    raw, file, base = spec.raw, spec.file, spec.base
+    scene = _scene_of(demo, file)
+    X_demo = {o.name: o.X_WO for o in scene.objects}
+    if ("new_poses" in raw) == ("new_scene" in raw):
+        raise ValidationError("give exactly one of new_poses / new_scene", file=file, field="new_poses",
+                              expected="'new_poses: {obj: [x, y, yaw]}' or 'new_scene: scene.json'")
+    if "new_poses" in raw:
+        new_poses: Any = _parse_poses(raw["new_poses"], X_demo, file, "new_poses")
     else:
-        if not isinstance(d["generate"], Mapping):
-            raise ValidationError(f"got {d['generate']!r}", file=file, field="demo.generate",
-                                  expected="{task, scenario, seed, index, duration}")
-        spec = DemoSpec(generate=dict(d["generate"]))
-    demo = _load_demo(spec, file)
-    segs = list(_segments(raw.get("segments"), demo, file))
+        path = base / str(raw["new_scene"])
+        try:
+            new_poses = Scene.load(path)
+        except ValidationError as exc:
+            raise ValidationError(exc.message, file=file, field=f"new_scene ({path})", expected=exc.expected) from None
+    be = raw.get("backend") or {}
+    if not isinstance(be, Mapping):
+        raise ValidationError(f"got {be!r}", file=file, field="backend", expected="{name, options}")
+    opts = be.get("options") or {}
+    if not isinstance(opts, Mapping):
+        raise ValidationError(f"got {opts!r}", file=file, field="backend.options", expected="a mapping")
+    lim_raw = raw.get("limits") or {}
+    if not isinstance(lim_raw, Mapping):
+        raise ValidationError(f"got {type(lim_raw).__name__}", file=file, field="limits", expected="a mapping")
+    lim_raw = dict(lim_raw)
+    lim_file = lim_raw.pop("file", None)
+    limits = dataclasses.replace(_from_mapping(Limits, lim_raw, "limits", file),
+                                 file=None if lim_file is None else str((base / lim_file).resolve()))
+    return _assemble(demo, demo_spec, segments, new_poses, limits=limits,
+                     tolerances=_from_mapping(Tolerances, raw.get("tolerances"), "tolerances", file),
+                     knots=_from_mapping(KnotConfig, raw.get("knots"), "knots", file),
+                     backend=BackendConfig(be.get("name", "casadi"), dict(opts)), file=file)
+
+
+def _scene_of(demo, file):
     scene = demo.scene_obj()
     if scene is None:
         raise ValidationError("the demonstration has no scene", file=file, field="demo",
                               expected="a demonstration with scene_json (object poses)")
+    return scene
+
+
+def _assemble(demo, demo_spec: DemoSpec, segments: Sequence[Segment], new_poses: Any, *, limits: Limits,
+              tolerances: Tolerances, knots: KnotConfig, backend: BackendConfig, file) -> TransferProblem:
+    """The validation :func:`build_problem` and :func:`make_problem` share, and the problem."""
+    from tbbf_planner.scene import Scene
+
+    scene = _scene_of(demo, file)
     X_demo = {o.name: o.X_WO for o in scene.objects}
-    b = raw.get("bindings") or {}
-    if not isinstance(b, Mapping):
-        raise ValidationError(f"got {b!r}", file=file, field="bindings", expected="a mapping segment index -> object")
-    for k, obj in b.items():
-        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < len(segs):
-            raise ValidationError(f"segment index {k!r}", file=file, field=f"bindings.{k}",
-                                  expected=f"an integer 0..{len(segs) - 1}")
-        if obj is not None and obj not in X_demo:
-            raise ValidationError(f"unknown object {obj!r}", file=file, field=f"bindings.{k}",
-                                  expected="one of " + ", ".join(X_demo))
-        segs[k] = dataclasses.replace(segs[k], obj=obj)
+    segs = check_segments(segments, demo, file)
     for i, s in enumerate(segs):
         if s.obj is not None and s.obj not in X_demo:
             raise ValidationError(f"segment acts on unknown object {s.obj!r}", file=file, field=f"segments[{i}]",
@@ -375,93 +516,77 @@ def _build(raw: Mapping[str, Any], file, base: Path) -> TransferProblem:
         if s.obj is None and s.therblig in (Therblig.GRASP, Therblig.RELEASE, Therblig.USE):
             raise ValidationError("a Grasp/Use/Release segment needs an object", file=file,
                                   field=f"bindings.{i}", therblig=s.therblig.code, expected="an object name")
-    if ("new_poses" in raw) == ("new_scene" in raw):
-        raise ValidationError("give exactly one of new_poses / new_scene", file=file, field="new_poses",
-                              expected="'new_poses: {obj: [x, y, yaw]}' or 'new_scene: scene.json'")
-    X_new = dict(X_demo)
-    if "new_poses" in raw:
-        X_new.update(_parse_poses(raw["new_poses"], X_demo, file, "new_poses"))
-    else:
-        path = base / str(raw["new_scene"])
-        try:
-            new_scene = Scene.load(path)
-        except ValidationError as exc:
-            raise ValidationError(exc.message, file=file, field=f"new_scene ({path})", expected=exc.expected) from None
-        for o in new_scene.objects:
-            if o.name in X_new:
-                X_new[o.name] = o.X_WO
-    be = raw.get("backend") or {}
-    if not isinstance(be, Mapping):
-        raise ValidationError(f"got {be!r}", file=file, field="backend", expected="{name, options}")
-    name = be.get("name", "casadi")
-    if name not in BACKENDS:
-        raise ValidationError(f"got {name!r}", file=file, field="backend.name", expected=" or ".join(BACKENDS))
-    opts = be.get("options") or {}
-    if not isinstance(opts, Mapping):
-        raise ValidationError(f"got {opts!r}", file=file, field="backend.options", expected="a mapping")
-    lim_raw = dict(raw.get("limits") or {})
-    lim_file = lim_raw.pop("file", None)
-    limits = dataclasses.replace(_from_mapping(Limits, {k: v for k, v in lim_raw.items()}, "limits", file),
-                                 file=None if lim_file is None else str((base / lim_file).resolve()))
-    for key, lo, hi in (("torque_margin", 0.0, 0.95), ("velocity_scale", 1e-6, 1.0),
-                        ("acceleration_scale", 1e-6, 1.0), ("force_max", 0.0, 1000.0),
-                        ("retreat_slope", 1e-3, 10.0), ("retreat_finger_slope", 1e-3, 10.0)):
-        _num(getattr(limits, key), f"limits.{key}", file, lo=lo, hi=hi)
-    return TransferProblem(
-        demo=demo, demo_spec=spec, segments=tuple(segs), X_WO_demo=X_demo, X_WO_new=X_new, scene=scene,
-        limits=limits, tolerances=_from_mapping(Tolerances, raw.get("tolerances"), "tolerances", file),
-        knots=_from_mapping(KnotConfig, raw.get("knots"), "knots", file),
-        backend=BackendConfig(name, dict(opts)), source=None if file is None else str(file))
-
-
-def load_problem(path: str | Path) -> TransferProblem:
-    """Read and validate a problem YAML file.
-
-    Raises:
-        ValidationError: naming the file, the field and what was expected.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ValidationError("no such file", file=path, expected="a transfer problem .yaml")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ValidationError(f"not valid YAML ({exc})", file=path) from None
-    return _build(raw, path, path.parent)
-
-
-def make_problem(demo, new_poses: Mapping[str, Any] | Any, *, segments=None, bindings=None,
-                 limits: Limits | None = None, tolerances: Tolerances | None = None,
-                 knots: KnotConfig | None = None, backend: str = "casadi", options=None,
-                 demo_spec: DemoSpec | None = None) -> TransferProblem:
-    """A problem from a demonstration in memory and the new object poses.
-
-    Args:
-        demo: a :class:`tbbf_planner.demo.Demonstration` with labels (or give ``segments``) and a scene.
-        new_poses: object -> ``[x, y, yaw]`` (m, rad) or ``(4, 4)`` pose, or a :class:`tbbf_planner.scene.Scene`.
-        segments: list of :class:`Segment` (default: the demonstration's labels and bindings), or
-            ``"predict"`` for the default segmenter's (:func:`predicted_segments`).
-        bindings: segment index -> object, overriding.
-        demo_spec: where the demo came from, for :func:`save_problem` (default: its source file, if any).
-    """
-    from tbbf_planner.scene import Scene
-
-    scene = demo.scene_obj()
-    if scene is None:
-        raise ValidationError("the demonstration has no scene", field="demo", expected="a scene (object poses)")
-    X_demo = {o.name: o.X_WO for o in scene.objects}
-    if isinstance(segments, str):
-        segs = list(_segments(segments, demo, None))
-    else:
-        segs = list(segments) if segments is not None else list(_segments(None, demo, None))
-    validate_segments(segs, demo.n_frames)
-    for k, obj in (bindings or {}).items():
-        segs[int(k)] = dataclasses.replace(segs[int(k)], obj=obj)
     X_new = dict(X_demo)
     if isinstance(new_poses, Scene):
         X_new.update({o.name: o.X_WO for o in new_poses.objects if o.name in X_demo})
     else:
-        X_new.update(_parse_poses(new_poses, X_demo, None, "new_poses"))
+        X_new.update(_parse_poses(new_poses, X_demo, file, "new_poses"))
+    if backend.name not in BACKENDS:
+        raise ValidationError(f"got {backend.name!r}", file=file, field="backend.name", expected=" or ".join(BACKENDS))
+    limits = dataclasses.replace(_from_mapping(Limits, {k: v for k, v in dataclasses.asdict(limits).items()
+                                                        if k != "file"}, "limits", file), file=limits.file)
+    for key, (lo, hi) in LIMIT_RANGES.items():
+        _num(getattr(limits, key), f"limits.{key}", file, lo=lo, hi=hi)
+    return TransferProblem(
+        demo=demo, demo_spec=demo_spec, segments=segs, X_WO_demo=X_demo, X_WO_new=X_new, scene=scene,
+        limits=limits, tolerances=_from_mapping(Tolerances, dataclasses.asdict(tolerances), "tolerances", file),
+        knots=_from_mapping(KnotConfig, dataclasses.asdict(knots), "knots", file),
+        backend=BackendConfig(backend.name, dict(backend.options)), source=None if file is None else str(file))
+
+
+def load_problem(path: str | Path, *, segmenter: Segmenter | None = None) -> TransferProblem:
+    """Read and validate a problem YAML file: the steps :func:`tbbf_planner.stages.prepare_problem` runs
+    (segment, bind, build), without their artefacts.
+
+    Args:
+        path: the problem file.
+        segmenter: ``segmenter(demo, checkpoint or None) -> segments`` for a ``segments: predict`` file
+            (:func:`tbbf_planner.load_problem` passes the shipped one); without it such a file is an error.
+
+    Raises:
+        ValidationError: naming the file, the field and what was expected.
+    """
+    spec = read_problem_spec(path)
+    demo_spec, demo = problem_demo(spec)
+    segs = problem_segments(spec, demo, segmenter)
+    return build_problem(spec, demo_spec, demo, bind_problem_segments(spec, demo, segs).segments)
+
+
+def make_problem(demo: Demonstration, new_poses: Mapping[str, Any] | Scene, *,
+                 segments: Sequence[Segment] | str | Mapping[str, Any] | None = None,
+                 bindings: Mapping[int, str | None] | None = None, limits: Limits | None = None,
+                 tolerances: Tolerances | None = None, knots: KnotConfig | None = None, backend: str = "casadi",
+                 options: Mapping[str, Any] | None = None, demo_spec: DemoSpec | None = None,
+                 segmenter: Segmenter | None = None) -> TransferProblem:
+    """A problem from a demonstration in memory and the new object poses, validated as a problem file is.
+
+    Args:
+        demo: a :class:`tbbf_planner.demo.Demonstration` with labels (or give ``segments``) and a scene.
+        new_poses: object -> ``[x, y, yaw]`` (m, rad) or ``(4, 4)`` pose, or a :class:`tbbf_planner.scene.Scene`.
+        segments: list of :class:`Segment` (default: the demonstration's labels and bindings), or a
+            ``segments`` field of a problem file (``"from_demo"``, ``"predict"``, ``{predict: CHECKPOINT}``);
+            predicted segments are bound by :mod:`tbbf_planner.transfer.binding`'s rule.
+        bindings: segment index -> object, overriding.
+        segmenter: for ``"predict"``, as for :func:`load_problem`.
+        demo_spec: where the demo came from, for :func:`save_problem` (default: its source file, if any).
+    """
+    if segments is None or isinstance(segments, (str, Mapping)):
+        sspec = segments_spec(segments, None, Path.cwd())
+        if sspec.kind == "predict" and segmenter is not None:
+            segs, origin = check_segments(segmenter(demo, sspec.model), demo), BindingSource.GIVEN
+        else:
+            segs, origin = given_segments(sspec, demo), BindingSource.LABELS
+        predicted = sspec.kind == "predict"
+    else:
+        segs, origin, predicted = check_segments(segments, demo), BindingSource.GIVEN, False
+    if bindings is not None and not isinstance(bindings, Mapping):
+        raise ValidationError(f"got {bindings!r}", field="bindings", expected="a mapping segment index -> object")
+    try:
+        overrides = {int(k): v for k, v in (bindings or {}).items()}
+    except (TypeError, ValueError):
+        raise ValidationError(f"got {bindings!r}", field="bindings", expected="segment indices (integers)") from None
+    bound = bind_segments(segs, demo, origin=origin, use_rule=predicted, overrides=overrides,
+                          overrides_source=BindingSource.GIVEN)
     if demo_spec is None:
         m = demo.meta
         if demo.source is not None:
@@ -472,12 +597,9 @@ def make_problem(demo, new_poses: Mapping[str, Any] | Any, *, segments=None, bin
                                            "duration": float(m.get("config", {}).get("duration", 60.0))})
         else:
             demo_spec = DemoSpec()
-    if backend not in BACKENDS:
-        raise ValidationError(f"got {backend!r}", field="backend", expected=" or ".join(BACKENDS))
-    return TransferProblem(demo=demo, demo_spec=demo_spec, segments=tuple(segs), X_WO_demo=X_demo,
-                           X_WO_new=X_new, scene=scene, limits=limits or Limits(),
-                           tolerances=tolerances or Tolerances(), knots=knots or KnotConfig(),
-                           backend=BackendConfig(backend, dict(options or {})))
+    return _assemble(demo, demo_spec, bound.segments, new_poses, limits=limits or Limits(),
+                     tolerances=tolerances or Tolerances(), knots=knots or KnotConfig(),
+                     backend=BackendConfig(backend, dict(options or {})), file=None)
 
 
 def _xy_yaw(X: np.ndarray) -> list[float]:
@@ -508,7 +630,7 @@ def problem_to_dict(problem: TransferProblem, base: Path | None = None) -> dict:
 
 def save_problem(problem: TransferProblem, path: str | Path, *, overwrite: bool = False) -> Path:
     """Write ``problem`` as a YAML problem file (atomic; refuses to overwrite unless asked)."""
-    from tbbf_planner.demo import atomic_write_bytes
+    from tbbf_planner.io import atomic_write_bytes
 
     path = Path(path)
     text = yaml.safe_dump(problem_to_dict(problem, path.parent), sort_keys=False)

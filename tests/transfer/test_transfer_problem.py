@@ -1,5 +1,6 @@
-"""Problem files: loading, named errors, round trip."""
+"""Problem files: loading, named errors, round trip; make_problem's validation; binding."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +8,10 @@ import pytest
 import yaml
 
 from tbbf_planner.errors import ValidationError
-from tbbf_planner.transfer.problem import _generated, load_problem, make_problem, save_problem
+from tbbf_planner.therbligs import Therblig
+from tbbf_planner.transfer.binding import BindingSource, bind_segments
+from tbbf_planner.transfer.problem import (KnotConfig, Limits, Tolerances, _generated, load_problem, make_problem,
+                                           save_problem)
 
 PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
 GEN = {"task": "paper_stamping", "scenario": "sim", "seed": 0, "index": 0, "duration": 60.0}
@@ -83,8 +87,6 @@ def test_demo_file_relative_to_the_problem(tmp_path):
 def test_objects_are_bound_as_the_labels_bind_them(task):
     """The binding rule (nearest footprint at the grasp / use, the support under a release, the next
     contact's object for a transport) gives every segment the object its label names."""
-    import dataclasses
-
     from tbbf_planner.data.generator import GeneratorConfig, generate_demonstration
     from tbbf_planner.transfer.binding import bind_objects
 
@@ -98,6 +100,7 @@ def test_segments_predicted_by_the_default_segmenter(tmp_path):
     """``segments: predict`` runs the shipped segmenter on the demonstration (its labels unused), binds
     the objects and solves; a missing checkpoint is a named error."""
     from tbbf_planner.segmentation.inference import DEFAULT_CHECKPOINT
+    from tbbf_planner.stages import load_problem
     from tbbf_planner.transfer import TransferStatus, solve
 
     if not DEFAULT_CHECKPOINT.exists():
@@ -115,3 +118,49 @@ def test_segments_predicted_by_the_default_segmenter(tmp_path):
     data["segments"] = {"predict": "nope.pt"}
     with pytest.raises(ValidationError, match="segments.predict"):
         load_problem(_write(tmp_path, data))
+
+
+@pytest.mark.parametrize("kwargs, field, match", [
+    ({"bindings": {99: "stamp"}}, "bindings.99", "integer"),
+    ({"bindings": {1: "nothing"}}, "bindings.1", "unknown object"),
+    ({"limits": Limits(torque_margin=1.5)}, "limits.torque_margin", r"in \[0.0, 0.95\]"),
+    ({"limits": Limits(force_max=float("nan"))}, "limits.force_max", "finite"),
+    ({"tolerances": Tolerances(path_position=-1.0)}, "tolerances.path_position", "number"),
+    ({"knots": KnotConfig(stride=0)}, "knots.stride", "integer"),
+    ({"backend": "gurobi"}, "backend.name", "casadi"),
+    ({"segments": "guess"}, "segments", "from_demo"),
+])
+def test_make_problem_validates_as_load_problem_does(kwargs, field, match):
+    demo = _generated("paper_stamping", "sim", 0, 0, 60.0)
+    with pytest.raises(ValidationError, match=match) as info:
+        make_problem(demo, {}, **kwargs)
+    assert info.value.field is not None and info.value.field.startswith(field)
+
+
+def test_make_problem_needs_objects_on_contact_segments():
+    demo = _generated("paper_stamping", "sim", 0, 0, 60.0)
+    i = next(k for k, s in enumerate(demo.segments) if s.therblig is Therblig.GRASP)
+    with pytest.raises(ValidationError, match="needs an object") as info:
+        make_problem(demo, {}, bindings={i: None})
+    assert info.value.field == f"bindings.{i}"
+    segs = [dataclasses.replace(s, obj=None) for s in demo.segments]
+    with pytest.raises(ValidationError, match="needs an object"):
+        make_problem(demo, {}, segments=segs)
+    with pytest.raises(ValidationError, match="prepare_problem"):
+        make_problem(demo, {}, segments="predict")
+
+
+def test_binding_records_the_rule_and_its_evidence():
+    """Unbound segments bound by the rule name their objects as the labels do, each with its evidence."""
+    demo = _generated("paper_stamping", "sim", 0, 0, 60.0)
+    segs = [dataclasses.replace(s, obj=None) for s in demo.segments]
+    b = bind_segments(segs, demo, origin=BindingSource.GIVEN, use_rule=True)
+    assert [s.obj for s in b.segments] == [s.obj for s in demo.segments]
+    assert all(d.source is BindingSource.RULE and d.evidence["rule"] for d in b.decisions)
+    for d in b.decisions:
+        if d.therblig is Therblig.GRASP:
+            assert d.evidence["distance"] <= d.evidence["runner_up"]["distance"]
+    kept = bind_segments(demo.segments, demo, origin=BindingSource.LABELS, overrides={0: "paper"})
+    assert kept.decisions[0].source is BindingSource.FILE and kept.segments[0].obj == "paper"
+    assert all(d.source is BindingSource.LABELS for d in kept.decisions[1:])
+    assert kept.to_dict()["bindings"][1]["source"] == "labels"

@@ -1,0 +1,151 @@
+"""The front of the pipeline as separate steps: segment -> bind -> build, each with its artefact.
+
+:func:`prepare_problem` turns a problem file (or its mapping) into a
+:class:`~tbbf_planner.transfer.problem.TransferProblem`:
+
+1. **segment** (:func:`segment_stage`): the file's ``segments`` — the demonstration's labels, the file's
+   own list, or, only if it says ``predict``, the shipped MGSF segmenter's
+   (:func:`tbbf_planner.segmentation.inference.segment`). Artefact ``segments.json``
+   (:data:`SEGMENTS_FORMAT`): where the segments came from, the model and checkpoint, the status, the
+   segments (therblig, start, stop) and the per-frame probabilities when a segmenter gave them.
+2. **bind** (:func:`tbbf_planner.transfer.problem.bind_problem_segments`): each segment's object and how
+   it was decided. Artefact ``bindings.json`` (:data:`tbbf_planner.transfer.binding.BINDINGS_FORMAT`).
+3. **build** (:func:`tbbf_planner.transfer.problem.build_problem`): new poses, limits and the rest,
+   validated.
+
+The segmenter lives here, not in :mod:`tbbf_planner.transfer`, which takes it as an argument
+(:func:`mgsf_segmenter`).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from tbbf_planner.errors import ValidationError
+from tbbf_planner.io import write_json
+from tbbf_planner.therbligs import Segment, Therblig
+from tbbf_planner.transfer.problem import (ProblemSpec, TransferProblem, bind_problem_segments, build_problem,
+                                           check_segments, problem_demo, problem_segments, read_problem_spec,
+                                           segments_spec)
+
+if TYPE_CHECKING:
+    from tbbf_planner.demo import Demonstration
+
+__all__ = ["SegmentsResult", "segment_stage", "mgsf_segmenter", "prepare_problem", "load_problem",
+           "SEGMENTS_FORMAT"]
+
+log = logging.getLogger(__name__)
+
+SEGMENTS_FORMAT = "tbbf.segments"
+SEGMENTS_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SegmentsResult:
+    """The segmentation step's result.
+
+    Attributes:
+        segments: therblig segments over the demonstration's frames (objects as the source gave them).
+        source: ``"from_demo"``, ``"list"`` (the problem file's) or ``"predict"``.
+        status: ``"ok"`` or ``"failed"`` (with ``message``).
+        model, checkpoint: the segmenter's model name and checkpoint file (None unless ``predict``).
+        probabilities: ``(n, 7)`` per-frame therblig probabilities from the segmenter, or None.
+        message: why the segmenter failed, when it did.
+    """
+
+    segments: tuple[Segment, ...]
+    source: str
+    status: str = "ok"
+    model: str | None = None
+    checkpoint: str | None = None
+    probabilities: np.ndarray | None = None
+    message: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``segments.json`` artefact."""
+        return {"format": SEGMENTS_FORMAT, "version": SEGMENTS_VERSION, "source": self.source,
+                "status": self.status, "message": self.message, "model": self.model,
+                "checkpoint": self.checkpoint, "therbligs": [t.code for t in Therblig],
+                "segments": [{"therblig": s.therblig.code, "start": int(s.start), "stop": int(s.stop)}
+                             for s in self.segments],
+                "probabilities": None if self.probabilities is None else np.round(self.probabilities, 5).tolist()}
+
+
+def _run_mgsf(demo: Demonstration, checkpoint: Path | None) -> SegmentsResult:
+    """The shipped segmenter on ``demo`` (``checkpoint`` None: the default one); a failure is a result."""
+    from tbbf_planner.segmentation.inference import SegmentationStatus, default_checkpoint, segment
+
+    res = segment(demo, checkpoint)
+    ckpt = str(checkpoint if checkpoint is not None else default_checkpoint())
+    if res.status is not SegmentationStatus.OK:
+        return SegmentsResult((), "predict", "failed", res.model or None, ckpt, message=res.message)
+    log.info("segments predicted by %s: %d therbligs (%s)", res.model, len(res.segments),
+             " ".join(sg.therblig.code for sg in res.segments))
+    return SegmentsResult(tuple(res.segments), "predict", "ok", res.model, ckpt, res.probabilities)
+
+
+def _failed(result: SegmentsResult, file: str | Path | None) -> ValidationError:
+    return ValidationError(f"the segmenter failed: {result.message}", file=file, field="segments",
+                           expected="a demonstration the segmenter can read, or segments given as a list")
+
+
+def mgsf_segmenter(demo: Demonstration, checkpoint: Path | None = None) -> tuple[Segment, ...]:
+    """The shipped MGSF segmenter as a :data:`tbbf_planner.transfer.problem.Segmenter`: ``demo``'s
+    therbligs (its labels unused), objects unset.
+
+    Raises:
+        ValidationError: the segmenter failed (field ``segments``).
+    """
+    res = _run_mgsf(demo, checkpoint)
+    if res.status != "ok":
+        raise _failed(res, None)
+    return res.segments
+
+
+def segment_stage(spec: ProblemSpec, demo: Demonstration) -> SegmentsResult:
+    """The segmentation step: the segmenter runs only if the spec's ``segments`` says ``predict``.
+
+    A failed segmentation is returned (status ``"failed"``), not raised, so that its artefact can be saved.
+    """
+    sspec = segments_spec(spec.raw.get("segments"), spec.file, spec.base)
+    if sspec.kind == "predict":
+        res = _run_mgsf(demo, sspec.model)
+        if res.status == "ok":
+            check_segments(res.segments, demo, spec.file)
+        return res
+    return SegmentsResult(problem_segments(spec, demo), sspec.kind)
+
+
+def prepare_problem(source: str | Path | Mapping[str, Any], out_dir: str | Path | None = None) -> TransferProblem:
+    """Segment, bind and build the problem of ``source`` (a problem YAML file, or its mapping with paths
+    relative to the working directory), writing ``segments.json`` and ``bindings.json`` to ``out_dir``
+    when given (each as soon as its step has run).
+
+    Raises:
+        ValidationError: naming the file, the field and what was expected (a failed segmentation: field
+            ``segments``, after its artefact is written).
+    """
+    out = None if out_dir is None else Path(out_dir)
+    spec = read_problem_spec(source)
+    demo_spec, demo = problem_demo(spec)
+    seg = segment_stage(spec, demo)
+    if out is not None:
+        write_json(out / "segments.json", seg.to_dict())
+    if seg.status != "ok":
+        raise _failed(seg, spec.file)
+    bindings = bind_problem_segments(spec, demo, seg.segments)
+    if out is not None:
+        write_json(out / "bindings.json", bindings.to_dict())
+    return build_problem(spec, demo_spec, demo, bindings.segments)
+
+
+def load_problem(path: str | Path) -> TransferProblem:
+    """Read and validate a problem YAML file of any ``segments`` kind (``predict`` runs the shipped
+    segmenter): :func:`prepare_problem` without artefacts."""
+    return prepare_problem(path)
