@@ -29,6 +29,18 @@ On disk a demonstration is a ``.npz`` archive (``numpy.savez_compressed``, no pi
 ``meta_json`` (task, seed, scenario, the object each segment acts on, ...) and ``feature_names``;
 ``format_version`` is 1. Users' own recordings load from CSV with named columns
 (:meth:`Demonstration.from_csv`).
+
+Checks. :meth:`Demonstration.validate` (numpy only) checks the arrays and their physical sense: joint
+positions within the Panda's limits (:class:`tbbf_planner.robot.PandaLimits`) plus
+:data:`Q_TOLERANCE`, joint speeds within :data:`DQ_FACTOR` times the datasheet's, the wrist wrench within
+:data:`FORCE_MAX` / :data:`TORQUE_MAX`, and time strictly increasing and uniformly sampled
+(:data:`TIME_JITTER`) at a rate in :data:`RATE_RANGE_HZ` for at most :data:`MAX_DURATION_S`.
+:meth:`Demonstration.check_consistency` (imports pinocchio and scipy) checks the states against each
+other: the stored TCP pose against the forward kinematics of ``q``, and the joint speeds against the
+joint positions. The loaders run both, then bring a recording made at another uniform rate to
+:data:`RATE_HZ` (:meth:`Demonstration.resampled`, with a warning); the file itself is never changed.
+Every error is a :class:`ValidationError` naming the file, the field (``states[q_3]``, ``t``), the frame
+and what was expected.
 """
 
 from __future__ import annotations
@@ -36,15 +48,19 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.io import atomic_write_bytes
 from tbbf_planner.therbligs import NUM_THERBLIGS, Segment, Therblig, labels_to_segments
+
+if TYPE_CHECKING:
+    from tbbf_planner.robot import PandaKinematics, PandaLimits
 
 __all__ = [
     "STATE_FEATURES",
@@ -56,6 +72,7 @@ __all__ = [
     "FORCE_E",
     "TORQUE_E",
     "WRENCH_E",
+    "RATE_HZ",
     "Demonstration",
 ]
 
@@ -81,6 +98,46 @@ RVEC_WE = slice(17, 20)
 FORCE_E = slice(20, 23)
 TORQUE_E = slice(23, 26)
 WRENCH_E = slice(20, 26)
+
+#: The sample rate every later stage works at (the segmentation networks were trained at it), Hz.
+RATE_HZ = 10.0
+#: rad: how far a joint position may lie outside the Panda's position limits (encoder and calibration).
+Q_TOLERANCE = 0.02
+#: A joint speed may reach this multiple of the datasheet's joint speed limit (measurement noise).
+DQ_FACTOR = 1.5
+#: N and N·m: bound on each wrist force and torque component, well beyond what the arm can exert (a
+#: value above it is in other units or not a wrench).
+FORCE_MAX = 500.0
+TORQUE_MAX = 100.0
+#: Hz: the sample rates a recording may have (time in seconds).
+RATE_RANGE_HZ = (1.0, 10_000.0)
+#: s: the longest demonstration.
+MAX_DURATION_S = 3600.0
+#: Each time step may differ from the recording's median step by this fraction of it.
+TIME_JITTER = 0.1
+#: m and rad: stored TCP pose vs the forward kinematics of q.
+FK_POSITION_TOL = 0.005
+FK_ROTATION_TOL = 0.02
+#: Joint speeds vs positions: ``|(q[i+1] - q[i-1]) / (t[i+1] - t[i-1]) - (dq[i-1] + 4 dq[i] + dq[i+1]) / 6|``
+#: (Simpson's rule: both sides are the mean speed over the two steps, exact to O(dt^4) for a smooth
+#: motion, so 10-Hz sampling leaves only the speed's noise) may be at most
+#: ``DQ_ABS_TOL + DQ_REL_TOL * speed`` rad/s.
+DQ_ABS_TOL = 0.05
+DQ_REL_TOL = 0.1
+#: Relative difference of a recording's rate from :data:`RATE_HZ` below which it is not resampled.
+_RATE_EQUAL = 1e-3
+
+_KIN = threading.local()
+
+
+def _kinematics() -> PandaKinematics:
+    """A Panda model per thread (Pinocchio's data is not thread-safe), built on first use."""
+    kin = getattr(_KIN, "kin", None)
+    if kin is None:
+        from tbbf_planner.robot import PandaKinematics
+
+        kin = _KIN.kin = PandaKinematics()
+    return kin
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,35 +221,25 @@ class Demonstration:
         return Scene.from_dict(self.scene)
 
     # ------------------------------------------------------------- validation
-    def validate(self) -> Demonstration:
-        """Check shapes, finiteness, time and labels; raise :class:`ValidationError` naming the field and frame."""
-        src = self.source
-        s = self.states
-        if not isinstance(s, np.ndarray) or s.ndim != 2 or s.shape[1] != NUM_FEATURES:
-            shape = getattr(s, "shape", None)
-            raise ValidationError(f"states has shape {shape}", file=src, field="states",
-                                  expected=f"(n, {NUM_FEATURES}) with columns {STATE_FEATURES[0]}..{STATE_FEATURES[-1]}")
-        n = s.shape[0]
-        if n < 2:
-            raise ValidationError(f"states has {n} frame(s)", file=src, field="states", expected="at least 2 frames")
-        if not np.issubdtype(s.dtype, np.floating):
-            raise ValidationError(f"states has dtype {s.dtype}", file=src, field="states", expected="floating point")
-        bad = ~np.isfinite(s)
-        if bad.any():
-            frame, col = (int(v) for v in np.argwhere(bad)[0])
-            raise ValidationError(f"non-finite value {s[frame, col]!r}", file=src,
-                                  field=f"states[{STATE_FEATURES[col]}]", frame=frame, expected="a finite number")
-        t = self.t
-        if not isinstance(t, np.ndarray) or t.shape != (n,):
-            raise ValidationError(f"t has shape {getattr(t, 'shape', None)}", file=src, field="t", expected=f"({n},)")
-        if not np.isfinite(t).all():
-            frame = int(np.flatnonzero(~np.isfinite(t))[0])
-            raise ValidationError("non-finite time", file=src, field="t", frame=frame, expected="a finite number")
-        dt = np.diff(t)
-        if (dt <= 0).any():
-            frame = int(np.flatnonzero(dt <= 0)[0]) + 1
-            raise ValidationError(f"time {t[frame]!r} s does not increase (previous {t[frame - 1]!r} s)",
-                                  file=src, field="t", frame=frame, expected="strictly increasing time")
+    @property
+    def rate_hz(self) -> float:
+        """Mean sample rate, Hz (of a validated, uniformly sampled demonstration)."""
+        return (self.n_frames - 1) / self.duration
+
+    def validate(self, limits: PandaLimits | None = None) -> Demonstration:
+        """Check shapes, finiteness, the states' physical range, time and labels (module docstring).
+
+        Args:
+            limits: the robot's limits (default :meth:`tbbf_planner.robot.PandaLimits.load`).
+
+        Raises:
+            ValidationError: naming the file, the field (``states[q_3]``, ``t``, ...), the frame and what
+                was expected.
+        """
+        self._check_states()
+        self._check_time()
+        self._check_range(limits)
+        src, n = self.source, self.n_frames
         if self.labels is not None:
             lab = self.labels
             if not isinstance(lab, np.ndarray) or lab.shape != (n,):
@@ -214,6 +261,181 @@ class Demonstration:
         if self.scene is not None and not isinstance(self.scene, dict):
             raise ValidationError("scene is not a mapping", file=src, field="scene", expected="a scene dict")
         return self
+
+    def _check_states(self) -> None:
+        src = self.source
+        s = self.states
+        if not isinstance(s, np.ndarray) or s.ndim != 2 or s.shape[1] != NUM_FEATURES:
+            shape = getattr(s, "shape", None)
+            raise ValidationError(f"states has shape {shape}", file=src, field="states",
+                                  expected=f"(n, {NUM_FEATURES}) with columns {STATE_FEATURES[0]}..{STATE_FEATURES[-1]}")
+        n = s.shape[0]
+        if n < 2:
+            raise ValidationError(f"states has {n} frame(s)", file=src, field="states", expected="at least 2 frames")
+        if not np.issubdtype(s.dtype, np.floating):
+            raise ValidationError(f"states has dtype {s.dtype}", file=src, field="states", expected="floating point")
+        bad = ~np.isfinite(s)
+        if bad.any():
+            frame, col = (int(v) for v in np.argwhere(bad)[0])
+            raise ValidationError(f"non-finite value {float(s[frame, col])!r}", file=src,
+                                  field=f"states[{STATE_FEATURES[col]}]", frame=frame, expected="a finite number")
+
+    def _check_time(self) -> None:
+        """``t``: finite, strictly increasing, uniformly sampled at a rate in :data:`RATE_RANGE_HZ`, at most
+        :data:`MAX_DURATION_S` long."""
+        src, t, n = self.source, self.t, self.n_frames
+        if not isinstance(t, np.ndarray) or t.shape != (n,):
+            raise ValidationError(f"t has shape {getattr(t, 'shape', None)}", file=src, field="t", expected=f"({n},)")
+        if not np.isfinite(t).all():
+            frame = int(np.flatnonzero(~np.isfinite(t))[0])
+            raise ValidationError("non-finite time", file=src, field="t", frame=frame, expected="a finite number")
+        dt = np.diff(t)
+        if (dt <= 0).any():
+            frame = int(np.flatnonzero(dt <= 0)[0]) + 1
+            raise ValidationError(f"time {float(t[frame])!r} s does not increase (previous {float(t[frame - 1])!r} s)",
+                                  file=src, field="t", frame=frame, expected="strictly increasing time")
+        step = float(np.median(dt))
+        lo_hz, hi_hz = RATE_RANGE_HZ
+        if not 1.0 / hi_hz <= step <= 1.0 / lo_hz:
+            raise ValidationError(f"the median time step is {step:.6g} s ({1.0 / step:.6g} Hz)", file=src, field="t",
+                                  frame=1, expected=f"a sample rate of {lo_hz:g}..{hi_hz:g} Hz (time in seconds)")
+        off = np.abs(dt - step) > TIME_JITTER * step
+        if off.any():
+            i = int(np.flatnonzero(off)[0])
+            what = "time jumps" if dt[i] > step else "the time step shrinks"
+            raise ValidationError(f"{what}: t = {float(t[i + 1])!r} s comes {dt[i]:.6g} s after frame {i}, "
+                                  f"whose t = {float(t[i])!r} s", file=src, field="t", frame=i + 1,
+                                  expected=f"uniform sampling: t = {t[i] + step:.6g} s (steps of {step:.6g} s "
+                                           f"± {TIME_JITTER:.0%}; resample a recording with gaps or rate changes)")
+        if t[-1] - t[0] > MAX_DURATION_S:
+            raise ValidationError(f"the recording lasts {t[-1] - t[0]:.6g} s", file=src, field="t", frame=n - 1,
+                                  expected=f"a demonstration of at most {MAX_DURATION_S:g} s")
+
+    def _check_range(self, limits: PandaLimits | None) -> None:
+        """Joint positions and speeds within the robot's range, the wrench within sane bounds."""
+        if limits is None:
+            from tbbf_planner.robot.limits import PandaLimits
+
+            limits = PandaLimits.load()
+        s = self.states
+        q_lo, q_hi = limits.q_min - Q_TOLERANCE, limits.q_max + Q_TOLERANCE
+        dq_hi = DQ_FACTOR * limits.dq_max
+        checks = (
+            (Q, q_lo, q_hi, "rad", f"the Panda's position limits ± {Q_TOLERANCE} rad"),
+            (DQ, -dq_hi, dq_hi, "rad/s", f"{DQ_FACTOR} × the Panda's joint speed limits"),
+            (FORCE_E, np.full(3, -FORCE_MAX), np.full(3, FORCE_MAX), "N", "a wrist force in N"),
+            (TORQUE_E, np.full(3, -TORQUE_MAX), np.full(3, TORQUE_MAX), "N·m", "a wrist torque in N·m"),
+        )
+        for cols, lo, hi, unit, why in checks:
+            x = s[:, cols]
+            bad = (x < lo) | (x > hi)
+            if bad.any():
+                frame, j = (int(v) for v in np.argwhere(bad)[0])
+                name = STATE_FEATURES[cols.start + j]
+                raise ValidationError(f"{name} = {x[frame, j]:.6g} {unit} is out of range", file=self.source,
+                                      field=f"states[{name}]", frame=frame,
+                                      expected=f"{name} within [{lo[j]:.4f}, {hi[j]:.4f}] {unit} ({why})")
+
+    def check_consistency(self, kin: PandaKinematics | None = None) -> Demonstration:
+        """Check the states against each other: the stored TCP pose against the forward kinematics of ``q``
+        (in W, through the scene's ``X_WB``) within :data:`FK_POSITION_TOL` / :data:`FK_ROTATION_TOL`, and
+        the joint speeds against the joint positions (:data:`DQ_ABS_TOL`). Imports pinocchio and scipy.
+
+        Args:
+            kin: the robot model (default: the Panda of ``models/panda``, one per thread).
+
+        Raises:
+            ValidationError: naming the file, the field, the frame and what was expected.
+        """
+        from scipy.spatial.transform import Rotation
+
+        kin = _kinematics() if kin is None else kin
+        try:
+            X_WB = np.asarray((self.scene or {}).get("X_WB", np.eye(4)), dtype=np.float64)
+        except (TypeError, ValueError):
+            X_WB = np.zeros(0)
+        if X_WB.shape != (4, 4) or not np.isfinite(X_WB).all():
+            raise ValidationError(f"X_WB has shape {X_WB.shape}", file=self.source, field="scene.X_WB",
+                                  expected="a finite 4x4 pose of the robot base in W")
+        X_WE = X_WB @ kin.fk_batch(self.q)
+        err = X_WE[:, :3, 3] - self.p_WE
+        dp = np.linalg.norm(err, axis=1)
+        if (dp > FK_POSITION_TOL).any():
+            frame = int(np.flatnonzero(dp > FK_POSITION_TOL)[0])
+            name = STATE_FEATURES[P_WE.start + int(np.argmax(np.abs(err[frame])))]
+            raise ValidationError(f"the stored TCP position is {dp[frame]:.4g} m from the forward kinematics of q",
+                                  file=self.source, field=f"states[{name}]", frame=frame,
+                                  expected=f"p_WE within {FK_POSITION_TOL} m of FK(q) (m, in W, the Panda's TCP)")
+        R_stored = Rotation.from_rotvec(self.rvec_WE).as_matrix()
+        ang = Rotation.from_matrix(np.einsum("nji,njk->nik", R_stored, X_WE[:, :3, :3])).magnitude()
+        if (ang > FK_ROTATION_TOL).any():
+            frame = int(np.flatnonzero(ang > FK_ROTATION_TOL)[0])
+            raise ValidationError(f"the stored TCP orientation is {ang[frame]:.4g} rad from the forward kinematics "
+                                  "of q", file=self.source, field="states[rvec_WE_x]", frame=frame,
+                                  expected=f"rvec_WE within {FK_ROTATION_TOL} rad of FK(q) (a rotation vector in rad)")
+        if self.n_frames >= 3:
+            t, q, dq = self.t, self.q, self.dq
+            moved = (q[2:] - q[:-2]) / (t[2:] - t[:-2])[:, None]
+            mean_dq = (dq[:-2] + 4.0 * dq[1:-1] + dq[2:]) / 6.0
+            tol = DQ_ABS_TOL + DQ_REL_TOL * np.maximum(np.abs(moved), np.abs(mean_dq))
+            bad = np.abs(moved - mean_dq) > tol
+            if bad.any():
+                i, j = (int(v) for v in np.argwhere(bad)[0])
+                name = STATE_FEATURES[DQ.start + j]
+                raise ValidationError(f"{name} = {dq[i + 1, j]:.4g} rad/s, but the joint positions move at "
+                                      f"{moved[i, j]:.4g} rad/s here", file=self.source, field=f"states[{name}]",
+                                      frame=i + 1, expected=f"joint speeds within {tol[i, j]:.3g} rad/s of the "
+                                      f"differences of q_{j + 1} over time (rad/s)")
+        return self
+
+    def resampled(self, rate_hz: float = RATE_HZ) -> Demonstration:
+        """This demonstration at ``rate_hz`` over the same time span (starting at ``t[0]``).
+
+        Joint positions are interpolated by cubic Hermite interpolation with their speeds and the speeds are
+        its derivative (they keep their values at the recorded frames), every other state is interpolated
+        linearly (the rotation vector is continuous in time), labels come from the nearest frame, and the
+        segment bounds in ``meta["segments"]`` follow the labels; ``meta["resampled_from"]`` records the
+        original rate and frame count. Image, scene and source are kept.
+        """
+        lo_hz, hi_hz = RATE_RANGE_HZ
+        if not lo_hz <= rate_hz <= hi_hz:
+            raise ValidationError(f"rate {rate_hz!r} Hz", field="rate_hz", expected=f"{lo_hz:g}..{hi_hz:g} Hz")
+        t, s = self.t, self.states
+        n_new = int(np.floor((t[-1] - t[0]) * rate_hz + 1e-6)) + 1
+        t_new = t[0] + np.arange(n_new) / rate_hz
+        k = np.clip(np.searchsorted(t, t_new, side="right") - 1, 0, self.n_frames - 2)
+        h = (t[k + 1] - t[k])[:, None]
+        u = np.clip((t_new[:, None] - t[k][:, None]) / h, 0.0, 1.0)
+        states = s[k] + u * (s[k + 1] - s[k])
+        q0, q1, v0, v1 = s[k, Q], s[k + 1, Q], s[k, DQ] * h, s[k + 1, DQ] * h
+        states[:, Q] = ((2 * u ** 3 - 3 * u ** 2 + 1) * q0 + (u ** 3 - 2 * u ** 2 + u) * v0
+                        + (3 * u ** 2 - 2 * u ** 3) * q1 + (u ** 3 - u ** 2) * v1)
+        states[:, DQ] = ((6 * u ** 2 - 6 * u) * (q0 - q1) + (3 * u ** 2 - 4 * u + 1) * v0
+                         + (3 * u ** 2 - 2 * u) * v1) / h
+        nearest = np.where(u[:, 0] < 0.5, k, k + 1)
+        meta = dict(self.meta)
+        meta["resampled_from"] = {"rate_hz": self.rate_hz, "n_frames": self.n_frames}
+        if isinstance(meta.get("segments"), list):
+            segs = []
+            for seg in meta["segments"]:
+                a, b = (int(np.searchsorted(nearest, seg[key])) if isinstance(seg, dict) and key in seg else None
+                        for key in ("start", "stop"))
+                if a is None or b is None or b > a:
+                    segs.append(seg if a is None or b is None else {**seg, "start": a, "stop": b})
+            meta["segments"] = segs
+        return replace(self, states=states, t=t_new, meta=meta,
+                       labels=None if self.labels is None else self.labels[nearest])
+
+    def _loaded(self) -> Demonstration:
+        """What the loaders return: validated, checked for consistency, at :data:`RATE_HZ`."""
+        self.validate()
+        self.check_consistency()
+        if abs(self.rate_hz / RATE_HZ - 1.0) <= _RATE_EQUAL:
+            return self
+        out = self.resampled(RATE_HZ)
+        logger.warning("%s: recorded at %.6g Hz (%d frames); resampled to %g Hz (%d frames) for the segmenter "
+                       "(the file is unchanged)", self.source, self.rate_hz, self.n_frames, RATE_HZ, out.n_frames)
+        return out.validate()
 
     # ---------------------------------------------------------------- npz I/O
     def save(self, path: str | Path, *, overwrite: bool = False) -> Path:
@@ -240,7 +462,9 @@ class Demonstration:
 
     @classmethod
     def load(cls, path: str | Path) -> Demonstration:
-        """Load a ``.npz`` demonstration (or a ``.csv`` via :meth:`from_csv`) and validate it."""
+        """Load a ``.npz`` demonstration (or a ``.csv`` via :meth:`from_csv`): validated, checked for
+        consistency (:meth:`check_consistency`) and, when recorded at another uniform rate, resampled to
+        :data:`RATE_HZ` (the file is not changed)."""
         path = Path(path)
         if not path.exists():
             raise ValidationError("no such file", file=path, expected="an existing .npz or .csv demonstration")
@@ -272,7 +496,7 @@ class Demonstration:
             meta=json.loads(str(data["meta_json"])) if "meta_json" in data else {},
             source=str(path),
         )
-        return demo.validate()
+        return demo._loaded()
 
     # ---------------------------------------------------------------- CSV I/O
     @classmethod
@@ -281,7 +505,8 @@ class Demonstration:
         """Load a recording from CSV with a header naming the 26 :data:`STATE_FEATURES` columns.
 
         Optional columns: ``t`` (s; otherwise frames are spaced at ``rate_hz``) and ``label`` (a therblig
-        short code such as ``TE`` or an integer). Extra columns are ignored (and logged).
+        short code such as ``TE`` or an integer). Extra columns are ignored (and logged). Checked and
+        resampled as :meth:`load` does.
         """
         path = Path(path)
         with open(path, newline="") as fh:
@@ -319,7 +544,7 @@ class Demonstration:
                     raise ValidationError(f"unknown therblig {row['label']!r}", file=path, field="label",
                                           frame=i, expected="R, TE, D, G, U, TL, RL or 0..6") from None
         return cls(states=states, t=t, labels=labels, image=image, scene=scene,
-                   meta={"source_format": "csv"}, source=str(path)).validate()
+                   meta={"source_format": "csv"}, source=str(path))._loaded()
 
     def to_csv(self, path: str | Path, *, overwrite: bool = False) -> Path:
         """Write the states (with ``t`` and, when present, ``label`` codes) as CSV, atomically."""

@@ -15,8 +15,11 @@ Frames (Drake monogram notation, SI units, poses as 4x4 homogeneous numpy arrays
   eye-to-hand calibration).
 
 Every class is a frozen dataclass validated on construction; ``to_dict``/``from_dict`` round-trip exactly
-through JSON. This module imports only numpy (and the package's numpy-only camera, field validators and
-texture-name table), so it is cheap to import.
+through JSON. :meth:`Scene.layout_problems` / :meth:`Scene.check_layout` check that the layout makes
+physical sense: every object's real footprint (:mod:`tbbf_planner._footprint`) on the table top, no two
+overlapping (except an object resting on another where the task says so). This module imports only numpy
+(and the package's numpy-only camera, footprints, field validators and texture-name table), so it is cheap
+to import.
 Random layouts of a task's objects and clutter: :func:`tbbf_planner.data.layouts.sample_layout`.
 """
 
@@ -25,13 +28,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tbbf_planner._footprint import Footprint, LayoutProblem, layout_problems, primitive_footprint
 from tbbf_planner._validate import (check_pose, check_str, finite_float, float_tuple, json_seq, pose_to_list,
                                     prefixed, require)
 from tbbf_planner.camera import Camera, backproject_to_plane, project_points
@@ -49,6 +53,9 @@ __all__ = [
     "Table",
     "Workspace",
     "Scene",
+    "Footprint",
+    "LayoutProblem",
+    "LAYOUT_TOLERANCE",
     "pose_from_xyz_rpy",
     "pose_from_xy_yaw",
 ]
@@ -60,6 +67,9 @@ SCENE_FORMAT = "tbbf.scene"
 SCENE_VERSION = 1
 
 _TWO_PI = 2.0 * math.pi
+#: m: how far a footprint may reach past the table's edge, or into another object's, before
+#: :meth:`Scene.layout_problems` reports it (objects that merely touch are fine).
+LAYOUT_TOLERANCE = 1e-3
 # Points sampled on each rim of a cylinder to bound its footprint; divided by cos(pi/N) to stay conservative.
 _RIM_SAMPLES = 128
 
@@ -349,6 +359,12 @@ class SceneObject:
         """Pose of the object frame O in W (4x4)."""
         return pose_from_xy_yaw(self.x, self.y, self.yaw)
 
+    def footprints(self) -> tuple[Footprint, ...]:
+        """The footprint on the table plane of each primitive of the object, in W."""
+        X_WO = self.X_WO
+        return tuple(primitive_footprint(shape, size, X_WO @ X_OP)
+                     for shape, size, X_OP, _, _ in self.spec.primitives())
+
     def to_dict(self) -> dict[str, Any]:
         return {"spec": self.spec.to_dict(), "x": self.x, "y": self.y, "yaw": self.yaw}
 
@@ -531,6 +547,32 @@ class Scene:
                 if math.hypot(a.x - b.x, a.y - b.y) < a.spec.footprint_radius + b.spec.footprint_radius + clearance:
                     out.append((a.name, b.name))
         return out
+
+    def layout_problems(self, supports: Iterable[tuple[str, str]] = (), *,
+                        tolerance: float = LAYOUT_TOLERANCE) -> list[LayoutProblem]:
+        """What makes the layout physically impossible: objects whose footprint (box corners rotated by the
+        yaw, a cylinder's disc, a composite's parts) reaches past the table top's edge, and pairs of objects
+        whose footprints overlap where their heights meet; each by more than ``tolerance`` m.
+
+        Args:
+            supports: pairs ``(upper, lower)`` of objects the task lets rest one on the other (their
+                overlap is allowed, no other): :func:`tbbf_planner.data.supports.task_supports`.
+            tolerance: m; objects that touch (or overlap by less) are fine.
+        """
+        allowed = frozenset(frozenset(p) for p in supports)
+        return layout_problems([(o.name, o.footprints()) for o in self.objects], self.table.bounds_xy, allowed,
+                               tolerance)
+
+    def check_layout(self, supports: Iterable[tuple[str, str]] = (), *, file: str | Path | None = None,
+                     tolerance: float = LAYOUT_TOLERANCE) -> Scene:
+        """``self`` if :meth:`layout_problems` finds nothing, else a :class:`ValidationError` naming ``file``,
+        the object (``objects[2]``) and what was expected; it lists every finding."""
+        found = self.layout_problems(supports, tolerance=tolerance)
+        if found:
+            first = found[0]
+            more = "".join(f"; {p.message}" for p in found[1:])
+            raise ValidationError(first.message + more, file=file, field=first.field, expected=first.expected)
+        return self
 
     # serialisation -----------------------------------------------------------------------------------------
     def __eq__(self, other: object) -> bool:

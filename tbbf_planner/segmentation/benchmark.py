@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tbbf_planner.io import atomic_write_bytes
+
 logger = logging.getLogger(__name__)
 
 MAIN_MODELS = ("MGSF+TCN", "MGSF", "GrNT", "Adaptive-DF", "Transformer", "BiLSTM", "TCN", "MS-TCN")
@@ -99,8 +101,6 @@ def run_one(kind, model_name, size, seed, items, novel, cfg, out: Path) -> dict:
         rec["novel_per_task"] = nov.per_task_recall
         rec["novel_per_class"] = nov.per_class_recall
     path = _run_path(out, kind, model_name, size, seed)
-    from tbbf_planner.io import atomic_write_bytes
-
     atomic_write_bytes(path, json.dumps(rec, indent=1).encode())
     return rec
 
@@ -210,26 +210,28 @@ def report(out: Path, args, cfg) -> Path:
               + (" (" + ", ".join(f"{k}:{m}:{n}:s{s}" for k, m, n, s in missing[:40])
                  + (" ..." if len(missing) > 40 else "") + ")" if missing else "") + "."]
     md = out / "benchmark.md"
-    from tbbf_planner.io import atomic_write_bytes
-
     atomic_write_bytes(md, ("\n".join(lines) + "\n").encode())
+    _write_csvs(out, table_rows, recs)
+    return md
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
     buf = io.StringIO()
-    if table_rows:
-        w = csv.DictWriter(buf, fieldnames=list(dict.fromkeys(k for r in table_rows for k in r)))
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
         w.writeheader()
-        w.writerows(table_rows)
-    atomic_write_bytes(out / "table.csv", buf.getvalue().encode())
-    buf = io.StringIO()
+        w.writerows(rows)
+    atomic_write_bytes(path, buf.getvalue().encode())
+
+
+def _write_csvs(out: Path, table_rows: list[dict], recs: list[dict]) -> None:
+    """``OUT/table.csv`` (one row per model) and ``OUT/runs.csv`` (one row per cached run)."""
+    _write_csv(out / "table.csv", table_rows)
     flat = [{"kind": r["kind"], "model": r["model"], "size": r["size"], "seed": r["seed"], "epochs": r["epochs"],
              "train_time_s": r["train_time_s"], "infer_net_ms": r["infer_net_ms"],
              **{f"test_{k}": v for k, v in r["test"].items()},
              **{f"novel_{k}": v for k, v in (r.get("novel") or {}).items()}} for r in recs]
-    if flat:
-        w = csv.DictWriter(buf, fieldnames=list(dict.fromkeys(k for r in flat for k in r)))
-        w.writeheader()
-        w.writerows(flat)
-    atomic_write_bytes(out / "runs.csv", buf.getvalue().encode())
-    return md
+    _write_csv(out / "runs.csv", flat)
 
 
 def main(argv=None) -> int:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tbbf_planner.argtypes import non_negative_int, positive_int
+
 __all__ = ["register"]
 
 
@@ -17,10 +19,10 @@ def register(subparsers) -> None:
     tr.add_argument("--data", required=True, metavar="DIR", help="folder of labelled demonstration .npz files")
     tr.add_argument("--model", default="MGSF+TCN",
                     help="MGSF+TCN (the default segmenter's), MGSF, GrNT, Adaptive-DF, Transformer, BiLSTM, TCN, MS-TCN")
-    tr.add_argument("--seed", type=int, default=0, help="split and initialisation seed")
+    tr.add_argument("--seed", type=non_negative_int, default=0, help="split and initialisation seed")
     tr.add_argument("--out", required=True, metavar="PATH", help="checkpoint to write (.pt)")
-    tr.add_argument("--epochs", type=int, default=None, help="maximum epochs (default: the library's budget)")
-    tr.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    tr.add_argument("--epochs", type=positive_int, default=None, help="maximum epochs (default: the library's budget)")
+    tr.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads")
     tr.add_argument("--feature-set", default=None, metavar="NAME",
                     help="network inputs: 'invariant' (default: no absolute joint angles / TCP pose) or 'all'")
     tr.set_defaults(func=cmd_train)

@@ -108,7 +108,8 @@ def features(states: np.ndarray, rate_hz: float = 10.0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Normalizer:
-    """Per-feature standardisation ``(x - mean) / std``, fitted on the training split."""
+    """Per-feature standardisation ``(x - mean) / std``, fitted on the training split; a checkpoint stores
+    :meth:`to_dict` and :func:`~tbbf_planner.segmentation.train.load_checkpoint` reads it back, validated."""
 
     mean: np.ndarray
     std: np.ndarray
@@ -124,10 +125,6 @@ class Normalizer:
 
     def to_dict(self) -> dict:
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> Normalizer:
-        return cls(np.asarray(d["mean"], dtype=np.float32), np.asarray(d["std"], dtype=np.float32))
 
 
 @dataclass

@@ -5,6 +5,11 @@ When no model is given the shipped default checkpoint ``models/segmentation/mgsf
 segments from :func:`tbbf_planner.segmentation.postprocess.clean_labels` (Viterbi decoding with a
 switching cost, the therblig grammar seen in the model's training labels and a minimum duration), so
 no one-frame flicker reaches the planner.
+
+The networks were trained at :data:`tbbf_planner.demo.RATE_HZ`: a demonstration sampled at another rate is
+segmented at that rate (:meth:`~tbbf_planner.demo.Demonstration.resampled`) and the labels are brought
+back to its own frames. Non-finite network inputs or scores (a broken checkpoint) are a failure, never
+segments.
 """
 
 from __future__ import annotations
@@ -17,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tbbf_planner.demo import Demonstration
-from tbbf_planner.errors import TbbfError
+from tbbf_planner.demo import RATE_HZ, Demonstration
+from tbbf_planner.errors import ModelError, TbbfError, ValidationError
 from tbbf_planner.therbligs import Segment, Therblig
 
 __all__ = ["SegmentationStatus", "Segmentation", "segment", "default_checkpoint", "load_default_model"]
@@ -47,6 +52,7 @@ class Segmentation:
         labels: ``(n,)`` the cleaned per-frame labels.
         model: the model's name (and checkpoint file).
         message: why it failed, when it did.
+        error: the error it failed with, when it did.
     """
 
     status: SegmentationStatus
@@ -55,6 +61,7 @@ class Segmentation:
     labels: np.ndarray | None = None
     model: str = ""
     message: str = ""
+    error: TbbfError | None = None
 
     def to_dict(self) -> dict:
         return {"status": self.status.value, "model": self.model, "message": self.message,
@@ -81,14 +88,14 @@ def load_default_model():
 
 
 def segment(demo: Demonstration, model=None) -> Segmentation:
-    """Segment ``demo`` into therbligs.
+    """Segment ``demo`` into therbligs; a failure (unreadable or broken checkpoint, invalid demonstration,
+    non-finite scores) is a FAILED result naming it, not an exception.
 
     Args:
         demo: a validated :class:`~tbbf_planner.demo.Demonstration` (labels, if any, are ignored).
         model: a :class:`~tbbf_planner.segmentation.train.SegmentationModel`, a checkpoint path, or None
             for the shipped default.
     """
-    from tbbf_planner.segmentation.data import features
     from tbbf_planner.segmentation.postprocess import clean_labels, labels_to_clean_segments
 
     try:
@@ -99,10 +106,38 @@ def segment(demo: Demonstration, model=None) -> Segmentation:
 
             model = load_checkpoint(model)
         demo.validate()
-        rate = 1.0 / demo.dt
-        prob = model.predict_proba(features(demo.states, rate))
+        work = demo
+        if abs(demo.rate_hz / RATE_HZ - 1.0) > 1e-3:
+            work = demo.resampled(RATE_HZ)
+            logger.warning("%s: segmenting at %g Hz (recorded at %.6g Hz)", demo.source or "demonstration",
+                           RATE_HZ, demo.rate_hz)
+        prob = _probabilities(work, model)
         labels = clean_labels(prob, model.grammar)
+        if work is not demo:  # back to the demonstration's frames: the nearest segmented frame
+            k = np.clip(np.rint((demo.t - work.t[0]) * RATE_HZ).astype(np.int64), 0, work.n_frames - 1)
+            prob, labels = prob[k], labels[k]
         return Segmentation(SegmentationStatus.OK, labels_to_clean_segments(labels), prob, labels, model.name)
     except TbbfError as exc:
         logger.warning("segmentation failed: %s", exc)
-        return Segmentation(SegmentationStatus.FAILED, model=getattr(model, "name", ""), message=str(exc))
+        return Segmentation(SegmentationStatus.FAILED, model=getattr(model, "name", ""), message=str(exc), error=exc)
+
+
+def _probabilities(demo: Demonstration, model) -> np.ndarray:
+    """The network's frame probabilities ``(n, 7)`` for ``demo``, refusing non-finite inputs or scores."""
+    from tbbf_planner.segmentation.data import FEATURE_NAMES, features
+
+    x = features(demo.states, demo.rate_hz)
+    bad = ~np.isfinite(x)
+    if bad.any():
+        frame, col = (int(v) for v in np.argwhere(bad)[0])
+        raise ValidationError("a network input is not finite", file=demo.source,
+                              field=f"features[{FEATURE_NAMES[col]}]", frame=frame,
+                              expected="finite features of a valid demonstration")
+    prob = model.predict_proba(x)
+    bad_rows = ~np.isfinite(prob).all(axis=1)
+    if bad_rows.any():
+        raise ModelError(f"the network's therblig scores are not finite ({int(bad_rows.sum())} of {len(prob)} frames)",
+                         file=getattr(model, "checkpoint", None) or getattr(model, "name", None),
+                         field="probabilities", frame=int(np.flatnonzero(bad_rows)[0]),
+                         expected="finite scores: a checkpoint with finite weights and a normaliser with std > 0")
+    return prob

@@ -16,13 +16,16 @@ from __future__ import annotations
 import io
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from tbbf_planner.errors import ModelError, ValidationError
 from tbbf_planner.segmentation.data import FEATURE_NAMES, FEATURE_SETS, Item, Normalizer, SplitDataset, feature_columns
+from tbbf_planner.therbligs import NUM_THERBLIGS
 
 __all__ = ["TrainConfig", "TrainResult", "SegmentationModel", "train_model", "save_checkpoint",
            "load_checkpoint"]
@@ -50,13 +53,15 @@ class TrainConfig:
 
 @dataclass
 class SegmentationModel:
-    """A trained network with its input normalisation; ``predict_proba`` gives ``(n, 7)`` probabilities."""
+    """A trained network with its input normalisation; ``predict_proba`` gives ``(n, 7)`` probabilities.
+    ``checkpoint`` is the file it was loaded from (None when trained in this process)."""
 
     name: str
     net: object  # torch.nn.Module
     normalizer: Normalizer
     info: dict = field(default_factory=dict)
     feature_set: str = "all"
+    checkpoint: str | None = None
 
     @property
     def grammar(self) -> np.ndarray | None:
@@ -211,10 +216,17 @@ def save_checkpoint(model: SegmentationModel, path: str | Path, extra: dict | No
 
 
 def load_checkpoint(path: str | Path) -> SegmentationModel:
-    """Load a checkpoint written by :func:`save_checkpoint`; raises :class:`ModelError` naming the file."""
+    """Load a checkpoint written by :func:`save_checkpoint`, validated: the model and feature names known,
+    every tensor of the architecture present with its shape and finite, the normaliser finite, one entry
+    per feature and ``std > 0``, the grammar ``(7, 7)`` of 0/1.
+
+    Raises:
+        ModelError: naming the file, the entry or tensor (``state_dict.head.weight``, ``normalizer.std[3]``)
+            and what was expected.
+    """
     import torch
 
-    from tbbf_planner.segmentation.models import build_model
+    from tbbf_planner.segmentation.models import MODELS, build_model
 
     path = Path(path)
     if not path.exists():
@@ -223,9 +235,15 @@ def load_checkpoint(path: str | Path) -> SegmentationModel:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is one user error
         raise ModelError(f"cannot read checkpoint ({exc})", file=path) from None
+    if not isinstance(ck, Mapping):
+        raise ModelError(f"the checkpoint holds a {type(ck).__name__}", file=path,
+                         expected="a mapping written by save_checkpoint")
     for key in ("model", "state_dict", "normalizer", "feature_names"):
         if key not in ck:
             raise ModelError(f"checkpoint lacks '{key}'", file=path, field=key)
+    if ck["model"] not in MODELS:
+        raise ModelError(f"unknown model {ck['model']!r}", file=path, field="model",
+                         expected="one of " + ", ".join(MODELS))
     if tuple(ck["feature_names"]) != FEATURE_NAMES:
         raise ModelError("checkpoint was trained on other features", file=path, field="feature_names",
                          expected=", ".join(FEATURE_NAMES))
@@ -234,6 +252,77 @@ def load_checkpoint(path: str | Path) -> SegmentationModel:
         raise ModelError(f"checkpoint uses an unknown feature set {fs!r}", file=path, field="feature_set",
                          expected="one of " + ", ".join(FEATURE_SETS))
     net = build_model(ck["model"], len(FEATURE_SETS[fs]))
+    _check_weights(ck["state_dict"], net.state_dict(), f"{ck['model']} on {len(FEATURE_SETS[fs])} features", path)
+    normalizer = _checked_normalizer(ck["normalizer"], path)
+    info = dict(ck.get("info") or {})
+    _check_grammar(info.get("grammar"), path)
     net.load_state_dict(ck["state_dict"])
     net.eval()
-    return SegmentationModel(ck["model"], net, Normalizer.from_dict(ck["normalizer"]), dict(ck.get("info", {})), fs)
+    return SegmentationModel(ck["model"], net, normalizer, info, fs, str(path))
+
+
+def _check_weights(state: Any, expected: Mapping[str, Any], arch: str, path: Path) -> None:
+    """Every tensor of the architecture (``expected``: its state dict) in ``state``, of its shape, finite."""
+    import torch
+
+    if not isinstance(state, Mapping):
+        raise ModelError(f"state_dict is a {type(state).__name__}", file=path, field="state_dict",
+                         expected="the network's tensors by name")
+    for key, ref in expected.items():
+        fld = f"state_dict.{key}"
+        if key not in state:
+            raise ModelError("tensor missing", file=path, field=fld,
+                             expected=f"a tensor of shape {tuple(ref.shape)} ({arch})")
+        v = state[key]
+        if not torch.is_tensor(v) or tuple(v.shape) != tuple(ref.shape):
+            raise ModelError(f"tensor has shape {tuple(getattr(v, 'shape', ()))}", file=path, field=fld,
+                             expected=f"shape {tuple(ref.shape)} ({arch})")
+        if v.is_floating_point() != ref.is_floating_point():
+            raise ModelError(f"tensor has dtype {v.dtype}", file=path, field=fld, expected=f"dtype {ref.dtype}")
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            i = int(torch.nonzero(~torch.isfinite(v.reshape(-1)))[0])
+            raise ModelError(f"non-finite weight {float(v.reshape(-1)[i])!r} at flat index {i}", file=path,
+                             field=fld, expected="finite weights")
+    extra = [k for k in state if k not in expected]
+    if extra:
+        raise ModelError(f"{len(extra)} tensor(s) the architecture does not have", file=path,
+                         field=f"state_dict.{extra[0]}", expected=f"only the tensors of {arch}")
+
+
+def _checked_normalizer(raw: Any, path: Path) -> Normalizer:
+    """The normaliser: ``mean`` and ``std`` finite, one per :data:`FEATURE_NAMES` entry, ``std > 0``."""
+    n = len(FEATURE_NAMES)
+    if not isinstance(raw, Mapping):
+        raise ModelError(f"normalizer is a {type(raw).__name__}", file=path, field="normalizer",
+                         expected="{mean, std}")
+    arrays = {}
+    for key in ("mean", "std"):
+        fld = f"normalizer.{key}"
+        try:
+            with np.errstate(over="ignore"):
+                a = np.asarray(raw[key], dtype=np.float64).astype(np.float32)  # as it is applied
+        except (KeyError, TypeError, ValueError):
+            raise ModelError("missing or not numbers", file=path, field=fld, expected=f"{n} numbers") from None
+        if a.shape != (n,):
+            raise ModelError(f"has shape {a.shape}", file=path, field=fld,
+                             expected=f"{n} numbers, one per feature ({FEATURE_NAMES[0]}..{FEATURE_NAMES[-1]})")
+        bad = ~np.isfinite(a) | ((a <= 0.0) if key == "std" else False)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ModelError(f"{key} of feature {FEATURE_NAMES[i]} is {float(a[i])!r}", file=path,
+                             field=f"{fld}[{i}]", expected="a finite float32" + (" > 0" if key == "std" else ""))
+        arrays[key] = a
+    return Normalizer(arrays["mean"], arrays["std"])
+
+
+def _check_grammar(grammar: Any, path: Path) -> None:
+    """``info.grammar``, when present: a ``(7, 7)`` matrix of 0/1."""
+    if grammar is None:
+        return
+    try:
+        g = np.asarray(grammar, dtype=np.float64)
+    except (TypeError, ValueError):
+        g = np.zeros(0)
+    if g.shape != (NUM_THERBLIGS, NUM_THERBLIGS) or not np.isin(g, (0.0, 1.0)).all():
+        raise ModelError(f"grammar has shape {g.shape}", file=path, field="info.grammar",
+                         expected=f"a ({NUM_THERBLIGS}, {NUM_THERBLIGS}) matrix of 0/1 (allowed transitions)")
