@@ -74,7 +74,10 @@ logger = logging.getLogger(__name__)
 #: above the table.
 #: 4: plate scrubbing with a wet brush (friction 0.3 against the plate's 0.8, Drake's combination 0.44;
 #: the demonstration's wrench mu 0.45 instead of 0.7); every other task unchanged.
-GENERATOR_VERSION = 4
+#: 5: spoon tilting's scoop goes down until the spoon's lowest point is at the sugar bowl's top (the
+#: sugar's surface: ``scoop_depth`` 0), so the spoon touches the sugar (it stopped 1.5-2 cm above it);
+#: every other task unchanged.
+GENERATOR_VERSION = 5
 GRAVITY = 9.81
 
 

@@ -484,9 +484,12 @@ class Performer:
                 for i in range(k):
                     X[i] = self.turned(step, X_base, angle * ramp[i])
             Fn = np.zeros(k)
-            if "scoop_force" in P:  # scooping drags the spoon through the sugar
+            if "scoop_force" in P:  # scooping drags the spoon through the sugar: down onto the content's
+                # surface (the container's top), ``scoop_depth`` below it, at the deepest point (tau = 0.35)
+                X_deep = self.turned(step, X_base, angle * float(_min_jerk(np.array([0.25 / 0.3]))[0]))
+                drop = self._lowest_point(X_deep) - self.X_WS(step.obj)[2, 3] + float(P.get("scoop_depth", 0.0))
                 dip = np.exp(-(((tau - 0.35) / 0.1) ** 2))
-                X[:, 2, 3] -= 0.04 * dip
+                X[:, 2, 3] -= drop * dip
                 Fn = float(P["scoop_force"]) * dip * fvar
         # payload handed over during the Use (poured out or scooped up)
         m_out = float(P.get("mass_out", 0.0))

@@ -23,7 +23,9 @@ Motion vocabulary of a step (``Step.motion``):
                ``stiff`` the hand first comes to rest on the surface and the force then builds while
                the tool compresses by ``compression`` m (default 0.002; a rubber stamp).
 ``tilt``       rotate the held object about the hand's x axis above the target and back
-               (pouring, spoon tilting); may hand over payload (``mass_out``) or pick some up.
+               (pouring, spoon tilting); may hand over payload (``mass_out``) or pick some up; with
+               ``scoop_force`` it dips the held object into the target's content (its top) until the
+               object's lowest point is ``scoop_depth`` m (default 0) below it, halfway through the tilt.
 ``flip``       rotate the held object about the hand's y axis (the finger axis) by a large angle and keep
                it (flipping); the following Release places it in its new orientation. The Franka hand's
                body runs along its y axis, so a large turn about x would put the hand's side into the table

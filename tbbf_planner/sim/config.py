@@ -48,12 +48,15 @@ def _require_positive_or_none(obj, prefix: str, name: str, expected: str) -> Non
 
 @dataclass(frozen=True)
 class ContactConfig:
-    """Contact of the plant (``MultibodyPlantConfig``) and the proximity properties of the objects.
+    """Contact of the plant (``MultibodyPlantConfig``) and the proximity properties of the table and objects.
 
-    The table collides as the half space z <= 0, rigid. Every object is a rigid point contact unless it
-    is compliant hydroelastic: all of them with ``compliant_objects``, the objects the trajectory acts
-    on with ``compliant_task_objects``. With ``model = "hydroelastic_with_fallback"`` a rigid-rigid pair
-    falls back to point contact.
+    The table collides as a compliant hydroelastic box (its top at z = 0), so that every object resting on
+    it, rigid or compliant, meets it over its whole bottom face: Drake's point contact of a box with the
+    table is one point at the deepest corner, which cannot carry a press in the middle of a thin paper
+    (it tipped through the table under the stamp). Every object is rigid hydroelastic unless it is
+    compliant hydroelastic: all of them with ``compliant_objects``, the objects the trajectory acts on
+    with ``compliant_task_objects``. The robot's geometry, without hydroelastic properties, meets them
+    as point contact.
 
     Attributes:
         model: Drake's ``contact_model``, "hydroelastic_with_fallback" or "point".
@@ -62,19 +65,25 @@ class ContactConfig:
         friction: Coulomb friction of the table and of an object without its own
             ``ObjectSpec.friction`` (static = dynamic).
         hydroelastic_modulus: Pa, of a compliant object without its own ``ObjectSpec.contact_modulus``.
-        compliant_objects: make every object compliant hydroelastic (against the rigid half space and
-            each other): correct stacking and distributed contact patches, 2-4 times slower in a
-            cluttered scene.
+        compliant_objects: make every object compliant hydroelastic: distributed patches between objects
+            too, slower in a cluttered scene.
         compliant_task_objects: make the objects the trajectory acts on (grasped, or named by a segment)
-            compliant hydroelastic even without ``compliant_objects``. Drake's point contact lets a box
-            resting on the half space sink about 1.5 cm into it (whatever its stiffness) and presses a
-            tool onto a box at one jumping corner point; compliant hydroelastic contact rests at the
-            right height and gives a distributed, steady patch.
-        thin_rigid: m, a primitive with a dimension below this stays rigid (a compliant 2-mm box is
-            unstable).
+            compliant hydroelastic even without ``compliant_objects``: a tool pressed onto an object meets
+            it over a steady patch.
+        thin_rigid: m, a primitive with a dimension below this stays rigid (a compliant 2-mm box on the
+            table is unstable at a 4-ms step: it is launched off the table).
         mesh_sagitta: m, the largest distance between a cylinder's circle and the polygon of its
             hydroelastic mesh (:func:`~tbbf_planner.sim.bodies.mesh_resolution_hint`): a flat plate
             gets a mesh as coarse as its roundness allows, instead of one tied to its thickness.
+        table_modulus: Pa, the table's hydroelastic modulus; table_thickness: m, of its box.
+        near_rigid_threshold: SAP's near-rigid threshold beta (Drake's ``sap_near_rigid_threshold``, default
+            1). SAP softens a contact stiffer than the step resolves to a stiffness of about
+            ``m (2 pi / (beta dt))^2`` of the lighter body m: with beta = 1 a 5-g paper at a 4-ms step is a
+            12 kN/m spring, which a 35-N press pushes 1-2 mm into the table (and a compliant stamp through
+            the paper onto it); 0.1 makes it 100 times stiffer.
+        relaxation_time: s, the linear Kelvin-Voigt dissipation time of the SAP contact of the table and
+            every object (Drake's default 0.1 s lets a pressed 5-g paper stick to the stamp lifting off it
+            and throws it off the table; about the plant's step keeps it lying).
     """
 
     model: str = "hydroelastic_with_fallback"
@@ -85,9 +94,15 @@ class ContactConfig:
     compliant_task_objects: bool = True
     thin_rigid: float = 0.01
     mesh_sagitta: float = 0.0025
+    table_modulus: float = 5e6
+    table_thickness: float = 0.05
+    near_rigid_threshold: float = 0.1
+    relaxation_time: float = 0.004
 
     def __post_init__(self) -> None:
-        _require_positive(self, "contact.", ("friction", "hydroelastic_modulus", "thin_rigid", "mesh_sagitta"))
+        _require_positive(self, "contact.", ("friction", "hydroelastic_modulus", "thin_rigid", "mesh_sagitta",
+                                             "table_modulus", "table_thickness"))
+        _require_non_negative(self, "contact.", ("near_rigid_threshold", "relaxation_time"))
         if self.model not in CONTACT_MODELS:
             raise ValidationError(f"{self.model!r}", field="contact.model",
                                   expected="'hydroelastic_with_fallback' or 'point'")
@@ -145,10 +160,17 @@ class GraspConfig:
             at the planned grasp pose) a close event commands the fingers. The weld holds the object;
             fingers commanded shut would squeeze it with ``finger_kp`` times the width and shoot it out
             of the grip when the weld is released.
-        max_weld_gap: m, a close event welds the object only if the object lies within this distance of
-            the pose the weld holds it at (the hand's simulated pose times the planned ``X_HO``) and the
-            planned TCP is within this distance of the object's bounding box; otherwise the grasp
-            misses and the object stays where it is.
+        max_weld_gap: m, and max_weld_angle: deg, a close event welds the object only if it lies within
+            these of the pose the weld holds it at (the hand's simulated pose times the planned ``X_HO``):
+            the weld never moves an object further (one knocked or slid away is not snapped back).
+        pad_width: m (along the hand's x) and pad_height: m (along its z), the fingertip pad's contact
+            rectangle, 18 x 20 mm for the Franka Hand's standard fingertips (the issue's figure; the
+            pad's measured size is not in Franka's datasheet).
+        max_opening: m, the hand's stroke (0.08 m, Franka Hand datasheet).
+        pad_friction: Coulomb friction between a fingertip pad and the object. A parallel-jaw grip holds
+            only where both contact normals lie within the friction cone of the closing line (atan 0.5 =
+            26.6 deg: hard plastic fingertips on wood, plastic or ceramic are quoted at 0.3-0.6).
+            :func:`~tbbf_planner.sim.grasp_check.check_grasp` judges each close event with these.
     """
 
     finger_kp: float = 1000.0
@@ -156,10 +178,17 @@ class GraspConfig:
     finger_speed: float = 0.05
     finger_closed: float = 0.0
     finger_squeeze: float = 0.001
-    max_weld_gap: float = 0.02
+    max_weld_gap: float = 0.005
+    max_weld_angle: float = 3.0
+    pad_width: float = 0.018
+    pad_height: float = 0.020
+    max_opening: float = 0.08
+    pad_friction: float = 0.5
 
     def __post_init__(self) -> None:
-        _require_positive(self, "grasp.", ("finger_kp", "finger_kd", "finger_speed", "max_weld_gap"))
+        _require_positive(self, "grasp.", ("finger_kp", "finger_kd", "finger_speed", "max_weld_gap",
+                                           "max_weld_angle", "pad_width", "pad_height", "max_opening",
+                                           "pad_friction"))
 
 
 @dataclass(frozen=True)
@@ -221,14 +250,12 @@ class ReplayConfig:
 
     Attributes:
         fps: frames per second of the recording.
-        table_thickness: m, of the table's visual box (its collision geometry is the half space z <= 0).
     """
 
     fps: float = 30.0
-    table_thickness: float = 0.05
 
     def __post_init__(self) -> None:
-        _require_positive(self, "replay.", ("fps", "table_thickness"))
+        _require_positive(self, "replay.", ("fps",))
 
 
 _PARTS = {"contact": ContactConfig, "arm": ArmControlConfig, "grasp": GraspConfig, "force": ForceConfig,

@@ -8,6 +8,10 @@ A :class:`SuccessCriteria` is written down per task/problem and saved as JSON ne
   the object it holds) and the environment stays in ``[force_lo, force_hi]`` N for at least
   ``min_fraction`` of the interval; optionally the TCP follows an object-relative path ``p_OE(t)``
   within ``path_tol`` m.
+* :class:`UseEffect` — what a Use must do to the object it acts on, compared with what the demonstration
+  did (:mod:`.effects`): a press's spot, a stroke's covered area, a tilt over an opening, a dip.
+* :class:`PlacedPose` — a released object must end at the demonstration's final pose relative to its
+  support (not to where the plan's grasp carries it).
 * ``untouchable`` — objects neither the robot nor a held object may touch (distractors and objects the
   task does not involve).
 * ``max_tracking_error`` rad and ``torque_ratio_max`` (of the Panda's ``tau_max``).
@@ -27,7 +31,7 @@ import numpy as np
 
 from tbbf_planner.errors import ValidationError
 
-__all__ = ["TargetPose", "UseBand", "SuccessCriteria", "CRITERIA_FORMAT"]
+__all__ = ["TargetPose", "UseBand", "UseEffect", "PlacedPose", "SuccessCriteria", "CRITERIA_FORMAT", "EFFECT_KINDS"]
 
 CRITERIA_FORMAT = "tbbf.success_criteria"
 
@@ -98,6 +102,9 @@ class UseBand:
         peak: check the interval's peak force instead of the fraction of samples: it must lie in
             ``[force_lo, force_hi]`` (a press must reach the band, and not exceed it; a press that never
             touches fails). ``min_fraction`` is then unused.
+        on_object: check the contact force between the robot side and ``obj`` (``SimLog.touches``)
+            instead of the net force of the whole environment: a tool pressing the table beside its
+            object has 0 N on the object.
     """
 
     t_start: float
@@ -111,8 +118,11 @@ class UseBand:
     path_p_OE: np.ndarray | None = None
     path_tol: float = 0.01
     peak: bool = False
+    on_object: bool = False
 
     def __post_init__(self) -> None:
+        if self.on_object and self.obj is None:
+            raise ValidationError("a force on the object needs the object", field="use_bands.obj")
         if not (math.isfinite(self.t_start) and math.isfinite(self.t_stop) and self.t_stop > self.t_start):
             raise ValidationError(f"[{self.t_start}, {self.t_stop})", field="use_bands.t_start/t_stop",
                                   expected="finite t_start < t_stop in s")
@@ -141,7 +151,8 @@ class UseBand:
     def to_dict(self) -> dict:
         d: dict[str, Any] = {"t_start": self.t_start, "t_stop": self.t_stop, "force_lo": self.force_lo,
                              "force_hi": self.force_hi, "min_fraction": self.min_fraction, "object": self.obj,
-                             "segment": self.segment, "path_tol": self.path_tol, "peak": bool(self.peak)}
+                             "segment": self.segment, "path_tol": self.path_tol, "peak": bool(self.peak),
+                             "on_object": bool(self.on_object)}
         if self.path_t is not None:
             d["path_t"] = np.asarray(self.path_t).tolist()
             d["path_p_OE"] = np.asarray(self.path_p_OE).tolist()
@@ -153,7 +164,122 @@ class UseBand:
                    float(d.get("min_fraction", 0.9)), d.get("object"), d.get("segment"),
                    None if d.get("path_t") is None else np.asarray(d["path_t"], dtype=float),
                    None if d.get("path_p_OE") is None else np.asarray(d["path_p_OE"], dtype=float),
-                   float(d.get("path_tol", 0.01)), bool(d.get("peak", False)))
+                   float(d.get("path_tol", 0.01)), bool(d.get("peak", False)), bool(d.get("on_object", False)))
+
+
+EFFECT_KINDS = ("press", "cover", "tilt", "dip")
+
+
+def _points(P: Any, fld: str) -> np.ndarray:
+    arr = np.array(P, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] < 1 or not np.all(np.isfinite(arr)):
+        raise ValidationError(f"shape {arr.shape}", field=fld, expected="finite (N, 3) hull points in m")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class UseEffect:
+    """What a Use interval ``[t_start, t_stop)`` s must do to ``obj`` with the held ``tool``, against the
+    demonstration's effect ``demo`` (one entry of ``demo_effects(...)["uses"]``, in O's frame).
+
+    Attributes:
+        kind: ``press`` (the press's spot within ``spot_tol`` of the demonstrated one), ``cover`` (at least
+            ``min_cover`` of the demonstrated raster covered in contact), ``tilt`` (the tool tilts to the
+            demonstrated angle less ``tilt_tol_deg``, its pour point over ``obj``'s opening and within
+            ``spot_tol`` of the demonstrated one) or ``dip`` (the tool touches ``obj``'s top, its base
+            centre inside the opening and within ``spot_tol`` of the demonstrated one).
+        tool_points, target_points: ``(N, 3)`` hull points of the tool and of ``obj`` in their frames.
+        opening: m, the radius of ``obj``'s opening (a container's rim, less ``rim_margin``), for tilt/dip.
+        contact_min: N, the contact force on ``obj`` from which the tool counts as touching it.
+    """
+
+    kind: str
+    obj: str
+    tool: str
+    t_start: float
+    t_stop: float
+    demo: Mapping[str, Any]
+    tool_points: np.ndarray
+    target_points: np.ndarray
+    segment: int | None = None
+    spot_tol: float = 0.01
+    min_cover: float = 0.9
+    tilt_tol_deg: float = 10.0
+    opening: float | None = None
+    contact_min: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in EFFECT_KINDS:
+            raise ValidationError(f"kind {self.kind!r}", field="effects.kind", expected=", ".join(EFFECT_KINDS))
+        if not (math.isfinite(self.t_start) and math.isfinite(self.t_stop) and self.t_stop > self.t_start):
+            raise ValidationError(f"[{self.t_start}, {self.t_stop})", field="effects.t_start/t_stop",
+                                  expected="finite t_start < t_stop in s")
+        need = {"press": ("spot_O",), "cover": ("raster",), "tilt": ("spot_O", "tilt_deg"), "dip": ("spot_O",)}
+        for k in need[self.kind]:
+            if k not in self.demo:
+                raise ValidationError(f"the demonstrated {self.kind} has no {k!r}", field=f"effects.demo.{k}")
+        if self.kind in ("tilt", "dip") and self.opening is None:
+            raise ValidationError(f"a {self.kind} needs the opening's radius", field="effects.opening")
+        object.__setattr__(self, "tool_points", _points(self.tool_points, "effects.tool_points"))
+        object.__setattr__(self, "target_points", _points(self.target_points, "effects.target_points"))
+        for f in ("spot_tol", "min_cover", "tilt_tol_deg", "contact_min"):
+            object.__setattr__(self, f, _positive(getattr(self, f), f"effects.{f}"))
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "object": self.obj, "tool": self.tool, "t_start": self.t_start,
+                "t_stop": self.t_stop, "demo": dict(self.demo), "tool_points": self.tool_points.tolist(),
+                "target_points": self.target_points.tolist(), "segment": self.segment, "spot_tol": self.spot_tol,
+                "min_cover": self.min_cover, "tilt_tol_deg": self.tilt_tol_deg, "opening": self.opening,
+                "contact_min": self.contact_min}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> UseEffect:
+        return cls(str(d["kind"]), str(d["object"]), str(d["tool"]), float(d["t_start"]), float(d["t_stop"]),
+                   dict(d["demo"]), d["tool_points"], d["target_points"], d.get("segment"),
+                   float(d.get("spot_tol", 0.01)), float(d.get("min_cover", 0.9)),
+                   float(d.get("tilt_tol_deg", 10.0)), d.get("opening"), float(d.get("contact_min", 1.0)))
+
+
+@dataclass(frozen=True, eq=False)
+class PlacedPose:
+    """Where a released object must end: at ``X_SO`` relative to its support ``support``'s final pose (None:
+    relative to the object's own start pose, for an object put back where it was picked).
+
+    Attributes:
+        centre_O: ``(3,)`` m, the object's hull centre in O, the point whose position is compared.
+        symmetry: ``"box"`` (a turn by pi about any of O's axes looks the same), ``"cylinder"`` (only the
+            axis's direction counts) or ``"none"``; the orientation error is the smallest over these.
+        position_tol: m; angle_tol_deg: degrees.
+    """
+
+    obj: str
+    support: str | None
+    X_SO: np.ndarray
+    centre_O: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    symmetry: str = "none"
+    position_tol: float = 0.01
+    angle_tol_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "X_SO", _pose(self.X_SO, f"placements[{self.obj}].X_SO"))
+        if self.symmetry not in ("box", "cylinder", "none"):
+            raise ValidationError(f"symmetry {self.symmetry!r}", field="placements.symmetry",
+                                  expected="box, cylinder or none")
+        object.__setattr__(self, "centre_O", tuple(float(v) for v in self.centre_O))
+        object.__setattr__(self, "position_tol", _positive(self.position_tol, "placements.position_tol"))
+        object.__setattr__(self, "angle_tol_deg", _positive(self.angle_tol_deg, "placements.angle_tol_deg"))
+
+    def to_dict(self) -> dict:
+        return {"object": self.obj, "support": self.support, "X_SO": np.asarray(self.X_SO).tolist(),
+                "centre_O": list(self.centre_O), "symmetry": self.symmetry, "position_tol": self.position_tol,
+                "angle_tol_deg": self.angle_tol_deg}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> PlacedPose:
+        return cls(str(d["object"]), d.get("support"), d["X_SO"], tuple(d.get("centre_O", (0.0, 0.0, 0.0))),
+                   str(d.get("symmetry", "none")), float(d.get("position_tol", 0.01)),
+                   float(d.get("angle_tol_deg", 5.0)))
 
 
 @dataclass(frozen=True)
@@ -167,6 +293,8 @@ class SuccessCriteria:
         max_tracking_error: rad, the largest allowed ``max_j |q_j - q_des_j|`` at any logged time.
         torque_ratio_max: the largest allowed ``max_j |tau_j| / tau_max_j`` (1 = the Panda's limits).
         touch_force_min: N, contact forces at or below this do not count as touching.
+        effects: what each Use must do to its object (:class:`UseEffect`).
+        placements: where released objects must end relative to their supports (:class:`PlacedPose`).
     """
 
     targets: tuple[TargetPose, ...] = ()
@@ -176,9 +304,13 @@ class SuccessCriteria:
     torque_ratio_max: float = 1.0
     touch_force_min: float = 0.0
     meta: Mapping[str, Any] = field(default_factory=dict)
+    effects: tuple[UseEffect, ...] = ()
+    placements: tuple[PlacedPose, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "targets", tuple(self.targets))
+        object.__setattr__(self, "effects", tuple(self.effects))
+        object.__setattr__(self, "placements", tuple(self.placements))
         object.__setattr__(self, "use_bands", tuple(self.use_bands))
         object.__setattr__(self, "untouchable", tuple(str(s) for s in self.untouchable))
         _positive(self.max_tracking_error, "max_tracking_error")
@@ -192,7 +324,9 @@ class SuccessCriteria:
         """Raise :class:`ValidationError` if a criterion names an object not in ``names``."""
         known = set(names)
         for fld, objs in (("targets", [t.obj for t in self.targets]), ("untouchable", list(self.untouchable)),
-                          ("use_bands", [b.obj for b in self.use_bands if b.obj is not None])):
+                          ("use_bands", [b.obj for b in self.use_bands if b.obj is not None]),
+                          ("effects", [o for e in self.effects for o in (e.obj, e.tool)]),
+                          ("placements", [o for p in self.placements for o in (p.obj, p.support) if o])):
             for o in objs:
                 if o not in known:
                     raise ValidationError(f"unknown object {o!r}", field=fld,
@@ -202,7 +336,8 @@ class SuccessCriteria:
         return {"format": CRITERIA_FORMAT, "version": 1, "targets": [t.to_dict() for t in self.targets],
                 "use_bands": [b.to_dict() for b in self.use_bands], "untouchable": list(self.untouchable),
                 "max_tracking_error": self.max_tracking_error, "torque_ratio_max": self.torque_ratio_max,
-                "touch_force_min": self.touch_force_min, "meta": dict(self.meta)}
+                "touch_force_min": self.touch_force_min, "meta": dict(self.meta),
+                "effects": [e.to_dict() for e in self.effects], "placements": [p.to_dict() for p in self.placements]}
 
     @classmethod
     def from_dict(cls, d: Mapping, *, file: str | None = None) -> SuccessCriteria:
@@ -215,7 +350,9 @@ class SuccessCriteria:
                        untouchable=tuple(d.get("untouchable", [])),
                        max_tracking_error=d.get("max_tracking_error", 0.05),
                        torque_ratio_max=d.get("torque_ratio_max", 1.0),
-                       touch_force_min=d.get("touch_force_min", 0.0), meta=d.get("meta", {}))
+                       touch_force_min=d.get("touch_force_min", 0.0), meta=d.get("meta", {}),
+                       effects=tuple(UseEffect.from_dict(e) for e in d.get("effects", [])),
+                       placements=tuple(PlacedPose.from_dict(p) for p in d.get("placements", [])))
         except KeyError as exc:
             raise ValidationError(f"missing key {exc.args[0]!r}", file=file, field=str(exc.args[0])) from None
         except ValidationError as exc:

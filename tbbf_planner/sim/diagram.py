@@ -3,15 +3,15 @@
 A discrete ``MultibodyPlant`` (``SimConfig.time_step``, contact per :class:`~tbbf_planner.sim.config.
 ContactConfig`) holds:
 
-* the table, colliding as the half space z <= 0 of W (point contact with a half space is exact and
-  cheap; objects pushed past the table's edge do not fall) and drawn as a box whose top is z = 0;
+* the table, a compliant hydroelastic box whose top is z = 0 (:class:`~tbbf_planner.sim.config.
+  ContactConfig`: every object meets it over its whole bottom face);
 * every scene object as a free body with its frame at O (:mod:`tbbf_planner.sim.bodies`), compliant
   hydroelastic or rigid per ``ContactConfig``;
 * the Panda with its hand (:func:`tbbf_planner.robot.drake_plant.add_panda`), built with the given
   limits;
 * one SAP weld constraint per grasp between the hand and the object, built inactive at the planned
   ``X_HO`` (a weld's relative pose is fixed before the plant is finalized); the run loop switches it on
-  at the close and off at the open.
+  at the close if the fingers hold the object (:mod:`tbbf_planner.sim.grasp_check`) and off at the open.
 
 The arm is driven by an ``InverseDynamicsController`` on an arm-only, continuous controller plant
 (fingers welded open, 7 DoF) tracking a cubic-Hermite ``PiecewisePolynomial`` through the trajectory's
@@ -27,12 +27,11 @@ Imported only when a simulation is built (it imports pydrake).
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import (AddCompliantHydroelasticProperties, AddContactMaterial, AddRigidHydroelasticProperties,
-                              Box, Cylinder, HalfSpace, MeshcatVisualizer, MeshcatVisualizerParams,
+                              Box, Cylinder, MeshcatVisualizer, MeshcatVisualizerParams,
                               ProximityProperties, Role)
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant, MultibodyPlantConfig
@@ -54,17 +53,6 @@ from tbbf_planner.sim.planned import Grasp
 __all__ = ["SimDiagram", "Weld", "build_diagram"]
 
 _N_ARM = 7
-
-
-class _DropHalfSpaceDeformableWarning(logging.Filter):
-    """Drake warns, once per plant, that a rigid half space takes no part in deformable contact; there
-    are no deformables here."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return "half spaces are not currently supported for deformable" not in record.getMessage()
-
-
-_DRAKE_FILTER = _DropHalfSpaceDeformableWarning()
 
 
 @dataclass(frozen=True)
@@ -114,11 +102,10 @@ def build_diagram(scene, traj, cfg: SimConfig, grasps: list[Grasp], X_HOs: list[
         meshcat: a ``Meshcat`` to add a visualizer for (None: none).
         limits: the Panda's limits (default: the datasheet's, :meth:`PandaLimits.load`).
     """
-    logging.getLogger("drake").addFilter(_DRAKE_FILTER)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(
         time_step=cfg.time_step, discrete_contact_approximation=cfg.contact.approximation,
-        contact_model=cfg.contact.model), builder)
+        contact_model=cfg.contact.model, sap_near_rigid_threshold=cfg.contact.near_rigid_threshold), builder)
     handles = _add_robot(plant, cfg, limits)
     _add_table(plant, scene.table, cfg)
     involved = {e.obj for e in traj.events} | {sg.obj for sg in traj.segments if sg.obj}
@@ -155,6 +142,7 @@ def _proximity(contact: ContactConfig, min_size: float, compliant: bool, modulus
     pr = ProximityProperties()
     mu = contact.friction if friction is None else friction
     AddContactMaterial(friction=CoulombFriction(mu, mu), properties=pr)
+    pr.AddProperty("material", "relaxation_time", contact.relaxation_time)
     hint = mesh_resolution_hint(min_size, radius, contact.mesh_sagitta)  # boxes ignore it
     hydro = contact.model != "point"
     if hydro and compliant and min_size >= contact.thin_rigid:
@@ -182,17 +170,21 @@ def _add_robot(plant, cfg: SimConfig, limits: PandaLimits | None) -> PandaHandle
 
 
 def _add_table(plant, table, cfg: SimConfig) -> None:
-    """The table: the half space z <= 0 for collision, a box with its top at z = 0 for illustration."""
+    """The table: a box of ``ContactConfig.table_thickness`` with its top at z = 0, compliant hydroelastic
+    (``table_modulus``) for collision, and the same box for illustration."""
     lx, wy = table.size
-    thickness = cfg.replay.table_thickness
+    contact = cfg.contact
+    thickness = contact.table_thickness
     X_WT = RigidTransform([table.center_xy[0], table.center_xy[1], -thickness / 2])
     props = ProximityProperties()
-    mu = cfg.contact.friction
+    mu = contact.friction
     AddContactMaterial(friction=CoulombFriction(mu, mu), properties=props)
-    if cfg.contact.model != "point":
-        AddRigidHydroelasticProperties(1.0, props)
-    plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "table", props)
-    plant.RegisterVisualGeometry(plant.world_body(), X_WT, Box(lx, wy, thickness), "table_visual",
+    props.AddProperty("material", "relaxation_time", contact.relaxation_time)
+    if contact.model != "point":
+        AddCompliantHydroelasticProperties(thickness, contact.table_modulus, props)  # boxes ignore the hint
+    box = Box(lx, wy, thickness)
+    plant.RegisterCollisionGeometry(plant.world_body(), X_WT, box, "table", props)
+    plant.RegisterVisualGeometry(plant.world_body(), X_WT, box, "table_visual",
                                  np.r_[np.asarray(table.color) * 0.8, 1.0])
 
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from tbbf_planner.sim.criteria import SuccessCriteria
+from tbbf_planner.sim.effects import effect_results
 
 __all__ = ["SimStatus", "CriterionResult", "SegmentReport", "ContactEvent", "SimLog", "SimReport", "evaluate"]
 
@@ -229,7 +230,8 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: SegTimes, metric
         metrics: figures of the run, copied into the report.
 
     Returns:
-        The :class:`SimReport`: the criteria in the order final poses, Use bands, untouchable objects,
+        The :class:`SimReport`: the criteria in the order final poses, Use bands, task effects and
+        placements (:func:`~tbbf_planner.sim.effects.effect_results`), untouchable objects,
         tracking, torques; SUCCESS iff all of them passed.
     """
     seg_of = np.array([-1 if (s := _segment_of(float(x), seg_times)) is None else s for x in log.t])
@@ -242,6 +244,7 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: SegTimes, metric
 
     results = _final_pose_results(criteria, log)
     results += _use_band_results(criteria, log, seg_times)
+    results += effect_results(criteria, log)
     contacts, untouched = _untouched_results(criteria, log, seg_info)
     results += untouched
     results += _tracking_and_torque_results(criteria, log, seg_info)
@@ -278,10 +281,11 @@ def _use_band_results(criteria: SuccessCriteria, log: SimLog, seg_times: SegTime
             results.append(CriterionResult(f"use_force[{i}]", 0.0, b.min_fraction, False, "fraction", ">=", seg, "U",
                                            "no logged samples in the interval"))
             continue
-        f = log.env_force[m]
+        f = log.touches.get(b.obj, np.zeros(t.size))[m] if b.on_object else log.env_force[m]
+        on = f" on {b.obj}" if b.on_object else ""
         if b.peak:  # a press: its peak must reach the band, and not exceed it
             fp = float(f.max())
-            span = f"over [{b.t_start:.2f}, {b.t_stop:.2f}) s; force mean {f.mean():.2f} N, max {fp:.2f} N"
+            span = f"over [{b.t_start:.2f}, {b.t_stop:.2f}) s; force{on} mean {f.mean():.2f} N, max {fp:.2f} N"
             results.append(CriterionResult(f"use_force[{i}]", fp, b.force_lo, fp >= b.force_lo, "N", ">=", seg, "U",
                                            f"peak force vs band [{b.force_lo:g}, {b.force_hi:g}] N {span}"))
             results.append(CriterionResult(f"use_force_max[{i}]", fp, b.force_hi, fp <= b.force_hi, "N", "<=", seg,
@@ -290,7 +294,7 @@ def _use_band_results(criteria: SuccessCriteria, log: SimLog, seg_times: SegTime
             frac = float(np.mean((f >= b.force_lo) & (f <= b.force_hi)))
             results.append(CriterionResult(
                 f"use_force[{i}]", frac, b.min_fraction, frac >= b.min_fraction, "fraction", ">=", seg, "U",
-                f"band [{b.force_lo:g}, {b.force_hi:g}] N over [{b.t_start:.2f}, {b.t_stop:.2f}) s; force mean "
+                f"band [{b.force_lo:g}, {b.force_hi:g}] N over [{b.t_start:.2f}, {b.t_stop:.2f}) s; force{on} mean "
                 f"{f.mean():.2f} N, min {f.min():.2f} N, max {f.max():.2f} N"))
         if b.path_t is not None:
             X_WO = log.object_poses[b.obj][m]

@@ -5,13 +5,16 @@ trajectory and ``SimConfig.settle_time`` beyond, and checks the criteria on the 
 (:func:`tbbf_planner.sim.report.evaluate`).
 
 Grasps are weld constraints built at the *planned* hand-to-object pose
-``X_HO = X_WH(q(t_close))⁻¹ X_WO`` (:func:`~tbbf_planner.sim.planned.planned_object_poses`). The
-simulated hand is at the planned pose up to the tracking error and the object rests where the scene
-says, so switching a weld on at the close moves the object by the tracking error only; that residual
-is reported (``metrics['weld_snap']``, m and deg). If the object is not where the weld would hold it
-(it was knocked away, or the hand is elsewhere), or the plan closes the gripper with the TCP away from
-the object, the weld is not switched on (``GraspConfig.max_weld_gap``): the object is not grasped and
-stays where it is, as a real gripper would leave it. The weld is switched off at the matching open.
+``X_HO = X_WH(q(t_close))⁻¹ X_WO`` (:func:`~tbbf_planner.sim.planned.planned_object_poses`). At the
+close, the weld is switched on only if the fingers hold the object as it lies in the simulation
+(:func:`~tbbf_planner.sim.grasp_check.check_grasp`: the closing line through both fingertip pads meets
+the object, within the hand's stroke, its contact normals within the pads' friction cone) and the
+object lies within ``GraspConfig.max_weld_gap`` / ``max_weld_angle`` of where the weld holds it (a
+knocked or slid object is not snapped back). Otherwise the grasp fails and the object stays where it
+is, as a real gripper would leave it. Each close event's outcome is reported in
+``metrics['weld_snap']``: whether it was welded, why not (``reason``: "contact", "width", "tilt" or
+"moved"), the weld's residual (m, deg) and the grasp check's figures (``grasp_offset``,
+``grasp_tilt_deg``, ...). The weld is switched off at the matching open.
 
 The run logs every ``SimConfig.log_dt``: joint tracking error, applied arm torques and the limits they
 are checked against, finger openings, the net contact force on the hand and the held object from the
@@ -37,6 +40,7 @@ from tbbf_planner.sim.config import (ArmControlConfig, ContactConfig, ForceConfi
                                      SimConfig)
 from tbbf_planner.sim.contacts import log_contacts
 from tbbf_planner.sim.criteria import SuccessCriteria, TargetPose
+from tbbf_planner.sim.grasp_check import check_grasp
 from tbbf_planner.sim.planned import pair_events, planned_object_poses
 from tbbf_planner.sim.report import SimLog, SimReport, SimStatus, evaluate
 
@@ -149,32 +153,41 @@ def simulate(scene, traj, *, criteria: SuccessCriteria | None = None, config: Si
 
 # ------------------------------------------------------------------------------------------ running
 class _Grip:
-    """The grasp state of a run: which weld is on, the held object, and each close event's weld residual
+    """The grasp state of a run: which weld is on, the held object, and each close event's outcome
     (``snaps``, ``metrics['weld_snap']``)."""
 
-    def __init__(self, sim, plant_context, max_gap: float) -> None:
-        self.sim, self.pc, self.max_gap = sim, plant_context, max_gap
+    def __init__(self, sim, plant_context, grasp: GraspConfig, specs: dict) -> None:
+        self.sim, self.pc, self.cfg, self.specs = sim, plant_context, grasp, specs
         self.held = ""
         self.active: int | None = None
         self.snaps: list[dict] = []
 
     def switch(self, k: int, on: bool) -> None:
-        """Switch weld ``k`` on (if the object is where the weld holds it, and the planned TCP at the
-        object: ``max_gap``) or off (if it is the active one)."""
+        """Switch weld ``k`` on if the fingers hold the object as it lies
+        (:func:`~tbbf_planner.sim.grasp_check.check_grasp`) and the weld would move it by at most
+        ``GraspConfig.max_weld_gap`` / ``max_weld_angle``; or off (if it is the active one)."""
         sim, plant, pc = self.sim, self.sim.plant, self.pc
         w = sim.welds[k]
         if on:
+            g = self.cfg
             X_WH = plant.EvalBodyPoseInWorld(pc, sim.hand).GetAsMatrix4()
             X_WO = plant.EvalBodyPoseInWorld(pc, sim.bodies[w.obj]).GetAsMatrix4()
             X_want = X_WH @ w.X_HO
             gap = float(np.linalg.norm(X_want[:3, 3] - X_WO[:3, 3]))
             ang = math.degrees(math.acos(np.clip((np.trace(X_want[:3, :3].T @ X_WO[:3, :3]) - 1) / 2, -1, 1)))
-            ok = gap <= self.max_gap and w.tcp_gap <= self.max_gap
+            X_OE = np.linalg.inv(X_WO) @ X_WH @ np.asarray(sim.panda.handles.description.X_HE)
+            chk = check_grasp(self.specs[w.obj], X_OE, pad_width=g.pad_width, pad_height=g.pad_height,
+                              max_opening=g.max_opening, pad_friction=g.pad_friction)
+            reason = chk.reason
+            if not reason and (gap > g.max_weld_gap or ang > g.max_weld_angle):
+                reason = "moved"  # the object is not where the weld would hold it: it was knocked or slid
+            ok = not reason
             self.snaps.append({"object": w.obj, "t": float(w.t_close), "position": gap, "angle_deg": ang,
-                               "planned_tcp_to_object": w.tcp_gap, "welded": ok})
+                               "planned_tcp_to_object": w.tcp_gap, "welded": ok, "reason": reason,
+                               **{f"grasp_{key}": v for key, v in chk.to_dict().items() if key not in ("held", "reason")}})
             if not ok:
-                log.info("grasp of %r at %.2f s missed: object %.3f m from the weld pose, planned TCP %.3f m "
-                         "from the object", w.obj, w.t_close, gap, w.tcp_gap)
+                log.info("grasp of %r at %.2f s failed (%s): offset %.4f m, tilt %.1f deg, object %.4f m / %.1f deg "
+                         "from the weld pose", w.obj, w.t_close, reason, chk.offset, chk.tilt_deg, gap, ang)
                 return
             plant.SetConstraintActiveStatus(pc, w.constraint, True)
             self.held, self.active = w.obj, k
@@ -259,7 +272,7 @@ def _run(sim, scene, traj, cfg: SimConfig) -> tuple[SimLog, dict]:
     # switching times: each weld on at its close, off at its open
     switches = sorted([(w.t_close, k, True) for k, w in enumerate(sim.welds)]
                       + [(w.t_open, k, False) for k, w in enumerate(sim.welds) if w.t_open is not None])
-    grip = _Grip(sim, pc, cfg.grasp.max_weld_gap)
+    grip = _Grip(sim, pc, cfg.grasp, {o.name: o.spec for o in scene.objects})
     rec = _Recorder(sim, n)
     q_des = np.array(traj.at(np.clip(times, traj.t[0], traj.t[-1]))[0], dtype=float)
     si = 0

@@ -1,11 +1,12 @@
-"""Success criteria of a task from its script (:class:`tbbf_planner.data.tasks.TaskSpec`).
+"""Success criteria of a task from its script (:class:`tbbf_planner.data.tasks.TaskSpec`) and, when given,
+the demonstration's effects (:func:`tbbf_planner.sim.effects.demo_effects`).
 
 :func:`criteria_for_task` writes down what a run of ``task`` in ``scene`` along ``traj`` must achieve:
 
-* every grasped object ends where the plan releases it (:func:`~tbbf_planner.sim.simulate.default_criteria`);
 * no object outside the task's own objects (distractors, clutter) is touched;
 * each Use segment of the trajectory, matched in order to the script's Use steps, gets a force band from
-  the step's nominal normal force ``F`` (``params['force']``, N):
+  the step's nominal normal force ``F`` (``params['force']``; with ``effects`` also a scoop's
+  ``params['scoop_force']``, N):
 
   - ``strokes`` / ``circles`` (sustained contact): ``[F (1 - rel_tol), F (1 + rel_tol)]`` over the
     interval in which the trajectory plans the contact (its planned contact force, ``wrench_W``, at or
@@ -13,37 +14,78 @@
     it or more in a demonstration) without its first and last ``edge_fraction``; if the plan has no
     such contact over at least ``min_contact_share`` of the segment, over the whole segment without
     its first and last ``edge_fraction`` (a plan that does not press fails there);
-  - ``press`` (short presses within the segment): the segment's PEAK force must lie in
+  - ``press`` (short presses within the segment) and a scoop: the segment's PEAK force must lie in
     ``[F (1 - rel_tol), F (1 + rel_tol)]`` — the press must reach the force, and not exceed it (a press
     that never touches fails);
   - ``tilt`` / ``flip`` (no intended contact): ``[0, no_contact_max]``.
+
+Without ``effects`` (the weaker check, logged as such) the bands are on the net contact force of the
+whole environment on the hand, and every grasped object must end where the plan itself releases it
+(:func:`~tbbf_planner.sim.simulate.default_criteria`), which moves with the plan's grasp.
+
+With ``effects`` (the demonstration's, ``demo_effects(demo, demo.segments)``), the judge compares the run
+with what the demonstration did, in the frame of the object acted on:
+
+* the force bands are on the contact force between the robot side and the Use's object
+  (``UseBand.on_object``: pressing the table beside the paper is 0 N on the paper), narrowed to the
+  demonstration: a sustained band is the nominal band intersected with ``[1 - demo_rel, 1 + demo_rel]``
+  times the demonstrated median contact force; a peak band the nominal band intersected with
+  ``[peak_lo, peak_hi]`` times the demonstrated peak (a 10-Hz recording samples a 0.2-s press's peak
+  low; the simulated force loop overshoots it);
+* each Use gets its task effect (:class:`~tbbf_planner.sim.criteria.UseEffect`): a press's spot within
+  ``spot_tol`` of the demonstrated spot, a stroke's area covered to ``min_cover`` of the demonstrated
+  raster, a tilt to the demonstrated angle less ``tilt_tol_deg`` with its pour point over the opening
+  and within ``spot_tol`` of the demonstrated one, a dip that touches the container's content inside its
+  opening within ``spot_tol`` of the demonstrated spot;
+* every released object must end at the demonstration's final pose relative to its support
+  (:class:`~tbbf_planner.sim.criteria.PlacedPose`, ``place_tol`` m, ``place_angle_deg``) instead of the
+  plan's own final pose.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
+from typing import Any
 
-from tbbf_planner.sim.criteria import SuccessCriteria, UseBand
+import numpy as np
+
+from tbbf_planner.errors import ValidationError
+from tbbf_planner.sim.criteria import EFFECT_KINDS, PlacedPose, SuccessCriteria, UseBand, UseEffect
 
 __all__ = ["criteria_for_task"]
 
 log = logging.getLogger(__name__)
 
+#: m, a container's opening is its rim's radius less this (the wall).
+RIM_MARGIN = 0.005
 
-def criteria_for_task(task, scene, traj, *, rel_tol: float = 0.5, edge_fraction: float = 0.15,
-                      no_contact_max: float = 5.0, min_fraction: float = 0.9, min_contact_share: float = 0.3,
+
+def criteria_for_task(task, scene, traj, *, effects: Mapping[str, Any] | None = None, rel_tol: float = 0.5,
+                      edge_fraction: float = 0.15, no_contact_max: float = 5.0, min_fraction: float = 0.9,
+                      min_contact_share: float = 0.3, demo_rel: float = 0.35, peak_lo: float = 0.6,
+                      peak_hi: float = 1.5, spot_tol: float = 0.01, min_cover: float = 0.9,
+                      tilt_tol_deg: float = 10.0, place_tol: float = 0.01, place_angle_deg: float = 5.0,
                       **kw) -> SuccessCriteria:
     """The criteria of the module docstring.
 
     Args:
         task: a :class:`~tbbf_planner.data.tasks.TaskSpec` or a task name.
         scene: the new :class:`~tbbf_planner.scene.Scene`; traj: the :class:`TimedTrajectory` to check.
-        rel_tol: relative half-width of a sustained-contact band; edge_fraction: share of the
-            contact interval (or of the Use segment) left out at each end for sustained-contact bands;
-            no_contact_max: N, the band's top for Use steps without intended contact; min_fraction: of
-            each band; min_contact_share: the shortest planned contact, as a share of its segment, that
-            sets a band's interval.
+        effects: the demonstration's effects (:func:`~tbbf_planner.sim.effects.demo_effects`); None for
+            the weaker check from the script alone.
+        rel_tol: relative half-width of a nominal band; edge_fraction: share of the contact interval (or
+            of the Use segment) left out at each end for sustained-contact bands; no_contact_max: N, the
+            band's top for Use steps without intended contact; min_fraction: of each band;
+            min_contact_share: the shortest planned contact, as a share of its segment, that sets a
+            band's interval.
+        demo_rel, peak_lo, peak_hi: the bands narrowed to the demonstration (module docstring).
+        spot_tol: m; min_cover: share of the demonstrated raster; tilt_tol_deg: deg; place_tol: m;
+            place_angle_deg: deg — the task-effect thresholds.
         kw: passed on to :class:`SuccessCriteria` (``max_tracking_error``, ...).
+
+    Raises:
+        ValidationError: ``effects`` has another number of Use segments than ``traj``.
     """
     from tbbf_planner.data.tasks import get_task
     from tbbf_planner.sim.simulate import _seg_times, default_criteria
@@ -55,35 +97,93 @@ def criteria_for_task(task, scene, traj, *, rel_tol: float = 0.5, edge_fraction:
     untouchable = tuple(n for n in scene.object_names if n not in own and n in base.untouchable)
     steps = [s for s in spec.steps if s.therblig is Therblig.USE]
     segs = [st for st in _seg_times(traj) if st[1] == Therblig.USE.code]
-    bands = []
+    uses = None
+    if effects is not None:
+        uses = list(effects.get("uses", []))
+        if len(uses) != len(segs):
+            raise ValidationError(f"the demonstration's effects have {len(uses)} Use segments, the trajectory "
+                                  f"{len(segs)}", field="effects.uses", expected="one effect per Use segment")
+    else:
+        log.warning("criteria for %s without the demonstration's effects: force bands on the whole environment "
+                    "and the plan's own final poses only (a weaker check: no press spot, covered area, tilt or "
+                    "placement)", spec.name)
+    bands, effs = [], []
     if len(steps) != len(segs):
         log.warning("task %s has %d Use steps but the trajectory %d Use segments: no force bands",
                     spec.name, len(steps), len(segs))
     else:
-        for step, (i, _code, obj, a, b) in zip(steps, segs):
-            force = float(step.params.get("force", 0.0))
-            if step.motion in ("strokes", "circles") and force > 0:
-                lo, hi = _planned_contact(traj, a, b, 0.5 * force)
-                if hi - lo < min_contact_share * (b - a):
-                    lo, hi = a, b
-                edge = edge_fraction * (hi - lo)
-                bands.append(UseBand(lo + edge, hi - edge, force * (1 - rel_tol), force * (1 + rel_tol),
-                                     min_fraction, obj, i))
-            elif step.motion == "press" and force > 0:
-                bands.append(UseBand(a, b, force * (1 - rel_tol), force * (1 + rel_tol), min_fraction, obj, i,
-                                     peak=True))
-            else:
-                bands.append(UseBand(a, b, 0.0, no_contact_max, min_fraction, obj, i))
-    meta = {"task": spec.name, "rel_tol": rel_tol, "edge_fraction": edge_fraction}
-    return SuccessCriteria(targets=base.targets, use_bands=tuple(bands), untouchable=untouchable,
-                           meta=meta, **kw)
+        for k, (step, (i, _code, obj, a, b)) in enumerate(zip(steps, segs)):
+            eff = uses[k] if uses is not None else None
+            bands.append(_band(step, traj, obj, i, a, b, eff, rel_tol=rel_tol, edge_fraction=edge_fraction,
+                               no_contact_max=no_contact_max, min_fraction=min_fraction,
+                               min_contact_share=min_contact_share, demo_rel=demo_rel, peak_lo=peak_lo,
+                               peak_hi=peak_hi))
+    if uses is not None:
+        for (i, _code, _obj, a, b), eff in zip(segs, uses):
+            if eff.get("kind") in EFFECT_KINDS:
+                effs.append(_effect(scene, eff, i, a, b, spot_tol=spot_tol, min_cover=min_cover,
+                                    tilt_tol_deg=tilt_tol_deg))
+    placements = _placements(scene, effects, place_tol, place_angle_deg) if effects is not None else ()
+    placed = {p.obj for p in placements}
+    targets = tuple(t for t in base.targets if t.obj not in placed)
+    meta = {"task": spec.name, "rel_tol": rel_tol, "edge_fraction": edge_fraction,
+            "effects": effects is not None}
+    return SuccessCriteria(targets=targets, use_bands=tuple(bands), untouchable=untouchable, meta=meta,
+                           effects=tuple(effs), placements=placements, **kw)
+
+
+def _band(step, traj, obj, i, a, b, eff, *, rel_tol, edge_fraction, no_contact_max, min_fraction,
+          min_contact_share, demo_rel, peak_lo, peak_hi) -> UseBand:
+    """The force band of one Use step (module docstring); ``eff`` its demonstrated effect or None."""
+    P = step.params
+    scoop = eff is not None and "scoop_force" in P  # a scoop touches the content: with effects only
+    force = float(P.get("force", P["scoop_force"] if scoop else 0.0))
+    lo, hi = force * (1 - rel_tol), force * (1 + rel_tol)
+    demo_f = (eff or {}).get("force")
+    on_obj = eff is not None and obj is not None
+    if step.motion in ("strokes", "circles") and force > 0:
+        t0, t1 = _planned_contact(traj, a, b, 0.5 * force)
+        if t1 - t0 < min_contact_share * (b - a):
+            t0, t1 = a, b
+        edge = edge_fraction * (t1 - t0)
+        if demo_f is not None:
+            lo, hi = max(lo, demo_f["p50"] * (1 - demo_rel)), min(hi, demo_f["p50"] * (1 + demo_rel))
+        return UseBand(t0 + edge, t1 - edge, lo, max(hi, lo), min_fraction, obj, i, on_object=on_obj)
+    if force > 0 and (step.motion == "press" or scoop):
+        if demo_f is not None:
+            lo, hi = max(lo, demo_f["max"] * peak_lo), min(hi, demo_f["max"] * peak_hi)
+        return UseBand(a, b, lo, max(hi, lo), min_fraction, obj, i, peak=True, on_object=on_obj)
+    return UseBand(a, b, 0.0, no_contact_max, min_fraction, obj, i)
+
+
+def _effect(scene, eff: Mapping, i: int, a: float, b: float, **tol) -> UseEffect:
+    """The :class:`UseEffect` of one demonstrated effect on the trajectory's Use segment ``i`` ``[a, b)``."""
+    tgt = scene.object(eff["object"]).spec
+    opening = None
+    if eff["kind"] in ("tilt", "dip"):
+        half = tgt.size[0] if tgt.shape == "cylinder" else 0.5 * min(np.ptp(tgt.hull_points_O()[:, :2], axis=0))
+        opening = float(half) - RIM_MARGIN
+    return UseEffect(eff["kind"], eff["object"], eff["tool"], a, b, dict(eff),
+                     scene.object(eff["tool"]).spec.hull_points_O(), tgt.hull_points_O(), i, opening=opening,
+                     **tol)
+
+
+def _placements(scene, effects: Mapping, tol: float, angle: float) -> tuple[PlacedPose, ...]:
+    """A :class:`PlacedPose` per demonstrated release (the last one of each object)."""
+    last = {p["object"]: p for p in effects.get("placements", [])}
+    out = []
+    for obj, p in last.items():
+        spec = scene.object(obj).spec
+        H = spec.hull_points_O()
+        sym = spec.shape if spec.shape in ("box", "cylinder") else "none"
+        out.append(PlacedPose(obj, p.get("support"), p["X_SO"], tuple(0.5 * (H.min(axis=0) + H.max(axis=0))), sym,
+                              tol, angle))
+    return tuple(out)
 
 
 def _planned_contact(traj, a: float, b: float, f_min: float) -> tuple[float, float]:
     """First and last time in ``[a, b)`` at which the planned contact force ``|wrench_W[:3]|`` is at least
     ``f_min`` N; ``(a, a)`` if never (or the trajectory plans no wrench)."""
-    import numpy as np
-
     W = getattr(traj, "wrench_W", None)
     if W is None:
         return a, a

@@ -1,0 +1,189 @@
+"""Task effects: what a demonstration did to its objects (``demo_effects``), and the judge's task-effect
+criteria on the demonstration's own motion (a kinematic replay, fast) and in the simulation (slow)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tbbf_planner.data.generator import GeneratorConfig, generate_demonstration
+from tbbf_planner.data.tasks import NOVEL_TASKS, TASKS, get_task
+from tbbf_planner.scene import Scene
+from tbbf_planner.sim.criteria import SuccessCriteria
+from tbbf_planner.sim.effects import CONTACT_GAP, demo_effects, object_tracks, patch_centre
+from tbbf_planner.therbligs import Therblig
+
+#: the script's Use motion -> the effect measured on the demonstration
+KIND_OF = {"press": "press", "strokes": "cover", "circles": "cover", "tilt": "tilt", "flip": "turn"}
+#: each novel task's Use target moved in the "off" scenes
+OFF_TARGET = {"board_rolling": "dough_board", "foam_block_flipping": "flip_pad", "plate_scrubbing": "plate",
+              "spoon_tilting": "sugar_bowl", "paper_stamping": "paper"}
+EFFECT_NAMES = ("cover", "press", "tilt", "dip", "placed")
+
+
+@pytest.fixture(scope="module")
+def kin():
+    from tbbf_planner.robot import PandaKinematics
+
+    return PandaKinematics()
+
+
+_DEMOS: dict = {}
+
+
+def _demo(task, kin, duration=60.0):
+    key = (task, duration)
+    if key not in _DEMOS:
+        _DEMOS[key] = generate_demonstration(task, "sim", 0, kin=kin,
+                                             config=GeneratorConfig(render_image=False, duration=duration))
+    return _DEMOS[key]
+
+
+def _moved(scene: Scene, name: str, dx: float = 0.02, dyaw_deg: float = 10.0) -> Scene:
+    X = np.asarray(scene.object(name).X_WO)
+    return scene.with_object_pose(name, X[0, 3] + dx, X[1, 3], float(np.arctan2(X[1, 0], X[0, 0])) +
+                                  np.radians(dyaw_deg))
+
+
+def _demo_traj(demo):
+    """The demonstration's frames as a trajectory (segments, gripper events at the ends of Grasp/Release)."""
+    from tbbf_planner.trajectory import GripperEvent, TimedTrajectory
+
+    segs = demo.segments
+    seg_idx = np.zeros(demo.n_frames, dtype=np.int64)
+    events, held = [], None
+    for i, s in enumerate(segs):
+        seg_idx[s.start:s.stop] = i
+        at = float(demo.t[min(s.stop, demo.n_frames - 1)])
+        if s.therblig is Therblig.GRASP:
+            events.append(GripperEvent(at, "close", s.obj))
+            held = s.obj
+        elif s.therblig is Therblig.RELEASE and held:
+            events.append(GripperEvent(at, "open", held))
+            held = None
+    z = np.zeros_like(demo.q)
+    return TimedTrajectory(demo.t, demo.q, z, z, seg_idx, tuple(segs), tuple(events))
+
+
+def _kinematic_log(demo, scene, segs, moved: str | None = None, moved_scene: Scene | None = None):
+    """A :class:`SimLog` of the demonstration's own motion: the objects where it moved them, contact of the
+    tool with a Use's object (5 N) where its lowest point reaches the object's top; with ``moved`` that
+    object stands where ``moved_scene`` has it instead (the motion acts where the demonstration's was)."""
+    from tbbf_planner.sim.report import SimLog
+
+    tracks, held, _ = object_tracks(demo, segs, scene)
+    n = demo.n_frames
+    touches = {nm: np.zeros(n) for nm in scene.object_names}
+    if moved is not None:
+        tracks[moved] = np.repeat(np.asarray(moved_scene.object(moved).X_WO)[None], n, axis=0)
+    for s in segs:
+        if s.therblig is not Therblig.USE or not held[s.start] or s.obj is None:
+            continue
+        P_T = scene.object(held[s.start]).spec.hull_points_O()
+        P_O = scene.object(s.obj).spec.hull_points_O()
+        for k in range(s.start, s.stop):
+            top = float((P_O @ tracks[s.obj][k][:3, :3].T + tracks[s.obj][k][:3, 3])[:, 2].max())
+            c, _ = patch_centre(P_T, tracks[held[s.start]][k])
+            X_O = tracks[s.obj][k]
+            base = (tracks[held[s.start]][k][:3, 3] - X_O[:3, 3]) @ X_O[:3, :3]  # the tool's base centre in O
+            lo, hi = P_O.min(axis=0), P_O.max(axis=0)
+            over = bool(np.all((base[:2] >= lo[:2]) & (base[:2] <= hi[:2])))
+            if c[2] <= top + CONTACT_GAP and over:
+                touches[s.obj][k] = 5.0
+    z = np.zeros((n, 7))
+    return SimLog(demo.t, demo.q, demo.q, z, np.ones(7), np.zeros((n, 2)), np.zeros(n), demo.p_WE, tracks,
+                  np.array(held, dtype=object), touches, {nm: np.full(n, "", dtype=object) for nm in touches})
+
+
+def _effect_verdicts(task, demo, scene_sim: Scene, moved: str | None = None):
+    from tbbf_planner.sim import criteria_for_task
+    from tbbf_planner.sim.report import evaluate
+    from tbbf_planner.sim.simulate import _seg_times
+
+    scene = Scene.from_dict(demo.scene)
+    segs = demo.segments
+    eff = demo_effects(demo, segs)
+    traj = _demo_traj(demo)
+    crit = criteria_for_task(task, scene_sim, traj, effects=eff)
+    log = _kinematic_log(demo, scene, segs, moved, scene_sim)
+    rep = evaluate(crit, log, _seg_times(traj), {})
+    return {c.name: c for c in rep.criteria if c.name.startswith(EFFECT_NAMES)}
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_demo_effects_follow_the_script(task, kin):
+    """One effect per Use segment, of the kind the script's motion means (a scoop is a dip: the spoon
+    touches the sugar), one placement per Release; JSON-able."""
+    demo = _demo(task, kin)
+    eff = json.loads(json.dumps(demo_effects(demo)))
+    spec = get_task(task)
+    steps = [s for s in spec.steps if s.therblig is Therblig.USE]
+    want = ["dip" if "scoop_force" in s.params else KIND_OF[s.motion] for s in steps]
+    assert [u["kind"] for u in eff["uses"]] == want
+    assert [u["object"] for u in eff["uses"]] == [s.obj for s in steps]
+    assert len(eff["placements"]) == sum(s.therblig is Therblig.RELEASE for s in spec.steps)
+    for u in eff["uses"]:
+        if u["kind"] in ("press", "cover", "dip"):
+            assert u["force"]["max"] > 1.0  # the demonstration touches its object
+        if u["kind"] == "cover":
+            assert len(u["raster"]["cells"]) > 50
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_the_demonstrations_own_motion_meets_its_effects(task, kin):
+    demo = _demo(task, kin)
+    verdicts = _effect_verdicts(task, demo, Scene.from_dict(demo.scene))
+    assert verdicts and all(c.passed for c in verdicts.values()), [c.detail for c in verdicts.values() if not c.passed]
+
+
+@pytest.mark.parametrize("task", NOVEL_TASKS)
+def test_acting_20mm_10deg_off_the_use_target_fails_a_task_effect(task, kin):
+    demo = _demo(task, kin)
+    target = OFF_TARGET[task]
+    verdicts = _effect_verdicts(task, demo, _moved(Scene.from_dict(demo.scene), target), moved=target)
+    failed = [n for n, c in verdicts.items() if not c.passed]
+    assert any(target in n or n.startswith("placed") for n in failed), verdicts
+
+
+def test_effect_criteria_round_trip_through_json(kin, tmp_path):
+    from tbbf_planner.sim import criteria_for_task
+
+    demo = _demo("paper_stamping", kin)
+    crit = criteria_for_task("paper_stamping", Scene.from_dict(demo.scene), _demo_traj(demo),
+                             effects=demo_effects(demo))
+    assert {e.kind for e in crit.effects} == {"press"} and crit.placements and all(b.on_object for b in crit.use_bands)
+    back = SuccessCriteria.load(crit.save(tmp_path / "c.json"))
+    assert back.to_dict() == crit.to_dict()
+
+
+# ------------------------------------------------------------------------------------ in the simulation
+def _replay(task, kin, scene=None, duration=40.0):
+    pytest.importorskip("pydrake")
+    from tbbf_planner.sim import criteria_for_task, simulate
+    from tbbf_planner.timing import retime
+    from tbbf_planner.trajectory import JointPath
+
+    demo = _demo(task, kin, duration)
+    traj = retime(JointPath.from_demonstration(demo, stride=2), kin=kin).trajectory
+    scene = Scene.from_dict(demo.scene) if scene is None else scene
+    crit = criteria_for_task(task, scene, traj, effects=demo_effects(demo))
+    return simulate(scene, traj, criteria=crit), demo
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", list(TASKS))
+def test_the_demonstrations_replay_meets_every_criterion(task, kin):
+    rep, _ = _replay(task, kin)
+    assert rep.ok, rep.diagnosis
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", NOVEL_TASKS)
+def test_a_replay_20mm_10deg_off_the_use_target_fails_with_the_effect_named(task, kin):
+    demo = _demo(task, kin, 40.0)
+    target = OFF_TARGET[task]
+    rep, _ = _replay(task, kin, _moved(Scene.from_dict(demo.scene), target))
+    failed = [c.name for c in rep.failed()]
+    assert any(n.startswith(EFFECT_NAMES) and (target in n or n.startswith("placed")) for n in failed), failed

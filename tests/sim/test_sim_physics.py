@@ -1,0 +1,139 @@
+"""The simulation's physics: objects rest on the table, a pressed object feels the press, grasps can fail."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tbbf_planner.scene import ObjectSpec
+from tbbf_planner.sim.grasp_check import check_grasp
+
+R_DOWN = np.diag([1.0, -1.0, -1.0])
+PAD = dict(pad_width=0.018, pad_height=0.020, max_opening=0.08, pad_friction=0.5)
+
+
+def _X_OE(x=0.0, z=0.06, yaw_deg=0.0) -> np.ndarray:
+    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    X = np.eye(4)
+    X[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R_DOWN
+    X[:3, 3] = [x, 0.0, z]
+    return X
+
+
+def test_grasp_check_contact_width_and_friction_cone():
+    box = ObjectSpec("b", "box", (0.05, 0.05, 0.08), 0.2)
+    cyl = ObjectSpec("c", "cylinder", (0.025, 0.08), 0.15)
+    assert check_grasp(box, _X_OE(), **PAD).held
+    assert check_grasp(box, _X_OE(x=0.015), **PAD).held  # still on the 5-cm face
+    miss = check_grasp(box, _X_OE(x=0.03), **PAD)
+    assert not miss.held and miss.reason == "contact" and miss.miss == pytest.approx(0.005)
+    assert check_grasp(box, _X_OE(yaw_deg=20.0), **PAD).held  # faces 20 deg off: inside atan(0.5)
+    tilt = check_grasp(box, _X_OE(yaw_deg=30.0), **PAD)
+    assert not tilt.held and tilt.reason == "tilt" and tilt.tilt_deg == pytest.approx(30.0)
+    # a cylinder gripped off its axis: contact normals asin(d / r) off the closing line
+    assert check_grasp(cyl, _X_OE(x=0.010), **PAD).held  # 23.6 deg
+    off = check_grasp(cyl, _X_OE(x=0.015), **PAD)
+    assert not off.held and off.reason == "tilt" and off.tilt_deg == pytest.approx(math.degrees(math.asin(0.6)))
+    wide = ObjectSpec("w", "box", (0.05, 0.10, 0.05), 0.2)
+    assert check_grasp(wide, _X_OE(z=0.03), **PAD).reason == "width"
+    assert check_grasp(box, _X_OE(z=0.12), **PAD).reason == "contact"  # closing above the object
+
+
+pytest.importorskip("pydrake")
+pytest.importorskip("pinocchio")
+
+
+def _hold(duration: float = 1.0):
+    from tbbf_planner.robot import load_description
+    from tbbf_planner.therbligs import Segment, Therblig
+    from tbbf_planner.trajectory import TimedTrajectory
+
+    q0 = np.asarray(load_description().q_nominal)
+    n = int(round(duration * 10)) + 1
+    t = np.linspace(0.0, duration, n)
+    return TimedTrajectory(t, np.tile(q0, (n, 1)), np.zeros((n, 7)), np.zeros((n, 7)), np.zeros(n, int),
+                           (Segment(Therblig.REST, 0, n),))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["tool_pick_and_place", "crossbeam_cutting", "bricks_gluing", "tissue_sweeping",
+                                  "surface_wiping", "cup_pouring", "board_rolling", "foam_block_flipping",
+                                  "plate_scrubbing", "spoon_tilting", "paper_stamping"])
+def test_every_object_of_every_task_scene_rests_within_a_millimetre(task):
+    from tbbf_planner.data.layouts import sample_layout
+    from tbbf_planner.data.tasks import TASKS, task_objects
+    from tbbf_planner.sim import SimConfig, SimStatus, simulate
+
+    scene = sample_layout(task_objects(TASKS[task]), "com", np.random.default_rng(0))
+    r = simulate(scene, _hold(), config=SimConfig(settle_time=0.5))
+    assert r.status is SimStatus.SUCCESS, r.diagnosis
+    for name, poses in r.log.object_poses.items():
+        dz = np.abs(poses[:, 2, 3] - poses[0, 2, 3]).max()
+        assert dz < 1e-3, (name, dz)
+        assert np.linalg.norm(poses[-1][:2, 3] - poses[0][:2, 3]) < 1e-3, name
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("task", "obj", "force", "sink"), [
+    ("paper_stamping", "paper", 35.0, 1e-3),       # the stamp's press on the paper
+    ("board_rolling", "dough_board", 30.0, 1e-3),  # the rolling pin's press on the board
+    ("paper_stamping", "ink_pad", 8.0, 2e-3),      # a soft pad: 1 mm of designed compliance, plus 1 mm
+])
+def test_a_weight_on_a_thin_object_is_carried_by_it(task, obj, force, sink):
+    """A static case by hand: a cylinder of mass F / g standing on the object. The object stays within
+    ``sink`` of its rest height, and the contact force between the weight and the object is the
+    weight's, F, within 2 % (none of it reaches the table past the object)."""
+    from pydrake.math import RigidTransform
+
+    from tbbf_planner.data.tasks import TASKS, task_objects
+    from tbbf_planner.scene import Scene, SceneObject
+    from tbbf_planner.sim import SimConfig
+    from tbbf_planner.sim.contacts import contact_pairs
+    from tbbf_planner.sim.diagram import build_diagram
+    from tbbf_planner.sim.simulate import _start
+
+    spec = next(s for s in task_objects(TASKS[task]) if s.name == obj)
+    weight = ObjectSpec("weight", "cylinder", (0.025, 0.08), force / 9.81, category="tool")
+    scene = Scene(objects=(SceneObject(spec, 0.6, 0.25, 0.1), SceneObject(weight, 0.9, -0.4, 0.0)))
+    traj = _hold(1.5)
+    cfg = SimConfig()
+    # the weight takes part in the plan (a named segment object) so that it is compliant like a tool
+    traj = traj.__class__(traj.t, traj.q, traj.dq, traj.ddq, traj.segment,
+                          (traj.segments[0].__class__(traj.segments[0].therblig, 0, traj.t.size, "weight"),))
+    sim = build_diagram(scene, traj, cfg, [], [])
+    simulator, root, pc = _start(sim, scene, traj, cfg)
+    top = float(spec.hull_points_O()[:, 2].max())
+    sim.plant.SetFreeBodyPose(pc, sim.bodies["weight"], RigidTransform([0.61, 0.255, top]))
+    z0 = sim.plant.EvalBodyPoseInWorld(pc, sim.bodies[obj]).translation()[2]
+    zs, fs = [], []
+    for t in np.arange(0.02, 1.5, 0.02):
+        simulator.AdvanceTo(t)
+        zs.append(sim.plant.EvalBodyPoseInWorld(pc, sim.bodies[obj]).translation()[2])
+        res = sim.plant.get_contact_results_output_port().Eval(pc)
+        b_obj, b_w = sim.bodies[obj].index(), sim.bodies["weight"].index()
+        fs.append(sum(float(np.linalg.norm(f)) for a, b, f in contact_pairs(res, sim.labels) if {a, b} == {b_obj, b_w}))
+    zs, fs = np.array(zs), np.array(fs)
+    assert np.abs(zs - z0).max() < sink, np.abs(zs - z0).max()
+    late = fs[len(fs) // 2:]
+    assert np.abs(late - force).max() < 0.02 * force, (late.min(), late.max())
+
+
+@pytest.mark.slow
+def test_a_grasp_across_a_turned_block_fails_and_leaves_it():
+    """The block turned 35 deg about z before the plan's top-down grasp: the fingers close on its
+    edges, the contact normals 35 deg off the closing line (outside atan 0.5): not welded, the block stays
+    where it is, the grasp reported failed with the reason."""
+    from tbbf_planner.sim import SimConfig, default_criteria, pick_place_example, simulate
+
+    ex = pick_place_example(move_time=0.6, hold_time=0.6)
+    o = ex.scene.object("block")
+    turned = ex.scene.with_object_pose("block", o.x, o.y, math.radians(35.0))
+    r = simulate(turned, ex.traj, criteria=default_criteria(ex.scene, ex.traj), config=SimConfig(settle_time=0.2))
+    (snap,) = r.metrics["weld_snap"]
+    assert not snap["welded"] and snap["reason"] == "tilt" and snap["grasp_tilt_deg"] == pytest.approx(35.0, abs=1.0)
+    assert set(r.log.held) == {""}
+    assert not r.criterion("final_position[block]").passed
+    start = np.asarray(turned.object("block").X_WO)[:3, 3]
+    assert np.linalg.norm(r.log.object_poses["block"][-1][:2, 3] - start[:2]) < 0.01
