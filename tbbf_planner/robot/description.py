@@ -6,7 +6,7 @@ Pinocchio model (:mod:`tbbf_planner.robot.kinematics`) and the Drake plant
 (:mod:`tbbf_planner.robot.drake_plant`) are built from the :class:`RobotDescription` returned here, so
 they see the same file, the same TCP offset ``X_HE`` and the same locked finger opening.
 
-Only numpy and yaml are imported here.
+Only numpy and yaml (:mod:`tbbf_planner.yaml_io`) are imported here.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from tbbf_planner.errors import ModelError
+from tbbf_planner.yaml_io import load_yaml
 
 __all__ = ["MODELS_DIR", "ROBOT_YAML", "RobotDescription", "load_description", "rpy_to_matrix"]
 
@@ -135,10 +135,7 @@ def _vector(raw: dict, key: str, n: int, yaml_path: Path) -> np.ndarray:
 def _load_cached(path: Path) -> RobotDescription:
     if not path.is_file():
         raise ModelError("robot description file not found", file=path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ModelError(f"not valid YAML: {exc}", file=path) from exc
+    raw = load_yaml(path, error=ModelError)
     if not isinstance(raw, dict):
         raise ModelError("top level is not a mapping", file=path)
     urdf_path, package_path, version = _locate_package(

@@ -1,7 +1,7 @@
 """Franka Panda limits (joint, Cartesian, gripper) from ``models/panda/limits.yaml``.
 
 The numbers are Franka's published datasheet values (sources are cited in the yaml and in
-``models/panda/README.md``). Only numpy and yaml are imported here.
+``models/panda/README.md``). Only numpy and yaml (:mod:`tbbf_planner.yaml_io`) are imported here.
 """
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from tbbf_planner.errors import ModelError
 from tbbf_planner.robot.description import MODELS_DIR
+from tbbf_planner.yaml_io import load_yaml
 
 __all__ = ["LIMITS_YAML", "CartesianLimit", "GripperLimits", "PandaLimits"]
 
@@ -141,10 +141,7 @@ def _cartesian(raw, key: str, path: Path) -> CartesianLimit:
 def _load_cached(path: Path) -> PandaLimits:
     if not path.is_file():
         raise ModelError("limits file not found", file=path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ModelError(f"not valid YAML: {exc}", file=path) from exc
+    raw = load_yaml(path, error=ModelError)
     if not isinstance(raw, dict):
         raise ModelError("top level is not a mapping", file=path)
     names = _node(raw, "joints.names", path)

@@ -28,7 +28,11 @@ shipped segmenter and saves each step's artefact. This module does not import th
 injects one (``segmenter(demo, checkpoint or None) -> segments``). :func:`make_problem` builds a problem
 from a demonstration in memory through the same binding and validation.
 
-Errors are :class:`tbbf_planner.errors.ValidationError` naming the file, the field and what was expected.
+The file is read by :func:`tbbf_planner.yaml_io.load_yaml` (YAML 1.2 numbers such as ``1e-4``, duplicate
+keys refused) and its mapping checked by :func:`tbbf_planner.transfer.problem_checks.check_problem_raw`
+(types, finite numbers, physically sensible ranges, the back-end's options of
+:mod:`tbbf_planner.transfer.options`) before the demonstration is generated or loaded. Errors are
+:class:`tbbf_planner.errors.ValidationError` naming the file, the field and what was expected.
 """
 
 from __future__ import annotations
@@ -47,6 +51,11 @@ import yaml
 from tbbf_planner.errors import TbbfError, ValidationError
 from tbbf_planner.therbligs import Segment, Therblig, validate_segments
 from tbbf_planner.transfer.binding import Bindings, BindingSource, bind_segments
+from tbbf_planner.transfer.options import check_options
+from tbbf_planner.transfer.problem_checks import (LIMIT_RANGES, SETTING_RANGES, check_bindings, check_generate,
+                                                  check_joint_margin, check_mapping, check_pose, check_problem_raw,
+                                                  check_segment_entry)
+from tbbf_planner.yaml_io import load_yaml
 
 if TYPE_CHECKING:
     from tbbf_planner.demo import Demonstration
@@ -65,12 +74,6 @@ PROBLEM_FORMAT = "tbbf.transfer_problem"
 PROBLEM_KEYS = ("format", "demo", "segments", "bindings", "new_poses", "new_scene", "limits", "tolerances",
                 "knots", "backend")
 
-#: The :class:`Limits` fields bounded beyond ``>= 0``, name -> ``(lo, hi)`` (every other number of limits
-#: and tolerances is ``>= 0``, every knot setting an integer ``>= 1``).
-LIMIT_RANGES: dict[str, tuple[float, float]] = {
-    "torque_margin": (0.0, 0.95), "velocity_scale": (1e-6, 1.0), "acceleration_scale": (1e-6, 1.0),
-    "force_max": (0.0, 1000.0), "retreat_slope": (1e-3, 10.0), "retreat_finger_slope": (1e-3, 10.0)}
-
 #: ``segmenter(demo, checkpoint or None) -> segments``: the therbligs of a demonstration (objects unset).
 Segmenter = Callable[["Demonstration", Path | None], Sequence[Segment]]
 
@@ -87,11 +90,13 @@ def _num(value: Any, name: str, file, *, lo: float | None = None, hi: float | No
 
 
 def _from_mapping(cls, raw: Any, prefix: str, file):
-    """A frozen dataclass of numbers from a mapping, with unknown keys and bad values named."""
+    """A frozen dataclass of numbers from a mapping, with unknown keys and bad values named (ranges:
+    :data:`~tbbf_planner.transfer.problem_checks.SETTING_RANGES`)."""
     if raw is None:
         return cls()
     if not isinstance(raw, Mapping):
         raise ValidationError(f"got {type(raw).__name__}", file=file, field=prefix, expected="a mapping")
+    ranges = SETTING_RANGES[cls.__name__]
     names = {f.name for f in fields(cls)}
     for k in raw:
         if k not in names:
@@ -101,13 +106,14 @@ def _from_mapping(cls, raw: Any, prefix: str, file):
     for f in fields(cls):
         if f.name in raw:
             v = raw[f.name]
+            lo, hi = ranges[f.name]
             if f.type in ("int",):
-                if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                     raise ValidationError(f"got {v!r}", file=file, field=f"{prefix}.{f.name}",
-                                          expected="an integer >= 1")
+                                          expected=f"an integer in [{lo}, {hi}]")
                 kw[f.name] = v
             else:
-                kw[f.name] = _num(v, f"{prefix}.{f.name}", file, lo=0.0)
+                kw[f.name] = _num(v, f"{prefix}.{f.name}", file, lo=lo, hi=hi)
     return cls(**kw)
 
 
@@ -180,7 +186,8 @@ class KnotConfig:
 class BackendConfig:
     """``name``: ``"casadi"`` (IPOPT, exact derivatives) or ``"drake"`` (MathematicalProgram);
     ``options``: solver options (``max_iter``, ``tol``, ``print_level``, ``solver`` for drake:
-    ``snopt`` or ``ipopt``)."""
+    ``snopt`` or ``ipopt``; each back-end's are listed in
+    :data:`tbbf_planner.transfer.options.BACKEND_OPTIONS`)."""
 
     name: str = "casadi"
     options: Mapping[str, Any] = field(default_factory=dict)
@@ -219,17 +226,9 @@ def load_demo(spec: DemoSpec, file: str | Path | None = None) -> Demonstration:
     from tbbf_planner.demo import Demonstration
 
     if spec.generate is not None:
-        g = dict(spec.generate)
-        allowed = {"task", "scenario", "seed", "index", "duration"}
-        for k in g:
-            if k not in allowed:
-                raise ValidationError(f"unknown key {k!r}", file=file, field=f"demo.generate.{k}",
-                                      expected="keys " + ", ".join(sorted(allowed)))
-        if "task" not in g:
-            raise ValidationError("missing task", file=file, field="demo.generate.task", expected="a task name")
+        g = check_generate(spec.generate, file)
         try:
-            return _generated(str(g["task"]), str(g.get("scenario", "sim")), int(g.get("seed", 0)),
-                              int(g.get("index", 0)), float(g.get("duration", 60.0)))
+            return _generated(g["task"], g["scenario"], g["seed"], g["index"], g["duration"])
         except TbbfError as exc:
             raise ValidationError(str(exc), file=file, field="demo.generate") from None
     try:
@@ -284,10 +283,9 @@ def _parse_poses(raw: Any, known: Mapping[str, np.ndarray], file, name: str) -> 
         if isinstance(v, np.ndarray) and v.shape == (4, 4):
             out[obj] = np.asarray(v, dtype=float)
             continue
-        if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != 3:
-            raise ValidationError(f"got {v!r}", file=file, field=f"{name}.{obj}", expected="[x m, y m, yaw rad]")
-        x, y, yaw = (_num(c, f"{name}.{obj}", file) for c in v)
-        out[obj] = pose_from_xy_yaw(x, y, yaw)
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        out[obj] = pose_from_xy_yaw(*check_pose(v, f"{name}.{obj}", file))
     return out
 
 
@@ -316,10 +314,13 @@ class SegmentsSpec:
 
 def read_problem_spec(source: str | Path | Mapping[str, Any]) -> ProblemSpec:
     """The raw spec of a problem YAML file, or of a mapping in its format (paths relative to the working
-    directory); only the top level is checked here.
+    directory): its top level and what
+    :func:`~tbbf_planner.transfer.problem_checks.check_problem_raw` checks before anything is generated.
 
     Raises:
-        ValidationError: no such file, not YAML, not a mapping, an unknown key.
+        ValidationError: no such file, not a YAML text file (binary, not UTF-8, a syntax error: its line
+            and column, a duplicate key), not a mapping, an unknown key, a value
+            :func:`~tbbf_planner.transfer.problem_checks.check_problem_raw` refuses.
     """
     if isinstance(source, Mapping):
         raw, file, base = source, None, Path.cwd()
@@ -327,17 +328,17 @@ def read_problem_spec(source: str | Path | Mapping[str, Any]) -> ProblemSpec:
         path = Path(source)
         if not path.is_file():
             raise ValidationError("no such file", file=path, expected="a transfer problem .yaml")
-        try:
-            raw = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            raise ValidationError(f"not valid YAML ({exc})", file=path) from None
+        raw = load_yaml(path)
         file, base = str(path), path.parent
+        if raw is None:
+            raise ValidationError("the file is empty", file=file, expected="a mapping (see problems/)")
     if not isinstance(raw, Mapping):
         raise ValidationError(f"top level is {type(raw).__name__}", file=file, expected="a mapping")
     for k in raw:
         if k not in PROBLEM_KEYS:
             raise ValidationError(f"unknown key {k!r}", file=file, field=k,
                                   expected="one of " + ", ".join(sorted(PROBLEM_KEYS)))
+    check_problem_raw(raw, file, base)
     return ProblemSpec(raw, file, base)
 
 
@@ -402,9 +403,7 @@ def given_segments(sspec: SegmentsSpec, demo: Demonstration, file: str | Path | 
     elif sspec.kind == "list":
         segs = []
         for i, d in enumerate(sspec.entries):
-            if not isinstance(d, Mapping):
-                raise ValidationError(f"got {d!r}", file=file, field=f"segments[{i}]",
-                                      expected="{therblig, start, stop, object}")
+            check_segment_entry(d, i, file)
             try:
                 segs.append(Segment.from_dict(d))
             except ValidationError as exc:
@@ -447,7 +446,7 @@ def bind_problem_segments(spec: ProblemSpec, demo: Demonstration, segments: Sequ
     kind = segments_spec(spec.raw.get("segments"), spec.file, spec.base).kind
     origin = {"from_demo": BindingSource.LABELS, "list": BindingSource.FILE}.get(kind, BindingSource.GIVEN)
     return bind_segments(segments, demo, origin=origin, use_rule=kind == "predict",
-                         overrides=spec.raw.get("bindings") or None, scene=scene, file=spec.file)
+                         overrides=check_bindings(spec.raw.get("bindings"), spec.file) or None, scene=scene, file=spec.file)
 
 
 def build_problem(spec: ProblemSpec, demo_spec: DemoSpec, demo: Demonstration,
@@ -474,17 +473,12 @@ def build_problem(spec: ProblemSpec, demo_spec: DemoSpec, demo: Demonstration,
             new_poses = Scene.load(path)
         except ValidationError as exc:
             raise ValidationError(exc.message, file=file, field=f"new_scene ({path})", expected=exc.expected) from None
-    be = raw.get("backend") or {}
-    if not isinstance(be, Mapping):
-        raise ValidationError(f"got {be!r}", file=file, field="backend", expected="{name, options}")
-    opts = be.get("options") or {}
-    if not isinstance(opts, Mapping):
-        raise ValidationError(f"got {opts!r}", file=file, field="backend.options", expected="a mapping")
-    lim_raw = raw.get("limits") or {}
-    if not isinstance(lim_raw, Mapping):
-        raise ValidationError(f"got {type(lim_raw).__name__}", file=file, field="limits", expected="a mapping")
-    lim_raw = dict(lim_raw)
+    be = check_mapping(raw.get("backend"), "backend", file, "{name, options}")
+    opts = check_mapping(be.get("options"), "backend.options", file)
+    lim_raw = dict(check_mapping(raw.get("limits"), "limits", file))
     lim_file = lim_raw.pop("file", None)
+    if lim_file is not None and not isinstance(lim_file, str):
+        raise ValidationError(f"got {lim_file!r}", file=file, field="limits.file", expected="a path (string)")
     limits = dataclasses.replace(_from_mapping(Limits, lim_raw, "limits", file),
                                  file=None if lim_file is None else str((base / lim_file).resolve()))
     return _assemble(demo, demo_spec, segments, new_poses, limits=limits,
@@ -523,15 +517,15 @@ def _assemble(demo, demo_spec: DemoSpec, segments: Sequence[Segment], new_poses:
         X_new.update(_parse_poses(new_poses, X_demo, file, "new_poses"))
     if backend.name not in BACKENDS:
         raise ValidationError(f"got {backend.name!r}", file=file, field="backend.name", expected=" or ".join(BACKENDS))
+    options = check_options(backend.name, backend.options, file=file)
+    check_joint_margin(_num(limits.joint_margin, "limits.joint_margin", file, lo=0.0), limits.file, file)
     limits = dataclasses.replace(_from_mapping(Limits, {k: v for k, v in dataclasses.asdict(limits).items()
                                                         if k != "file"}, "limits", file), file=limits.file)
-    for key, (lo, hi) in LIMIT_RANGES.items():
-        _num(getattr(limits, key), f"limits.{key}", file, lo=lo, hi=hi)
     return TransferProblem(
         demo=demo, demo_spec=demo_spec, segments=segs, X_WO_demo=X_demo, X_WO_new=X_new, scene=scene,
         limits=limits, tolerances=_from_mapping(Tolerances, dataclasses.asdict(tolerances), "tolerances", file),
         knots=_from_mapping(KnotConfig, dataclasses.asdict(knots), "knots", file),
-        backend=BackendConfig(backend.name, dict(backend.options)), source=None if file is None else str(file))
+        backend=BackendConfig(backend.name, options), source=None if file is None else str(file))
 
 
 def load_problem(path: str | Path, *, segmenter: Segmenter | None = None) -> TransferProblem:
@@ -581,10 +575,9 @@ def make_problem(demo: Demonstration, new_poses: Mapping[str, Any] | Scene, *,
         segs, origin, predicted = check_segments(segments, demo), BindingSource.GIVEN, False
     if bindings is not None and not isinstance(bindings, Mapping):
         raise ValidationError(f"got {bindings!r}", field="bindings", expected="a mapping segment index -> object")
-    try:
-        overrides = {int(k): v for k, v in (bindings or {}).items()}
-    except (TypeError, ValueError):
-        raise ValidationError(f"got {bindings!r}", field="bindings", expected="segment indices (integers)") from None
+    if any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) for k in (bindings or {})):
+        raise ValidationError(f"got {bindings!r}", field="bindings", expected="segment indices (integers)")
+    overrides = {int(k): v for k, v in (bindings or {}).items()}
     bound = bind_segments(segs, demo, origin=origin, use_rule=predicted, overrides=overrides,
                           overrides_source=BindingSource.GIVEN)
     if demo_spec is None:

@@ -3,10 +3,13 @@
 Generated with pydantic (``TypeAdapter(...).json_schema()``) from the problem's own settings dataclasses
 (:class:`~tbbf_planner.transfer.problem.Limits`, :class:`~tbbf_planner.transfer.problem.Tolerances`,
 :class:`~tbbf_planner.transfer.problem.KnotConfig`, their docstrings as descriptions) and the layout of
-the file below, then tightened with the loader's own constants: no unknown keys, numbers ``>= 0``,
-integers ``>= 1``, the ranges of :data:`~tbbf_planner.transfer.problem.LIMIT_RANGES`, exactly one of
-``new_poses`` / ``new_scene``. The loader (:mod:`tbbf_planner.transfer.problem`) stays the authority: the
-schema cannot see whether objects, files and segment indices exist.
+the file below, then tightened with the loader's own constants: no unknown keys, the ranges of
+:data:`~tbbf_planner.transfer.problem_checks.SETTING_RANGES` (limits, tolerances, knots), the known tasks,
+the generator's durations, non-negative seeds, indices and frames, the new poses' ranges, each back-end's
+options (:data:`~tbbf_planner.transfer.options.BACKEND_OPTIONS`), exactly one of ``new_poses`` /
+``new_scene``. The loader (:mod:`tbbf_planner.transfer.problem`) stays the authority: the schema cannot
+see whether objects, files and segment indices exist, a task's own shortest duration, or a limits file's
+joint ranges (which bound ``limits.joint_margin``).
 
 ``python -m tbbf_planner.transfer.schema [OUT.json]`` writes it (to stdout without a path); a YAML file
 names it on its first line with ``# yaml-language-server: $schema=PATH``.
@@ -22,9 +25,11 @@ from typing import Any, Literal
 
 from pydantic import ConfigDict, TypeAdapter
 
+from tbbf_planner.data.tasks import TASKS
 from tbbf_planner.scene import SCENARIOS
-from tbbf_planner.transfer.problem import (BACKENDS, LIMIT_RANGES, PROBLEM_FORMAT, PROBLEM_KEYS, KnotConfig,
-                                           Limits, Tolerances)
+from tbbf_planner.transfer.options import BACKEND_OPTIONS, option_schema
+from tbbf_planner.transfer.problem import BACKENDS, PROBLEM_FORMAT, PROBLEM_KEYS, KnotConfig, Limits, Tolerances
+from tbbf_planner.transfer.problem_checks import POSE_XY_MAX, POSE_YAW_MAX, SETTING_RANGES, demo_duration_range
 
 __all__ = ["problem_json_schema", "write_problem_json_schema", "main"]
 
@@ -38,7 +43,7 @@ class DemoGenerate:
     """A generated demonstration (regenerated deterministically from these)."""
 
     __pydantic_config__ = _FORBID
-    task: str
+    task: Literal[tuple(TASKS)]  # type: ignore[valid-type]
     scenario: Literal[SCENARIOS] = "sim"  # type: ignore[valid-type]
     seed: int = 0
     index: int = 0
@@ -103,20 +108,28 @@ class ProblemFile:
 
 
 def _tighten(defs: dict[str, Any]) -> None:
-    """The settings dataclasses as the loader reads them: no unknown keys, numbers >= 0, integers >= 1,
-    the limits' ranges."""
+    """The settings dataclasses as the loader reads them (no unknown keys, their ranges), the generator
+    spec's and the segments' ranges, and each back-end's options."""
     for cls in (Limits, Tolerances, KnotConfig):
         d = defs[cls.__name__]
         d["additionalProperties"] = False
         for f in fields(cls):
             prop = d["properties"][f.name]
-            if prop.get("type") == "integer":
-                prop["minimum"] = 1
-            elif prop.get("type") == "number":
-                lo, hi = LIMIT_RANGES.get(f.name, (0.0, None)) if cls is Limits else (0.0, None)
-                prop["minimum"] = lo
-                if hi is not None:
-                    prop["maximum"] = hi
+            if prop.get("type") in ("integer", "number"):
+                prop["minimum"], prop["maximum"] = SETTING_RANGES[cls.__name__][f.name]
+    gen = defs["DemoGenerate"]["properties"]
+    gen["seed"]["minimum"] = gen["index"]["minimum"] = 0
+    gen["duration"]["minimum"], gen["duration"]["maximum"] = demo_duration_range()
+    for k in ("start", "stop"):
+        defs["SegmentEntry"]["properties"][k]["minimum"] = 0
+    casadi = {"properties": {"name": {"const": "casadi"}, "options": _options_schema("casadi")}}
+    drake = {"required": ["name"], "properties": {"name": {"const": "drake"}, "options": _options_schema("drake")}}
+    defs["Backend"]["anyOf"] = [casadi, drake]
+
+
+def _options_schema(backend: str) -> dict[str, Any]:
+    return {"type": "object", "additionalProperties": False,
+            "properties": {k: option_schema(v) for k, v in BACKEND_OPTIONS[backend].items()}}
 
 
 def problem_json_schema() -> dict[str, Any]:
@@ -131,6 +144,9 @@ def problem_json_schema() -> dict[str, Any]:
     props["new_scene"] = {"title": "New Scene", "type": "string",
                           "description": "a scene JSON file (relative to the problem file) with the new poses"}
     props["bindings"]["propertyNames"] = {"pattern": "^[0-9]+$"}
+    for item, lim in zip(props["new_poses"]["additionalProperties"]["prefixItems"],
+                         (POSE_XY_MAX, POSE_XY_MAX, POSE_YAW_MAX)):
+        item["minimum"], item["maximum"] = -lim, lim
     schema["oneOf"] = [{"required": ["new_poses"]}, {"required": ["new_scene"]}]
     schema["title"] = "tbbf transfer problem"
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", **schema}

@@ -32,7 +32,8 @@ def _is(value, t: str) -> bool:
 def _errors(value, schema: dict, root: dict, where: str = "$") -> list[str]:
     unknown = set(schema) - _ANNOTATIONS - {
         "$ref", "type", "properties", "required", "additionalProperties", "propertyNames", "anyOf", "oneOf",
-        "enum", "const", "items", "prefixItems", "minItems", "maxItems", "minimum", "maximum", "pattern"}
+        "enum", "const", "items", "prefixItems", "minItems", "maxItems", "minimum", "exclusiveMinimum", "maximum",
+        "pattern"}
     assert not unknown, f"the test's checker does not know {sorted(unknown)} (at {where})"
     if "$ref" in schema:
         return _errors(value, root["$defs"][schema["$ref"].rsplit("/", 1)[1]], root, where)
@@ -45,6 +46,8 @@ def _errors(value, schema: dict, root: dict, where: str = "$") -> list[str]:
         out.append(f"{where}: {value!r} != {schema['const']!r}")
     if "minimum" in schema and _is(value, "number") and value < schema["minimum"]:
         out.append(f"{where}: {value} < {schema['minimum']}")
+    if "exclusiveMinimum" in schema and _is(value, "number") and value <= schema["exclusiveMinimum"]:
+        out.append(f"{where}: {value} <= {schema['exclusiveMinimum']}")
     if "maximum" in schema and _is(value, "number") and value > schema["maximum"]:
         out.append(f"{where}: {value} > {schema['maximum']}")
     if "pattern" in schema and isinstance(value, str) and not re.search(schema["pattern"], value):
@@ -113,6 +116,20 @@ def test_every_problem_file_conforms(schema):
     {"demo": {"generate": GEN}, "new_poses": {}, "segments": "guess"},
     {"demo": {"generate": GEN}, "new_poses": {}, "segments": [{"therblig": "R", "start": 0}]},
     {"demo": {"generate": GEN}, "new_poses": {}, "bindings": {"two": "stamp"}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "backend": {"options": {"max_itr": 5}}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "backend": {"options": {"max_iter": "abc"}}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "backend": {"options": {"tol": 0}}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "backend": {"options": {"ipopt": {"linear_solver": "ma27"}}}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "backend": {"name": "drake", "options": {"hessian": "exact"}}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "tolerances": {"keyframe_position": 1e6}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "limits": {"clearance": 5}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "knots": {"stride": 10000}},
+    {"demo": {"generate": dict(GEN, seed=-1)}, "new_poses": {}},
+    {"demo": {"generate": dict(GEN, seed=1.7)}, "new_poses": {}},
+    {"demo": {"generate": dict(GEN, task="nope")}, "new_poses": {}},
+    {"demo": {"generate": dict(GEN, duration=5.0)}, "new_poses": {}},
+    {"demo": {"generate": GEN}, "new_poses": {"stamp": [0.5, 0.1, 90.0]}},
+    {"demo": {"generate": GEN}, "new_poses": {}, "segments": [{"therblig": "R", "start": -1, "stop": 5}]},
 ])
 def test_malformed_problems_do_not_conform(schema, data):
     assert _errors(data, schema, schema)
@@ -123,5 +140,9 @@ def test_well_formed_variants_conform(schema):
                  {"demo": {"generate": GEN}, "new_poses": {}, "segments": "predict", "bindings": {2: None},
                   "limits": {"file": "limits.yaml", "force_max": 30}, "backend": {"options": {"max_iter": 9}}},
                  {"demo": {"generate": GEN}, "new_poses": {},
-                  "segments": [{"therblig": "G", "start": 0, "stop": 5, "object": "stamp"}]}):
+                  "segments": [{"therblig": "G", "start": 0, "stop": 5, "object": "stamp"}]},
+                 {"demo": {"generate": GEN}, "new_poses": {},
+                  "backend": {"name": "drake", "options": {"solver": "snopt", "snopt": {"Major step limit": 2.0}}}},
+                 {"demo": {"generate": GEN}, "new_poses": {},
+                  "backend": {"options": {"tol": 1e-4, "ipopt": {"acceptable_tol": 1e-3}}}}):
         assert _errors(data, schema, schema) == [], data
