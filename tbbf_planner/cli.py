@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
 
-from tbbf_planner.errors import TbbfError
+from tbbf_planner.argtypes import non_negative_int, positive_float, positive_int
+from tbbf_planner.errors import TbbfError, ValidationError
 
 
 def _console():
@@ -73,15 +75,26 @@ def cmd_inspect(args) -> int:
     from rich.table import Table
 
     from tbbf_planner.demo import Demonstration
+    from tbbf_planner.trajectory import npz_kind
 
     path = Path(args.artefact)
     if path.is_dir():  # a transfer result folder (tbbf solve ... -o OUT/)
+        from tbbf_planner.run_folder import read_status
         from tbbf_planner.transfer.report import print_report
 
-        print_report(path, _console())
+        console = _console()
+        run = read_status(path)
+        if run is not None:
+            console.print(f"run: [bold]{run.get('status', '?')}[/] ({run.get('command', '?')})"
+                          + (f": {run['error']}" if run.get("error") else ""))
+        if (path / "result.json").is_file():
+            print_report(path, console)
+        elif run is None:
+            raise ValidationError("not a result folder (no manifest.json, no result.json)", file=path,
+                                  expected="a folder written by tbbf solve")
         return 0
     console = _console()
-    kind = _npz_kind(path)
+    kind = npz_kind(path)
     if kind in ("joint_path", "timed_trajectory"):
         from tbbf_planner.trajectory import JointPath, TimedTrajectory
 
@@ -117,23 +130,6 @@ def cmd_inspect(args) -> int:
     return 0
 
 
-def _npz_kind(path: Path) -> str | None:
-    """The ``kind`` an artefact .npz declares in its metadata (None for demonstrations and others)."""
-    import json
-
-    import numpy as np
-
-    if path.suffix.lower() != ".npz" or not path.exists():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if "meta_json" not in z.files:
-                return None
-            return json.loads(str(z["meta_json"])).get("kind")
-    except Exception:  # noqa: BLE001 - unreadable files are reported by the loader
-        return None
-
-
 def cmd_tasks(args) -> int:
     from rich.table import Table
 
@@ -167,21 +163,25 @@ def cmd_quickstart(args) -> int:
 
 # ----------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="tbbf", description="Therblig-based trajectory transfer planner.")
+    from tbbf_planner import __version__
+
+    p = argparse.ArgumentParser(prog="tbbf", description="Therblig-based trajectory transfer planner.",
+                                epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)")
+    p.add_argument("--version", action="version", version=f"tbbf {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     data = sub.add_parser("data", help="synthetic expert demonstrations").add_subparsers(dest="data_cmd", required=True)
     g = data.add_parser("generate", help="generate demonstrations of tasks")
     g.add_argument("--task", default="training", help="task name(s, comma-separated), 'training', 'novel' or 'all'")
     g.add_argument("--scenario", choices=("sim", "com"), default="sim")
-    g.add_argument("--n", type=int, default=1, help="demonstrations per task")
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--n", type=positive_int, default=1, help="demonstrations per task")
+    g.add_argument("--seed", type=non_negative_int, default=0)
     g.add_argument("--out", required=True, help="output folder (existing files are kept: resumable)")
-    g.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    g.add_argument("--workers", type=positive_int, default=None, help="processes (default: all cores)")
     g.add_argument("--overwrite", action="store_true", help="regenerate files that already exist")
     g.add_argument("--no-image", action="store_true", help="skip rendering the scene image")
-    g.add_argument("--payload-mass-range", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+    g.add_argument("--payload-mass-range", type=positive_float, nargs=2, metavar=("LO", "HI"), default=None,
                    help="draw each grasped object's mass log-uniformly in [LO, HI] kg per demonstration "
                         "(the segmentation training set: 0.02 1.5); default: the task library's masses")
     g.set_defaults(func=cmd_data_generate)
@@ -202,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     qs = sub.add_parser("quickstart", help="generate and plot a demonstration of the default task")
     qs.add_argument("--task", default="paper_stamping")
     qs.add_argument("--scenario", choices=("sim", "com"), default="com")
-    qs.add_argument("--seed", type=int, default=0)
+    qs.add_argument("--seed", type=non_negative_int, default=0)
     qs.add_argument("--out", default="out/quickstart")
     qs.set_defaults(func=cmd_quickstart)
 
@@ -221,27 +221,71 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Modules whose ``register(subparsers)`` adds the stage verbs (segment, solve, retime, simulate, ...).
-_STAGE_CLIS = ("tbbf_planner.segmentation.cli", "tbbf_planner.transfer.cli", "tbbf_planner.timing.cli",
-               "tbbf_planner.sim.cli")
+_STAGE_CLIS = ("tbbf_planner.segmentation.cli", "tbbf_planner.stage_cli")
+
+
+#: exit statuses of every verb (also in ``tbbf --help``)
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_CODES = f"""exit status:
+  {EXIT_OK}    success (the verb did what it was asked; for solve: every success criterion passed)
+  {EXIT_FAILED}    the run completed and the task failed (infeasible transfer, failed timing or criterion)
+  {EXIT_BAD_INPUT}    bad input (a file, field or argument; the message names it) or an unwritable output
+  {EXIT_INTERNAL}    internal error (one line here, the traceback in the log file it names)
+  {EXIT_INTERRUPTED}  interrupted (Ctrl-C); a result folder's manifest.json then says "interrupted"
+"""
+
+
+def _crash_log(args, exc: BaseException) -> Path:
+    """Write the traceback of an unexpected exception next to the run's output (or to a temporary file)."""
+    import tempfile
+    import traceback
+
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    out = getattr(args, "output", None) or getattr(args, "out", None)
+    for folder in ([Path(out)] if out else []) + [Path(tempfile.gettempdir())]:
+        if folder.suffix:  # an output file: its folder
+            folder = folder.parent
+        try:
+            if folder.is_dir():
+                f = folder / ("tbbf.log" if folder != Path(tempfile.gettempdir()) else f"tbbf-{os.getpid()}.log")
+                f.write_text(text)
+                return f
+        except OSError:
+            continue
+    return Path("-")
+
+
+#: verbs that run the Drake simulation: started as a program, they re-execute once with a tuned allocator
+_SIMULATING = ("solve", "simulate")
 
 
 def main(argv: list[str] | None = None) -> int:
-    if argv is None:  # started as a program: glibc's tcache sized for Drake's simulation (see _runtime)
+    """Run one ``tbbf`` verb; returns its exit status (:data:`EXIT_CODES`)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)  # --help, --version and argument errors exit here, before any re-exec
+    if argv is None and args.command in _SIMULATING:  # glibc's tcache sized for Drake's simulation (_runtime)
         from tbbf_planner._runtime import tune_allocator
 
         tune_allocator()
-    parser = build_parser()
-    args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
     except TbbfError as exc:
         print(f"tbbf: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("tbbf: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except OSError as exc:  # an unwritable or full output, an unreadable input
+        where = f" '{exc.filename}'" if exc.filename else ""
+        print(f"tbbf: error: cannot read or write{where}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as exc:  # noqa: BLE001 - one line, never a traceback on the console
+        log_file = _crash_log(args, exc)
+        print(f"tbbf: internal error in '{args.command}': {type(exc).__name__}: {exc} (traceback in {log_file})",
+              file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

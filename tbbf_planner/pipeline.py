@@ -25,55 +25,89 @@ Inputs are never overwritten.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from tbbf_planner.demo import atomic_write_bytes
 from tbbf_planner.errors import ValidationError
+from tbbf_planner.handoff import OBSTACLE_MODEL, Handoff, file_sha256
+from tbbf_planner.io import atomic_write_bytes, write_json
+from tbbf_planner.run_folder import RunFolder
+from tbbf_planner.stages import load_problem, prepare_problem
 
-__all__ = ["PipelineResult", "run_problem", "new_scene_of"]
+if TYPE_CHECKING:
+    from tbbf_planner.scene import Scene
+    from tbbf_planner.sim.report import SimReport, SimStatus
+    from tbbf_planner.timing.retime import TimingConfig, TimingResult, TimingStatus
+    from tbbf_planner.trajectory import JointPath, TimedTrajectory
+    from tbbf_planner.transfer.evaluator import PlanEvaluator
+    from tbbf_planner.transfer.problem import TransferProblem
+    from tbbf_planner.transfer.solve import TransferResult, TransferStatus
+
+__all__ = ["PipelineResult", "run_problem", "new_scene_of", "make_handoff", "retime_stage", "simulate_stage",
+           "timed_report", "knot_samples"]
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class PipelineResult:
-    """Per-stage statuses (always present) and the stage results that exist."""
+    """Per-stage statuses and the stage results that exist.
 
-    transfer_status: str
-    timing_status: str = "skipped"
-    sim_status: str = "skipped"
-    transfer: Any = None
-    timing: Any = None
-    sim: Any = None
+    ``transfer_status`` is always present; ``timing_status`` and ``sim_status`` are None where the stage
+    did not run (``summary.json`` says "skipped")."""
+
+    transfer_status: TransferStatus
+    timing_status: TimingStatus | None = None
+    sim_status: SimStatus | None = None
+    transfer: TransferResult | None = None
+    timing: TimingResult | None = None
+    sim: SimReport | None = None
     out_dir: Path | None = None
     times: dict[str, float] = field(default_factory=dict)
     timed_report_satisfied: bool | None = None
 
     @property
     def success(self) -> bool:
-        return self.transfer_status == "solved" and self.timing_status in ("ok", "limits_slowed") and \
-            self.sim_status == "success"
+        return _value(self.transfer_status) == "solved" and _value(self.timing_status) in ("ok", "limits_slowed") \
+            and _value(self.sim_status) == "success"
+
+    @property
+    def verdict(self) -> str:
+        """One word for the run: ``success``; the transfer's failure (``infeasible``, ...); ``timing_failed``;
+        ``planned`` (solved and retimed, not simulated: no verdict of success); the simulation's ``failed`` or
+        ``sim_error``."""
+        if self.success:
+            return "success"
+        if _value(self.transfer_status) != "solved":
+            return _value(self.transfer_status)
+        if _value(self.timing_status) not in ("ok", "limits_slowed"):
+            return "timing_failed"
+        if self.sim_status is None:
+            return "planned"
+        return _value(self.sim_status)
 
     def to_dict(self) -> dict:
-        d: dict[str, Any] = {"success": self.success, "transfer": self.transfer_status, "timing": self.timing_status,
-                             "simulation": self.sim_status, "times_s": self.times,
-                             "timed_report_satisfied": self.timed_report_satisfied}
+        d: dict[str, Any] = {"success": self.success, "verdict": self.verdict, "transfer": _value(self.transfer_status),
+                             "timing": _value(self.timing_status), "simulation": _value(self.sim_status),
+                             "times_s": self.times, "timed_report_satisfied": self.timed_report_satisfied}
         if self.timing is not None:
             d["duration_s"] = self.timing.duration
         if self.sim is not None:
-            d["failed_criteria"] = [c.name for c in self.sim.failed()] if hasattr(self.sim, "failed") else []
+            d["failed_criteria"] = [c.name for c in self.sim.failed()]
         return d
 
 
-def new_scene_of(problem):
+def _value(status) -> str:
+    return "skipped" if status is None else str(status.value)
+
+
+def new_scene_of(problem: TransferProblem) -> Scene:
     """The demonstration's scene with every object moved to its pose in the new layout."""
     scene = problem.scene
     for name, X in problem.X_WO_new.items():
@@ -82,13 +116,99 @@ def new_scene_of(problem):
     return scene
 
 
-def _write_json(path: Path, data: dict) -> Path:
-    return atomic_write_bytes(path, json.dumps(data, indent=1, default=str).encode())
+def _held_per_segment(path: JointPath) -> tuple[str | None, ...]:
+    """The object held during each segment of ``path`` (at its middle knot), from the gripper events."""
+    events = sorted(path.events, key=lambda e: e.at)
+    out = []
+    for seg in path.segments:
+        mid, held = 0.5 * (seg.start + seg.stop - 1), None
+        for e in events:
+            if e.at <= mid:
+                held = e.obj if e.action == "close" else None
+        out.append(held)
+    return tuple(out)
 
 
-#: families whose rows depend on the plan's (demonstration) timing: on the timed trajectory the timing
-#: stage's own 1 kHz verification (``timing.json``) checks joint speeds, accelerations, jerks and torques
-_TIMING_FAMILIES = ("joint_velocity", "joint_acceleration")
+def make_handoff(problem: TransferProblem, path: JointPath, scene: Scene | None = None) -> Handoff:
+    """The record the stages after the transfer rebuild their inputs from (see :mod:`tbbf_planner.handoff`).
+
+    The demonstration's effects on its objects (what the judge compares the run with) are measured in the
+    demonstration's own scene; a demonstration without one gives none (weaker criteria, logged)."""
+    from tbbf_planner.sim.effects import demo_effects
+
+    scene = new_scene_of(problem) if scene is None else scene
+    effects = None
+    if problem.demo.scene is not None and problem.demo.meta.get("task"):
+        effects = demo_effects(problem.demo, problem.segments)
+    src = Path(problem.source).resolve() if problem.source else None
+    lim_file = problem.limits.file
+    task = problem.demo.meta.get("task")
+    clearance = float(problem.limits.clearance)
+    return Handoff(problem=str(src) if src else None, problem_sha256=file_sha256(src) if src else None,
+                   limits_file=str(Path(lim_file).resolve()) if lim_file else None,
+                   task=str(task) if task else None, scene=scene.to_dict(),
+                   payload_masses={o.spec.name: float(o.spec.mass) for o in scene.objects},
+                   held=_held_per_segment(path), clearance=clearance,
+                   # the cubic TOPPRA times must not come closer to the objects than half the clearance (the
+                   # transfer's own criterion between knots, see its knot refinement)
+                   retime_clearance=0.5 * clearance, obstacle_model=OBSTACLE_MODEL, effects=effects)
+
+
+def _with_handoff(artefact, ho: Handoff, **extra: Any):
+    return replace(artefact, meta={**artefact.meta, **extra, "handoff": ho.to_dict()})
+
+
+def _problem_of(ho: Handoff, problem: TransferProblem | None) -> TransferProblem:
+    if problem is not None:
+        return problem
+    return load_problem(ho.check_problem_file())
+
+
+def retime_stage(path: JointPath, *, problem: TransferProblem | None = None,
+                 config: TimingConfig | None = None) -> TimingResult:
+    """Retime a transfer's joint path under everything its hand-off record names.
+
+    The robot's limits file, the payload masses and the clearance check between knots (the transfer's
+    clearance families rebuilt from problem + path, :class:`~tbbf_planner.transfer.evaluator.PlanEvaluator`)
+    come from ``path.meta["handoff"]``; ``problem`` (default: loaded from the file the record names, checked
+    unchanged) is the problem the path was solved for. The timed trajectory carries the same record.
+
+    Raises:
+        ValidationError: ``path`` has no hand-off record, or the problem file is gone or changed.
+    """
+    from tbbf_planner.robot import PandaKinematics
+    from tbbf_planner.timing import retime
+    from tbbf_planner.transfer.evaluator import PlanEvaluator
+
+    ho = Handoff.of(path)
+    problem = _problem_of(ho, problem)
+    limits = ho.panda_limits()
+    kin = PandaKinematics(limits=limits)
+    ev = PlanEvaluator.from_path(problem, path)
+    margin = ho.retime_clearance
+
+    def check(Q: np.ndarray, knot: np.ndarray) -> np.ndarray:
+        return ev.clearance_at(Q, knot) - margin
+
+    tm = retime(path, config=config, kin=kin, limits=limits, payload_masses=ho.payload_masses, path_check=check)
+    if tm.trajectory is not None:
+        tm = replace(tm, trajectory=_with_handoff(tm.trajectory, ho))
+    return tm
+
+
+def simulate_stage(traj: TimedTrajectory, *, scene: Scene | None = None, criteria=None, config=None,
+                   html: str | Path | None = None) -> tuple[SimReport, Any]:
+    """Simulate a timed trajectory in the scene, under the limits and with the task's success criteria
+    its hand-off record names (``scene`` / ``criteria`` override them). Returns ``(report, criteria)``."""
+    from tbbf_planner.sim.simulate import simulate
+    from tbbf_planner.sim.task_criteria import criteria_for_task
+
+    ho = Handoff.of(traj)
+    scene = ho.new_scene() if scene is None else scene
+    if criteria is None and ho.task:
+        criteria = criteria_for_task(ho.task, scene, traj, effects=ho.effects)
+    sr = simulate(scene, traj, criteria=criteria, html=html, config=config, limits=ho.panda_limits())
+    return sr, criteria
 
 
 def knot_samples(path, traj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -124,22 +244,27 @@ def knot_samples(path, traj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t_k, q_k, dev
 
 
-def timed_report(tr, tm) -> dict:
+#: families whose rows depend on the plan's (demonstration) timing: on the timed trajectory the timing
+#: stage's own 1 kHz verification (``timing.json``) checks joint speeds, accelerations, jerks and torques
+_TIMING_FAMILIES = ("joint_velocity", "joint_acceleration")
+
+
+def timed_report(evaluator: PlanEvaluator, path: JointPath, tm: TimingResult) -> dict:
     """The transfer's constraint report re-evaluated on the timed trajectory.
 
-    Every family of the transfer (the same objects) at the configurations where the timed trajectory
-    passes each knot (:func:`knot_samples`), except the ones that depend on the plan's timing (joint
-    speeds and accelerations, which ``timing.json``'s 1 kHz verification checks at the trajectory's own
-    timing, and which this report carries); plus, per segment, how far the timed path strays from the
-    optimised knots (rad)."""
+    Every family of the transfer (``evaluator``: rebuilt from problem + ``path``) at the configurations
+    where the timed trajectory passes each knot (:func:`knot_samples`), except the ones that depend on the
+    plan's timing (joint speeds and accelerations, which ``timing.json``'s 1 kHz verification checks at the
+    trajectory's own timing, and which this report carries); plus, per segment, how far the timed path
+    strays from the optimised knots (rad)."""
     traj = tm.trajectory
-    t_k, q_k, dev = knot_samples(tr.path, traj)
-    rep = tr.evaluate(q_k)
+    t_k, q_k, dev = knot_samples(path, traj)
+    rep = evaluator.report(q_k)
     entries = [e for e in rep.entries if e.family not in _TIMING_FAMILIES]
-    seg_k = np.asarray(tr.path.segment, dtype=int)
+    seg_k = np.asarray(path.segment, dtype=int)
     deviation = [{"segment": int(i), "therblig": s.therblig.code, "object": s.obj,
                   "max_rad": float(dev[seg_k == i].max()) if (seg_k == i).any() else 0.0}
-                 for i, s in enumerate(tr.path.segments)]
+                 for i, s in enumerate(path.segments)]
     verified = all(bool(v.get("satisfied", True)) for v in tm.verification)
     return {"format": "tbbf-report-timed", "version": 1, "backend": rep.backend,
             "satisfied": bool(all(e.satisfied for e in entries) and verified),
@@ -155,9 +280,15 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
                 **solver_options) -> PipelineResult:
     """Solve, retime and (by default) simulate a transfer problem, writing the artefacts to ``out_dir``.
 
+    Each stage reads the previous stage's saved file (the joint path, then the timed trajectory) and the
+    hand-off record in it (:mod:`tbbf_planner.handoff`), exactly as ``tbbf retime`` and ``tbbf simulate``
+    do, so the stages run one by one from the command line reproduce this run.
+
     Args:
         problem: a :class:`~tbbf_planner.transfer.TransferProblem` or the path of its YAML file.
-        out_dir: result folder (created; files in it are replaced, the problem file never).
+        out_dir: result folder (created). The run takes it over (:class:`~tbbf_planner.run_folder.RunFolder`):
+            a lock, ``manifest.json`` first, an earlier run's artefacts moved to ``previous/``, the verdict
+            last; the problem file is never touched.
         backend: ``"casadi"`` or ``"drake"`` (default: the problem's).
         simulate: run the Drake simulation check.
         html: also write ``replay.html`` (a Meshcat recording; some MB).
@@ -166,88 +297,95 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
         sim_config: a :class:`~tbbf_planner.sim.simulate.SimConfig` (default: its defaults).
         solver_options: passed to the back-end (e.g. ``max_iter``).
     """
-    from tbbf_planner.transfer.pipeline import solve
-    from tbbf_planner.transfer.problem import load_problem
+    out, src = _output_folder(problem, out_dir)
+    inputs = {"problem": str(src) if src else None, "backend": backend, "simulate": simulate}
+    with RunFolder(out, command="solve", inputs=inputs) as run:
+        if src is not None:  # segment -> bind -> build, with segments.json and bindings.json in out
+            problem = prepare_problem(src, out)
+        res = _run_stages(problem, src, out, backend=backend, simulate=simulate, html=html, plots=plots,
+                          diagnose=diagnose, sim_config=sim_config, **solver_options)
+        run.finish(res.verdict, summary=res.to_dict())
+    return res
 
-    out = Path(out_dir)
-    src = None
-    if isinstance(problem, (str, Path)):
-        src = Path(problem).resolve()
-        problem = load_problem(src)
-    if out.resolve() == src or out.is_file():
-        raise ValidationError("the output must be a folder, not the problem file", file=out, field="-o",
-                              expected="a folder")
-    out.mkdir(parents=True, exist_ok=True)
+
+def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backend, simulate, html, plots, diagnose,
+                sim_config, **solver_options) -> PipelineResult:
+    """The stages of :func:`run_problem`, each reading the previous stage's saved file."""
+    from tbbf_planner.trajectory import JointPath, TimedTrajectory
+    from tbbf_planner.transfer import solve
+    from tbbf_planner.transfer.evaluator import PlanEvaluator
+
     times: dict[str, float] = {}
-
     t0 = time.perf_counter()
     tr = solve(problem, backend=backend, diagnose=diagnose, **solver_options)
     times["transfer"] = time.perf_counter() - t0
+    scene = new_scene_of(problem)
     if tr.path is not None:
-        tr.path.save(out / "joint_path.npz", overwrite=True)
+        _with_handoff(tr.path, make_handoff(problem, tr.path, scene), transfer_status=tr.status.value).save(
+            out / "joint_path.npz", overwrite=True)
     if tr.report is not None:
-        _write_json(out / "report.json", tr.report.to_dict())
+        write_json(out / "report.json", tr.report.to_dict())
     d = tr.to_dict()
     d["problem"] = str(src) if src else None
-    _write_json(out / "result.json", d)
-    res = PipelineResult(tr.status.value, transfer=tr, out_dir=out, times=times)
-    scene = new_scene_of(problem)
+    write_json(out / "result.json", d)
+    res = PipelineResult(tr.status, transfer=tr, out_dir=out, times=times)
     atomic_write_bytes(out / "scene_new.json", scene.to_json().encode())
     if not tr.ok:
-        _write_json(out / "summary.json", res.to_dict())
+        write_json(out / "summary.json", res.to_dict())
         return res
 
-    from tbbf_planner.robot import PandaKinematics
-    from tbbf_planner.timing import retime
-
-    kin = PandaKinematics()
-    masses = {o.spec.name: float(o.spec.mass) for o in scene.objects}
+    path = JointPath.load(out / "joint_path.npz")  # the stage's saved output is the next stage's input
     t0 = time.perf_counter()
-    # the cubic TOPPRA times must not come closer to the objects than half the clearance (the transfer's
-    # own criterion between knots, see its knot refinement) where its joint-space chord does not
-    half = 0.5 * float(problem.limits.clearance)
-    check = (lambda Q, k: tr.clearance_at(Q, k) - half) if tr.clearance_at is not None else None
-    tm = retime(tr.path, kin=kin, payload_masses=masses, path_check=check)
+    tm = retime_stage(path, problem=problem)
     times["timing"] = time.perf_counter() - t0
-    res.timing, res.timing_status = tm, tm.status.value
-    _write_json(out / "timing.json", tm.to_dict())
+    res.timing, res.timing_status = tm, tm.status
+    write_json(out / "timing.json", tm.to_dict())
     if tm.trajectory is None or tm.status.value == "failed":
-        _write_json(out / "summary.json", res.to_dict())
+        write_json(out / "summary.json", res.to_dict())
         return res
     tm.trajectory.save(out / "trajectory.npz", overwrite=True)
-    if tr.evaluate is not None:
-        timed = timed_report(tr, tm)
-        res.timed_report_satisfied = timed["satisfied"]
-        _write_json(out / "report_timed.json", timed)
-
+    traj = TimedTrajectory.load(out / "trajectory.npz")
+    timed = timed_report(PlanEvaluator.from_path(problem, path), path, tm)
+    res.timed_report_satisfied = timed["satisfied"]
+    write_json(out / "report_timed.json", timed)
     if plots:
-        from tbbf_planner.data.render import render
-        from tbbf_planner.plotting import plot_tcp_paths
-        from tbbf_planner.timing.plots import plot_timed_trajectory
-
-        plot_timed_trajectory(tm.trajectory, out / "trajectory.png", limits=kin.limits, kin=kin,
-                              manipulability_threshold=getattr(problem.limits, "manipulability_min", None))
-        demo = problem.demo
-        p_new = kin.fk_batch(tm.trajectory.q[:: max(1, tm.trajectory.t.size // 600)])[:, :3, 3]
-        demo_image = demo.image if demo.image is not None else render(problem.scene).rgb
-        plot_tcp_paths(problem.scene, demo_image, demo.p_WE, scene, render(scene).rgb, p_new, out / "tcp_paths.png",
-                       labels_demo=demo.labels)
-
+        _plot_transfer(problem, scene, traj, out)
     if simulate:
-        from tbbf_planner.sim.simulate import simulate as run_sim
-        from tbbf_planner.sim.task_criteria import criteria_for_task
-
-        task = problem.demo.meta.get("task")
-        criteria = criteria_for_task(task, scene, tm.trajectory) if task else None
         t0 = time.perf_counter()
-        sr = run_sim(scene, tm.trajectory, criteria=criteria, html=(out / "replay.html") if html else None,
-                     config=sim_config)
+        sr, criteria = simulate_stage(traj, config=sim_config, html=(out / "replay.html") if html else None)
         times["simulation"] = time.perf_counter() - t0
-        res.sim, res.sim_status = sr, sr.status.value
+        res.sim, res.sim_status = sr, sr.status
         sr.save(out / "sim_report.json")
         if plots and sr.log is not None:
             from tbbf_planner.sim.plots import plot_sim
 
             plot_sim(sr, out / "sim.png", criteria=criteria)
-    _write_json(out / "summary.json", res.to_dict())
+    write_json(out / "summary.json", res.to_dict())
     return res
+
+
+def _output_folder(problem, out_dir: str | Path) -> tuple[Path, Path | None]:
+    """The output folder and the problem file (None for a problem built in code); the two must differ."""
+    out = Path(out_dir)
+    src = Path(problem).resolve() if isinstance(problem, (str, Path)) else None
+    if src is not None and out.resolve() == src:
+        raise ValidationError("the output must be a folder, not the problem file", file=out, field="-o",
+                              expected="a folder")
+    return out, src
+
+
+def _plot_transfer(problem: TransferProblem, scene: Scene, traj: TimedTrajectory, out: Path) -> None:
+    """``trajectory.png`` (q, dq, ddq against the problem's limits) and ``tcp_paths.png``."""
+    from tbbf_planner.data.render import render
+    from tbbf_planner.plotting import plot_tcp_paths
+    from tbbf_planner.robot import PandaKinematics
+    from tbbf_planner.timing.plots import plot_timed_trajectory
+
+    kin = PandaKinematics(limits=problem.panda_limits())
+    plot_timed_trajectory(traj, out / "trajectory.png", limits=kin.limits, kin=kin,
+                          manipulability_threshold=getattr(problem.limits, "manipulability_min", None))
+    demo = problem.demo
+    p_new = kin.fk_batch(traj.q[:: max(1, traj.t.size // 600)])[:, :3, 3]
+    demo_image = demo.image if demo.image is not None else render(problem.scene).rgb
+    plot_tcp_paths(problem.scene, demo_image, demo.p_WE, scene, render(scene).rgb, p_new, out / "tcp_paths.png",
+                   labels_demo=demo.labels)

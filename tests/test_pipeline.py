@@ -53,11 +53,14 @@ def test_timed_report_finds_a_knot_the_trajectory_misses():
     from tbbf_planner.pipeline import knot_samples, timed_report
     from tbbf_planner.timing import retime
     from tbbf_planner.transfer import solve
+    from tbbf_planner.transfer.evaluator import PlanEvaluator
 
-    tr = solve(load_problem(PROBLEMS / "paper_stamping_sim_coarse.yaml"), diagnose=False)
+    problem = load_problem(PROBLEMS / "paper_stamping_sim_coarse.yaml")
+    tr = solve(problem, diagnose=False)
     assert tr.ok
+    ev = PlanEvaluator.from_path(problem, tr.path)  # the families rebuilt from problem + saved path
     tm = retime(tr.path)
-    rep = timed_report(tr, tm)
+    rep = timed_report(ev, tr.path, tm)
     t_k, _, dev = knot_samples(tr.path, tm.trajectory)
     assert dev.max() < 1e-3 and np.all(np.diff(t_k) >= -1e-9)
     kf = {(e["segment"], e["family"]): e for e in rep["entries"]}
@@ -67,7 +70,7 @@ def test_timed_report_finds_a_knot_the_trajectory_misses():
     near = np.abs(np.asarray(tm.trajectory.segment) - g) <= 1
     q[near, 0] += 0.05  # base joint off by 0.05 rad around the Grasp
     bent = dataclasses.replace(tm, trajectory=dataclasses.replace(tm.trajectory, q=q))
-    bad = {(e["segment"], e["family"]): e for e in timed_report(tr, bent)["entries"]}
+    bad = {(e["segment"], e["family"]): e for e in timed_report(ev, tr.path, bent)["entries"]}
     assert not bad[(g, "keyframe_position")]["satisfied"]
 
 

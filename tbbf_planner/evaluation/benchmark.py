@@ -7,7 +7,7 @@ finished runs are cached in ``OUT/runs/`` (resumable). Failures are attributed t
 failed first (transfer, timing, simulation) and, for simulation, to the criteria that failed. A failed
 transfer whose layout blocks a demonstrated grasp — under every symmetric grasp the hand (or the link-7
 flange it sits on) at the keyframes lies inside another object or short of its clearance from it
-(:func:`tbbf_planner.transfer.pipeline.blocked_objects`) — is counted as such
+(:func:`tbbf_planner.transfer.grasp_search.blocked_objects`) — is counted as such
 (``blocked_layouts``); it stays a failure.
 
     python -m tbbf_planner.evaluation.benchmark --layouts 20 --out out/bench_success
@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from tbbf_planner.evaluation.machine import describe_machine
+from tbbf_planner.machine import describe_machine
 
 __all__ = ["run_benchmark"]
 
@@ -105,7 +105,7 @@ def run_benchmark(layouts: int, out: Path, tasks=None, scenarios=("sim", "com"),
                            "retime_s": float("nan"), "sim_wall_s": float("nan"), "wall_s": float("nan"),
                            "duration_s": float("nan"), "demo_duration_s": float("nan"),
                            "failed_criteria": "", "failed_stage": f"error: {type(exc).__name__}: {exc}"}
-                from tbbf_planner.demo import atomic_write_bytes
+                from tbbf_planner.io import atomic_write_bytes
 
                 atomic_write_bytes(cache, json.dumps(row).encode())
                 rows.append(row)

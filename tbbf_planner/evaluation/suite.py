@@ -39,7 +39,7 @@ def new_layout_poses(demo, seed: int, *, kin=None, check_transfer: bool = True) 
     only if, for every object a Grasp / Use / Release acts on, some grasp its shape's symmetry allows makes
     the object-relative keyframes and tool path of those segments reachable: inverse kinematics follows
     them continuously, inside the joint margins and speed limits
-    (:func:`tbbf_planner.transfer.pipeline.reachable_turns`). A flip-pad far from the base, for example,
+    (:func:`tbbf_planner.transfer.grasp_search.reachable_turns`). A flip-pad far from the base, for example,
     puts one of the foam-block flips (the hand turned to point back at the robot) out of reach whichever
     way round the pad is taken; such a layout is drawn again from the same generator, so the result stays
     a function of ``seed``. The check uses no solve: whether the planner then finds the path is what the
@@ -48,7 +48,7 @@ def new_layout_poses(demo, seed: int, *, kin=None, check_transfer: bool = True) 
     from tbbf_planner.data.tasks import get_task, task_objects
     from tbbf_planner.errors import ValidationError
     from tbbf_planner.robot import PandaKinematics
-    from tbbf_planner.scene import sample_layout
+    from tbbf_planner.data.layouts import sample_layout
 
     kin = kin or PandaKinematics()
     task = get_task(demo.meta["task"])
@@ -78,7 +78,7 @@ def unreachable_objects(demo, poses, kin=None) -> list[str]:
     Release keyframes and path no symmetric grasp makes reachable (empty: the layout is doable)."""
     from tbbf_planner.robot import PandaKinematics
     from tbbf_planner.transfer import make_problem
-    from tbbf_planner.transfer.pipeline import reachable_turns
+    from tbbf_planner.transfer.grasp_search import reachable_turns
 
     kin = kin or PandaKinematics()
     turns = reachable_turns(make_problem(demo, poses), kin)

@@ -14,6 +14,8 @@ segments.
 
 from __future__ import annotations
 
+import contextlib
+
 import enum
 import json
 import logging
@@ -36,7 +38,7 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "segmentat
 _CACHE: dict[str, object] = {}
 
 
-class SegmentationStatus(enum.Enum):
+class SegmentationStatus(enum.StrEnum):
     OK = "ok"
     FAILED = "failed"
 
@@ -87,7 +89,28 @@ def load_default_model():
     return _CACHE[key]
 
 
-def segment(demo: Demonstration, model=None) -> Segmentation:
+#: torch CPU threads for inference. One: on this project's 2-core machine a 600-frame sequence takes about
+#: 0.1 s with one thread and 0.6-1.7 s with torch's default two under load (the network is small; threads
+#: only add synchronisation). ``segment(..., threads=None)`` keeps torch's own setting.
+INFERENCE_THREADS = 1
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int | None):
+    if n is None:
+        yield
+        return
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def segment(demo: Demonstration, model=None, *, threads: int | None = INFERENCE_THREADS) -> Segmentation:
     """Segment ``demo`` into therbligs; a failure (unreadable or broken checkpoint, invalid demonstration,
     non-finite scores) is a FAILED result naming it, not an exception.
 
@@ -95,6 +118,7 @@ def segment(demo: Demonstration, model=None) -> Segmentation:
         demo: a validated :class:`~tbbf_planner.demo.Demonstration` (labels, if any, are ignored).
         model: a :class:`~tbbf_planner.segmentation.train.SegmentationModel`, a checkpoint path, or None
             for the shipped default.
+        threads: torch CPU threads while the network runs (restored after; None: torch's setting).
     """
     from tbbf_planner.segmentation.postprocess import clean_labels, labels_to_clean_segments
 
@@ -111,7 +135,8 @@ def segment(demo: Demonstration, model=None) -> Segmentation:
             work = demo.resampled(RATE_HZ)
             logger.warning("%s: segmenting at %g Hz (recorded at %.6g Hz)", demo.source or "demonstration",
                            RATE_HZ, demo.rate_hz)
-        prob = _probabilities(work, model)
+        with _torch_threads(threads):
+            prob = _probabilities(work, model)
         labels = clean_labels(prob, model.grammar)
         if work is not demo:  # back to the demonstration's frames: the nearest segmented frame
             k = np.clip(np.rint((demo.t - work.t[0]) * RATE_HZ).astype(np.int64), 0, work.n_frames - 1)

@@ -12,7 +12,7 @@ from tbbf_planner.trajectory import TimedTrajectory
 __all__ = ["TimingConfig", "TimingStatus", "TimingResult"]
 
 
-class TimingStatus(enum.Enum):
+class TimingStatus(enum.StrEnum):
     OK = "ok"
     LIMITS_SLOWED = "limits_slowed"  # a demonstration-timed piece had to be slowed to respect the limits
     FAILED = "failed"

@@ -53,8 +53,8 @@ from tbbf_planner.therbligs import Segment, Therblig, validate_segments
 from tbbf_planner.transfer.binding import Bindings, BindingSource, bind_segments
 from tbbf_planner.transfer.options import check_options
 from tbbf_planner.transfer.problem_checks import (LIMIT_RANGES, SETTING_RANGES, check_bindings, check_generate,
-                                                  check_joint_margin, check_mapping, check_pose, check_problem_raw,
-                                                  check_segment_entry)
+                                                  check_joint_margin, check_mapping, check_new_layout, check_pose,
+                                                  check_problem_raw, check_segment_entry)
 from tbbf_planner.yaml_io import load_yaml
 
 if TYPE_CHECKING:
@@ -515,6 +515,7 @@ def _assemble(demo, demo_spec: DemoSpec, segments: Sequence[Segment], new_poses:
         X_new.update({o.name: o.X_WO for o in new_poses.objects if o.name in X_demo})
     else:
         X_new.update(_parse_poses(new_poses, X_demo, file, "new_poses"))
+    check_new_layout(scene, X_new, X_demo, demo.meta.get("task"), file)
     if backend.name not in BACKENDS:
         raise ValidationError(f"got {backend.name!r}", file=file, field="backend.name", expected=" or ".join(BACKENDS))
     options = check_options(backend.name, backend.options, file=file)

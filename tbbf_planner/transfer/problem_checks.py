@@ -17,12 +17,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tbbf_planner.data.tasks import TASKS
 from tbbf_planner.errors import ModelError, ValidationError
 from tbbf_planner.scene import SCENARIOS
 from tbbf_planner.transfer.options import check_options
 
-__all__ = ["LIMIT_RANGES", "TOLERANCE_RANGES", "KNOT_RANGES", "SETTING_RANGES", "POSE_XY_MAX", "POSE_YAW_MAX",
+__all__ = ["check_new_layout", "LIMIT_RANGES", "TOLERANCE_RANGES", "KNOT_RANGES", "SETTING_RANGES", "POSE_XY_MAX", "POSE_YAW_MAX",
            "DEMO_DURATION_MAX", "GENERATE_KEYS", "SEGMENT_KEYS", "demo_duration_range", "check_finite_tree",
            "check_mapping", "check_generate", "check_segment_entry", "check_bindings", "check_pose",
            "check_joint_margin", "check_problem_raw"]
@@ -227,3 +229,24 @@ def check_problem_raw(raw: Mapping[str, Any], file: str | Path | None, base: Pat
         if k not in ("name", "options"):
             raise ValidationError(f"unknown key {k!r}", file=file, field=f"backend.{k}", expected="name, options")
     check_options(be.get("name", "casadi"), check_mapping(be.get("options"), "backend.options", file), file=file)
+
+
+def check_new_layout(scene, X_new: Mapping[str, np.ndarray], X_demo: Mapping[str, np.ndarray], task: str | None,
+                      file) -> None:
+    """The new layout is physically possible: every object on the table top, no two overlapping (but where
+    the task itself rests one on the other); a finding names the moved object's ``new_poses`` entry."""
+    from tbbf_planner.data.supports import task_supports
+
+    layout = scene
+    for name, X in X_new.items():
+        if name in scene.object_names:
+            layout = layout.with_object_pose(name, float(X[0, 3]), float(X[1, 3]), math.atan2(X[1, 0], X[0, 0]))
+    found = layout.layout_problems(task_supports(task) if task in TASKS else ())
+    if not found:
+        return
+    first = found[0]
+    moved = [n for n in first.objects if not np.allclose(X_new[n], X_demo[n])] if all(
+        n in X_new for n in first.objects) else []
+    field = f"new_poses.{moved[0]}" if moved else first.field
+    raise ValidationError(first.message + "".join(f"; {q.message}" for q in found[1:]), file=file, field=field,
+                          expected=first.expected)
