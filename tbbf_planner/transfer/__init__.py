@@ -17,7 +17,7 @@ from tbbf_planner._lazy import lazy_exports
 _EXPORTS = {
     "TransferProblem": "problem", "load_problem": "problem", "make_problem": "problem", "save_problem": "problem",
     "Limits": "problem", "Tolerances": "problem", "KnotConfig": "problem", "BackendConfig": "problem",
-    "solve": "pipeline", "TransferResult": "pipeline", "TransferStatus": "pipeline",
+    "solve": "solve", "TransferResult": "solve", "TransferStatus": "solve",
     "ConstraintReport": "report", "print_report": "report", "build_plan": "retarget",
 }
 

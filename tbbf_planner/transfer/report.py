@@ -11,8 +11,20 @@ import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from rich.table import Table
+
+from tbbf_planner.errors import ValidationError
+from tbbf_planner.transfer.family import Family, NumericCache, evaluate_numeric
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from tbbf_planner.transfer.kinematics import SymbolicPanda
+    from tbbf_planner.transfer.problem import TransferProblem
+    from tbbf_planner.transfer.retarget import Plan
 
 __all__ = ["ReportEntry", "ConstraintReport", "build_report", "print_report", "with_between_knot_clearance"]
 
@@ -94,13 +106,15 @@ class ConstraintReport:
                    d.get("meta", {}))
 
 
-def build_report(problem, plan, families, sp, Q: np.ndarray, expressed: dict[str, bool], backend: str) -> ConstraintReport:
-    """Evaluate every family at ``Q (N, 7)`` and summarise per segment."""
-    from tbbf_planner.transfer.constraints import evaluate_numeric
-
+def build_report(problem: TransferProblem, plan: Plan, families: list[Family], sp: SymbolicPanda, Q: np.ndarray,
+                 expressed: dict[str, bool], backend: str, cache: NumericCache | None = None) -> ConstraintReport:
+    """Evaluate every family at ``Q (N, 7)`` (through ``cache``, if given) and summarise per segment; the
+    report's ``meta["formulation"]`` says how ``backend`` expressed each family
+    (:attr:`Family.formulation`)."""
+    cache = NumericCache() if cache is None else cache
     entries = []
     for f in families:
-        g, rows = evaluate_numeric(f, Q, sp)
+        g, rows = evaluate_numeric(f, Q, sp, cache)
         if g.size == 0:
             continue
         viol, margin = f.measure(g, rows.lb, rows.ub)
@@ -119,11 +133,8 @@ def build_report(problem, plan, families, sp, Q: np.ndarray, expressed: dict[str
                 expressed=bool(expressed.get(f.name, False)),
                 against=str(rows.other[j]) if rows.other is not None else None))
     not_expr = tuple(f.name for f in families if not expressed.get(f.name, False))
-    from tbbf_planner.transfer.backends import FORMULATION
-
-    form = FORMULATION.get(backend, {})
-    meta = {"formulation": {f.name: (form.get(f.name, "?") if expressed.get(f.name, False) else "not optimised")
-                            for f in families}}
+    meta = {"formulation": {f.name: (f.formulation.get(backend, "?") if expressed.get(f.name, False)
+                                     else "not optimised") for f in families}}
     return ConstraintReport(tuple(entries), backend, not_expr, meta)
 
 
@@ -131,7 +142,7 @@ def build_report(problem, plan, families, sp, Q: np.ndarray, expressed: dict[str
 BETWEEN_KNOTS = "between_knot_clearance"
 
 
-def with_between_knot_clearance(report: ConstraintReport, plan, gaps: np.ndarray) -> ConstraintReport:
+def with_between_knot_clearance(report: ConstraintReport, plan: Plan, gaps: np.ndarray) -> ConstraintReport:
     """``report`` with the ``between_knot_clearance`` entries: per Transport segment, the smallest
     clearance of the collision model (arm spheres, held object) from the table and the other objects
     along the joint-space chords between its knots (``gaps`` (N - 1,) m per interval, as
@@ -139,7 +150,7 @@ def with_between_knot_clearance(report: ConstraintReport, plan, gaps: np.ndarray
     their lower bound, plus the clearance). Bound 0: no sphere inside an object or the table. Both
     back-ends enforce it the same way, by knot refinement: the clearance families bound the knots, and
     the transfer adds knots where a chord comes closer than half the clearance and solves again
-    (:func:`~tbbf_planner.transfer.pipeline._refine_knots`); a path that still cuts an object between
+    (:func:`~tbbf_planner.transfer.refine.refine_knots`); a path that still cuts an object between
     two knots is not a solution."""
     gaps = np.asarray(gaps, float)
     entries = list(report.entries)
@@ -160,12 +171,8 @@ def with_between_knot_clearance(report: ConstraintReport, plan, gaps: np.ndarray
     return ConstraintReport(tuple(entries), report.backend, report.not_expressed, meta)
 
 
-def print_report(out_dir: Path, console) -> None:
+def print_report(out_dir: Path, console: Console) -> None:
     """Print ``out_dir/report.json`` (and the status from ``result.json``) as a rich table."""
-    from rich.table import Table
-
-    from tbbf_planner.errors import ValidationError
-
     out_dir = Path(out_dir)
     rp, rs = out_dir / "report.json", out_dir / "result.json"
     if not rs.is_file():

@@ -14,15 +14,25 @@ smoothstep in demonstration time, so its shape follows the demonstration at both
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.signal import find_peaks
+from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
 
 from tbbf_planner.geometry import pose_inv
 from tbbf_planner.therbligs import Segment, Therblig
+from tbbf_planner.transfer.symmetry import rz, symmetric_frame
 
-__all__ = ["Plan", "Obstacle", "build_plan", "frame_transform", "yaw_symmetry", "symmetric_frame",
-           "symmetric_turns"]
+if TYPE_CHECKING:
+    from tbbf_planner.demo import Demonstration
+    from tbbf_planner.transfer.problem import TransferProblem
+
+__all__ = ["CONTACT", "HOLD", "TRANSPORT", "Obstacle", "Plan", "build_plan", "frame_transform", "rolled_grasps"]
 
 CONTACT = (Therblig.GRASP, Therblig.USE, Therblig.RELEASE)
 #: the retreat knots after a Release (see build_plan) lie within this many frames (0.1 s each) of the
@@ -140,105 +150,6 @@ def frame_transform(X_WO_new: np.ndarray, X_WO_demo: np.ndarray) -> np.ndarray:
     return X_WO_new @ pose_inv(X_WO_demo)
 
 
-_SYM_TOL = 1e-6
-
-
-def _rz(a: float) -> np.ndarray:
-    X = np.eye(4)
-    c, si = math.cos(a), math.sin(a)
-    X[:2, :2] = [[c, -si], [si, c]]
-    return X
-
-
-def _primitives(spec) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """``(shape, size, X_OP)`` of each primitive of an object (a plain object is its own primitive)."""
-    if getattr(spec, "shape", None) == "composite":
-        return [(p.shape, np.asarray(p.size, float), np.asarray(p.X_OP, float)) for p in spec.parts]
-    return [(spec.shape, np.asarray(spec.size, float), np.eye(4))]
-
-
-def _same_primitive(shape: str, size: np.ndarray, XA: np.ndarray, XB: np.ndarray) -> bool:
-    """Whether a primitive of ``shape``/``size`` posed at ``XA`` occupies the same space as at ``XB``."""
-    if not np.allclose(XA[:3, 3], XB[:3, 3], atol=_SYM_TOL):
-        return False
-    R = XB[:3, :3].T @ XA[:3, :3]  # A in B's frame
-    if not np.allclose(R[:, 2], [0.0, 0.0, 1.0], atol=_SYM_TOL):
-        return False  # both extend from z = 0 along their +z axis: the axes must coincide
-    if shape == "cylinder":
-        return True
-    x = R[:2, 0]
-    if np.allclose(np.abs(x), [1.0, 0.0], atol=_SYM_TOL):
-        return True  # a half turn (or none) about the box's own axis
-    square = abs(float(size[0]) - float(size[1])) <= _SYM_TOL
-    return square and np.allclose(np.abs(x), [0.0, 1.0], atol=_SYM_TOL)
-
-
-def yaw_symmetry(spec) -> float:
-    """The rotational symmetry of an object's shape about its own z axis, from its geometry: ``0.0`` for a
-    continuous one (a cylinder, or coaxial cylinders), else the smallest turn that maps the shape onto
-    itself — ``π/2`` (square box footprint), ``π`` (box), ``2π`` (none)."""
-    prims = _primitives(spec)
-    if not prims:
-        return 2 * math.pi
-    if all(sh == "cylinder" and np.allclose(X[:2, 3], 0.0, atol=_SYM_TOL)
-           and np.allclose(X[:3, 2], [0.0, 0.0, 1.0], atol=_SYM_TOL) for sh, _, X in prims):
-        return 0.0
-    for period in (math.pi / 2, math.pi):
-        Rz = _rz(period)
-        ok = True
-        for sh, size, X in prims:
-            XA = Rz @ X
-            if not any(sh == sh2 and np.allclose(size, size2, atol=_SYM_TOL) and _same_primitive(sh, size, XA, X2)
-                       for sh2, size2, X2 in prims):
-                ok = False
-                break
-        if ok:
-            return period
-    return 2 * math.pi
-
-
-def _yaw(X: np.ndarray) -> float:
-    return math.atan2(X[1, 0], X[0, 0])
-
-
-def symmetric_frame(spec, X_WO_new: np.ndarray, X_WO_demo: np.ndarray) -> tuple[np.ndarray, float]:
-    """The symmetric equivalent of ``X_WO_new`` (the same occupied space: ``X_WO_new · Rz(k σ)`` with σ the
-    shape's :func:`yaw_symmetry`) whose heading is nearest the demonstration's, so that the retargeted hand
-    turns as little as the shape allows — the grasp a demonstrator would have chosen. Returns the pose and
-    the turn ``k σ`` (rad). For a continuous symmetry the heading change is removed entirely."""
-    X_WO_new = np.asarray(X_WO_new, float)
-    if spec is None:
-        return X_WO_new, 0.0
-    sigma = yaw_symmetry(spec)
-    if sigma >= 2 * math.pi - 1e-9:
-        return X_WO_new, 0.0
-    d = _yaw(X_WO_new @ pose_inv(np.asarray(X_WO_demo, float)))  # heading change of the object
-    if sigma <= 0.0:
-        turn = -d
-    else:
-        turn = -sigma * round(d / sigma)
-    if abs(turn) < 1e-12:
-        return X_WO_new, 0.0
-    return X_WO_new @ _rz(turn), turn
-
-
-def symmetric_turns(spec, X_WO_new: np.ndarray, X_WO_demo: np.ndarray, n_continuous: int = 8) -> list[float]:
-    """Every symmetry turn of an object worth trying (rad, about its own z axis), the nearest-heading one
-    (:func:`symmetric_frame`) first: all equivalents of a discrete symmetry, or for a continuous one the
-    headings ``d + turn`` on a grid of ``n_continuous`` directions."""
-    X0, t0 = symmetric_frame(spec, X_WO_new, X_WO_demo)
-    sigma = 2 * math.pi if spec is None else yaw_symmetry(spec)
-    if sigma >= 2 * math.pi - 1e-9:
-        return [0.0]
-    out = [t0]
-    if sigma > 0.0:
-        m = int(round(2 * math.pi / sigma))
-        out += [t0 + sigma * j for j in range(1, m)]
-    else:
-        out += [t0 + 2 * math.pi * j / n_continuous for j in range(1, n_continuous)]
-    return [float((a + math.pi) % (2 * math.pi) - math.pi) if abs(a) > math.pi else float(a) for a in out]
-
-
 def _blend(TA: np.ndarray, TB: np.ndarray, s: float) -> np.ndarray:
     """Planar blend of two transforms (yaw about z and translation), smoothstep in ``s``."""
     s = 3 * s * s - 2 * s ** 3
@@ -276,10 +187,8 @@ def _segment_frames(segs) -> list[tuple[str | None, str | None]]:
 def _object_box(spec, X_WO: np.ndarray) -> Obstacle:
     """The object's :class:`Obstacle`: the footprint of its bounding points at ``X_WO`` bounded by the
     smaller (in area) of the minimum-area rectangle (a box, a book: its own rectangle) and the circle
-    about the footprint's centre (a can, a bowl). A circumscribed circle alone made a 19 x 7 cm box a
-    20-cm disc, and grasps beside it looked blocked that were not."""
-    from scipy.spatial import ConvexHull
-
+    about the footprint's centre (a can, a bowl): a circle alone would make a long box a disc far larger
+    than its footprint."""
     pts = spec.hull_points_O() @ X_WO[:3, :3].T + X_WO[:3, 3]
     xy = pts[:, :2]
     top = float(pts[:, 2].max())
@@ -311,9 +220,8 @@ def _held_spheres(spec, X_EO: np.ndarray) -> np.ndarray:
 
     The box (length L along that axis, cross-section half-diagonal ρ) is cut into P = ceil(L / ρ) equal
     cells; each cell's sphere sits at its centre with the radius of the cell's farthest corner,
-    sqrt((L / 2P)² + ρ²) ≤ 1.12 ρ, so every point of the box is inside a sphere. (Spheres of radius ρ
-    with their centres ρ inside the ends, as before, left each end face's rim up to 0.22 ρ outside: a
-    rolling pin's end cut 3 mm into a book the sphere model kept 5 mm clear of.)"""
+    sqrt((L / 2P)² + ρ²) ≤ 1.12 ρ, so every point of the box is inside a sphere (spheres of radius ρ
+    with their centres ρ inside the ends would leave each end face's rim up to 0.22 ρ outside)."""
     pts = spec.hull_points_O()
     lo, hi = pts.min(0), pts.max(0)
     ext = hi - lo
@@ -340,16 +248,14 @@ def _contact_frame(demo, s: Segment) -> int:
 
 #: s, the standard deviation of the Gaussian that low-passes the demonstrated TCP path of each Grasp /
 #: Use / Release before its path knots (every ``contact_stride``-th frame) are pulled to it: the hand's
-#: tremor and sensor noise at 10 Hz, sampled at the knots, is no shape to keep (tracked exactly, a rolling
-#: pin's 0.3-s knots bounced it on the board), a press's 1-s descent is kept
+#: tremor and sensor noise at 10 Hz, sampled at the knots, is no shape to keep; a press's 1-s descent is
+#: kept
 PATH_SMOOTHING_S = 0.15
 
 
 def _smoothed_path(Xd: np.ndarray, segs, dt: float) -> np.ndarray:
     """``(F, 3)`` the TCP positions of ``Xd (F, 4, 4)``, each Grasp / Use / Release segment low-passed on its
     own (zero-phase Gaussian of :data:`PATH_SMOOTHING_S`, its ends held)."""
-    from scipy.ndimage import gaussian_filter1d
-
     P = np.array(Xd[:, :3, 3], dtype=float, copy=True)
     sigma = PATH_SMOOTHING_S / max(float(dt), 1e-9)
     for s in segs:
@@ -366,8 +272,6 @@ FINGER_AXIS_E = np.array([0.0, 1.0, 0.0])
 def _line_rotation(X_c: np.ndarray, angle: float) -> np.ndarray:
     """The rigid motion (4, 4) turning by ``angle`` about the finger axis of the hand pose ``X_c`` (the line
     through its TCP along its y axis): ``X_c · R_y(angle) · X_c⁻¹``."""
-    from scipy.spatial.transform import Rotation
-
     R = np.eye(4)
     R[:3, :3] = Rotation.from_rotvec(float(angle) * FINGER_AXIS_E).as_matrix()
     return X_c @ R @ pose_inv(X_c)
@@ -434,8 +338,6 @@ PEAK_PROMINENCE = 2.0
 def _contact_peaks(demo, s: Segment) -> list[int]:
     """The frames of a Use segment at which the contact force (the wrist force minus its value at the
     segment's start) peaks by at least :data:`PEAK_PROMINENCE` N."""
-    from scipy.signal import find_peaks
-
     f = np.asarray(demo.wrench_E[s.start:s.stop, :3], dtype=float)
     if f.shape[0] < 3:
         return []
@@ -444,7 +346,8 @@ def _contact_peaks(demo, s: Segment) -> list[int]:
     return [int(s.start + p) for p in peaks]
 
 
-def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
+def build_plan(problem: TransferProblem, turns: Mapping[str, float] | None = None,
+               refine: Sequence[Sequence[int]] = (), rolls: Mapping[str, float] | None = None) -> Plan:
     """Knots, references and per-knot geometry of ``problem`` (a :class:`TransferProblem`).
 
     ``turns``: object -> rad, a symmetry turn to use instead of :func:`symmetric_frame`'s choice (it must
@@ -453,30 +356,85 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
     (:attr:`Plan.ties`; the transfer's knot refinement adds them where a path cuts an object between two
     knots). ``rolls``: object -> rad, its grasp turned about the fingers' closing axis
     (:func:`rolled_grasps`)."""
-    from scipy.spatial.transform import Rotation
-
     demo = problem.demo
     segs = problem.segments
-    kc = problem.knots
-    Xd_all = np.tile(np.eye(4), (demo.n_frames, 1, 1))
-    Xd_all[:, :3, 3] = demo.p_WE
-    Xd_all[:, :3, :3] = Rotation.from_rotvec(demo.rvec_WE).as_matrix()
-    R_demo_all = Xd_all[:, :3, :3].copy()  # the demonstrated wrench's frame (a turned grasp keeps it in W)
     rolls = {k: float(v) for k, v in (rolls or {}).items() if float(v) != 0.0}
-    if rolls:
-        Xd_all = rolled_grasps(Xd_all, demo, segs, rolls)
+    Xd_all, R_demo_all = _demo_poses(demo, segs, rolls)
     specs = {o.name: o.spec for o in problem.scene.objects}
     # retarget each object through its symmetric equivalent nearest the demonstrated heading
     sym = {k: symmetric_frame(specs.get(k), problem.X_WO_new[k], problem.X_WO_demo[k]) for k in problem.X_WO_demo}
     for k, a in (turns or {}).items():
-        sym[k] = (np.asarray(problem.X_WO_new[k], float) @ _rz(float(a)), float(a))
+        sym[k] = (np.asarray(problem.X_WO_new[k], float) @ rz(float(a)), float(a))
     T_obj = {k: frame_transform(sym[k][0], problem.X_WO_demo[k]) for k in problem.X_WO_demo}
-    ends = _segment_frames(segs)
 
     def T_of(name):
         return np.eye(4) if name is None else T_obj[name]
 
-    # knots
+    knots = _knot_frames(problem, Xd_all, refine)
+    frames_a, seg_idx = knots.frames, knots.seg
+    T = _knot_transforms(segs, frames_a, seg_idx, T_of)
+    X_demo = Xd_all[frames_a]
+    X_ref = T @ X_demo
+    p_smooth = _smoothed_path(Xd_all, segs, float(demo.dt))[frames_a]
+    keyframes = np.array([k for k, f in enumerate(frames_a) if f in knots.key_frames], dtype=int)
+    # per retreat knot, the knot of the Release it leaves (that segment's last knot)
+    rset = set(knots.retreat_frames)
+    retreat = np.array([(k, knots.segments[seg_idx[k] - 1].stop - 1) for k, f in enumerate(frames_a) if f in rset],
+                       dtype=int).reshape(-1, 2)
+    contact = np.isin(seg_idx, [i for i, s in enumerate(segs) if s.therblig in CONTACT])
+    path = np.array([k for k in np.flatnonzero(contact) if k not in set(keyframes)], dtype=int)
+    free = np.flatnonzero(~contact)
+    p_track = X_ref[:, :3, 3].copy()
+    p_track[path] = np.einsum("nij,nj->ni", T[path, :3, :3], p_smooth[path]) + T[path, :3, 3]
+    hold = []
+    for i, s in enumerate(segs):
+        if s.therblig in HOLD:
+            ks = np.flatnonzero(seg_idx == i)
+            hold += [(int(a), int(b)) for a, b in zip(ks[:-1], ks[1:])]
+    hold_pairs = np.array(hold, dtype=int).reshape(-1, 2)
+    scene = _scene_at_knots(problem, specs, seg_idx, Xd_all, T_of)
+    wrench = _knot_wrenches(problem, frames_a, R_demo_all, T)
+    return Plan(frames=frames_a, t=demo.t[frames_a] - demo.t[0], seg=seg_idx, segments=tuple(segs),
+                knot_segments=knots.segments, X_ref=X_ref, X_demo=X_demo, T=T, keyframes=keyframes,
+                path=path, free=free, hold_pairs=hold_pairs, obstacles=scene.obstacles, held=scene.held,
+                held_vs_table=scene.held_vs_table, hand_vs_table=scene.hand_vs_table, wrench_W=wrench,
+                events=scene.events, retreat=retreat, q_demo=demo.q[frames_a],
+                symmetry_turn={k: v[1] for k, v in sym.items() if v[1] != 0.0}, ties=knots.ties, grasp_roll=rolls,
+                p_track=p_track)
+
+
+def _demo_poses(demo: Demonstration, segs, rolls: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """``(Xd (F, 4, 4), R_demo (F, 3, 3))``: the demonstrated TCP poses (with the grasps of ``rolls``
+    turned, :func:`rolled_grasps`) and the demonstrated hand orientations (the wrench's frame: a turned
+    grasp keeps it in W)."""
+    Xd_all = np.tile(np.eye(4), (demo.n_frames, 1, 1))
+    Xd_all[:, :3, 3] = demo.p_WE
+    Xd_all[:, :3, :3] = Rotation.from_rotvec(demo.rvec_WE).as_matrix()
+    R_demo_all = Xd_all[:, :3, :3].copy()
+    if rolls:
+        Xd_all = rolled_grasps(Xd_all, demo, segs, rolls)
+    return Xd_all, R_demo_all
+
+
+@dataclass(frozen=True)
+class _Knots:
+    """The knots :func:`_knot_frames` chooses: demonstration ``frames (N,)``, segment ``seg (N,)`` of each,
+    the ``segments`` in knot indices, the ``key_frames`` and ``retreat_frames`` (demonstration frames) and
+    the refinement ``ties (T, 3)`` (knot indices)."""
+
+    frames: np.ndarray
+    seg: np.ndarray
+    segments: tuple[Segment, ...]
+    key_frames: set[int]
+    retreat_frames: list[int]
+    ties: np.ndarray
+
+
+def _knot_frames(problem: TransferProblem, Xd_all: np.ndarray, refine) -> _Knots:
+    """The demonstration frames that become knots: every ``stride``-th frame of a segment
+    (``contact_stride`` in contact), its last frame, the contact frames of Grasp / Release, the contact
+    force peaks of a Use, the retreat frames after a Release and the refinement's frames."""
+    demo, segs, kc = problem.demo, problem.segments, problem.knots
     frames: list[int] = []
     key_frames: set[int] = set()
     retreat_frames: list[int] = []
@@ -487,9 +445,8 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
             # the hand leaves a placed object: the first frames at which the demonstrated hand has risen
             # half and one and a half retreat heights become knots, so that the retreat (see
             # Plan.retreat) is checked while the fingers are still around the object and once clear of
-            # it (denser knots there would look like the rest point a segment boundary moves to); every
-            # knot of the transport up to the last of them is a retreat knot (a stride knot in between,
-            # left free, bent the path sideways while the fingers were still around the object)
+            # it; every knot of the transport up to the last of them is a retreat knot (a free stride
+            # knot in between could bend the path sideways while the fingers are still around the object)
             h = problem.limits.retreat_height
             rise = Xd_all[s.start:min(s.start + RETREAT_FRAMES, s.stop), 2, 3] - Xd_all[s.start, 2, 3]
             r = sorted({s.start + int(np.argmax(rise >= c * h)) for c in (0.5, 1.5) if h > 0.0 and (rise >= c * h).any()})
@@ -516,14 +473,18 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
         raise ValueError(f"refinement triplets {missing[:3]} name frames that are not knots")
     ties = np.array([[knot_of[f] for f in r] for r in refine], dtype=int).reshape(-1, 3)
     seg_idx = np.searchsorted([s.start for s in segs], frames_a, side="right") - 1
-    n = frames_a.size
     knot_segments = []
     for i, s in enumerate(segs):
         ks = np.flatnonzero(seg_idx == i)
         knot_segments.append(Segment(s.therblig, int(ks[0]), int(ks[-1]) + 1, s.obj))
+    return _Knots(frames_a, seg_idx, tuple(knot_segments), key_frames, retreat_frames, ties)
 
-    # transforms and references
-    T = np.empty((n, 4, 4))
+
+def _knot_transforms(segs, frames_a: np.ndarray, seg_idx: np.ndarray, T_of) -> np.ndarray:
+    """``(N, 4, 4)``, the transform applied at each knot: its segment's frame's, blended along a
+    Transport from the frame it starts in to its destination's (:func:`_blend`)."""
+    ends = _segment_frames(segs)
+    T = np.empty((frames_a.size, 4, 4))
     for k, (f, i) in enumerate(zip(frames_a, seg_idx)):
         s = segs[i]
         a, b = ends[i]
@@ -532,27 +493,28 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
             T[k] = _blend(T_of(a), T_of(b), float(u))
         else:
             T[k] = T_of(b)
-    X_demo = Xd_all[frames_a]
-    X_ref = T @ X_demo
-    p_smooth = _smoothed_path(Xd_all, segs, float(demo.dt))[frames_a]
-    keyframes = np.array([k for k, f in enumerate(frames_a) if f in key_frames], dtype=int)
-    # per retreat knot, the knot of the Release it leaves (that segment's last knot)
-    rset = set(retreat_frames)
-    retreat = np.array([(k, knot_segments[seg_idx[k] - 1].stop - 1) for k, f in enumerate(frames_a) if f in rset],
-                       dtype=int).reshape(-1, 2)
-    contact = np.isin(seg_idx, [i for i, s in enumerate(segs) if s.therblig in CONTACT])
-    path = np.array([k for k in np.flatnonzero(contact) if k not in set(keyframes)], dtype=int)
-    free = np.flatnonzero(~contact)
-    p_track = X_ref[:, :3, 3].copy()
-    p_track[path] = np.einsum("nij,nj->ni", T[path, :3, :3], p_smooth[path]) + T[path, :3, 3]
-    hold = []
-    for i, s in enumerate(segs):
-        if s.therblig in HOLD:
-            ks = np.flatnonzero(seg_idx == i)
-            hold += [(int(a), int(b)) for a, b in zip(ks[:-1], ks[1:])]
-    hold_pairs = np.array(hold, dtype=int).reshape(-1, 2)
+    return T
 
-    # held objects, object poses over time, events
+
+@dataclass(frozen=True)
+class _KnotScene:
+    """Per knot, what :func:`_scene_at_knots` finds: the obstacles, the held object's spheres, whether
+    the held object and the hand must clear the table; and the gripper events."""
+
+    obstacles: tuple[tuple[Obstacle, ...], ...]
+    held: tuple[np.ndarray, ...]
+    held_vs_table: np.ndarray
+    hand_vs_table: np.ndarray
+    events: tuple[tuple[int, str, str], ...]
+
+
+def _scene_at_knots(problem: TransferProblem, specs: dict, seg_idx: np.ndarray, Xd_all: np.ndarray,
+                    T_of) -> _KnotScene:
+    """The objects each knot must keep clear of (where they are then: a released object stays where it
+    was placed), the object held at it and the gripper events (:class:`_KnotScene`)."""
+    demo, segs = problem.demo, problem.segments
+    ends = _segment_frames(segs)
+    n = seg_idx.size
     obstacles, held, held_tab, hand_tab = [], [], np.zeros(n, bool), np.zeros(n, bool)
     events = []
     # object poses change when a held object is released
@@ -569,9 +531,9 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
     for i, s in enumerate(segs):
         ks = np.flatnonzero(seg_idx == i)
         a, b = ends[i]
+        # the transport's own destination and origin are excluded: its first knots start where the
+        # previous contact ended, and the held object may still touch its last target
         excluded = {a, b, s.obj, held_name}
-        if s.therblig is Therblig.GRASP:
-            excluded.add(s.obj)
         obs = tuple(box_of(nm) for nm in poses if nm not in excluded and nm in specs)
         sph = np.zeros((0, 4)) if X_EO is None else _held_spheres(specs[held_name], X_EO)
         for k in ks:
@@ -590,20 +552,17 @@ def build_plan(problem, turns=None, refine=(), rolls=None) -> Plan:
                 poses[held_name] = T_of(s.obj) @ Xd_all[c] @ X_EO
                 events.append((int(ks[-1]), "open", held_name))
             held_name, X_EO = None, None
-    # a transport's first knots start where the previous contact ended: the held object may still touch
-    # its last target; the transport's own destination and origin are excluded above.
+    return _KnotScene(tuple(obstacles), tuple(held), held_tab, hand_tab, tuple(events))
 
-    # wrench on the hand in W, moved with T, clamped
-    w_E = demo.wrench_E[frames_a]
+
+def _knot_wrenches(problem: TransferProblem, frames_a: np.ndarray, R_demo_all: np.ndarray,
+                   T: np.ndarray) -> np.ndarray:
+    """``(N, 6)`` the demonstrated wrench on the hand at each knot in W, moved with ``T`` and clamped to
+    the problem's ``force_max``."""
+    w_E = problem.demo.wrench_E[frames_a]
     R = R_demo_all[frames_a]
     f_W = np.einsum("nij,nj->ni", T[:, :3, :3] @ R, w_E[:, :3])
     m_W = np.einsum("nij,nj->ni", T[:, :3, :3] @ R, w_E[:, 3:])
     fn = np.linalg.norm(f_W, axis=1)
     scale = np.minimum(1.0, problem.limits.force_max / np.maximum(fn, 1e-12))
-    wrench = np.c_[f_W, m_W] * scale[:, None]
-    return Plan(frames=frames_a, t=demo.t[frames_a] - demo.t[0], seg=seg_idx, segments=tuple(segs),
-                knot_segments=tuple(knot_segments), X_ref=X_ref, X_demo=X_demo, T=T, keyframes=keyframes,
-                path=path, free=free, hold_pairs=hold_pairs, obstacles=tuple(obstacles), held=tuple(held),
-                held_vs_table=held_tab, hand_vs_table=hand_tab, wrench_W=wrench, events=tuple(events), retreat=retreat,
-                q_demo=demo.q[frames_a], symmetry_turn={k: v[1] for k, v in sym.items() if v[1] != 0.0},
-                ties=ties, grasp_roll=rolls, p_track=p_track)
+    return np.c_[f_W, m_W] * scale[:, None]

@@ -125,7 +125,7 @@ def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     plain loop over the centres and their knots' obstacles (cluttered layout)."""
     import casadi as ca
 
-    from tbbf_planner.transfer.constraints import ObjectClearance, _centres, _NoHeld
+    from tbbf_planner.transfer.clearance import ObjectClearance, _centres, _NoHeld
 
     d = _generated("paper_stamping", "com", 0, 0, 30.0)
     o = d.scene_obj().object("stamp")

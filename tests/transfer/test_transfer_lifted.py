@@ -16,27 +16,23 @@ def lifted():
     import casadi as ca
 
     from tbbf_planner.transfer.backends import CasadiBackend
-    from tbbf_planner.transfer.constraints import ObjectClearance, build_families
+    from tbbf_planner.transfer.constraints import build_families
     from tbbf_planner.transfer.kinematics import symbolic_panda
-    from tbbf_planner.transfer.pipeline import _initial_masks, choose_symmetry
+    from tbbf_planner.transfer.active_set import initial_masks
+    from tbbf_planner.transfer.grasp_search import choose_symmetry
     from tbbf_planner.transfer.retarget import build_plan
 
     prob = load_problem(PROBLEMS / "paper_stamping_com_moved.yaml")
     sp = symbolic_panda()
     plan, Q0, _ = choose_symmetry(prob, sp.kin, build_plan(prob))
     fams = build_families(prob, plan, sp)
-    masks = _initial_masks(fams, Q0, sp)
+    masks = initial_masks(fams, Q0, sp)
     # every row of the dynamics families too, so that every per-knot kernel is exercised
     masks["torque"] = np.ones_like(masks["torque"])
     masks["singularity"] = np.ones_like(masks["singularity"])
-    try:
-        # the interpreted chain for the values, so that CasADi's AD of the NLP is the reference
-        nlp, hess, jac_g, grad_f, lbx, ubx, lbg, ubg, expressed = CasadiBackend().build_lifted(
-            fams, sp, plan, masks, custom_derivatives=False)
-    finally:
-        for f in fams:
-            if isinstance(f, ObjectClearance):
-                f.active = None
+    # the interpreted chain for the values, so that CasADi's AD of the NLP is the reference
+    nlp, hess, jac_g, grad_f, lbx, ubx, lbg, ubg, expressed = CasadiBackend().build_lifted(
+        fams, sp, plan, masks, custom_derivatives=False)
     return ca, nlp, hess, jac_g, grad_f, Q0
 
 

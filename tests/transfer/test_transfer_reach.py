@@ -61,7 +61,7 @@ def test_board_turned_round_and_branch_warm_start_solve_a_far_board():
 def test_warm_start_branches_reach_what_tracking_loses():
     from tbbf_planner.transfer.kinematics import symbolic_panda
     from tbbf_planner.transfer.retarget import build_plan
-    from tbbf_planner.transfer.pipeline import warm_start
+    from tbbf_planner.transfer.warm_start import warm_start
 
     demo = generate_demonstration("board_rolling", "sim", 0, index=0)
     p = make_problem(demo, new_layout_poses(demo, 1000))
@@ -76,7 +76,7 @@ def test_warm_start_branches_reach_what_tracking_loses():
 
 
 def test_contact_chains_join_a_flip_and_its_release(foam_sim):
-    from tbbf_planner.transfer.pipeline import contact_chains
+    from tbbf_planner.transfer.warm_start import contact_chains
     from tbbf_planner.transfer.retarget import build_plan
 
     plan = build_plan(make_problem(foam_sim, new_layout_poses(foam_sim, 1010)))
@@ -94,7 +94,8 @@ def test_warm_start_follows_a_flip_on_another_wrist_branch(foam_sim, kin):
     runs into joint 7's limit in its Release; tracking the Use and Release as one chain from other
     postures finds a branch that does both, and the transfer, infeasible before, solves."""
     from tbbf_planner.transfer.kinematics import symbolic_panda
-    from tbbf_planner.transfer.pipeline import choose_symmetry, contact_chains
+    from tbbf_planner.transfer.grasp_search import choose_symmetry
+    from tbbf_planner.transfer.warm_start import contact_chains
 
     p = make_problem(foam_sim, new_layout_poses(foam_sim, 1018, kin=kin))
     sp = symbolic_panda()
@@ -117,7 +118,7 @@ def test_symmetry_takes_the_grasp_the_clutter_leaves_free(foam_com, kin):
     relative to the block); the half turn clears it. The planner takes the half turn (it took the
     blocked one, and the transfer was infeasible)."""
     from tbbf_planner.transfer.kinematics import symbolic_panda
-    from tbbf_planner.transfer.pipeline import HAND_BLOCK_TOL, blocked_objects, choose_symmetry, turn_check
+    from tbbf_planner.transfer.grasp_search import HAND_BLOCK_TOL, blocked_objects, choose_symmetry, turn_check
     from tbbf_planner.transfer.retarget import build_plan
 
     p = make_problem(foam_com, new_layout_poses(foam_com, 1003, kin=kin))
@@ -140,7 +141,7 @@ def test_a_grasp_blocked_whichever_way_round_is_named_with_its_obstacle(foam_com
     can (58 mm short of its clearance, link 7 included) one way round and 66 mm into the cereal box
     the other."""
     from tbbf_planner.transfer.kinematics import symbolic_panda
-    from tbbf_planner.transfer.pipeline import blocked_objects
+    from tbbf_planner.transfer.grasp_search import blocked_objects
 
     p = make_problem(foam_com, new_layout_poses(foam_com, 1018, kin=kin))
     sp = symbolic_panda()
@@ -156,7 +157,7 @@ def test_alternative_plans_for_a_retry_keep_to_the_grasps_the_clutter_leaves_fre
     turns, best warm start first, never the grasp of foam_block_a that puts the hand in the cereal box
     (layout 3), never the plan already solved."""
     from tbbf_planner.transfer.kinematics import symbolic_panda
-    from tbbf_planner.transfer.pipeline import _same_turn, alternative_plans, choose_symmetry, turn_check
+    from tbbf_planner.transfer.grasp_search import alternative_plans, choose_symmetry, same_turn, turn_check
 
     p = make_problem(foam_com, new_layout_poses(foam_com, 1003, kin=kin))
     sp = symbolic_panda()
@@ -173,7 +174,7 @@ def test_alternative_plans_for_a_retry_keep_to_the_grasps_the_clutter_leaves_fre
         assert key not in seen
         seen.add(key)
     assert alternative_plans(p, sp.kin, sp, plan, limit=0) == []
-    assert _same_turn(np.pi, -np.pi) and not _same_turn(0.0, np.pi)
+    assert same_turn(np.pi, -np.pi) and not same_turn(0.0, np.pi)
 
 
 def test_a_grasp_blocked_both_ways_round_is_turned_about_the_fingers(foam_com, kin):
@@ -183,14 +184,14 @@ def test_a_grasp_blocked_both_ways_round_is_turned_about_the_fingers(foam_com, k
     and the object is no longer reported blocked under it. (The transfer was reported infeasible; it
     now solves and succeeds in the simulator.)"""
     from tbbf_planner.transfer.kinematics import symbolic_panda
-    from tbbf_planner.transfer.pipeline import (GRASP_ROLLS, HAND_BLOCK_TOL, _warm_start_score, blocked_objects,
-                                                choose_symmetry)
+    from tbbf_planner.transfer.grasp_search import GRASP_ROLLS, HAND_BLOCK_TOL, blocked_objects, choose_symmetry
+    from tbbf_planner.transfer.warm_start import warm_start_score
 
     p = make_problem(foam_com, new_layout_poses(foam_com, 1009, kin=kin))
     sp = symbolic_panda()
     assert [b["object"] for b in blocked_objects(p, sp.kin, sp)] == ["foam_block_a"]
     plan, _, _ = choose_symmetry(p, sp.kin, None, sp)
     assert set(plan.grasp_roll) == {"foam_block_a"} and plan.grasp_roll["foam_block_a"] in GRASP_ROLLS
-    _, _, _, short = _warm_start_score(plan, sp.kin, p.panda_limits(), p.limits.joint_margin, p, sp)
+    _, _, _, short = warm_start_score(plan, sp.kin, p.panda_limits(), p.limits.joint_margin, p, sp)
     assert short <= HAND_BLOCK_TOL
     assert blocked_objects(p, sp.kin, sp, rolls=plan.grasp_roll) == []

@@ -166,7 +166,7 @@ def test_an_iteration_limit_is_continued_from_the_last_iterate(moved):
 def test_a_between_knot_failure_alone_is_not_diagnosed_by_relaxing_families():
     """Knot refinement, not a family of the NLP, enforces the between-knot clearance: where it is all that
     fails, the diagnosis has nothing to relax (and runs no trial solve)."""
-    from tbbf_planner.transfer.pipeline import _diagnose
+    from tbbf_planner.transfer.diagnose import diagnose_families
     from tbbf_planner.transfer.report import ConstraintReport, with_between_knot_clearance
     from tbbf_planner.transfer.retarget import build_plan
 
@@ -176,4 +176,4 @@ def test_a_between_knot_failure_alone_is_not_diagnosed_by_relaxing_families():
     gaps = np.full(plan.n - 1, np.inf)
     gaps[k] = -0.01
     rep = with_between_knot_clearance(ConstraintReport((), "casadi"), plan, gaps)
-    assert _diagnose(prob, plan, None, None, None, "casadi", {}, rep) == ([], [])
+    assert diagnose_families(prob, plan, None, None, None, "casadi", {}, rep) == ([], [])

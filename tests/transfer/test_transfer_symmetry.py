@@ -8,7 +8,8 @@ import pytest
 from tbbf_planner.scene import ObjectSpec, Part
 from tbbf_planner.therbligs import Therblig
 from tbbf_planner.transfer.problem import _generated, make_problem
-from tbbf_planner.transfer.retarget import build_plan, symmetric_frame, yaw_symmetry
+from tbbf_planner.transfer.retarget import build_plan
+from tbbf_planner.transfer.symmetry import symmetric_frame, yaw_symmetry
 
 
 def test_symmetry_comes_from_the_shape():

@@ -1,0 +1,405 @@
+"""The clearance families: the arm's collision spheres (and those of the object it holds) kept above the
+table and away from the objects, at the knots, and the same rows sampled between the knots.
+
+* ``table_clearance``: m — arm spheres (outside contact segments) and the held object (while
+  transported) above the table top by ``clearance``.
+* ``object_clearance``: m — arm and held-object spheres away from every object the segment does not act
+  on (rounded-rectangle prisms of the objects).
+
+Both read the sphere centres through one sparse linear map of the knots' chain vectors
+(:class:`CentreMap`); numbers take a numpy path through the same code.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from tbbf_planner.transfer.family import INF, Family, NumericCache, Rows, evaluate_numeric, no_rows
+from tbbf_planner.transfer.kinematics import HAND_LINKS, SymbolicPanda
+from tbbf_planner.transfer.retarget import TRANSPORT, Plan
+
+__all__ = ["CentreMap", "ObjectClearance", "TableClearance", "interval_clearance", "sample_clearance"]
+
+#: m, beyond the clearance: the sphere-object pairs of the object-clearance family given to the solver are
+#: those this close at the warm start (the rest join the active set where a solve comes near them)
+OBJECT_MARGIN = 0.06
+
+
+@dataclass(frozen=True)
+class CentreMap:
+    """Sphere centres at some knots as LINEAR functions of the knots' chain vectors ``y_k``
+    (:attr:`SymbolicPanda.knot_chain`): an arm sphere's centre is three entries of ``y_k``, a held-object
+    sphere's ``c = p_WE + R_WE p_ES``. Coordinate ``i`` of centre ``m`` is
+    ``sum_t coef[m, i, t] * y_(knot[m])[index[m, i, t]]``.
+
+    The clearance families evaluate only the centres their (active) rows need, as one sparse linear map
+    of the chain vectors — a single product in a solver's expression graph, whose derivative is the
+    constant map — and numbers with the same sums in numpy."""
+
+    radius: np.ndarray  # (M,)
+    knot: np.ndarray  # (M,)
+    item: np.ndarray  # (M,) arm spheres 0..S-1, held-object spheres S..
+    index: np.ndarray  # (M, 3, 4)
+    coef: np.ndarray  # (M, 3, 4)
+
+    @property
+    def size(self) -> int:
+        return int(self.radius.size)
+
+    @staticmethod
+    def concat(maps) -> "CentreMap":
+        return CentreMap(*(np.concatenate([getattr(m, f) for m in maps]) for f in
+                           ("radius", "knot", "item", "index", "coef")))
+
+    def centres(self, view, cols=None, coords=(0, 1, 2)):
+        """Coordinates ``coords`` of the centres ``cols`` (default: all) at the knot kinematics of
+        ``view`` (a :class:`KnotView`): ``(len(coords), len(cols))``, numpy for numbers, else CasADi."""
+        cols = np.arange(self.size) if cols is None else np.asarray(cols, int)
+        coords = list(coords)
+        Y = view.chain()
+        ny = int(Y.shape[0])
+        flat = self.knot[cols][:, None, None] * ny + self.index[cols][:, coords, :]  # (K, c, 4)
+        coef = self.coef[cols][:, coords, :]
+        if isinstance(Y, ca.DM):
+            Yf = view.numpy(Y).ravel(order="F")
+            out = coef[:, :, 0] * Yf[flat[:, :, 0]]
+            multi = np.flatnonzero((coef[:, 0, 1:] != 0.0).any(axis=1))  # held-object spheres
+            if multi.size:
+                out[multi] += (coef[multi, :, 1:] * Yf[flat[multi, :, 1:]]).sum(axis=2)
+            return out.T
+        nz = coef != 0.0
+        row = np.broadcast_to(np.arange(cols.size * len(coords)).reshape(cols.size, len(coords), 1), flat.shape)
+        M = ca.DM.triplet(row[nz].tolist(), flat[nz].tolist(), coef[nz].tolist(), cols.size * len(coords),
+                          int(Y.numel()))
+        return ca.reshape(ca.mtimes(M, ca.vec(Y)), len(coords), cols.size)
+
+
+def _centre_map(sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None) -> CentreMap:
+    """The :class:`CentreMap` of the arm spheres (those of ``arm_mask``, default all) at ``knots``,
+    knot-major, followed by the spheres of the object held at each of them (``plan.held``)."""
+    S = sp.n_spheres
+    knots = np.asarray(knots, int)
+    K = knots.size
+    sel = np.arange(S) if arm_mask is None else np.flatnonzero(arm_mask)
+    m = K * sel.size
+    index = np.zeros((m, 3, 4), int)
+    coef = np.zeros((m, 3, 4))
+    # sphere s of a knot: rows 12 + 3 s .. 12 + 3 s + 2 of its chain vector
+    index[:, :, 0] = 12 + 3 * np.tile(sel, K)[:, None] + np.arange(3)[None, :]
+    coef[:, :, 0] = 1.0
+    maps = [CentreMap(np.tile(sp.sphere_radii[sel], K), np.repeat(knots, sel.size), np.tile(sel, K), index, coef)]
+    hk = [int(k) for k in knots if plan.held[k].shape[0]]
+    if hk:
+        Hs = [plan.held[k] for k in hk]
+        counts = np.array([H.shape[0] for H in Hs])
+        H = np.concatenate(Hs)
+        h = H.shape[0]
+        # c_i = p_i + sum_j R_ij h_j: p at rows 0..2, R column-major at rows 3..11 (R_ij at 3 + 3 j + i)
+        idx = np.broadcast_to(np.arange(3)[:, None] + np.array([0, 3, 6, 9])[None, :], (h, 3, 4)).copy()
+        cf = np.ones((h, 3, 4))
+        cf[:, :, 1:] = H[:, None, :3]
+        item = S + np.arange(h) - np.repeat(np.cumsum(counts) - counts, counts)
+        maps.append(CentreMap(H[:, 3].copy(), np.repeat(hk, counts), item, idx, cf))
+    return CentreMap.concat(maps)
+
+
+def _centres(Q, sp, plan: Plan, knots: np.ndarray, arm_mask: np.ndarray | None):
+    """Sphere centres ``C (3, M)`` and radii ``(M,)``, knot ``(M,)`` and sphere id ``(M,)`` (arm spheres
+    0..S-1, held-object spheres S..) for the listed knots (see :func:`_centre_map`); ``C`` is numpy for a
+    numeric ``Q``."""
+    cm = _centre_map(sp, plan, knots, arm_mask)
+    return cm.centres(sp.view(Q)), cm.radius, cm.knot, cm.item
+
+
+def _prism_gap(ops, cx, cy, cz, O, r):
+    """Distance of sphere centres ``(cx, cy, cz)`` to flat-topped prisms over rounded rectangles, minus
+    the spheres' radii ``r``: ``O`` the prisms' 8 parameter rows (x, y, cos yaw, sin yaw, inner half-side
+    x, inner half-side y, corner, height; see :class:`ObjectClearance`). ``ops`` gives ``sqrt``, ``fmax``,
+    ``fmin``: CasADi's for the solver, numpy's for numbers — one formula for both.
+
+    In the prism's frame (u, v), q = |(u, v)| - inner half-sides; the signed distance to the rounded
+    rectangle is |max(q, 0)| + min(max(q), 0) - corner (a cylinder: inner half-sides 0, the radial excess).
+    With the vertical excess b over the top: outside, the Euclidean distance from the two excesses (C1
+    wherever it is positive, which is where the bound lies); inside, the larger (negative) excess, so that
+    a solver is pushed out."""
+    sqrt, fmax, fmin = ops
+    dx = cx - O[0]
+    dy = cy - O[1]
+    u = O[2] * dx + O[3] * dy
+    v = O[2] * dy - O[3] * dx
+    qx = sqrt(u * u + 1e-12) - O[4]
+    qy = sqrt(v * v + 1e-12) - O[5]
+    qxp, qyp = fmax(qx, 0), fmax(qy, 0)
+    a = sqrt(qxp * qxp + qyp * qyp + 1e-18) - 1e-9 + fmin(fmax(qx, qy), 0) - O[6]
+    b = cz - O[7]
+    ap, bp = fmax(a, 0), fmax(b, 0)
+    return sqrt(ap * ap + bp * bp + 1e-18) - 1e-9 + fmin(fmax(a, b), 0) - r
+
+
+class TableClearance(Family):
+    """Sphere heights over the table top less their radii ``>= clearance`` (0 for the hand and link 7 at
+    contact knots, where the fingers are not checked)."""
+
+    name, unit = "table_clearance", "m"
+    report_tol = 1e-5
+    row_mask = "rows"
+    diagnosis_group = "table_clearance"
+    prune = {"casadi": ("abs", 0.10), "drake": ("abs", 0.10)}
+    formulation = {
+        "casadi": "shared family rows (CasADi sphere model), active set",
+        "drake": ("NOT Drake's MinimumDistanceLowerBoundConstraint: the shared sphere-vs-table rows evaluated by "
+                  "CasADi, one Drake constraint per knot (the table is not in the optimisation plant)")}
+
+    def __init__(self, plan: Plan, sp: SymbolicPanda, clearance: float):
+        self.plan = plan
+        self.clearance = float(clearance)
+        self.hand = np.array([s.link in ("panda_hand", "panda_link7") for s in sp.sphere_list])
+        self.finger = np.array([s.link in HAND_LINKS and s.link != "panda_hand" for s in sp.sphere_list])
+
+    def _rows_map(self, sp) -> tuple[CentreMap, np.ndarray]:
+        """The centres of this family's rows, in row order, and each row's lower bound."""
+        plan = self.plan
+        maps, lb = [], []
+        free = np.flatnonzero(plan.hand_vs_table)
+        contact = np.flatnonzero(~plan.hand_vs_table)
+        # at contact knots (Grasp, Use, Release) the hand works close to the table: the other arm spheres
+        # keep the clearance, the hand's and link 7's may come down to the table but not into it (a
+        # demonstration whose hand goes into the table fails here); the fingers are not checked there
+        # (they may press on the table around a flat object)
+        arm = ~self.hand & ~self.finger
+        for knots, mask, clear in ((free, None, self.clearance), (contact, arm, self.clearance),
+                                   (contact, self.hand, 0.0)):
+            if len(knots) == 0:
+                continue
+            cm = _centre_map(sp, _NoHeld(plan) if mask is not None else plan, knots, mask)
+            keep = np.flatnonzero((cm.item < sp.n_spheres) | plan.held_vs_table[cm.knot])
+            if keep.size == 0:
+                continue
+            maps.append(CentreMap(*(getattr(cm, f)[keep] for f in ("radius", "knot", "item", "index", "coef"))))
+            lb.append(np.full(keep.size, clear))
+        if not maps:
+            return CentreMap(np.zeros(0), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 4), int),
+                             np.zeros((0, 3, 4))), np.zeros(0)
+        return CentreMap.concat(maps), np.concatenate(lb)
+
+    def evaluate(self, Q, sp: SymbolicPanda, active: np.ndarray | None = None) -> Rows:
+        """Sphere heights over the table less their radii; ``active`` (a mask over every row) optionally
+        restricts the rows computed (a solver's active set)."""
+        key = id(sp)
+        if getattr(self, "_map_key", None) != key:
+            self._map, self._lb = self._rows_map(sp)
+            self._map_key = key
+        cm, lb = self._map, self._lb
+        sel = np.arange(cm.size) if active is None else np.flatnonzero(active)
+        z = cm.centres(sp.view(Q), sel, coords=(2,))
+        g = z[0] - cm.radius[sel] if isinstance(z, np.ndarray) else (z - ca.DM(cm.radius[sel]).T).T
+        return Rows(g, lb[sel], np.full(sel.size, INF), cm.knot[sel], cm.item[sel])
+
+
+class _NoHeld:
+    """A plan view without held objects (contact knots: the held object touches the target)."""
+
+    def __init__(self, plan: Plan):
+        self._plan = plan
+        self.held = tuple(np.zeros((0, 4)) for _ in plan.held)
+
+
+class ObjectClearance(Family):
+    """Sphere-to-object distances ``>= clearance``, one row per sphere-object pair; a solver's ``active``
+    mask restricts the pairs it receives (those far from any obstacle at the warm start are left out); the
+    report evaluates every pair."""
+
+    name, unit = "object_clearance", "m"
+    report_tol = 1e-5
+    row_mask = "rows"
+    diagnosis_group = "object_clearance"
+    prune = {"casadi": ("distance", OBJECT_MARGIN), "drake": ("distance", OBJECT_MARGIN)}
+    formulation = {
+        "casadi": "shared family rows (CasADi sphere model vs object cylinders), active set",
+        "drake": ("NOT Drake's MinimumDistanceLowerBoundConstraint: the shared sphere-vs-object-cylinder rows "
+                  "evaluated by CasADi, one Drake constraint per knot (the scene objects are not in the "
+                  "optimisation plant)")}
+
+    def __init__(self, plan: Plan, sp: SymbolicPanda, clearance: float):
+        self.plan = plan
+        self.clearance = float(clearance)
+        self.hand = np.array([s.link in HAND_LINKS for s in sp.sphere_list])
+        #: spheres rigid with the TCP: the hand, the fingers and the link-7 flange they sit on
+        self.wrist = self.hand | np.array([s.link == "panda_link7" for s in sp.sphere_list])
+        # in contact (Grasp / Use / Release, and a transport's end knots) the hand and the held object
+        # follow the object-relative keyframes and path, close to what they act on: the arm links keep the
+        # clearance there, the hand and fingers must only stay out of the other objects (lower bound 0)
+        knots = np.array([k for k in range(plan.n) if plan.obstacles[k]], dtype=int)
+        free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & np.array(
+            [plan.held[k].shape[0] == 0 for k in knots], bool))]
+        self._knots, self._free = knots, free
+        self.contact = np.zeros(plan.n, bool)
+        self.contact[np.setdiff1d(knots, free)] = True
+        # per knot, its obstacles as rows (x, y, cos yaw, sin yaw, half-side x - corner, half-side y -
+        # corner, corner, height), padded: the pairs are built vectorised
+        self._n_obs = np.array([len(o) for o in plan.obstacles], int)
+        self._obs = np.zeros((plan.n, max(1, int(self._n_obs.max(initial=0))), 8))
+        self._names = np.full(self._obs.shape[:2], "", dtype=object)
+        rows_of: dict[int, tuple] = {}  # per distinct obstacle tuple (knots share them): its rows, names
+        for k, obs in enumerate(plan.obstacles):
+            if not obs:
+                continue
+            key = id(obs)
+            if key not in rows_of:
+                rows_of[key] = (np.array([(o.xy[0], o.xy[1], math.cos(o.yaw), math.sin(o.yaw), o.half[0] - o.corner,
+                                           o.half[1] - o.corner, o.corner, o.height) for o in obs]),
+                                np.array([o.name for o in obs], dtype=object))
+            R, names = rows_of[key]
+            self._obs[k, :len(obs)] = R
+            self._names[k, :len(obs)] = names
+
+    def evaluate(self, Q, sp: SymbolicPanda, active: np.ndarray | None = None) -> Rows:
+        """Sphere-object distances less the spheres' radii; ``active`` (a mask over every pair) optionally
+        restricts the rows computed (a solver's active set)."""
+        plan = self.plan
+        knots, free = self._knots, self._free
+        if knots.size == 0:
+            return no_rows()
+        contact = np.flatnonzero(self.contact)
+        key = id(sp)
+        if getattr(self, "_map_key", None) != key:
+            groups = [(g_, lb_) for g_, lb_ in (
+                (_centre_map(sp, plan, free, None) if free.size else None, self.clearance),
+                (_centre_map(sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None, self.clearance),
+                (_centre_map(sp, _NoHeld(plan), contact, self.hand) if contact.size else None, 0.0))
+                if g_ is not None]
+            cm = CentreMap.concat([g_ for g_, _ in groups])
+            lb_c = np.concatenate([np.full(g_.size, lb_) for g_, lb_ in groups])
+            # pairs (centre m, obstacle j of its knot), centre-major
+            counts = self._n_obs[cm.knot]
+            cols = np.repeat(np.arange(cm.size), counts)
+            jj = np.arange(cols.size) - np.repeat(np.cumsum(counts) - counts, counts)
+            self._pairs = (cm, lb_c, cols, self._obs[cm.knot[cols], jj], self._names[cm.knot[cols], jj])
+            self._map_key = key
+        cm, lb_c, cols, O_all, names_all = self._pairs
+        kn, ids, r = cm.knot, cm.item, cm.radius
+        sel = np.arange(cols.size) if active is None else np.flatnonzero(active)
+        cols_a, O, names = cols[sel], O_all[sel], names_all[sel]
+        view = sp.view(Q)
+        # numbers: every centre once, then the pairs' columns; symbols: the active pairs' centres only
+        Cs = cm.centres(view)[:, cols_a] if isinstance(view.chain(), ca.DM) else cm.centres(view, cols_a)
+        if isinstance(Cs, np.ndarray):
+            d = _prism_gap((np.sqrt, np.maximum, np.minimum), Cs[0], Cs[1], Cs[2], O.T, r[cols_a])
+        else:
+            # each column of the pair table once as a row DM (numpy -> DM costs ~50 ns an entry)
+            rows_O = [ca.DM(np.ascontiguousarray(O[:, i])).T for i in range(8)]
+            d = _prism_gap((ca.sqrt, ca.fmax, ca.fmin), Cs[0, :], Cs[1, :], Cs[2, :], rows_O,
+                           ca.DM(r[cols_a]).T).T
+        m = sel.size
+        return Rows(d, lb_c[cols_a], np.full(m, INF), kn[cols_a], ids[cols_a], names)
+
+    def keyframe_fixed(self, rows: Rows) -> np.ndarray:
+        """Which of ``rows`` (this family's) belong to spheres the contact keyframes fix: the hand's, the
+        fingers' and link 7's at Grasp / Use / Release knots. No posture of the arm moves them; only
+        another grasp (a symmetry turn of the object) can."""
+        S = self.wrist.size
+        it = np.asarray(rows.item, int)
+        return self.contact[rows.knot] & (it < S) & self.wrist[np.minimum(it, S - 1)]
+
+
+@dataclass(frozen=True)
+class _IntervalPlan:
+    """The sample configurations between knots as knots of their own, for :func:`interval_clearance`:
+    each sample carries its interval's obstacles and held object (those of the interval's first knot, in
+    the same segment) and is checked as fully as both of its knots are."""
+
+    obstacles: tuple
+    held: tuple
+    held_vs_table: np.ndarray
+    hand_vs_table: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.obstacles)
+
+
+def interval_clearance(plan: Plan, sp: SymbolicPanda, Q: np.ndarray, clearance: float,
+                       samples: tuple[float, ...] = (0.25, 0.5, 0.75), max_step: float | None = None) -> np.ndarray:
+    """Clearance BETWEEN the knots: ``(N - 1,)`` m, per interval ``(k, k + 1)`` of a Transport the
+    smallest sphere-to-object and sphere-to-table distance (less the row's lower bound, plus
+    ``clearance``) at the configurations ``(1 - s) q_k + s q_(k+1)`` (``inf`` where the interval is not
+    checked: another segment type, or the knots in different segments).
+
+    :class:`ObjectClearance` and :class:`TableClearance` bound the distances at the knots only, and a
+    Transport's knots can lie far apart in hand travel, so a path that clears an object at every knot can
+    cut through it (or take the held object through the table) between two. The rows are the families'
+    own, evaluated at the samples.
+
+    ``max_step`` (m): an interval whose farthest-moving sphere (arm or held object) travels ``D`` between
+    its knots is sampled evenly at ``max(len(samples), ceil(D / max_step) - 1)`` interior points instead,
+    so that no sphere moves much more than ``max_step`` between two samples (the distance is 1-Lipschitz
+    in a sphere's centre: the chord's minimum is then at most about ``max_step / 2`` below the samples')."""
+    Q = np.asarray(Q, dtype=float)
+    out = np.full(max(plan.n - 1, 0), np.inf)
+    seg_of = plan.segments
+    ks = [k for k in range(plan.n - 1) if plan.seg[k] == plan.seg[k + 1]
+          and seg_of[plan.seg[k]].therblig in TRANSPORT]
+    if not ks:
+        return out
+    ks_a = np.asarray(ks, int)
+    m = np.full(ks_a.size, len(samples))
+    if max_step is not None and max_step > 0.0:
+        m = np.maximum(m, np.ceil(_sphere_travel(plan, sp, Q, ks_a) / max_step).astype(int) - 1)
+    fixed = m == len(samples)
+    pos = np.repeat(ks_a, m)
+    s = np.concatenate([np.asarray(samples, float) if f else np.arange(1, mi + 1) / (mi + 1.0)
+                        for f, mi in zip(fixed, m)])
+    Qv = (1.0 - s)[:, None] * Q[pos] + s[:, None] * Q[pos + 1]
+    np.minimum.at(out, pos, sample_clearance(plan, sp, Qv, pos, clearance))
+    return out
+
+
+def _sphere_travel(plan: Plan, sp: SymbolicPanda, Q: np.ndarray, ks: np.ndarray) -> np.ndarray:
+    """m, per knot interval ``(k, k + 1)`` of ``ks``: the largest distance any arm sphere centre, or any
+    sphere of the object held at ``k``, moves between the two knots (straight-line, end to end)."""
+    Qa = np.asarray(Q, float)
+    Y = np.asarray(sp.mapped("knot_chain", 2 * ks.size)(ca.DM(np.vstack([Qa[ks], Qa[ks + 1]]).T)))
+    Ya, Yb = Y[:, :ks.size], Y[:, ks.size:]
+    S = sp.n_spheres
+    Pa = Ya[12:12 + 3 * S].T.reshape(-1, S, 3)
+    Pb = Yb[12:12 + 3 * S].T.reshape(-1, S, 3)
+    D = np.linalg.norm(Pa - Pb, axis=2).max(axis=1)
+    for j, k in enumerate(ks):
+        H = plan.held[k]
+        if H.shape[0]:
+            ca_ = Ya[0:3, j][:, None] + Ya[3:12, j].reshape(3, 3, order="F") @ H[:, :3].T
+            cb_ = Yb[0:3, j][:, None] + Yb[3:12, j].reshape(3, 3, order="F") @ H[:, :3].T
+            D[j] = max(D[j], float(np.linalg.norm(ca_ - cb_, axis=0).max()))
+    return D
+
+
+def sample_clearance(plan: Plan, sp: SymbolicPanda, Qv: np.ndarray, pos: np.ndarray, clearance: float) -> np.ndarray:
+    """m, per configuration ``Qv (M, 7)`` lying in the knot interval that starts at knot ``pos (M,)``,
+    its smallest distance to the table and the objects of that interval (and its held object's), as a
+    distance against the full ``clearance``: ``>= clearance`` is clear; rows with a lower bound of 0 (the
+    hand near a contact) count ``clearance`` less tight. ``inf`` where nothing is checked. The rows are the
+    clearance families' own (:func:`interval_clearance` samples the joint-space chords; the retiming
+    the cubic it times)."""
+    Qv = np.asarray(Qv, dtype=float).reshape(-1, 7)
+    pos = np.asarray(pos, int)
+    out = np.full(Qv.shape[0], np.inf)
+    if pos.size == 0:
+        return out
+    nxt = np.minimum(pos + 1, plan.n - 1)
+    vplan = _IntervalPlan(tuple(plan.obstacles[k] for k in pos), tuple(plan.held[k] for k in pos),
+                          plan.held_vs_table[pos] & plan.held_vs_table[nxt],
+                          plan.hand_vs_table[pos] & plan.hand_vs_table[nxt])
+    fams = [TableClearance(vplan, sp, clearance)]
+    if any(vplan.obstacles):
+        fams.append(ObjectClearance(vplan, sp, clearance))
+    cache = NumericCache()
+    for fam in fams:
+        g, rows = evaluate_numeric(fam, Qv, sp, cache)
+        if rows.knot.size == 0:
+            continue
+        np.minimum.at(out, rows.knot, np.asarray(g, float).ravel() - rows.lb + clearance)
+    return out

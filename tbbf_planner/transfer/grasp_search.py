@@ -1,0 +1,343 @@
+"""The grasp search: which symmetric equivalent of each object's new pose (a box taken from its other
+side) and which turn of a grasp about the fingers' axis the transfer solves with, judged by the warm
+start (:func:`~tbbf_planner.transfer.warm_start.warm_start_score`) and by whether the hand at the contact
+keyframes clears the other objects (:func:`turn_check`); and the objects a layout blocks whichever way
+round (:func:`blocked_objects`)."""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from tbbf_planner.therbligs import Therblig
+from tbbf_planner.transfer.clearance import TableClearance
+from tbbf_planner.transfer.family import evaluate_numeric
+from tbbf_planner.transfer.kinematics import SymbolicPanda
+from tbbf_planner.transfer.retarget import CONTACT, Plan, build_plan
+from tbbf_planner.transfer.symmetry import symmetric_turns, yaw_of, yaw_symmetry
+from tbbf_planner.transfer.warm_start import contact_chains, object_clearance_rows, track_segment, warm_start_score
+
+if TYPE_CHECKING:
+    from tbbf_planner.robot import PandaKinematics
+    from tbbf_planner.transfer.problem import TransferProblem
+
+__all__ = ["GRASP_ROLLS", "HAND_BLOCK_TOL", "TurnCheck", "alternative_plans", "blocked_objects", "choose_symmetry",
+           "object_turn_checks", "reachable_turns", "roll_grasps", "same_turn", "turn_check"]
+
+log = logging.getLogger(__name__)
+
+#: A plan and its warm start: ``(plan, Q0 (N, 7), ok (N,))``
+PlanStart = tuple[Plan, np.ndarray, np.ndarray]
+
+
+#: m: a clearance shortfall of the hand (or link 7) larger than this at a Grasp / Use / Release knot
+#: marks a symmetry turn as blocked (:func:`turn_check`)
+HAND_BLOCK_TOL = 1e-3
+
+
+def same_turn(a: float, b: float) -> bool:
+    """Whether two turns about z (rad) are the same rotation (``pi`` and ``-pi`` are)."""
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi) < 1e-9
+
+
+class TurnCheck(NamedTuple):
+    """An object's symmetry turn checked by :func:`turn_check`: IK follows its contact runs
+    (``trackable``); the smallest clearance margin there (m, negative: short of the clearance) of the
+    spheres the keyframes fix, and the object it is against."""
+
+    trackable: bool
+    hand_margin: float
+    against: str | None = None
+
+
+def turn_check(problem: TransferProblem, kin: PandaKinematics, name: str, turn: float,
+               sp: SymbolicPanda | None = None, rolls: dict[str, float] | None = None) -> TurnCheck:
+    """:class:`TurnCheck` of object ``name`` taken at symmetry turn ``turn`` (rad) (and the grasps turned
+    about the fingers' axis by ``rolls``, object -> rad: :func:`~tbbf_planner.transfer.retarget.rolled_grasps`).
+
+    Trackable: inverse kinematics follows every Grasp / Use / Release run acting on it
+    (:func:`contact_chains`) continuously, inside the problem's joint margins and at joint speeds within
+    the limits (:func:`track_segment`). With ``sp``, the hand margin is the smallest object-clearance
+    margin along those runs of the spheres rigid with the TCP — hand, fingers (bound: out of the
+    object) and link 7 (bound: the clearance), :meth:`ObjectClearance.keyframe_fixed` — ``inf``
+    without obstacles, ``-inf`` when not trackable. The keyframes fix them relative to the object, so a
+    hand in a can beside the block at the grasp is a collision no solver can remove; only a turn of the
+    grasp can."""
+    plan = build_plan(problem, {name: turn}, rolls=rolls)
+    dq_max = np.asarray(problem.panda_limits().dq_max) * problem.limits.velocity_scale
+    Q = np.array(plan.q_demo, float)
+    chains = contact_chains(plan, name)
+    for ch in chains:
+        paths = track_segment(plan, kin, ch, margin=problem.limits.joint_margin, dq_max=dq_max)
+        if not paths:
+            return TurnCheck(False, -math.inf)
+        Q[ch.start:ch.stop] = paths[0]
+    if sp is None or not chains:
+        return TurnCheck(True, math.inf)
+    fam, g, rows = object_clearance_rows(problem, plan, sp, Q)
+    if fam is None:
+        return TurnCheck(True, math.inf)
+    in_chain = np.zeros(plan.n, bool)
+    for ch in chains:
+        in_chain[ch.start:ch.stop] = True
+    sel = np.flatnonzero(in_chain[rows.knot] & fam.keyframe_fixed(rows))
+    if sel.size == 0:
+        return TurnCheck(True, math.inf)
+    m = g[sel] - rows.lb[sel]
+    j = int(np.argmin(m))
+    return TurnCheck(True, float(m[j]), str(rows.other[sel[j]]))
+
+
+def _contact_objects(problem: TransferProblem) -> list[str]:
+    """The objects a Grasp / Use / Release acts on (with a new pose), in the order they are first used."""
+    out: list[str] = []
+    for s in problem.segments:
+        if s.obj is not None and s.obj not in out and s.therblig in CONTACT and s.obj in problem.X_WO_new:
+            out.append(s.obj)
+    return out
+
+
+def object_turn_checks(problem: TransferProblem, kin: PandaKinematics, name: str, sp: SymbolicPanda | None = None,
+                       memo: dict | None = None, rolls: dict[str, float] | None = None
+                       ) -> list[tuple[float, TurnCheck]]:
+    """Every symmetry turn of object ``name`` worth trying
+    (:func:`tbbf_planner.transfer.symmetry.symmetric_turns`, preferred first), each with its
+    :func:`turn_check`. ``memo`` (a dict kept by the caller, per problem and ``sp``) saves repeating them."""
+    if memo is not None and name in memo:
+        return memo[name]
+    spec = next((o.spec for o in problem.scene.objects if o.name == name), None)
+    out = [(float(a), turn_check(problem, kin, name, a, sp, rolls))
+           for a in symmetric_turns(spec, problem.X_WO_new[name], problem.X_WO_demo[name])]
+    if memo is not None:
+        memo[name] = out
+    return out
+
+
+def _preferred_turns(checks: list[tuple[float, TurnCheck]]) -> tuple[list[float], bool]:
+    """The turns to choose among: those whose hand keeps its clearance (and whether it is those), else
+    the merely reachable ones."""
+    clear = [a for a, c in checks if c.trackable and c.hand_margin >= -HAND_BLOCK_TOL]
+    return (clear, True) if clear else ([a for a, c in checks if c.trackable], False)
+
+
+def reachable_turns(problem: TransferProblem, kin: PandaKinematics) -> dict[str, list[float]]:
+    """Per object acted on by a Grasp / Use / Release, its symmetry turns
+    (:func:`tbbf_planner.transfer.symmetry.symmetric_turns`, preferred first) under which inverse kinematics
+    follows every keyframe and path pose fixed relative to it continuously, inside the problem's joint
+    margins and at joint speeds within the limits (:func:`turn_check`). An object mapped to ``[]`` cannot
+    be acted on as demonstrated at its new pose whatever grasp its symmetry allows: the layout is
+    unreachable."""
+    return {name: [a for a, c in object_turn_checks(problem, kin, name) if c.trackable]
+            for name in _contact_objects(problem)}
+
+
+def blocked_objects(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, memo: dict | None = None,
+                    rolls: dict[str, float] | None = None) -> list[dict]:
+    """The objects a Grasp / Use / Release acts on that the layout's other objects block as demonstrated:
+    under every symmetry turn IK either loses their contact runs or the hand there comes into another
+    object or short of its clearance (:func:`turn_check`), and at least one turn is of the second kind.
+    Each entry: ``object``, the best turn's ``hand_margin_m`` (negative) and ``against``, and ``turns``
+    (``turn_rad``, ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``)."""
+    out = []
+    for name in _contact_objects(problem):
+        checks = object_turn_checks(problem, kin, name, sp, memo, rolls)
+        tracked = [c for _, c in checks if c.trackable]
+        if not tracked or any(c.hand_margin >= -HAND_BLOCK_TOL for c in tracked):
+            continue
+        best = max(tracked, key=lambda c: c.hand_margin)
+        out.append({"object": name, "hand_margin_m": best.hand_margin, "against": best.against,
+                    "turns": [{"turn_rad": a, "trackable": c.trackable,
+                               "hand_margin_m": c.hand_margin if c.trackable else None,
+                               "against": c.against} for a, c in checks]})
+    return out
+
+
+def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan | None = None,
+                    sp: SymbolicPanda | None = None) -> PlanStart:
+    """The plan whose symmetric object frames give the best-looking warm start.
+
+    Retargeting first takes, per object, the symmetric equivalent of its new pose nearest the
+    demonstrated heading (:func:`tbbf_planner.transfer.symmetry.symmetric_frame`). When that warm start
+    shows unreachable knots or postures inside the joint margins, or (with ``sp``) a hand inside another
+    object at a contact knot, each object's symmetric equivalents are checked (:func:`turn_check`): those
+    under which every keyframe and path pose of the object is reachable and the hand clears the other
+    objects there are preferred, then those merely reachable — a flip turned the other way round, a box
+    grasped from its other side, away from the cereal box beside it. Then the other symmetric
+    equivalents of the objects the segments act on are tried, one object at a time in the order they are
+    used, discrete symmetries first (a box: its half turn; a cylinder: a grid of headings, and the
+    headings of the other objects' frames, so that a held tool meets its target as turned as it was
+    grasped). Returns ``(plan, Q0, ok)``."""
+    lim = problem.panda_limits()
+    margin = problem.limits.joint_margin
+    plan = plan if plan is not None else build_plan(problem)
+    best, Q0, ok, blocked = warm_start_score(plan, kin, lim, margin, problem, sp)
+    if best < 10.0 and blocked <= HAND_BLOCK_TOL:
+        # every knot reached inside the joint margins, the hand clear: joint speeds are the solver's job
+        return plan, Q0, ok
+    specs = {o.name: o.spec for o in problem.scene.objects}
+    order = []
+    for s in problem.segments:
+        if s.obj is not None and s.obj not in order and s.obj in problem.X_WO_new:
+            order.append(s.obj)
+    turns = {k: plan.symmetry_turn.get(k, 0.0) for k in order}
+    checked: dict[tuple[str, float], TurnCheck] = {}
+    prefer: dict[str, tuple[list[float], bool]] = {}
+
+    def check(name, a):
+        key = (name, round(float((a + math.pi) % (2 * math.pi) - math.pi), 9))
+        if key not in checked:
+            checked[key] = turn_check(problem, kin, name, a, sp)
+        return checked[key]
+
+    def preferred(name):
+        """The turns of ``name`` worth choosing among, and whether they are the hand-clear ones."""
+        if name not in prefer:
+            cands = symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])
+            prefer[name] = _preferred_turns([(a, check(name, a)) for a in cands]) if len(cands) > 1 else ([], False)
+        return prefer[name]
+
+    def allowed(name, a):
+        r, need_clear = preferred(name)
+        if not r or any(same_turn(a, b) for b in r):
+            return True
+        t, c, _ = check(name, a)  # a heading off the grid (a cylinder turned as another object)
+        return t and (c >= -HAND_BLOCK_TOL or not need_clear)
+
+    fixed = {k: preferred(k)[0][0] for k in order if preferred(k)[0] and not allowed(k, turns[k])}
+    if fixed:  # an object unreachable, or its hand blocked, at its default heading, not at another
+        trial = dict(turns, **fixed)
+        p = build_plan(problem, trial)
+        sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
+        best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
+    # the few discrete equivalents (boxes) before the many headings of continuous ones (cylinders)
+    order.sort(key=lambda k: yaw_symmetry(specs[k]) == 0.0 if k in specs else True)
+    for name in order:
+        if best < 10.0:
+            break
+        X_new, X_demo = problem.X_WO_new[name], problem.X_WO_demo[name]
+        cands = symmetric_turns(specs.get(name), X_new, X_demo)
+        if len(cands) <= 1:
+            continue
+        if yaw_symmetry(specs[name]) == 0.0:
+            # continuous: also the heading change of every other object's frame
+            d = yaw_of(np.asarray(X_new) @ np.linalg.inv(np.asarray(X_demo)))
+            for other, a in turns.items():
+                if other != name:
+                    dk = yaw_of(np.asarray(problem.X_WO_new[other]) @ np.linalg.inv(np.asarray(problem.X_WO_demo[other])))
+                    cands.append(float((dk + a - d + math.pi) % (2 * math.pi) - math.pi))
+        for a in cands:
+            if same_turn(a, turns[name]) or not allowed(name, a):
+                continue
+            trial = dict(turns, **{name: a})
+            p = build_plan(problem, trial)
+            sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
+            if sc < best - 1e-9:
+                best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
+    log.info("symmetry turns %s (warm-start score %.3g)", {k: round(v, 3) for k, v in turns.items() if v}, best)
+    if blocked > HAND_BLOCK_TOL and sp is not None:
+        return roll_grasps(problem, kin, sp, plan, Q0, ok, best, blocked)
+    return plan, Q0, ok
+
+
+#: rad, the turns of a grasp about the fingers' closing axis tried where the layout blocks the hand at the
+#: demonstrated grasp (:func:`roll_grasps`), the smallest first
+GRASP_ROLLS = (0.15, -0.15, 0.3, -0.3, 0.45, -0.45, 0.6, -0.6)
+
+
+def _hand_table_shortfall(problem: TransferProblem, plan: Plan, sp: SymbolicPanda, Q: np.ndarray) -> float:
+    """m, how far the hand or link 7 reaches into the table at the contact knots of ``Q`` (the
+    ``table_clearance`` rows there have bound 0 and follow the keyframes: a grasp turned flat over a low
+    block puts the palm into the table)."""
+    fam = TableClearance(plan, sp, problem.limits.clearance)
+    g, rows = evaluate_numeric(fam, Q, sp)
+    S = fam.hand.size
+    it = np.asarray(rows.item, int)
+    sel = ~plan.hand_vs_table[rows.knot] & (it < S) & fam.hand[np.minimum(it, S - 1)]
+    return float(np.maximum(rows.lb[sel] - g[sel], 0.0).max(initial=0.0))
+
+
+def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, Q0: np.ndarray,
+                ok: np.ndarray, score: float, blocked: float) -> PlanStart:
+    """Where the layout blocks the hand at the demonstrated grasps whichever way round the objects are
+    taken (``blocked`` m, :func:`warm_start_score`): the grasps turned about the fingers' closing axis.
+
+    A parallel-jaw grasp holds its object between the same two faces whatever its turn about the axis
+    joining the fingers, and retargeting keeps the object's own motion
+    (:func:`~tbbf_planner.transfer.retarget.rolled_grasps`): a hand leaning over a block's edge can lean
+    less, or more, away from the box beside it. Each grasped object in the order of use, its turns
+    :data:`GRASP_ROLLS` at each of its discrete symmetry turns, is scored like a symmetry turn; the first
+    object's best is kept before the next is tried, and the search stops once nothing blocks. A candidate
+    must leave the hand clear of the other objects and out of the table at its contact knots
+    (:func:`_hand_table_shortfall`); the best by (blocked, warm-start score) wins over ``plan`` only if it
+    is better. Returns ``(plan, Q0, ok)``."""
+    lim, margin = problem.panda_limits(), problem.limits.joint_margin
+    specs = {o.name: o.spec for o in problem.scene.objects}
+    grasped: list[str] = []
+    for s in problem.segments:
+        if s.therblig is Therblig.GRASP and s.obj in problem.X_WO_new and s.obj not in grasped:
+            grasped.append(s.obj)
+    turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}
+    rolls: dict[str, float] = {}
+    best = (blocked > HAND_BLOCK_TOL, score, plan, Q0, ok, blocked)
+    for name in grasped:
+        sym = yaw_symmetry(specs[name]) if name in specs else 0.0
+        alts = [turns.get(name, 0.0)]
+        if sym > 0.0 and abs(sym - math.pi) < 1e-9:  # a box: its half turn too
+            alts.append(float((alts[0] + 2 * math.pi) % (2 * math.pi) - math.pi))
+        choice = None
+        for tr in alts:
+            for a in GRASP_ROLLS:
+                t_, r_ = dict(turns, **{name: tr}), dict(rolls, **{name: a})
+                p = build_plan(problem, t_, rolls=r_)
+                sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
+                bl = max(bl, _hand_table_shortfall(problem, p, sp, Q))
+                key = (bl > HAND_BLOCK_TOL, sc)
+                if key < best[:2]:
+                    best, choice = (*key, p, Q, o, bl), (t_, r_)
+        if choice is not None:
+            turns, rolls = choice
+        if not best[0]:
+            break
+    if best[2] is not plan:
+        log.info("grasps turned about the fingers' axis %s (symmetry turns %s; warm-start score %.3g, hand %.1f mm "
+                 "short of its clearance, was %.3g / %.1f mm)", {k: round(v, 3) for k, v in rolls.items()},
+                 {k: round(v, 3) for k, v in turns.items() if v}, best[1], 1e3 * best[5], score, 1e3 * blocked)
+    return best[2], best[3], best[4]
+
+
+def alternative_plans(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, limit: int = 2,
+                      memo: dict | None = None) -> list[PlanStart]:
+    """Up to ``limit`` other plans than ``plan`` for a retry after a failed solve, best warm start first
+    (:func:`warm_start_score`), each ``(plan, Q0, ok)``: every combination of the turns of the objects
+    with a discrete symmetry (a box's half turn) that a Grasp / Use / Release acts on, each among its
+    reachable turns whose hand clears the other objects (:func:`turn_check`; the reachable ones where
+    none clears); the other objects keep ``plan``'s turns."""
+    if limit <= 0:
+        return []
+    specs = {o.name: o.spec for o in problem.scene.objects}
+    base = dict(plan.symmetry_turn)
+    names, options = [], []
+    for name in _contact_objects(problem):
+        if name not in specs or yaw_symmetry(specs[name]) == 0.0:  # continuous (a cylinder): keeps its heading
+            continue
+        checks = object_turn_checks(problem, kin, name, sp, memo, plan.grasp_roll)
+        if len(checks) <= 1:
+            continue
+        ok, _ = _preferred_turns(checks)
+        if ok:
+            names.append(name)
+            options.append(ok)
+    lim = problem.panda_limits()
+    scored = []
+    for combo in itertools.product(*options):
+        if all(same_turn(a, base.get(k, 0.0)) for k, a in zip(names, combo)):
+            continue
+        p = build_plan(problem, dict(base, **dict(zip(names, combo))), rolls=plan.grasp_roll)
+        sc, Q, o, _ = warm_start_score(p, kin, lim, problem.limits.joint_margin, problem, sp)
+        scored.append((sc, len(scored), p, Q, o))
+    scored.sort(key=lambda x: x[:2])
+    return [(p, Q, o) for _, _, p, Q, o in scored[:limit]]
