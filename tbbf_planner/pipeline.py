@@ -244,11 +244,6 @@ def knot_samples(path, traj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t_k, q_k, dev
 
 
-#: families whose rows depend on the plan's (demonstration) timing: on the timed trajectory the timing
-#: stage's own 1 kHz verification (``timing.json``) checks joint speeds, accelerations, jerks and torques
-_TIMING_FAMILIES = ("joint_velocity", "joint_acceleration")
-
-
 def timed_report(evaluator: PlanEvaluator, path: JointPath, tm: TimingResult) -> dict:
     """The transfer's constraint report re-evaluated on the timed trajectory.
 
@@ -260,7 +255,10 @@ def timed_report(evaluator: PlanEvaluator, path: JointPath, tm: TimingResult) ->
     traj = tm.trajectory
     t_k, q_k, dev = knot_samples(path, traj)
     rep = evaluator.report(q_k)
-    entries = [e for e in rep.entries if e.family not in _TIMING_FAMILIES]
+    # families whose rows depend on the plan's (demonstration) timing: on the timed trajectory the timing
+    # stage's own 1 kHz verification (``timing.json``) checks joint speeds, accelerations, jerks and torques
+    timing_families = tuple(f.name for f in evaluator.families if f.timing_dependent)
+    entries = [e for e in rep.entries if e.family not in timing_families]
     seg_k = np.asarray(path.segment, dtype=int)
     deviation = [{"segment": int(i), "therblig": s.therblig.code, "object": s.obj,
                   "max_rad": float(dev[seg_k == i].max()) if (seg_k == i).any() else 0.0}
@@ -271,7 +269,7 @@ def timed_report(evaluator: PlanEvaluator, path: JointPath, tm: TimingResult) ->
             "entries": [e.to_dict() for e in entries],
             "t_knot": t_k.tolist(),
             "path_deviation": deviation,
-            "timing_families": {"families": list(_TIMING_FAMILIES), "checked_by": "timing.json verification"},
+            "timing_families": {"families": list(timing_families), "checked_by": "timing.json verification"},
             "timing_verification": tm.verification}
 
 

@@ -162,7 +162,10 @@ class GraspConfig:
             of the grip when the weld is released.
         max_weld_gap: m, and max_weld_angle: deg, a close event welds the object only if it lies within
             these of the pose the weld holds it at (the hand's simulated pose times the planned ``X_HO``):
-            the weld never moves an object further (one knocked or slid away is not snapped back).
+            the weld never moves an object further (one knocked or slid away is not snapped back). 10 mm:
+            half a fingertip pad, so the object still lies between the pads; 10 deg: closing parallel
+            jaws turn an object's faces flat against the pads well inside the pads' friction cone
+            (``pad_friction``: 26.6 deg), as a real grip would.
         pad_width: m (along the hand's x) and pad_height: m (along its z), the fingertip pad's contact
             rectangle, 18 x 20 mm for the Franka Hand's standard fingertips (the issue's figure; the
             pad's measured size is not in Franka's datasheet).
@@ -178,8 +181,8 @@ class GraspConfig:
     finger_speed: float = 0.05
     finger_closed: float = 0.0
     finger_squeeze: float = 0.001
-    max_weld_gap: float = 0.005
-    max_weld_angle: float = 3.0
+    max_weld_gap: float = 0.010
+    max_weld_angle: float = 10.0
     pad_width: float = 0.018
     pad_height: float = 0.020
     max_opening: float = 0.08

@@ -187,8 +187,8 @@ class UseEffect:
         kind: ``press`` (the press's spot within ``spot_tol`` of the demonstrated one), ``cover`` (at least
             ``min_cover`` of the demonstrated raster covered in contact), ``tilt`` (the tool tilts to the
             demonstrated angle less ``tilt_tol_deg``, its pour point over ``obj``'s opening and within
-            ``spot_tol`` of the demonstrated one) or ``dip`` (the tool touches ``obj``'s top, its base
-            centre inside the opening and within ``spot_tol`` of the demonstrated one).
+            ``spot_tol`` of the demonstrated one) or ``dip`` (the tool touches ``obj``'s top, the centre
+            of its contact patch inside the opening and within ``spot_tol`` of the demonstrated one).
         tool_points, target_points: ``(N, 3)`` hull points of the tool and of ``obj`` in their frames.
         opening: m, the radius of ``obj``'s opening (a container's rim, less ``rim_margin``), for tilt/dip.
         contact_min: N, the contact force on ``obj`` from which the tool counts as touching it.

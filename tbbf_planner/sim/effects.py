@@ -22,9 +22,11 @@ path, its gripper events (the end of each Grasp and Release segment, as
 
   In contact, it also gives the demonstrated normal contact force ``force`` (N: the wrist force's
   vertical component less its median over the segment's frames out of contact, i.e. less the payload's
-  weight and the sensor's offset): ``p10``, ``p50``, ``p90`` and ``max`` over the contact frames.
+  weight and the sensor's offset): ``p10``, ``p50``, ``p90`` and ``max`` over the contact frames, and
+  ``core_p50`` over their span without its first and last :data:`CORE_EDGE` (without the force's
+  rise and fall at the touch-down and lift-off).
   A demonstration is "in contact" where the tool's lowest point is within :data:`CONTACT_GAP` of O's
-  top and its contact patch covers a raster cell of O's top (a saw's blade across a beam narrower
+  top and its contact patch is over O's top (a point of it, or a raster cell under it) (a saw's blade across a beam narrower
   than its stroke is in contact where its middle is over the beam); the weight is measured where the
   lowest point is higher;
 * per Release segment, the released object's final pose ``X_SO`` relative to its support S (the
@@ -59,6 +61,9 @@ PATCH_TOL = 0.003
 CONTACT_GAP = 0.003
 #: m, the largest travel of the patch's centre in contact for a ``press`` (else ``cover``).
 PRESS_TRAVEL = 0.015
+#: share of the contact's span left out at each end for ``force["core_p50"]`` (the tool's touch-down and
+#: lift-off, where the force ramps; as the sustained force band's ``edge_fraction``).
+CORE_EDGE = 0.15
 #: deg, the smallest tilt of a held object that makes a Use a ``tilt``, ``dip`` or ``turn``.
 MIN_TILT = 15.0
 #: deg, a ``turn`` keeps at least this much of its tilt at the end of the Use.
@@ -247,8 +252,12 @@ def _contact_force(demo, frames: np.ndarray, contact: np.ndarray, free: np.ndarr
     f_W = np.einsum("kij,kj->ki", X_WE[:, :3, :3], np.asarray(demo.wrench_E)[frames, :3])
     fz = f_W[:, 2] - float(np.median(f_W[free, 2]))
     c = fz[contact]
+    idx = np.flatnonzero(contact)
+    edge = CORE_EDGE * (idx[-1] - idx[0])
+    core = fz[idx[(idx >= idx[0] + edge) & (idx <= idx[-1] - edge)]]
     return {"p10": float(np.percentile(c, 10)), "p50": float(np.percentile(c, 50)),
-            "p90": float(np.percentile(c, 90)), "max": float(c.max()), "frames": int(contact.sum())}
+            "p90": float(np.percentile(c, 90)), "max": float(c.max()), "frames": int(contact.sum()),
+            "core_p50": float(np.median(core))}
 
 
 def _use_effect(demo, seg, tracks, held, scene) -> dict:
@@ -267,8 +276,11 @@ def _use_effect(demo, seg, tracks, held, scene) -> dict:
     patches = [patch_centre(tP, X) for X in X_T]
     cen = np.array([c for c, _ in patches])
     cen_O = np.array([_in_frame(X_O[0], c) for c in cen])
-    raster = Raster(oP)
-    over = np.array([raster.mark(np.array([_in_frame(X_O[0], p) for p in pts])).size > 0 for _, pts in patches])
+    raster, foot = Raster(oP), _hull2(oP[:, :2])
+    over = np.zeros(len(patches), dtype=bool)
+    for j, (_, pts) in enumerate(patches):
+        q = np.array([_in_frame(X_O[0], p) for p in pts])
+        over[j] = bool(_inside(foot, q[:, :2]).any()) or raster.mark(q).size > 0
     low = cen[:, 2] <= top + CONTACT_GAP
     contact = low & over
     tilts = np.array([tilt_of(X) for X in X_T])
@@ -280,7 +292,7 @@ def _use_effect(demo, seg, tracks, held, scene) -> dict:
         eff.update(kind="turn", tilt_deg=float(tilts[k_tilt]))
     elif turned and contact.any():
         k = int(np.flatnonzero(contact)[np.argmin(cen[contact, 2])])
-        eff.update(kind="dip", spot_O=_in_frame(X_O[0], X_T[k][:3, 3])[:2].tolist(), tilt_deg=float(tilts[k]),
+        eff.update(kind="dip", spot_O=cen_O[k, :2].tolist(), tilt_deg=float(tilts[k]),
                    depth=float(top - cen[k, 2]), t=float(demo.t[frames[k]]))
     elif turned:
         pp = _in_frame(X_O[0], pour_point(tP, X_T[k_tilt]))
@@ -404,12 +416,8 @@ def _use_effect_results(i: int, e, log) -> list:
         j = int(np.argmax(f))
         out = [_result(f"{e.kind}_contact[{i}:{e.obj}]", f[j], e.contact_min, True, "N", ">=", seg,
                        f"peak contact force on {e.obj} {f[j]:.2f} N at t = {log.t[k[j]]:.2f} s")]
-        if e.kind == "press":
-            p = _in_frame(X_O[j], patch_centre(e.tool_points, X_T[j])[0])[:2]
-            what = "contact patch centre"
-        else:
-            p = _in_frame(X_O[j], X_T[j][:3, 3])[:2]
-            what = "base centre"
+        p = _in_frame(X_O[j], patch_centre(e.tool_points, X_T[j])[0])[:2]
+        what = "contact patch centre"
     dist = float(np.linalg.norm(p - spot))
     out.append(_result(f"{e.kind}_spot[{i}:{e.obj}]", dist, e.spot_tol, dist <= e.spot_tol, "m", "<=", seg,
                        f"{e.tool}'s {what} at {np.round(p, 4).tolist()} m in {e.obj}, demonstrated "

@@ -22,7 +22,7 @@ from tbbf_planner.sim.effects import effect_results
 __all__ = ["SimStatus", "CriterionResult", "SegmentReport", "ContactEvent", "SimLog", "SimReport", "evaluate"]
 
 
-class SimStatus(enum.Enum):
+class SimStatus(enum.StrEnum):
     """Outcome of :func:`tbbf_planner.sim.simulate`."""
 
     SUCCESS = "success"      #: every criterion passed

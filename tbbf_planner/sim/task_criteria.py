@@ -29,7 +29,8 @@ with what the demonstration did, in the frame of the object acted on:
 * the force bands are on the contact force between the robot side and the Use's object
   (``UseBand.on_object``: pressing the table beside the paper is 0 N on the paper), narrowed to the
   demonstration: a sustained band is the nominal band intersected with ``[1 - demo_rel, 1 + demo_rel]``
-  times the demonstrated median contact force; a peak band the nominal band intersected with
+  times the demonstrated median contact force away from the touch-down and lift-off (``core_p50``,
+  the band's own interval leaves out the same ends); a peak band the nominal band intersected with
   ``[peak_lo, peak_hi]`` times the demonstrated peak (a 10-Hz recording samples a 0.2-s press's peak
   low; the simulated force loop overshoots it);
 * each Use gets its task effect (:class:`~tbbf_planner.sim.criteria.UseEffect`): a press's spot within
@@ -147,7 +148,8 @@ def _band(step, traj, obj, i, a, b, eff, *, rel_tol, edge_fraction, no_contact_m
             t0, t1 = a, b
         edge = edge_fraction * (t1 - t0)
         if demo_f is not None:
-            lo, hi = max(lo, demo_f["p50"] * (1 - demo_rel)), min(hi, demo_f["p50"] * (1 + demo_rel))
+            med = float(demo_f.get("core_p50", demo_f["p50"]))
+            lo, hi = max(lo, med * (1 - demo_rel)), min(hi, med * (1 + demo_rel))
         return UseBand(t0 + edge, t1 - edge, lo, max(hi, lo), min_fraction, obj, i, on_object=on_obj)
     if force > 0 and (step.motion == "press" or scoop):
         if demo_f is not None:

@@ -28,6 +28,7 @@ from tbbf_planner.transfer.family import Family
 from tbbf_planner.transfer.grasp_search import (GRASP_ROLLS, alternative_plans, blocked_objects, choose_symmetry,
                                                 roll_grasps)
 from tbbf_planner.transfer.kinematics import SymbolicPanda, symbolic_panda
+from tbbf_planner.transfer.options import check_options
 from tbbf_planner.transfer.problem import TransferProblem, load_problem
 from tbbf_planner.transfer.refine import refine_knots
 from tbbf_planner.transfer.report import ConstraintReport
@@ -204,7 +205,8 @@ def _load(problem: TransferProblem | str | Path, backend: str | None, options: d
     name = backend or problem.backend.name
     if name not in ("casadi", "drake"):
         raise ValidationError(f"got {name!r}", field="backend", expected="'casadi' or 'drake'")
-    return problem, name, dict(problem.backend.options, **options)
+    overrides = check_options(name, options, file=None, field="options")  # the problem's own: checked on load
+    return problem, name, dict(problem.backend.options, **overrides)
 
 
 def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, diagnose: bool = True,
