@@ -20,10 +20,11 @@ SUITE = Path(__file__).resolve().parents[1] / "problems" / "novel"
 #: problem -> why it fails today (under the task-effect judge: what the run did to its object, compared with
 #: what the demonstration did)
 KNOWN_FAILURES: dict[str, str] = {
-    # the generator's (version 5) scoop comes down beside the sugar bowl, about 8 cm off its axis: the
-    # demonstration never dips into the sugar, so neither does its transfer (the dip criterion fails)
-    "spoon_tilting_sim": "the demonstrated scoop misses the sugar bowl (generator v5)",
-    "spoon_tilting_com": "the demonstrated scoop misses the sugar bowl (generator v5)",
+    # the generator's (version 5) scoop comes down beside the sugar bowl, about 8 cm off its axis, and so
+    # does its transfer: the spoon strikes the bowl (peaks of 27-33 N against the 1.5-4.5 N band) and
+    # pours 7-20 mm from the demonstrated spot over the mug
+    "spoon_tilting_sim": "the demonstrated scoop comes down beside the sugar bowl (generator v5)",
+    "spoon_tilting_com": "the demonstrated scoop comes down beside the sugar bowl (generator v5)",
     # the brush, in contact (>= 1 N), covers 45-47 % of the plate area the demonstration covered (>= 90 %)
     "plate_scrubbing_com": "the scrub covers under half the demonstrated area of the plate",
 }
