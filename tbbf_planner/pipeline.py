@@ -49,7 +49,7 @@ if TYPE_CHECKING:
     from tbbf_planner.transfer.problem import TransferProblem
     from tbbf_planner.transfer.solve import TransferResult, TransferStatus
 
-__all__ = ["PipelineResult", "run_problem", "new_scene_of", "make_handoff", "retime_stage", "simulate_stage",
+__all__ = ["PipelineResult", "run_problem", "independent_limit_check", "new_scene_of", "make_handoff", "retime_stage", "simulate_stage",
            "timed_report", "knot_samples"]
 
 log = logging.getLogger(__name__)
@@ -71,11 +71,16 @@ class PipelineResult:
     out_dir: Path | None = None
     times: dict[str, float] = field(default_factory=dict)
     timed_report_satisfied: bool | None = None
+    #: an independent check of the timed trajectory, resampled at 1 kHz, against the limits the problem
+    #: names (:func:`tbbf_planner.export.check_limits`): what it breaks (None: not checked)
+    limit_violations: list[dict] | None = None
 
     @property
     def success(self) -> bool:
+        """Every stage succeeded AND the independent limit check found nothing: no verdict of success
+        rests on the stages' own checks alone."""
         return _value(self.transfer_status) == "solved" and _value(self.timing_status) in ("ok", "limits_slowed") \
-            and _value(self.sim_status) == "success"
+            and _value(self.sim_status) == "success" and self.limit_violations == []
 
     @property
     def verdict(self) -> str:
@@ -88,6 +93,8 @@ class PipelineResult:
             return _value(self.transfer_status)
         if _value(self.timing_status) not in ("ok", "limits_slowed"):
             return "timing_failed"
+        if self.limit_violations:
+            return "limits_violated"
         if self.sim_status is None:
             return "planned"
         return _value(self.sim_status)
@@ -95,7 +102,8 @@ class PipelineResult:
     def to_dict(self) -> dict:
         d: dict[str, Any] = {"success": self.success, "verdict": self.verdict, "transfer": _value(self.transfer_status),
                              "timing": _value(self.timing_status), "simulation": _value(self.sim_status),
-                             "times_s": self.times, "timed_report_satisfied": self.timed_report_satisfied}
+                             "times_s": self.times, "timed_report_satisfied": self.timed_report_satisfied,
+                             "limit_violations": self.limit_violations}
         if self.timing is not None:
             d["duration_s"] = self.timing.duration
         if self.sim is not None:
@@ -104,7 +112,7 @@ class PipelineResult:
 
 
 def _value(status) -> str:
-    return "skipped" if status is None else str(status.value)
+    return "skipped" if status is None else str(getattr(status, "value", status))
 
 
 def new_scene_of(problem: TransferProblem) -> Scene:
@@ -209,6 +217,15 @@ def simulate_stage(traj: TimedTrajectory, *, scene: Scene | None = None, criteri
         criteria = criteria_for_task(ho.task, scene, traj, effects=ho.effects)
     sr = simulate(scene, traj, criteria=criteria, html=html, config=config, limits=ho.panda_limits())
     return sr, criteria
+
+
+def independent_limit_check(traj: TimedTrajectory, rate_hz: float = 1000.0) -> list[dict]:
+    """What ``traj`` breaks of the limits its hand-off record names, checked apart from the retiming's own
+    verification: resampled at ``rate_hz`` (a Franka's control rate), positions, speeds, accelerations and
+    jerks against the limits file (:func:`tbbf_planner.export.check_limits`). Empty: nothing."""
+    from tbbf_planner.export import check_limits, resample
+
+    return check_limits(resample(traj, rate_hz), Handoff.of(traj).panda_limits())
 
 
 def knot_samples(path, traj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -343,6 +360,7 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
         return res
     tm.trajectory.save(out / "trajectory.npz", overwrite=True)
     traj = TimedTrajectory.load(out / "trajectory.npz")
+    res.limit_violations = independent_limit_check(traj)
     timed = timed_report(PlanEvaluator.from_path(problem, path), path, tm)
     res.timed_report_satisfied = timed["satisfied"]
     write_json(out / "report_timed.json", timed)

@@ -1,9 +1,10 @@
-"""PNG plots of demonstrations (matplotlib, headless Agg backend)."""
+"""PNG plots of demonstrations and of a transfer's TCP paths (matplotlib, headless Agg backend)."""
 
 from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,7 +12,12 @@ from tbbf_planner.demo import DQ, FORCE_E, P_WE, Q, TORQUE_E, Demonstration
 from tbbf_planner.io import atomic_write_bytes
 from tbbf_planner.therbligs import THERBLIG_COLORS, Therblig, labels_to_segments
 
-__all__ = ["plot_demonstration", "plot_tcp_paths"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from tbbf_planner.scene import Scene, SceneObject
+
+__all__ = ["moved_objects", "plot_demonstration", "plot_tcp_paths"]
 
 
 def _bands(ax, t: np.ndarray, labels: np.ndarray | None) -> None:
@@ -76,12 +82,56 @@ def plot_demonstration(demo: Demonstration, out: str | Path, *, title: str | Non
     return atomic_write_bytes(out, buf.getvalue())
 
 
-def plot_tcp_paths(scene_demo, image_demo: np.ndarray | None, p_demo: np.ndarray, scene_new, image_new: np.ndarray | None,
-                   p_new: np.ndarray, out: str | Path, *, labels_demo: np.ndarray | None = None,
-                   labels_new: np.ndarray | None = None, dpi: int = 110) -> Path:
-    """The demonstration's TCP path over the demo scene image and the transferred TCP path over the new
-    scene image, side by side, each projected through its scene's camera; coloured by therblig when
-    per-point labels are given."""
+#: position (m) or yaw (rad) change above which an object counts as moved between two scenes.
+MOVED_TOL = 1e-6
+
+
+def moved_objects(scene_demo: Scene, scene_new: Scene, tol: float = MOVED_TOL) -> list[tuple[SceneObject, SceneObject]]:
+    """``(object in the demo scene, same object in the new scene)`` for each object, by name, whose pose
+    (x, y, yaw) differs between the two scenes by more than ``tol``."""
+    new_by_name = {o.name: o for o in scene_new.objects}
+    moved = []
+    for o in scene_demo.objects:
+        n = new_by_name.get(o.name)
+        if n is None:
+            continue
+        dyaw = (n.yaw - o.yaw + np.pi) % (2 * np.pi) - np.pi
+        if max(abs(n.x - o.x), abs(n.y - o.y), abs(dyaw)) > tol:
+            moved.append((o, n))
+    return moved
+
+
+def _outline(ax, scene: Scene, obj: SceneObject, **style) -> None:
+    """The object's footprint on the table plane, projected through ``scene``'s camera."""
+    for fp in obj.footprints():
+        if fp.vertices is not None:
+            xy = np.vstack([fp.vertices, fp.vertices[:1]])
+        else:
+            a = np.linspace(0.0, 2 * np.pi, 33)
+            xy = fp.center + fp.radius * np.stack([np.cos(a), np.sin(a)], axis=1)
+        uv = scene.project(np.column_stack([xy, np.zeros(len(xy))]))
+        ax.plot(uv[:, 0], uv[:, 1], **style)
+
+
+def _mark_moved(ax, scene: Scene, moved: list[tuple[SceneObject, SceneObject]]) -> None:
+    """On the new scene's image: each moved object's old outline (dashed), new outline (solid), an arrow
+    from its old to its new position and its name."""
+    for old, new in moved:
+        _outline(ax, scene, old, c="white", lw=1.0, ls="--", alpha=0.9)
+        _outline(ax, scene, new, c="cyan", lw=1.4)
+        uv_old, uv_new = scene.project(np.array([[old.x, old.y, 0.0], [new.x, new.y, 0.0]]))
+        if np.isfinite(uv_old).all() and np.isfinite(uv_new).all():
+            ax.annotate("", xy=tuple(uv_new), xytext=tuple(uv_old),
+                        arrowprops=dict(arrowstyle="->", color="cyan", lw=1.4))
+        if np.isfinite(uv_new).all():
+            ax.text(uv_new[0], uv_new[1], f" {new.name} (moved)", color="cyan", fontsize=8, ha="left", va="bottom",
+                    bbox=dict(facecolor="black", alpha=0.5, lw=0, pad=1))
+
+
+def _tcp_figure(scene_demo: Scene, image_demo: np.ndarray | None, p_demo: np.ndarray, scene_new: Scene,
+                image_new: np.ndarray | None, p_new: np.ndarray, *, labels_demo: np.ndarray | None = None,
+                labels_new: np.ndarray | None = None) -> Figure:
+    """The figure :func:`plot_tcp_paths` writes (the caller closes it)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,6 +156,26 @@ def plot_tcp_paths(scene_demo, image_demo: np.ndarray | None, p_demo: np.ndarray
         ax.plot(uvf[:, 0], uvf[:, 1], ":", c="k", lw=0.8, alpha=0.7)
         ax.set_title(f"{title} TCP path (dotted: its ground track)", fontsize=9)
         ax.axis("off")
+    moved = moved_objects(scene_demo, scene_new)
+    if moved:
+        _mark_moved(axes[1], scene_new, moved)
+        axes[1].set_title(f"transferred TCP path (dotted: its ground track; cyan: moved "
+                          f"{', '.join(n.name for _, n in moved)}, dashed: where it was)", fontsize=9)
+    return fig
+
+
+def plot_tcp_paths(scene_demo: Scene, image_demo: np.ndarray | None, p_demo: np.ndarray, scene_new: Scene,
+                   image_new: np.ndarray | None, p_new: np.ndarray, out: str | Path, *,
+                   labels_demo: np.ndarray | None = None, labels_new: np.ndarray | None = None,
+                   dpi: int = 110) -> Path:
+    """The demonstration's TCP path over the demo scene image and the transferred TCP path over the new
+    scene image, side by side, each projected through its scene's camera; coloured by therblig when
+    per-point labels are given. On the new scene's image each object that moved between the two scenes
+    is outlined where it is (solid) and where it was (dashed), with an arrow between and its name."""
+    import matplotlib.pyplot as plt
+
+    fig = _tcp_figure(scene_demo, image_demo, p_demo, scene_new, image_new, p_new, labels_demo=labels_demo,
+                      labels_new=labels_new)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)

@@ -53,3 +53,25 @@ def test_bad_rate_and_format_are_named_errors(tmp_path):
         resample(_traj(1.0), 0.0)
     with pytest.raises(ValidationError, match="--format"):
         export_trajectory(_traj(1.0), tmp_path / "t.x", fmt="xml")
+
+
+def test_no_verdict_of_success_while_the_independent_limit_check_fails():
+    """The pipeline's success needs the independent 1 kHz check of the trajectory against the problem's
+    limits to find nothing, whatever the stages themselves reported."""
+    from dataclasses import replace
+
+    from tbbf_planner.handoff import Handoff
+    from tbbf_planner.pipeline import PipelineResult, independent_limit_check
+
+    ho = Handoff(problem=None, problem_sha256=None, limits_file=None, task=None, scene={}, payload_masses={},
+                 held=(None,), clearance=0.02, retime_clearance=0.01)
+    fast = _traj(1.2 * float(PandaLimits.load().dq_max[0]))
+    fast = replace(fast, meta={"handoff": ho.to_dict()})
+    found = independent_limit_check(fast)
+    assert found and found[0]["family"] == "velocity" and found[0]["joint"] == 1
+    ok = replace(_traj(1.0), meta={"handoff": ho.to_dict()})
+    assert independent_limit_check(ok) == []
+    res = PipelineResult("solved", "ok", "success", limit_violations=found)
+    assert not res.success and res.verdict == "limits_violated"
+    assert PipelineResult("solved", "ok", "success", limit_violations=[]).success
+    assert not PipelineResult("solved", "ok", "success").success  # never checked: no verdict of success

@@ -1,24 +1,50 @@
 """PNG plots of a timed trajectory: joint positions, velocities and accelerations against their limits,
-with therblig bands, and manipulability against its threshold."""
+with therblig bands (and their colour key), the gripper events, and manipulability against its threshold."""
 
 from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tbbf_planner.io import atomic_write_bytes
-from tbbf_planner.therbligs import THERBLIG_COLORS
+from tbbf_planner.therbligs import THERBLIG_COLORS, Therblig
 from tbbf_planner.trajectory import TimedTrajectory
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["plot_timed_trajectory"]
 
+BAND_ALPHA = 0.25
 
-def plot_timed_trajectory(traj: TimedTrajectory, out: str | Path, *, limits=None, kin=None,
-                          manipulability_threshold: float | None = None, dpi: int = 110) -> Path:
-    """q, dq/dq_max, ddq/ddq_max over time (limits as dashed lines) with therblig bands; the TCP
-    manipulability when ``kin`` is given."""
+
+def _therblig_key(fig: Figure, therbligs: set[Therblig]) -> None:
+    """A figure legend with the code and name of each therblig shown, in its band colour."""
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=THERBLIG_COLORS[th], alpha=min(1.0, 2 * BAND_ALPHA), label=f"{th.code}  {th.title}")
+               for th in sorted(therbligs)]
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8,
+                   title="therbligs", title_fontsize=8)
+
+
+def _gripper_events(axes: Any, traj: TimedTrajectory) -> None:
+    """A dotted vertical line on every axis at each gripper event, labelled ("close cup") on the top one."""
+    for e in traj.events:
+        for ax in axes:
+            ax.axvline(e.at, c="k", lw=0.6, ls=":")
+        axes[0].text(e.at, 1.0, f" {e.action} {e.obj}", transform=axes[0].get_xaxis_transform(), rotation=90,
+                     ha="right", va="top", fontsize=7, zorder=6,  # above the joint legend
+                     bbox=dict(facecolor="white", alpha=0.7, lw=0, pad=0.5))
+
+
+def _figure(traj: TimedTrajectory, *, limits: Any = None, kin: Any = None,
+            manipulability_threshold: float | None = None) -> Figure:
+    """The figure :func:`plot_timed_trajectory` writes (the caller closes it)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -26,10 +52,11 @@ def plot_timed_trajectory(traj: TimedTrajectory, out: str | Path, *, limits=None
 
     t = traj.t
     rows = 4 if kin is not None else 3
-    fig, axes = plt.subplots(rows, 1, figsize=(13, 2.6 * rows), sharex=True, constrained_layout=True)
+    fig, axes = plt.subplots(rows, 1, figsize=(13, 2.6 * rows + 0.6), sharex=True, layout="constrained")
     for ax in axes:
         for s in traj.segments:
-            ax.axvspan(t[s.start], t[min(s.stop, t.size - 1)], color=THERBLIG_COLORS[s.therblig], alpha=0.25, lw=0)
+            ax.axvspan(t[s.start], t[min(s.stop, t.size - 1)], color=THERBLIG_COLORS[s.therblig],
+                       alpha=BAND_ALPHA, lw=0)
     lines = axes[0].plot(t, traj.q, lw=0.9)
     axes[0].set_ylabel("q [rad]")
     if limits is not None:
@@ -54,11 +81,29 @@ def plot_timed_trajectory(traj: TimedTrajectory, out: str | Path, *, limits=None
             axes[3].axhline(manipulability_threshold, ls="--", c="r", lw=0.8, label="threshold")
         axes[3].set_ylabel("manipulability")
         axes[3].legend(fontsize=7, loc="upper right")
-    for e in traj.events:
-        for ax in axes:
-            ax.axvline(e.at, c="k", lw=0.6, ls=":")
+    _gripper_events(axes, traj)
+    _therblig_key(fig, {s.therblig for s in traj.segments})
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"timed trajectory: {traj.duration:.1f} s, {len(traj.segments)} segments", fontsize=10)
+    return fig
+
+
+def plot_timed_trajectory(traj: TimedTrajectory, out: str | Path, *, limits: Any = None, kin: Any = None,
+                          manipulability_threshold: float | None = None, dpi: int = 110) -> Path:
+    """q, dq/dq_max, ddq/ddq_max over time (limits as dashed lines) with therblig bands and their colour
+    key, and each gripper event as a labelled vertical line; the TCP manipulability when ``kin`` is given.
+
+    Args:
+        traj: the trajectory to plot.
+        out: the PNG path, written atomically.
+        limits: joint limits with ``dq_max`` and ``ddq_max`` (rows 2 and 3 are then ratios to them).
+        kin: kinematics with ``manipulability(q)``, for a fourth row.
+        manipulability_threshold: drawn as a dashed line on the manipulability row.
+        dpi: resolution of the PNG.
+    """
+    import matplotlib.pyplot as plt
+
+    fig = _figure(traj, limits=limits, kin=kin, manipulability_threshold=manipulability_threshold)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)

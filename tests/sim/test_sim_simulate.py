@@ -285,3 +285,26 @@ def test_torques_are_checked_against_the_given_limits(short):
     assert r2.criterion("joint_torque").value == pytest.approx(2 * r1.criterion("joint_torque").value, rel=1e-12)
     with pytest.raises(ValidationError, match="limits"):
         simulate(short.scene, short.traj, limits="limits.yaml")
+
+
+def test_plot_sim_writes_a_png_with_the_therblig_key(short, tmp_path):
+    """``sim.png``: written, and its figure legend names each therblig shaded, in the band colour."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_rgb
+
+    from tbbf_planner.sim import plot_sim
+    from tbbf_planner.sim.plots import _figure
+    from tbbf_planner.therbligs import THERBLIG_COLORS, Therblig
+
+    r = simulate(short.scene, short.traj, config=SimConfig(settle_time=0.2))
+    criteria = default_criteria(short.scene, short.traj)
+    shown = sorted({Therblig.from_code(s.therblig) for s in r.segments})
+    fig = _figure(r, criteria=criteria)
+    try:
+        (key,) = fig.legends
+        assert [x.get_text() for x in key.get_texts()] == [f"{th.code}  {th.title}" for th in shown]
+        assert [p.get_facecolor()[:3] for p in key.get_patches()] == [to_rgb(THERBLIG_COLORS[th]) for th in shown]
+    finally:
+        plt.close(fig)
+    out = plot_sim(r, tmp_path / "sim.png", criteria=criteria)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
