@@ -180,3 +180,15 @@ def plot_tcp_paths(scene_demo: Scene, image_demo: np.ndarray | None, p_demo: np.
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     return atomic_write_bytes(out, buf.getvalue())
+
+
+def therblig_key(fig, therbligs, band_alpha: float) -> None:
+    """A figure legend with the code and name of each therblig in ``therbligs``, in the colour of its band
+    (drawn at ``band_alpha``) — the key of every plot with therblig bands."""
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=THERBLIG_COLORS[th], alpha=min(1.0, 2 * band_alpha), label=f"{th.code}  {th.title}")
+               for th in sorted(therbligs)]
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8,
+                   title="therbligs", title_fontsize=8)

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.io import atomic_write_bytes
+from tbbf_planner.plotting import therblig_key
 from tbbf_planner.therbligs import THERBLIG_COLORS, Therblig
 
 if TYPE_CHECKING:
@@ -20,17 +21,6 @@ if TYPE_CHECKING:
 __all__ = ["plot_sim"]
 
 BAND_ALPHA = 0.2
-
-
-def _therblig_key(fig: Figure, therbligs: set[Therblig]) -> None:
-    """A figure legend with the code and name of each therblig shaded, in its band colour."""
-    from matplotlib.patches import Patch
-
-    handles = [Patch(color=THERBLIG_COLORS[th], alpha=min(1.0, 2 * BAND_ALPHA), label=f"{th.code}  {th.title}")
-               for th in sorted(therbligs)]
-    if handles:
-        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8,
-                   title="therbligs", title_fontsize=8)
 
 
 def _figure(report: SimReport, *, criteria: SuccessCriteria | None = None,
@@ -74,7 +64,7 @@ def _figure(report: SimReport, *, criteria: SuccessCriteria | None = None,
     ax.set_ylabel("torque ratio")
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper right", fontsize=8)
-    _therblig_key(fig, {th for th, _, _ in segs})
+    therblig_key(fig, {th for th, _, _ in segs}, BAND_ALPHA)
     return fig
 
 

@@ -10,7 +10,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from tbbf_planner.io import atomic_write_bytes
-from tbbf_planner.therbligs import THERBLIG_COLORS, Therblig
+from tbbf_planner.plotting import therblig_key
+from tbbf_planner.therbligs import THERBLIG_COLORS
 from tbbf_planner.trajectory import TimedTrajectory
 
 if TYPE_CHECKING:
@@ -19,17 +20,6 @@ if TYPE_CHECKING:
 __all__ = ["plot_timed_trajectory"]
 
 BAND_ALPHA = 0.25
-
-
-def _therblig_key(fig: Figure, therbligs: set[Therblig]) -> None:
-    """A figure legend with the code and name of each therblig shown, in its band colour."""
-    from matplotlib.patches import Patch
-
-    handles = [Patch(color=THERBLIG_COLORS[th], alpha=min(1.0, 2 * BAND_ALPHA), label=f"{th.code}  {th.title}")
-               for th in sorted(therbligs)]
-    if handles:
-        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8,
-                   title="therbligs", title_fontsize=8)
 
 
 def _gripper_events(axes: Any, traj: TimedTrajectory) -> None:
@@ -82,7 +72,7 @@ def _figure(traj: TimedTrajectory, *, limits: Any = None, kin: Any = None,
         axes[3].set_ylabel("manipulability")
         axes[3].legend(fontsize=7, loc="upper right")
     _gripper_events(axes, traj)
-    _therblig_key(fig, {s.therblig for s in traj.segments})
+    therblig_key(fig, {s.therblig for s in traj.segments}, BAND_ALPHA)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"timed trajectory: {traj.duration:.1f} s, {len(traj.segments)} segments", fontsize=10)
     return fig
