@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tbbf_planner.transfer.backends import BackendOutcome, BackendResult, get_backend
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.constraints import FAMILY_CLASSES
 from tbbf_planner.transfer.family import Family, NumericCache, evaluate_numeric
 from tbbf_planner.transfer.kinematics import SymbolicPanda
@@ -76,18 +77,19 @@ def _near_rows(f: Family, g: np.ndarray, lb: np.ndarray, ub: np.ndarray, kind: s
 
 
 def solve_active_set(problem: TransferProblem, plan: Plan, families: list[Family], sp: SymbolicPanda,
-                     Q0: np.ndarray, backend_name: str, options: dict
+                     Q0: np.ndarray, backend_name: str, options: dict, budget: Budget | None = None
                      ) -> tuple[BackendResult, ConstraintReport]:
     """Solve with the back-end ``backend_name`` from ``Q0`` on the pruned rows, adding the rows a solve
-    comes near and solving again (at most :data:`ACTIVE_SET_ROUNDS` times, while the back-end solves);
-    the last result and its report (every row)."""
+    comes near and solving again (at most :data:`ACTIVE_SET_ROUNDS` times, while the back-end solves and,
+    with a ``budget``, while time is left: each solve is given what is left); the last result and its
+    report (every row)."""
     be = get_backend(backend_name)
     prune = prune_table(backend_name)
     cache = NumericCache()
     masks = initial_masks(families, Q0, sp, prune, cache)
     Q_start = Q0
     for round_ in range(ACTIVE_SET_ROUNDS):
-        res = be.solve(families, sp, plan, Q_start, options, masks)
+        res = be.solve(families, sp, plan, Q_start, options, masks, budget=budget)
         report = build_report(problem, plan, families, sp, res.Q, res.expressed, backend_name, cache)
         grow = False
         for f in families:
@@ -101,6 +103,9 @@ def solve_active_set(problem: TransferProblem, plan: Plan, families: list[Family
                 log.info("active set: %d violated rows of %s added", int((bad & ~cur).sum()), f.name)
                 masks[f.name] = cur | bad
         if not grow or res.outcome is not BackendOutcome.SOLVED:
+            break
+        if budget is not None and budget.spent():
+            log.info("active set: the time is spent after round %d", round_ + 1)
             break
         Q_start = res.Q
         log.info("active-set round %d: rows added", round_ + 1)

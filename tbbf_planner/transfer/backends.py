@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from tbbf_planner.errors import ValidationError
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.constraints import objective
 from tbbf_planner.transfer.family import INF, Family
 from tbbf_planner.transfer.kinematics import SymbolicPanda
@@ -60,8 +61,12 @@ class Backend(Protocol):
     name: str
 
     def solve(self, families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
-              masks: dict[str, np.ndarray] | None = None) -> BackendResult: ...
+              masks: dict[str, np.ndarray] | None = None, budget: Budget | None = None) -> BackendResult: ...
 
+
+#: s, the least wall-clock time a solver is given (a budget spent to the last few milliseconds still gets one
+#: short solve, so that a result exists)
+MIN_SOLVER_TIME_S = 0.1
 
 _IPOPT_OUTCOME = {
     "Solve_Succeeded": BackendOutcome.SOLVED, "Solved_To_Acceptable_Level": BackendOutcome.SOLVED,
@@ -193,14 +198,25 @@ class CasadiBackend:
     name = "casadi"
 
     def solve(self, families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
-              masks: dict[str, np.ndarray] | None = None) -> BackendResult:
+              masks: dict[str, np.ndarray] | None = None, budget: Budget | None = None) -> BackendResult:
+        """Solve; with ``budget`` (the transfer's), IPOPT's ``max_cpu_time`` (and, for a wall-clock budget,
+        ``max_wall_time``) is at most what is left of it."""
+        self._budget = budget
         if str(options.get("formulation", "lifted")) == "plain" or options.get("symbolic", "MX") == "SX":
             return self._solve_plain(families, sp, plan, Q0, options, masks)
         return self._solve_lifted(families, sp, plan, Q0, options, masks)
 
+    _budget: Budget | None = None
+
     def _ipopt_opts(self, options) -> dict:
         extra = {f"ipopt.{k}": v for k, v in dict(options.get("ipopt", {}) or {}).items()}
-        return {**self._ipopt_base(options), **extra}
+        out = {**self._ipopt_base(options), **extra}
+        if self._budget is not None:
+            left = max(self._budget.left(), MIN_SOLVER_TIME_S)
+            out["ipopt.max_cpu_time"] = min(float(out["ipopt.max_cpu_time"]), left)
+            if self._budget.clock == "wall":
+                out["ipopt.max_wall_time"] = min(float(out.get("ipopt.max_wall_time", left)), left)
+        return out
 
     @staticmethod
     def _ipopt_base(options) -> dict:

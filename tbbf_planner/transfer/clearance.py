@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -22,7 +23,8 @@ from tbbf_planner.transfer.family import INF, Family, NumericCache, Rows, evalua
 from tbbf_planner.transfer.kinematics import HAND_LINKS, SymbolicPanda
 from tbbf_planner.transfer.retarget import TRANSPORT, Plan
 
-__all__ = ["CentreMap", "ObjectClearance", "TableClearance", "interval_clearance", "sample_clearance"]
+__all__ = ["CentreMap", "ObjectClearance", "TableClearance", "WristGap", "interval_clearance", "sample_clearance",
+           "wrist_gaps"]
 
 #: m, beyond the clearance: the sphere-object pairs of the object-clearance family given to the solver are
 #: those this close at the warm start (the rest join the active set where a solve comes near them)
@@ -304,6 +306,51 @@ class ObjectClearance(Family):
         S = self.wrist.size
         it = np.asarray(rows.item, int)
         return self.contact[rows.knot] & (it < S) & self.wrist[np.minimum(it, S - 1)]
+
+
+class WristGap(NamedTuple):
+    """The object-clearance rows of the spheres rigid with the TCP at some knots, from the TCP poses alone
+    (:func:`wrist_gaps`): per row the gap less its lower bound (m, negative: short of it), the knot, the
+    sphere (index into :attr:`SymbolicPanda.sphere_list`), its distance from the TCP (m) and the object."""
+
+    margin: np.ndarray
+    knot: np.ndarray
+    sphere: np.ndarray
+    arm: np.ndarray
+    other: np.ndarray
+
+
+def wrist_gaps(plan: Plan, sp: SymbolicPanda, clearance: float, knots, X_WE: np.ndarray | None = None) -> WristGap:
+    """The :class:`ObjectClearance` rows of the hand, finger and link-7 spheres (rigid with the TCP) at
+    ``knots`` with the TCP at the poses ``X_WE`` (default: the plan's references there), with no joint
+    configuration: the spheres' offsets in the TCP frame are the model's own (constant), the bounds and
+    obstacles the family's (0 for the hand and fingers at contact knots, ``clearance`` otherwise)."""
+    fam = ObjectClearance(plan, sp, clearance)
+    knots = np.asarray(knots, int)
+    X = plan.X_ref[knots] if X_WE is None else np.asarray(X_WE, float)
+    p, R, P = (np.asarray(v, float) for v in sp.chain(sp.kin.q_nominal))
+    sel = np.flatnonzero(fam.wrist)
+    p_ES = R.T @ (P[:, sel] - p.reshape(3, 1))  # (3, W) in the TCP frame
+    arm = np.linalg.norm(p_ES, axis=0)
+    out: list[tuple] = []
+    for i, k in enumerate(knots):
+        n_obs = int(fam._n_obs[k])
+        if n_obs == 0:
+            continue
+        C = X[i, :3, :3] @ p_ES + X[i, :3, 3:4]  # (3, W)
+        O = fam._obs[k, :n_obs]  # (J, 8)
+        W = sel.size
+        cx, cy, cz = (np.repeat(C[c], n_obs) for c in range(3))
+        Ot = np.tile(O, (W, 1)).T
+        r = np.repeat(sp.sphere_radii[sel], n_obs)
+        d = _prism_gap((np.sqrt, np.maximum, np.minimum), cx, cy, cz, Ot, r)
+        lb = np.where(fam.contact[k] & np.repeat(fam.hand[sel], n_obs), 0.0, fam.clearance)
+        out.append((d - lb, np.full(d.size, k), np.repeat(sel, n_obs), np.repeat(arm, n_obs),
+                    np.tile(fam._names[k, :n_obs], W)))
+    if not out:
+        z = np.zeros(0)
+        return WristGap(z, z.astype(int), z.astype(int), z, z.astype(object))
+    return WristGap(*(np.concatenate(c) for c in zip(*out)))
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tbbf_planner.transfer.active_set import solve_active_set
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.constraints import FAMILY_CLASSES
 from tbbf_planner.transfer.family import Family
 from tbbf_planner.transfer.kinematics import SymbolicPanda
@@ -40,8 +41,8 @@ TRIAL_MAX_ITER, TRIAL_MAX_CPU_S = 150, 5.0
 
 
 def diagnose_families(problem: TransferProblem, plan: Plan, families: list[Family], sp: SymbolicPanda,
-                      Q0: np.ndarray, name: str, opts: dict, report: ConstraintReport
-                      ) -> tuple[list[str], list[str]]:
+                      Q0: np.ndarray, name: str, opts: dict, report: ConstraintReport,
+                      budget: Budget | None = None) -> tuple[list[str], list[str]]:
     """Which families keep the problem infeasible, as two lists:
 
     - blocking: violated families (or groups of them, see :data:`GROUPS`) whose removal alone makes the
@@ -51,7 +52,8 @@ def diagnose_families(problem: TransferProblem, plan: Plan, families: list[Famil
       stretched arm's wrist, the singularity margin at the edge of the workspace, ...); empty when
       dropping any one of them solves (then the solve itself, not a conflict, failed).
 
-    Each trial is a short solve (at most :data:`TRIAL_MAX_ITER` iterations, :data:`TRIAL_MAX_CPU_S` s)."""
+    Each trial is a short solve (at most :data:`TRIAL_MAX_ITER` iterations, :data:`TRIAL_MAX_CPU_S` s), and
+    none starts once ``budget`` is spent (the trials not run say nothing, so the lists may be shorter)."""
     blocking, conflicting = [], []
     opts = dict(opts, max_iter=min(int(opts.get("max_iter", 300)), TRIAL_MAX_ITER),
                 max_cpu_time=min(float(opts.get("max_cpu_time", 20.0)), TRIAL_MAX_CPU_S))
@@ -63,9 +65,11 @@ def diagnose_families(problem: TransferProblem, plan: Plan, families: list[Famil
     present = {f.name for f in families}
 
     def satisfiable_without(members) -> bool:
+        if budget is not None and budget.spent():
+            return False
         rest = [f for f in families if f.name not in members]
         try:
-            _, rep = solve_active_set(problem, plan, rest, sp, Q0, name, opts)
+            _, rep = solve_active_set(problem, plan, rest, sp, Q0, name, opts, budget)
         except Exception:  # noqa: BLE001 - a failed trial says nothing
             return False
         return bool(rep.satisfied)
@@ -77,6 +81,8 @@ def diagnose_families(problem: TransferProblem, plan: Plan, families: list[Famil
     for group, members in GROUPS.items():
         if group == "pose" or violated & set(members) or not present & set(members):
             continue
+        if budget is not None and budget.spent():
+            break
         tested += 1
         if satisfiable_without(members):
             hits += 1

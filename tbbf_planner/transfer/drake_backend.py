@@ -21,7 +21,8 @@ from pydrake.solvers import (CommonSolverOption, IpoptSolver, MathematicalProgra
                              SolverOptions)
 
 from tbbf_planner.robot import PandaPlant, build_panda_plant
-from tbbf_planner.transfer.backends import BackendOutcome, BackendResult
+from tbbf_planner.transfer.backends import MIN_SOLVER_TIME_S, BackendOutcome, BackendResult
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.family import Family, NumericCache, evaluate_numeric
 from tbbf_planner.transfer.kinematics import SymbolicPanda
 from tbbf_planner.transfer.retarget import Plan
@@ -105,7 +106,9 @@ class DrakeBackend:
     LINEAR = ("joint_velocity", "joint_acceleration", "hold_still", "refined_knot")
 
     def solve(self, families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
-              masks: dict[str, np.ndarray] | None = None) -> BackendResult:
+              masks: dict[str, np.ndarray] | None = None, budget: Budget | None = None) -> BackendResult:
+        """Solve; with ``budget`` (the transfer's), each phase's time limit is what is left of it (SNOPT's
+        ``Time limit``, CPU time; IPOPT's ``max_cpu_time``, and ``max_wall_time`` for a wall-clock budget)."""
         t0 = time.perf_counter()
         P = self._program(plan.n)
         expressed = {f.name: f.name in self.NATIVE for f in families}
@@ -117,7 +120,7 @@ class DrakeBackend:
         P.prog.SetInitialGuess(P.q, Q0)
         if P.others:
             P.prog.SetInitialGuess(P.fingers, np.full((plan.n, len(P.others)), P.opening))
-        solver, so = self._solver(options)
+        solver, so = self._solver(options, budget)
         build = time.perf_counter() - t0
         return self._solve_phases(P, families, sp, plan, options, solver, so, build, expressed)
 
@@ -244,8 +247,10 @@ class DrakeBackend:
         return out
 
     @staticmethod
-    def _solver(options: dict):
-        """``(solver, SolverOptions)``: SNOPT where available and asked for, else IPOPT."""
+    def _solver(options: dict, budget: Budget | None = None):
+        """``(solver, SolverOptions)``: SNOPT where available and asked for, else IPOPT; what is left of
+        ``budget`` bounds each solve."""
+        left = None if budget is None else max(budget.left(), MIN_SOLVER_TIME_S)
         which = str(options.get("solver", "snopt")).lower()
         solver = SnoptSolver() if which == "snopt" and SnoptSolver().available() else IpoptSolver()
         so = SolverOptions()
@@ -257,9 +262,15 @@ class DrakeBackend:
                 so.SetOption(CommonSolverOption.kPrintFileName, str(options["print_file"]))
             for k, v in dict(options.get("snopt", {}) or {}).items():
                 so.SetOption(solver.solver_id(), str(k), v)
+            if left is not None:
+                so.SetOption(solver.solver_id(), "Time limit", left)
         else:
             so.SetOption(solver.solver_id(), "max_iter", int(options.get("max_iter", 300)))
             so.SetOption(solver.solver_id(), "print_level", 0)
+            if left is not None:
+                so.SetOption(solver.solver_id(), "max_cpu_time", left)
+                if budget.clock == "wall":
+                    so.SetOption(solver.solver_id(), "max_wall_time", left)
         return solver, so
 
     def _solve_phases(self, P: _Program, families: list[Family], sp: SymbolicPanda, plan: Plan, options: dict,

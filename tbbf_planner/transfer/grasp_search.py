@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from tbbf_planner.therbligs import Therblig
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.clearance import TableClearance
 from tbbf_planner.transfer.family import evaluate_numeric
 from tbbf_planner.transfer.kinematics import SymbolicPanda
@@ -157,7 +158,7 @@ def blocked_objects(problem: TransferProblem, kin: PandaKinematics, sp: Symbolic
 
 
 def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan | None = None,
-                    sp: SymbolicPanda | None = None) -> PlanStart:
+                    sp: SymbolicPanda | None = None, budget: Budget | None = None) -> PlanStart:
     """The plan whose symmetric object frames give the best-looking warm start.
 
     Retargeting first takes, per object, the symmetric equivalent of its new pose nearest the
@@ -170,7 +171,8 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
     equivalents of the objects the segments act on are tried, one object at a time in the order they are
     used, discrete symmetries first (a box: its half turn; a cylinder: a grid of headings, and the
     headings of the other objects' frames, so that a held tool meets its target as turned as it was
-    grasped). Returns ``(plan, Q0, ok)``."""
+    grasped). With ``budget``, no further candidate is scored once it is spent (the best so far is kept).
+    Returns ``(plan, Q0, ok)``."""
     lim = problem.panda_limits()
     margin = problem.limits.joint_margin
     plan = plan if plan is not None else build_plan(problem)
@@ -216,7 +218,7 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
     # the few discrete equivalents (boxes) before the many headings of continuous ones (cylinders)
     order.sort(key=lambda k: yaw_symmetry(specs[k]) == 0.0 if k in specs else True)
     for name in order:
-        if best < 10.0:
+        if best < 10.0 or (budget is not None and budget.spent()):
             break
         X_new, X_demo = problem.X_WO_new[name], problem.X_WO_demo[name]
         cands = symmetric_turns(specs.get(name), X_new, X_demo)
@@ -230,6 +232,8 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
                     dk = yaw_of(np.asarray(problem.X_WO_new[other]) @ np.linalg.inv(np.asarray(problem.X_WO_demo[other])))
                     cands.append(float((dk + a - d + math.pi) % (2 * math.pi) - math.pi))
         for a in cands:
+            if budget is not None and budget.spent():
+                break
             if same_turn(a, turns[name]) or not allowed(name, a):
                 continue
             trial = dict(turns, **{name: a})
@@ -239,7 +243,7 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
                 best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
     log.info("symmetry turns %s (warm-start score %.3g)", {k: round(v, 3) for k, v in turns.items() if v}, best)
     if blocked > HAND_BLOCK_TOL and sp is not None:
-        return roll_grasps(problem, kin, sp, plan, Q0, ok, best, blocked)
+        return roll_grasps(problem, kin, sp, plan, Q0, ok, best, blocked, budget)
     return plan, Q0, ok
 
 
@@ -261,7 +265,7 @@ def _hand_table_shortfall(problem: TransferProblem, plan: Plan, sp: SymbolicPand
 
 
 def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, Q0: np.ndarray,
-                ok: np.ndarray, score: float, blocked: float) -> PlanStart:
+                ok: np.ndarray, score: float, blocked: float, budget: Budget | None = None) -> PlanStart:
     """Where the layout blocks the hand at the demonstrated grasps whichever way round the objects are
     taken (``blocked`` m, :func:`warm_start_score`): the grasps turned about the fingers' closing axis.
 
@@ -273,7 +277,7 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     object's best is kept before the next is tried, and the search stops once nothing blocks. A candidate
     must leave the hand clear of the other objects and out of the table at its contact knots
     (:func:`_hand_table_shortfall`); the best by (blocked, warm-start score) wins over ``plan`` only if it
-    is better. Returns ``(plan, Q0, ok)``."""
+    is better. With ``budget``, no further candidate is scored once it is spent. Returns ``(plan, Q0, ok)``."""
     lim, margin = problem.panda_limits(), problem.limits.joint_margin
     specs = {o.name: o.spec for o in problem.scene.objects}
     grasped: list[str] = []
@@ -291,6 +295,8 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
         choice = None
         for tr in alts:
             for a in GRASP_ROLLS:
+                if budget is not None and budget.spent():
+                    break
                 t_, r_ = dict(turns, **{name: tr}), dict(rolls, **{name: a})
                 p = build_plan(problem, t_, rolls=r_)
                 sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
@@ -310,12 +316,13 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
 
 
 def alternative_plans(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, limit: int = 2,
-                      memo: dict | None = None) -> list[PlanStart]:
+                      memo: dict | None = None, budget: Budget | None = None) -> list[PlanStart]:
     """Up to ``limit`` other plans than ``plan`` for a retry after a failed solve, best warm start first
     (:func:`warm_start_score`), each ``(plan, Q0, ok)``: every combination of the turns of the objects
     with a discrete symmetry (a box's half turn) that a Grasp / Use / Release acts on, each among its
     reachable turns whose hand clears the other objects (:func:`turn_check`; the reachable ones where
-    none clears); the other objects keep ``plan``'s turns."""
+    none clears); the other objects keep ``plan``'s turns. With ``budget``, no further combination is scored
+    once it is spent."""
     if limit <= 0:
         return []
     specs = {o.name: o.spec for o in problem.scene.objects}
@@ -334,6 +341,8 @@ def alternative_plans(problem: TransferProblem, kin: PandaKinematics, sp: Symbol
     lim = problem.panda_limits()
     scored = []
     for combo in itertools.product(*options):
+        if budget is not None and budget.spent():
+            break
         if all(same_turn(a, base.get(k, 0.0)) for k, a in zip(names, combo)):
             continue
         p = build_plan(problem, dict(base, **dict(zip(names, combo))), rolls=plan.grasp_roll)

@@ -95,6 +95,10 @@ def _yes_no(meaning: str) -> OptionSpec:
 
 
 _TOL = "a tolerance"
+_TIME_LIMIT = ("time budget of the whole transfer (presolve, attempts, diagnosis), s (30); the solvers' time "
+               "limits are set from what is left")
+_TIME_CLOCK = ("the clock time_limit counts on: this process's CPU time ('cpu', the default: the wall-clock time on an "
+               "unloaded machine, not eaten by other jobs) or the wall-clock time ('wall')")
 #: IPOPT options accepted in a CasADi ``ipopt:`` mapping (IPOPT's names and types; ``linear_solver`` is
 #: ``mumps`` only, the one this build ships).
 IPOPT_OPTIONS: Mapping[str, OptionSpec] = {
@@ -207,6 +211,8 @@ BACKEND_OPTIONS: Mapping[str, Mapping[str, OptionSpec]] = {
         "expand": OptionSpec("bool", "expand the plain formulation's MX graph to SX (false)"),
         "custom_jacobian": OptionSpec("bool", "the lifted formulation's assembled Jacobian (true)"),
         "ipopt": OptionSpec("map", "further IPOPT options, passed on verbatim", table=IPOPT_OPTIONS),
+        "time_limit": _pos(_TIME_LIMIT, _DAY_S),
+        "time_clock": _choice(_TIME_CLOCK, "cpu", "wall"),
     },
     "drake": {
         "solver": _choice("Drake's solver ('snopt', IPOPT where SNOPT is not available)", "snopt", "ipopt"),
@@ -217,6 +223,8 @@ BACKEND_OPTIONS: Mapping[str, Mapping[str, OptionSpec]] = {
         "cost_scale": _pos("weight of the cost (1.0)", 1e6),
         "print_file": OptionSpec("str", "SNOPT's print file"),
         "snopt": OptionSpec("map", "further SNOPT options, passed on verbatim", table=SNOPT_OPTIONS),
+        "time_limit": _pos(_TIME_LIMIT, _DAY_S),
+        "time_clock": _choice(_TIME_CLOCK, "cpu", "wall"),
     },
 }
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from tbbf_planner.transfer.active_set import solve_active_set
 from tbbf_planner.transfer.backends import BackendResult
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.clearance import interval_clearance
 from tbbf_planner.transfer.constraints import build_families
 from tbbf_planner.transfer.family import Family
@@ -43,7 +44,7 @@ class Refinement(NamedTuple):
 
 def refine_knots(problem: TransferProblem, plan: Plan, families: list[Family], sp: SymbolicPanda,
                  res: BackendResult, report: ConstraintReport, Q0: np.ndarray, name: str,
-                 opts: dict) -> Refinement:
+                 opts: dict, budget: Budget | None = None) -> Refinement:
     """Make knots where the solved path cuts an object BETWEEN two knots, and solve again.
 
     The clearance families bound the distance at the knots; between two Transport knots (the joint path
@@ -56,14 +57,14 @@ def refine_knots(problem: TransferProblem, plan: Plan, families: list[Family], s
     the solver restarts from the solution interpolated onto the new knots. The refined problem's result is
     kept whatever it is (a path through an object is not a solution: the report's
     ``between_knot_clearance`` entries (:func:`~tbbf_planner.transfer.report.with_between_knot_clearance`)
-    fail where a chord still enters an object or the table)."""
+    fail where a chord still enters an object or the table). No round starts once ``budget`` is spent."""
     clearance = problem.limits.clearance
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}
     # knots a previous refinement added stay (a solve continued from a refined plan's last iterate)
     triplets: list[tuple[int, int, int]] = [tuple(int(plan.frames[k]) for k in t) for t in plan.ties]
     gaps = interval_clearance(plan, sp, res.Q, clearance, max_step=clearance)
     for round_ in range(REFINE_ROUNDS):
-        if not report.satisfied:
+        if not report.satisfied or (budget is not None and budget.spent()):
             break
         bad = np.flatnonzero(gaps < 0.5 * clearance)
         f = plan.frames
@@ -77,7 +78,7 @@ def refine_knots(problem: TransferProblem, plan: Plan, families: list[Family], s
         Q0 = np.stack([np.interp(plan_r.frames, plan.frames, res.Q[:, j]) for j in range(7)], axis=1)
         families = build_families(problem, plan_r, sp)
         plan = plan_r
-        res, report = solve_active_set(problem, plan, families, sp, Q0, name, opts)
+        res, report = solve_active_set(problem, plan, families, sp, Q0, name, opts, budget)
         gaps = interval_clearance(plan, sp, res.Q, clearance, max_step=clearance)
     finite = gaps[np.isfinite(gaps)]
     if finite.size and finite.min() < 0.5 * clearance:

@@ -1,5 +1,8 @@
-"""``solve(problem) -> TransferResult``: retarget, choose the symmetric grasps, warm start, optimise,
-report; on failure retry with the next-best grasps, then diagnose.
+"""``solve(problem) -> TransferResult``: retarget, check what a presolve can prove
+(:mod:`~tbbf_planner.transfer.presolve`), choose the symmetric grasps, warm start, optimise, report; on
+failure retry (continued, with the clearance relaxed then restored, with the next-best grasps), then
+diagnose — all within one time budget (:data:`TIME_LIMIT_S`, the back-end options ``time_limit`` and
+``time_clock``).
 
 Config → Solver → Result: a :class:`TransferProblem` goes in; a :class:`TransferResult` with a
 :class:`TransferStatus` always comes out (never a traceback for bad input or an infeasible layout).
@@ -21,30 +24,46 @@ from tbbf_planner.errors import TbbfError, ValidationError
 from tbbf_planner.trajectory import GripperEvent, JointPath
 from tbbf_planner.transfer.active_set import solve_active_set
 from tbbf_planner.transfer.backends import BackendOutcome, BackendResult
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.constraints import build_families
 from tbbf_planner.transfer.diagnose import diagnose_families, unreachable_keyframes
 from tbbf_planner.transfer.evaluator import plan_meta
 from tbbf_planner.transfer.family import Family
-from tbbf_planner.transfer.grasp_search import (GRASP_ROLLS, alternative_plans, blocked_objects, choose_symmetry,
+from tbbf_planner.transfer.grasp_search import (alternative_plans, blocked_objects, choose_symmetry,
                                                 roll_grasps)
 from tbbf_planner.transfer.kinematics import SymbolicPanda, symbolic_panda
 from tbbf_planner.transfer.options import check_options
+from tbbf_planner.transfer.presolve import PRESOLVE_TIME_S, Presolve, presolve
 from tbbf_planner.transfer.problem import TransferProblem, load_problem
 from tbbf_planner.transfer.refine import refine_knots
 from tbbf_planner.transfer.report import ConstraintReport
 from tbbf_planner.transfer.retarget import Plan, build_plan
 from tbbf_planner.transfer.warm_start import warm_start_score
 
-__all__ = ["Attempt", "TransferResult", "TransferStatus", "solve"]
+__all__ = ["Attempt", "MIN_RETRY_S", "TIME_LIMIT_S", "TransferResult", "TransferStatus", "solve"]
 
 log = logging.getLogger(__name__)
+
+#: s, the default time budget of one :func:`solve` (the back-end option ``time_limit``). The slowest
+#: feasible problems measured (fresh layouts, a solvable flip of the reach tests) need 10-20 s of CPU on
+#: a shared 2-core machine: a 10-s budget turns them into time limits
+TIME_LIMIT_S = 30.0
+#: s, the least time left for a retry to start (a solve given less rarely gets anywhere)
+MIN_RETRY_S = 0.5
+#: the share of the budget the attempts may use when a failure is to be diagnosed (the rest is the
+#: diagnosis's)
+ATTEMPT_SHARE = 0.8
+#: the share of the budget by which the grasp search before the first attempt stops scoring candidates
+#: (:func:`~tbbf_planner.transfer.grasp_search.choose_symmetry`: a layout that makes it try every turn of
+#: every grasp could otherwise spend the whole budget there)
+SEARCH_SHARE = 0.3
 
 
 class TransferStatus(enum.StrEnum):
     """Outcome of a transfer solve."""
 
     SOLVED = "solved"                        #: every constraint family satisfied (the report says so)
-    INFEASIBLE = "infeasible"                #: the solver found (or the report shows) no feasible path
+    INFEASIBLE = "infeasible"                #: no feasible path: the presolve proved it, or the solver found none
     ITERATION_LIMIT = "iteration_limit"      #: stopped by the iteration / time limit, constraints violated
     NUMERICAL_FAILURE = "numerical_failure"  #: the solver failed for numerical reasons
     INVALID_INPUT = "invalid_input"          #: the problem did not validate (see ``message``)
@@ -55,6 +74,10 @@ class TransferStatus(enum.StrEnum):
 _STATUS = {BackendOutcome.SOLVED: TransferStatus.NUMERICAL_FAILURE,
            BackendOutcome.INFEASIBLE: TransferStatus.INFEASIBLE, BackendOutcome.ITERATION_LIMIT: TransferStatus.ITERATION_LIMIT,
            BackendOutcome.NUMERICAL_FAILURE: TransferStatus.NUMERICAL_FAILURE}
+
+
+#: the back-ends' raw statuses of a solve stopped by its time limit
+_TIME_STATUSES = ("Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,7 +97,9 @@ class TransferResult:
             and, with the diagnosis, ``"families_blocking"`` (violated families whose removal alone makes
             it feasible) and ``"families_conflicting"`` (satisfied families whose removal alone does: what
             the violated ones are up against), see
-            :func:`~tbbf_planner.transfer.diagnose.diagnose_families`.
+            :func:`~tbbf_planner.transfer.diagnose.diagnose_families`. A problem the presolve found
+            infeasible has no path and no report; its ``blocking`` has ``"presolve"``, the findings
+            (:class:`~tbbf_planner.transfer.presolve.Finding`, as dicts), and the keys above from them.
     """
 
     status: TransferStatus
@@ -124,21 +149,28 @@ class Attempt:
 
 @dataclass(frozen=True)
 class _Setup:
-    """What every attempt of one :func:`solve` shares."""
+    """What every attempt of one :func:`solve` shares; ``budget``: the attempts' share of the time budget,
+    ``whole``: all of it (the diagnosis's)."""
 
     problem: TransferProblem
     sp: SymbolicPanda
     backend: str
     options: dict
+    budget: Budget | None = None
+    whole: Budget | None = None
+
+    def left(self) -> float:
+        """s left for the attempts."""
+        return float("inf") if self.budget is None else self.budget.left()
 
 
 def _attempt(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray) -> Attempt:
     """Solve ``plan`` from ``Q0`` (active set, then knot refinement)."""
     n0 = plan.n
     families = build_families(su.problem, plan, su.sp)
-    res, report = solve_active_set(su.problem, plan, families, su.sp, Q0, su.backend, su.options)
+    res, report = solve_active_set(su.problem, plan, families, su.sp, Q0, su.backend, su.options, su.budget)
     frames0 = plan.frames
-    r = refine_knots(su.problem, plan, families, su.sp, res, report, Q0, su.backend, su.options)
+    r = refine_knots(su.problem, plan, families, su.sp, res, report, Q0, su.backend, su.options, su.budget)
     if r.plan.n != frames0.size:  # refined: the added knots are Transport knots, not IK keyframes
         ok_r = np.ones(r.plan.n, bool)
         ok_r[np.searchsorted(r.plan.frames, frames0)] = ik_ok
@@ -146,48 +178,100 @@ def _attempt(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray) -> Attem
     return Attempt(r.plan, r.families, r.result, r.report, r.Q0, r.gap, ik_ok, n0)
 
 
+#: the clearance's scale in the first stage of the continuation (:func:`_clearance_continuation`)
+CONTINUATION_SCALE = 0.5
+#: shares of the whole budget by which the plain continuation of an attempt stopped by its iteration limit
+#: and the relaxed stage of the clearance continuation stop, so that each leaves the next its time (the
+#: first attempt has all of the attempts' share: stopping it earlier loses problems it would solve)
+CONTINUE_SHARE, RELAXED_SHARE = 0.6, 0.7
+
+
+def _share(su: _Setup, share: float) -> _Setup:
+    """``su`` with its attempts' budget ending at ``share`` of the whole (never later than it ends)."""
+    return su if su.budget is None else dataclasses.replace(su, budget=su.budget.until(share))
+
+
+def _clearance_continuation(su: _Setup, att: Attempt) -> Attempt:
+    """The continuation on the clearance after an iteration limit: the plan solved with the clearance
+    scaled by :data:`CONTINUATION_SCALE` from the stopped attempt's last iterate (a wider corridor
+    through the clutter, which IPOPT crosses in fewer iterations), then at the full clearance from that
+    solution. The relaxed stage's knots (its refinement's too) are kept; returns the full-clearance
+    attempt (or the relaxed one's failure, if that stage did not solve)."""
+    lim = su.problem.limits
+    relaxed = dataclasses.replace(su, problem=dataclasses.replace(
+        su.problem, limits=dataclasses.replace(lim, clearance=CONTINUATION_SCALE * lim.clearance)))
+    first = _attempt(_share(relaxed, RELAXED_SHARE), att.plan, att.result.Q, att.ik_ok)
+    if not first.satisfied or su.left() <= MIN_RETRY_S:
+        log.info("clearance continuation: the relaxed stage did not solve (%s)", first.result.raw_status)
+        return att
+    return dataclasses.replace(_attempt(su, first.plan, first.result.Q, first.ik_ok), n_knots0=att.n_knots0)
+
+
 def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries: int
-              ) -> tuple[Attempt, int, list[dict]]:
+              ) -> tuple[Attempt, int, list[dict], bool]:
     """The first attempt, then (if it fails and ``retries > 0``, unless the layout blocks an object
-    whichever way round) the retries in turn: its last iterate continued once after an iteration limit,
-    the next-best symmetry turns, the grasps turned about the fingers' axis. Returns the attempt kept (the
-    first that solves, else the first), the number of attempts and the blocked objects."""
+    whichever way round) the retries in turn, each while at least :data:`MIN_RETRY_S` of the budget is
+    left: after an iteration limit its last iterate continued once, then the continuation on the
+    clearance (:func:`_clearance_continuation`); the next-best symmetry turns; the grasps turned about
+    the fingers' axis. Returns the attempt kept (the first that solves, else the first), the number of
+    attempts, the blocked objects and whether the time ran out before the retries were done.
+
+    Long: one sequence of guarded retries, each a few lines; split, the order would be harder to read."""
     problem, sp = su.problem, su.sp
     attempts, blocked, memo = 1, [], {}
     out = _attempt(su, plan, Q0, ik_ok)
     if not out.satisfied and any(plan.obstacles):
         blocked = blocked_objects(problem, sp.kin, sp, memo, plan.grasp_roll)
     retry = retries > 0 and not blocked
-    if not out.satisfied and retry and out.result.outcome is BackendOutcome.ITERATION_LIMIT:
+    short = False
+
+    def time_for(what: str) -> bool:
+        nonlocal short
+        if su.left() > MIN_RETRY_S:
+            return True
+        short = True
+        log.info("no time left for %s", what)
+        return False
+
+    limit = out.result.outcome is BackendOutcome.ITERATION_LIMIT
+    if not out.satisfied and retry and limit and time_for("continuing the first attempt"):
         # IPOPT ran out of iterations: continued once from its last iterate (a fresh barrier from a
         # point near feasibility)
         attempts += 1
-        again = _attempt(su, out.plan, out.result.Q, out.ik_ok)
+        again = _attempt(_share(su, CONTINUE_SHARE), out.plan, out.result.Q, out.ik_ok)
         if again.satisfied:
             log.info("solved from the last iterate of the first attempt (attempt %d)", attempts)
             out = dataclasses.replace(again, n_knots0=out.n_knots0)  # refined knots counted from the first plan
+        elif time_for("the clearance continuation"):
+            attempts += 2
+            again = _clearance_continuation(su, again)
+            if again.satisfied:
+                log.info("solved by the continuation on the clearance (attempts %d-%d)", attempts - 1, attempts)
+                out = again
     if not out.satisfied and retry:
         # another grasp: the next-best symmetry turns of the objects acted on, each solved in turn
         # (none can help where the layout blocks an object whichever way round)
-        for alt in alternative_plans(problem, sp.kin, sp, plan, limit=retries, memo=memo):
+        for alt in alternative_plans(problem, sp.kin, sp, plan, limit=retries, memo=memo, budget=su.budget):
+            if not time_for("another symmetry turn"):
+                break
             attempts += 1
             again = _attempt(su, *alt)
             if again.satisfied:
                 log.info("solved with symmetry turns %s (attempt %d)", alt[0].symmetry_turn, attempts)
                 out = again
                 break
-    if not out.satisfied and retry and not plan.grasp_roll:
+    if not out.satisfied and retry and not plan.grasp_roll and time_for("the turned grasps"):
         # then the grasps turned about the fingers' axis, where that gives a better warm start
-        sc, _, _, short = warm_start_score(plan, sp.kin, problem.panda_limits(), problem.limits.joint_margin,
-                                           problem, sp)
-        alt = roll_grasps(problem, sp.kin, sp, plan, Q0, ik_ok, sc, short)
-        if alt[0] is not plan:
+        sc, _, _, short_ = warm_start_score(plan, sp.kin, problem.panda_limits(), problem.limits.joint_margin,
+                                            problem, sp)
+        alt = roll_grasps(problem, sp.kin, sp, plan, Q0, ik_ok, sc, short_, su.budget)
+        if alt[0] is not plan and time_for("the turned grasps"):
             attempts += 1
             again = _attempt(su, *alt)
             if again.satisfied:
                 log.info("solved with the grasps turned %s (attempt %d)", alt[0].grasp_roll, attempts)
                 out = again
-    return out, attempts, blocked
+    return out, attempts, blocked, short
 
 
 def _load(problem: TransferProblem | str | Path, backend: str | None, options: dict
@@ -218,27 +302,44 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
         backend: ``"casadi"`` or ``"drake"`` (default: the problem's).
         diagnose: on failure, relax the violated families one at a time to name those that block.
         retries: after a failed solve (with ``retries > 0``, first continued once from its last iterate if
-            IPOPT ran out of iterations), how many other symmetric grasps to solve with in turn
-            (:func:`~tbbf_planner.transfer.grasp_search.alternative_plans`), then (with ``retries > 0``)
-            the grasps turned about the fingers' axis (:func:`~tbbf_planner.transfer.grasp_search.roll_grasps`)
-            where that gives a better warm start; the first that solves is the result, else the first
-            attempt's failure is.
-        options: back-end options overriding the problem's (``max_iter``, ``tol``, ...).
+            IPOPT ran out of iterations, then the continuation on the clearance), how many other symmetric
+            grasps to solve with in turn (:func:`~tbbf_planner.transfer.grasp_search.alternative_plans`),
+            then (with ``retries > 0``) the grasps turned about the fingers' axis
+            (:func:`~tbbf_planner.transfer.grasp_search.roll_grasps`) where that gives a better warm start;
+            the first that solves is the result, else the first attempt's failure is.
+        options: back-end options overriding the problem's (``max_iter``, ``tol``, ``time_limit``, ...).
+
+    The whole call keeps to the time budget ``time_limit`` (s, default :data:`TIME_LIMIT_S`), counted on
+    the clock ``time_clock`` (:data:`~tbbf_planner.transfer.budget.CLOCKS`: ``"cpu"``, the default, this
+    process's CPU time — the wall-clock time on an unloaded machine —, or ``"wall"``): the
+    presolve (:func:`~tbbf_planner.transfer.presolve.presolve`, at most
+    :data:`~tbbf_planner.transfer.presolve.PRESOLVE_TIME_S`) first — what it proves is the verdict
+    (``INFEASIBLE``, with its findings in ``blocking["presolve"]``) and no solve runs —, then the attempts
+    (with ``diagnose``, until :data:`ATTEMPT_SHARE` of the budget; each solver is given what is left),
+    then the diagnosis. A failure with the time spent is ``ITERATION_LIMIT`` (``stats["time_limit_hit"]``).
+    The warm start itself is not interrupted.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         problem, name, opts = _load(problem, backend, options)
+        clock = str(opts.pop("time_clock", "cpu"))
+        start = c0 if clock == "cpu" else t0
         plan = build_plan(problem)
     except TbbfError as exc:
         return TransferResult(TransferStatus.INVALID_INPUT, message=str(exc))
+    budget = float(opts.pop("time_limit", TIME_LIMIT_S))
+    whole = Budget(budget, clock, start, start + budget)
     sp = symbolic_panda()
+    pre = presolve(problem, sp, plan, time_s=max(min(PRESOLVE_TIME_S, whole.left()), 0.0))
     t_plan = time.perf_counter() - t0
+    if pre.infeasible:
+        return _presolved(problem, name, pre, t_plan, budget)
     t1 = time.perf_counter()
-    plan, Q0, ik_ok = choose_symmetry(problem, sp.kin, plan, sp)
+    plan, Q0, ik_ok = choose_symmetry(problem, sp.kin, plan, sp, whole.until(SEARCH_SHARE))
     t_ws = time.perf_counter() - t1
-    su = _Setup(problem, sp, name, opts)
+    su = _Setup(problem, sp, name, opts, whole.until(ATTEMPT_SHARE if diagnose else 1.0), whole)
     try:
-        att, attempts, blocked = _attempts(su, plan, Q0, ik_ok, retries)
+        att, attempts, blocked, short = _attempts(su, plan, Q0, ik_ok, retries)
     except TbbfError as exc:
         return TransferResult(TransferStatus.INVALID_INPUT, message=str(exc))
     except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status, never a traceback
@@ -246,14 +347,21 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
         return TransferResult(TransferStatus.NUMERICAL_FAILURE, message=f"{name} back-end failed: {exc}")
     res, plan = att.result, att.plan
     status = TransferStatus.SOLVED if att.report.satisfied else _STATUS[res.outcome]
+    hit = status is not TransferStatus.SOLVED and (short or su.left() <= 0.0 or res.raw_status in _TIME_STATUSES)
+    if hit:
+        status = TransferStatus.ITERATION_LIMIT
     stats = {"backend": name, "raw_status": res.raw_status, "iterations": res.iterations,
              "solve_time_s": res.solve_time, "build_time_s": res.build_time, "warm_start_time_s": t_ws,
              "plan_time_s": t_plan, "knots": plan.n, "keyframes": int(plan.keyframes.size),
              "demo_duration_s": float(problem.demo.duration), "warm_start_ik_failures": int((~att.ik_ok).sum()),
              "cost": res.cost, "symmetry_turns": {k: float(v) for k, v in plan.symmetry_turn.items()},
              "grasp_rolls": {k: float(v) for k, v in plan.grasp_roll.items()},
-             "refined_knots": int(plan.n - att.n_knots0), "interval_clearance_min_m": att.gap, "attempts": attempts}
+             "refined_knots": int(plan.n - att.n_knots0), "interval_clearance_min_m": att.gap, "attempts": attempts,
+             "time_limit_s": budget, "time_clock": clock, "time_used_s": whole.used(), "time_limit_hit": bool(hit),
+             "presolve": pre.to_dict()}
     message = f"{status.value}: {name} ({res.raw_status}) in {res.solve_time:.2f} s, {plan.n} knots"
+    if hit:
+        message += f"; stopped by the time limit ({budget:g} s {clock})"
     blocking: dict[str, list] = {}
     if status is not TransferStatus.SOLVED:
         blocking = _blocking(su, att, blocked, diagnose)
@@ -261,6 +369,27 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
     stats["total_time_s"] = time.perf_counter() - t0
     path = _joint_path(problem, plan, res.Q, name, res.expressed)
     return TransferResult(status, path, att.report, stats, message, blocking)
+
+
+def _presolved(problem: TransferProblem, name: str, pre: Presolve, t_plan: float, budget: float) -> TransferResult:
+    """The result of a problem the presolve found infeasible: no path, no report; ``blocking`` names the
+    segments, the families the findings make unsatisfiable, the keyframes and the findings themselves."""
+    f = pre.findings
+    segs = sorted({(x.segment, x.therblig, x.object) for x in f})
+    blocking: dict[str, list] = {
+        "segments": [{"index": i, "therblig": t, "object": o} for i, t, o in segs],
+        "families": sorted({m for x in f for m in x.families}),
+        "unreachable_keyframes": [{"segment": x.segment, "therblig": x.therblig, "object": x.object, "knot": x.knot,
+                                   "frame": x.frame, "position_error_m": x.shortfall if x.unit == "m" else None}
+                                  for x in f if x.reason in ("out_of_reach", "keyframe_unreachable", "no_grasp")],
+        "blocked_objects": [{"object": x.object, "hand_margin_m": -x.shortfall, "against": x.against}
+                            for x in f if x.reason == "hand_blocked"],
+        "presolve": [x.to_dict() for x in f]}
+    stats = {"backend": name, "raw_status": "presolve", "iterations": 0, "plan_time_s": t_plan, "attempts": 0,
+             "demo_duration_s": float(problem.demo.duration), "time_limit_s": budget, "time_limit_hit": False,
+             "presolve": pre.to_dict(), "total_time_s": t_plan}
+    message = f"infeasible: found before the solve in {pre.time_s:.2f} s (CPU): {pre.message()}"
+    return TransferResult(TransferStatus.INFEASIBLE, None, None, stats, message, blocking)
 
 
 def _blocking(su: _Setup, att: Attempt, blocked: list[dict], diagnose: bool) -> dict[str, list]:
@@ -271,7 +400,7 @@ def _blocking(su: _Setup, att: Attempt, blocked: list[dict], diagnose: bool) -> 
     blocking["unreachable_keyframes"] = unreachable_keyframes(plan, su.sp.kin, att.ik_ok)
     if diagnose:
         blocking["families_blocking"], blocking["families_conflicting"] = diagnose_families(
-            su.problem, plan, att.families, su.sp, att.Q0, su.backend, su.options, report)
+            su.problem, plan, att.families, su.sp, att.Q0, su.backend, su.options, report, su.whole)
     blocking["blocked_objects"] = blocked
     return blocking
 
@@ -281,9 +410,8 @@ def _blocking_message(blocking: dict[str, list]) -> str:
     message = ""
     for b in blocking["blocked_objects"]:
         message += (f"; the hand at the keyframes of {b['object']} is {-1e3 * b['hand_margin_m']:.1f} mm short "
-                    f"of its clearance from {b['against']} whichever way round it is taken, its grasp turned "
-                    f"about the fingers' axis by up to {max(GRASP_ROLLS):.2f} rad or not (the layout blocks the "
-                    "task as demonstrated)")
+                    f"of its clearance from {b['against']} whichever way round it is taken with the grasp "
+                    "turns chosen (no other symmetry turn can free it)")
     unr = blocking["unreachable_keyframes"]
     if unr:
         message += "; unreachable keyframes (IK) in segment(s) " + ", ".join(

@@ -177,3 +177,51 @@ def test_a_between_knot_failure_alone_is_not_diagnosed_by_relaxing_families():
     gaps[k] = -0.01
     rep = with_between_knot_clearance(ConstraintReport((), "casadi"), plan, gaps)
     assert diagnose_families(prob, plan, None, None, None, "casadi", {}, rep) == ([], [])
+
+
+def test_the_time_budget_stops_the_attempts_and_the_solver():
+    """A budget too small for the moved stamp: IPOPT is given what is left (its own CPU-time limit stops
+    it), no retry and no diagnosis trial starts, and the verdict is the iteration / time limit with the
+    families violated at the last iterate."""
+    prob = load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml")
+    r = solve(prob, time_limit=0.1)
+    assert r.status is TransferStatus.ITERATION_LIMIT, r.message
+    assert r.stats["time_limit_hit"] and r.stats["time_limit_s"] == 0.1 and r.stats["time_clock"] == "cpu"
+    assert r.stats["raw_status"] == "Maximum_CpuTime_Exceeded"
+    assert r.stats["attempts"] == 1 and r.blocking["families_blocking"] == [] and r.blocking["families"]
+    assert "time limit" in r.message
+    # on the wall clock: IPOPT's wall-time limit is set too
+    w = solve(prob, time_limit=0.1, time_clock="wall", diagnose=False)
+    assert w.status is TransferStatus.ITERATION_LIMIT and w.stats["time_clock"] == "wall"
+    assert w.stats["raw_status"] in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
+
+
+def test_cli_time_limit_reaches_the_transfer(tmp_path):
+    from tbbf_planner.cli import main
+
+    out = tmp_path / "out"
+    rc = main(["solve", str(PROBLEMS / "paper_stamping_sim_moved.yaml"), "-o", str(out), "--no-diagnose",
+               "--no-sim", "--no-plots", "--time-limit", "0.1", "-q"])
+    res = json.loads((out / "result.json").read_text())
+    assert rc == 1 and res["status"] == "iteration_limit"
+    assert res["stats"]["time_limit_s"] == 0.1 and res["stats"]["time_limit_hit"]
+
+
+def test_the_continuation_on_the_clearance_solves_from_a_stopped_attempt():
+    """An attempt stopped by the iteration limit in clutter, continued with the clearance halved and then
+    at the full clearance, solves; the final families hold the problem's own clearance."""
+    from tbbf_planner.transfer.clearance import ObjectClearance
+    from tbbf_planner.transfer.grasp_search import choose_symmetry
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.retarget import build_plan
+    from tbbf_planner.transfer.solve import CONTINUATION_SCALE, _attempt, _clearance_continuation, _Setup
+
+    prob = load_problem(PROBLEMS / "paper_stamping_com_moved.yaml")
+    sp = symbolic_panda()
+    plan, Q0, ok = choose_symmetry(prob, sp.kin, build_plan(prob), sp)
+    stopped = _attempt(_Setup(prob, sp, "casadi", {"max_iter": 5}), plan, Q0, ok)
+    assert not stopped.satisfied and stopped.result.outcome.value == "iteration_limit"
+    out = _clearance_continuation(_Setup(prob, sp, "casadi", {}), stopped)
+    assert out.satisfied, out.report.violated_families()
+    oc = [f for f in out.families if isinstance(f, ObjectClearance)]
+    assert oc and all(f.clearance == prob.limits.clearance for f in oc) and 0 < CONTINUATION_SCALE < 1
