@@ -1,0 +1,116 @@
+"""Registration of a demonstration's task objects in a new-scene image, from files to files.
+
+:func:`register_demonstration` takes a :class:`~tbbf_planner.demo.Demonstration` (states, segments from its
+labels, image, depth) and a :class:`~tbbf_planner.perception.scene_image.SceneImage`; it reads the
+demonstration's camera (intrinsics and hand-eye calibration) from its scene record and nothing else of it
+— no object poses. :func:`write_registration` writes ``registration.json``, ``overlay.png`` and
+``problem.yaml`` (the demonstration file and the perceived new poses, ready for ``tbbf solve``;
+:func:`problem_poses` says how a yaw known only up to the object's symmetry is written).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from tbbf_planner.camera import Camera
+from tbbf_planner.errors import ValidationError
+from tbbf_planner.perception.planar import View
+from tbbf_planner.perception.prompts import keyframe_prompts
+from tbbf_planner.perception.register import RegisterConfig, register_views
+from tbbf_planner.perception.result import Registration
+from tbbf_planner.perception.scene_image import SceneImage
+from tbbf_planner.perception.segment import MaskBackend
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["demo_camera", "register_demonstration", "problem_poses", "write_registration"]
+
+
+def demo_camera(demo) -> tuple[Camera, np.ndarray]:
+    """The demonstration's calibrated camera and ``X_WB`` (from its scene record's ``camera`` / ``X_WB``)."""
+    scene = demo.scene or {}
+    if "camera" not in scene:
+        raise ValidationError("the demonstration has no camera calibration", file=demo.source, field="scene.camera",
+                              expected="the camera's intrinsics and hand-eye calibration X_BC")
+    try:
+        cam = Camera.from_dict(scene["camera"])
+    except ValidationError as exc:
+        raise ValidationError(exc.message, file=demo.source, field=f"scene.camera.{exc.field}",
+                              expected=exc.expected) from None
+    return cam, np.asarray(scene.get("X_WB", np.eye(4)), dtype=np.float64)
+
+
+def register_demonstration(demo, new: SceneImage, *, backend: MaskBackend | None = None,
+                           config: RegisterConfig | None = None) -> Registration:
+    """Register ``demo``'s Grasp / Use / Release objects in ``new`` (:func:`register_views`).
+
+    Raises:
+        ValidationError: no image or depth, wrong size, blank, another camera, no table plane, no
+            G / U / RL segment — naming the file and the field (``demo.depth``, ``new_image.rgb``, ...).
+    """
+    cam, X_WB = demo_camera(demo)
+    if demo.image is None:
+        raise ValidationError("the demonstration has no image", file=demo.source, field="image",
+                              expected="the camera image of the scene before the task")
+    if new.camera.to_dict() != cam.to_dict() and _camera_differs(new.camera, cam):
+        raise ValidationError("the new image was taken by another camera than the demonstration's",
+                              file=new.source, field="camera_json",
+                              expected=f"the calibrated camera {cam.width_px}x{cam.height_px}, fx {cam.fx:g}")
+    prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB)
+    d_view = View(demo.image, demo.depth, cam, X_WB)
+    n_view = View(new.rgb, new.depth, new.camera, np.asarray(new.X_WB))
+    return register_views(d_view, n_view, prompts, backend=backend, config=config, files=(demo.source, new.source))
+
+
+def _camera_differs(a: Camera, b: Camera) -> bool:
+    """Intrinsics or pose differ by more than rounding (1e-6 px / 1e-6 m)."""
+    return (a.width_px, a.height_px) != (b.width_px, b.height_px) or not np.allclose(
+        [a.fx, a.fy, a.cx, a.cy], [b.fx, b.fy, b.cx, b.cy], atol=1e-6) or not np.allclose(a.X_BC, b.X_BC, atol=1e-6)
+
+
+def problem_poses(reg: Registration, demo=None) -> dict[str, list[float]]:
+    """The new poses to write in a problem file: object -> [x, y, yaw] (m, rad).
+
+    x, y are the perceived ones. The problem builder takes the objects' demonstration poses from the
+    demonstration's scene record, and a perceived yaw is known only up to the object's symmetry (a half
+    turn for a box): so the yaw written is the record's demonstration yaw plus the perceived turn
+    (new perceived yaw - demonstration perceived yaw), which keeps the grasp turning with the object.
+    Without a record (``demo`` None or the object absent from it) the perceived yaw is written."""
+    from tbbf_planner.perception.planar import wrap_angle
+
+    recorded = {o.get("spec", {}).get("name"): o.get("yaw") for o in ((demo.scene or {}).get("objects", [])
+                                                                      if demo is not None else [])}
+    out = {}
+    for name, (x, y, yaw) in reg.new_poses().items():
+        o = reg.object(name)
+        if recorded.get(name) is not None:
+            yaw = float(recorded[name]) + wrap_angle(o.new_pose.yaw - o.demo_pose.yaw)
+        out[name] = [round(x, 5), round(y, 5), round(wrap_angle(yaw), 5)]
+    return out
+
+
+def write_registration(reg: Registration, out: str | Path, demo_path: str | Path | None,
+                       demo=None) -> dict[str, Path]:
+    """Write ``registration.json``, ``overlay.png`` and (with ``demo_path``) ``problem.yaml`` into ``out``
+    (its new poses from :func:`problem_poses` with ``demo``)."""
+    import yaml
+
+    from tbbf_planner.io import atomic_write_bytes
+    from tbbf_planner.perception.overlay import save_overlay
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"registration": reg.save(out / "registration.json"), "overlay": save_overlay(reg, out / "overlay.png")}
+    if demo_path is not None:
+        rel = os.path.relpath(Path(demo_path).resolve(), out.resolve())
+        doc = {"demo": {"file": rel}, "segments": "from_demo", "new_poses": problem_poses(reg, demo),
+               "backend": {"name": "casadi"}}
+        head = (f"# perceived new poses (tbbf register, {reg.backend} backend, status {reg.status.value});\n"
+                "# objects not listed keep their demonstration pose. See registration.json.\n")
+        paths["problem"] = atomic_write_bytes(out / "problem.yaml", (head + yaml.safe_dump(
+            doc, sort_keys=False, default_flow_style=None)).encode(), overwrite=True)
+    return paths
