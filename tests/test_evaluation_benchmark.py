@@ -50,3 +50,29 @@ def test_the_table_reads_simulation_speed_from_cpu_time_where_recorded():
     (r,) = benchmark._table(rows)
     assert r["median_sim_speed_x"] == 2.0  # 20 s of trajectory in 10 s of wall clock
     assert r["median_sim_speed_cpu_x"] == (4.0 + 2.5) / 2  # the two runs with CPU time only
+
+
+def test_a_seed_0_run_is_the_harness_trial_with_the_demonstration_seed_fixed(tmp_path, monkeypatch):
+    """The continuity table runs the harness's trial code: demonstration seed 0, layout seed 1000 + layout,
+    layouts filtered by the planner's reachability check, ground-truth segments and poses."""
+    from tbbf_planner.evaluation import harness
+
+    seen = []
+
+    def fake_trial(trial, config, folder, **kw):
+        seen.append((trial, config, folder))
+        row = harness._blank_row(trial, config)
+        row.update(success=True, transfer="solved", timing="ok", simulation="success", solve_s=0.5,
+                   blocked_by="stamp:paper")
+        return row
+
+    monkeypatch.setattr(harness, "run_trial", fake_trial)
+    row = benchmark.run_one("paper_stamping", "com", 7, tmp_path / "w")
+    (trial, config, folder), = seen
+    assert (trial.task, trial.scenario, trial.demonstration_seed, trial.layout_seed_used) == ("paper_stamping", "com",
+                                                                                              0, 1007)
+    assert (config.segments, config.poses, config.layouts) == ("oracle", "oracle", "planner")
+    assert folder == tmp_path / "w"
+    assert row["layout"] == 7 and row["success"] and row["plan_s"] == 0.5 and row["blocked_by"] == "stamp:paper"
+    assert set(row) >= {"transfer", "timing", "simulation", "retime_s", "sim_wall_s", "sim_cpu_s", "wall_s",
+                        "duration_s", "demo_duration_s", "failed_criteria", "failed_stage"}

@@ -21,13 +21,18 @@ from tbbf_planner.data.distractors import distractor_pool
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.scene import SCENARIOS, ObjectSpec, Scene, SceneObject, Table, Workspace
 
-__all__ = ["sample_layout", "Reachable"]
+__all__ = ["sample_layout", "Reachable", "GEOMETRIC_WORKSPACE"]
 
 logger = logging.getLogger(__name__)
 
 #: A pose check ``(spec, x, y, yaw) -> bool`` for a task object (e.g. robot IK for a grasp).
 Reachable = Callable[[ObjectSpec, float, float, float], bool]
 Pose2D = tuple[float, float, float]  # (x, y, yaw) of an object frame O in W: m, m, rad
+
+#: Where a layout drawn from the arm's geometric reach alone puts object centres: 0.30..0.70 m from the
+#: base (x >= 0.25 m, |y| <= 0.45 m). Pass it as ``workspace`` with ``reachable=None`` for a layout that no
+#: kinematic or planner check has filtered: only the reach, the table and the non-overlap of footprints.
+GEOMETRIC_WORKSPACE = Workspace(r_min=0.30, r_max=0.70)
 
 # Pose draws made per batch (vectorised) while placing one object.
 _BATCH = 64

@@ -14,6 +14,10 @@ flange it sits on) at the keyframes lies inside another object or short of its c
 
 Two processes on a 2-core machine: ``--shard 0/2`` and ``--shard 1/2`` on the same ``--out``; then run it
 once more without ``--shard`` (everything is cached) to write the complete table.
+
+This is the seed-0 continuity table: each run is a trial of :mod:`tbbf_planner.evaluation.harness` with
+the demonstration's seed fixed at 0. The headline figures come from fresh demonstrations, one per trial:
+``tbbf evaluate``.
 """
 
 from __future__ import annotations
@@ -22,9 +26,9 @@ import argparse
 import csv
 import json
 import sys
-import time
 from pathlib import Path
 
+from tbbf_planner.evaluation.harness import SIM_WALL_MIN, SIM_WALL_PER_S  # noqa: F401 - the runs' simulation limits
 from tbbf_planner.machine import describe_machine
 
 __all__ = ["run_benchmark"]
@@ -32,66 +36,45 @@ __all__ = ["run_benchmark"]
 
 
 
-#: s: a run's simulation stops (SIM_ERROR, a failed run) after max(SIM_WALL_MIN, SIM_WALL_PER_S x the
-#: trajectory's duration) of wall-clock time; the runs that succeed take 0.3-1.2 s per simulated second
-SIM_WALL_MIN, SIM_WALL_PER_S = 300.0, 5.0
-
-
 def run_one(task: str, scenario: str, layout: int, out: Path) -> dict:
-    from tbbf_planner.data.generator import generate_demonstration
-    from tbbf_planner.evaluation.suite import new_layout_poses
-    from tbbf_planner.pipeline import run_problem
-    from tbbf_planner.transfer import make_problem
+    """One run of the seed-0 table: the harness's trial with the demonstration's generator seed fixed at 0
+    and the layout drawn with seed 1000 + ``layout`` by the planner's reachability filter, run in this
+    process into ``out``; the row in this table's columns."""
+    from tbbf_planner.evaluation.harness import EvaluationConfig, Trial, run_trial
 
-    demo = generate_demonstration(task, scenario, 0, index=0)
-    poses = new_layout_poses(demo, seed=1000 + layout)
-    problem = make_problem(demo, poses)
-    t0 = time.perf_counter()
-    from tbbf_planner.sim.simulate import SimConfig
-
-    res = run_problem(problem, out, plots=False,
-                      sim_config=SimConfig(max_wall_time=max(SIM_WALL_MIN, SIM_WALL_PER_S * demo.duration)))
-    wall = time.perf_counter() - t0
-    row = {"task": task, "scenario": scenario, "layout": layout, "success": res.success,
-           "transfer": res.transfer_status, "timing": res.timing_status, "simulation": res.sim_status,
-           "plan_s": res.times.get("transfer", float("nan")), "retime_s": res.times.get("timing", float("nan")),
-           "sim_wall_s": res.times.get("simulation", float("nan")), "wall_s": wall,
-           # the simulation loop's own CPU seconds: unlike wall time, not inflated by other jobs' turns
-           "sim_cpu_s": float(res.sim.metrics.get("cpu_time", float("nan"))) if res.sim is not None
-           else float("nan"),
-           "duration_s": res.timing.duration if res.timing is not None else float("nan"),
-           "demo_duration_s": float(demo.duration),
-           "failed_criteria": ";".join(c.name for c in res.sim.failed()) if res.sim is not None else "",
-           # objects whose demonstrated grasp the layout's other objects block, whichever way round
-           # (the hand at the keyframes short of its clearance from another object): 'object:other;...'
-           "blocked_by": ";".join(f"{b['object']}:{b['against']}" for b in (
-               getattr(res.transfer, "blocking", None) or {}).get("blocked_objects", []))}
-    if res.transfer_status != "solved":
-        row["failed_stage"] = "transfer"
-    elif res.timing_status not in ("ok", "limits_slowed"):
-        row["failed_stage"] = "timing"
-    elif res.sim_status != "success":
-        row["failed_stage"] = "simulation"
-    else:
-        row["failed_stage"] = ""
-    return row
+    trial = Trial(task, scenario, int(layout), demo_seed=0, layout_seed=1000 + int(layout))
+    r = run_trial(trial, EvaluationConfig(segments="oracle", poses="oracle", layouts="planner"), out)
+    return {"task": task, "scenario": scenario, "layout": layout, "success": r["success"],
+            "transfer": r["transfer"], "timing": r["timing"], "simulation": r["simulation"],
+            "plan_s": r["solve_s"], "retime_s": r["retime_s"], "sim_wall_s": r["sim_wall_s"], "wall_s": r["wall_s"],
+            # the simulation loop's own CPU seconds: unlike wall time, not inflated by other jobs' turns
+            "sim_cpu_s": r["sim_cpu_s"], "duration_s": r["duration_s"], "demo_duration_s": r["demo_duration_s"],
+            "failed_criteria": r["failed_criteria"],
+            # objects whose demonstrated grasp the layout's other objects block, whichever way round
+            # (the hand at the keyframes short of its clearance from another object): 'object:other;...'
+            "blocked_by": r["blocked_by"],
+            "failed_stage": r["failed_stage"]}
 
 
-def run_benchmark(layouts: int, out: Path, tasks=None, scenarios=("sim", "com"), shard: tuple[int, int] = (0, 1)
-                  ) -> list[dict]:
+def run_benchmark(layouts: int, out: Path, tasks=None, scenarios=("sim", "com"), shard: tuple[int, int] = (0, 1),
+                  progress=None) -> list[dict]:
     """Run (or read from the cache) every (task, scenario, layout); with ``shard = (i, n)`` run only the
-    i-th of every n uncached runs (parallel processes share ``out``), and return the cached rows of all."""
+    i-th of every n uncached runs (parallel processes share ``out``), and return the cached rows of all.
+    ``progress(done, total)``, if given, is called after each trial (run, cached or another shard's)."""
     from tbbf_planner.data.tasks import NOVEL_TASKS
 
     runs = out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     rows = []
     job = -1
+    n_jobs = len(tasks or NOVEL_TASKS) * len(scenarios) * layouts
     for task in tasks or NOVEL_TASKS:
         for scenario in scenarios:
             for k in range(layouts):
                 cache = runs / f"{task}_{scenario}_{k:03d}.json"
                 job += 1
+                if progress is not None and job:
+                    progress(job, n_jobs)
                 if cache.exists():
                     rows.append(json.loads(cache.read_text()))
                     continue
@@ -109,6 +92,8 @@ def run_benchmark(layouts: int, out: Path, tasks=None, scenarios=("sim", "com"),
 
                 atomic_write_bytes(cache, json.dumps(row).encode())
                 rows.append(row)
+    if progress is not None:
+        progress(n_jobs, n_jobs)
     return rows
 
 
@@ -160,7 +145,10 @@ def main(argv=None) -> int:
         assert 0 <= i < n
     except (ValueError, AssertionError):
         ap.error(f"--shard {args.shard!r}: expected i/n with 0 <= i < n")
-    rows = run_benchmark(args.layouts, args.out, tasks, shard=(i, n))
+    from tbbf_planner.progress import bars_wanted, progress_bar
+
+    with progress_bar("benchmark trials", unit="trials", enabled=bars_wanted()) as progress:
+        rows = run_benchmark(args.layouts, args.out, tasks, shard=(i, n), progress=progress)
     table = _table(rows)
     cols = list(table[0]) if table else []
     with open(args.out / "benchmark.csv", "w", newline="") as fh:

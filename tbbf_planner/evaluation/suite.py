@@ -19,7 +19,7 @@ import logging
 
 import numpy as np
 
-__all__ = ["new_layout_poses", "unreachable_objects", "make_suite", "run_suite"]
+__all__ = ["LAYOUT_MODES", "new_layout_poses", "unreachable_objects", "make_suite", "run_suite"]
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +30,13 @@ SUITE_DIR = Path(__file__).resolve().parents[2] / "problems" / "novel"
 MAX_LAYOUT_TRIES = 40
 
 
-def new_layout_poses(demo, seed: int, *, kin=None, check_transfer: bool = True) -> dict[str, list[float]]:
+#: how :func:`new_layout_poses` filters its draws: ``planner`` keeps layouts the planner's own reachability
+#: check accepts; ``geometric`` keeps any layout inside the arm's geometric reach with non-overlapping objects
+LAYOUT_MODES = ("planner", "geometric")
+
+
+def new_layout_poses(demo, seed: int, *, kin=None, check_transfer: bool = True,
+                     layouts: str = "planner") -> dict[str, list[float]]:
     """A new random layout of the demonstration's objects (task objects and, in ComScenario, its
     distractors): object -> [x m, y m, yaw rad], non-overlapping, reachable from above, and — with
     ``check_transfer`` — one the Panda can do the demonstrated task in.
@@ -43,14 +49,20 @@ def new_layout_poses(demo, seed: int, *, kin=None, check_transfer: bool = True) 
     puts one of the foam-block flips (the hand turned to point back at the robot) out of reach whichever
     way round the pad is taken; such a layout is drawn again from the same generator, so the result stays
     a function of ``seed``. The check uses no solve: whether the planner then finds the path is what the
-    benchmark measures."""
+    benchmark measures.
+
+    ``layouts="geometric"`` draws without the planner's help: one draw of
+    :func:`~tbbf_planner.data.layouts.sample_layout` inside
+    :data:`~tbbf_planner.data.layouts.GEOMETRIC_WORKSPACE` with no reachability check at all (the arm's
+    reach, the table and non-overlap alone); what the planner then makes of it is the measurement."""
     from tbbf_planner.data.generator import top_down_reachable
     from tbbf_planner.data.tasks import get_task, task_objects
     from tbbf_planner.errors import ValidationError
     from tbbf_planner.robot import PandaKinematics
-    from tbbf_planner.data.layouts import sample_layout
+    from tbbf_planner.data.layouts import GEOMETRIC_WORKSPACE, sample_layout
 
-    kin = kin or PandaKinematics()
+    if layouts not in LAYOUT_MODES:
+        raise ValidationError(f"layouts = {layouts!r}", field="layouts", expected=" or ".join(LAYOUT_MODES))
     task = get_task(demo.meta["task"])
     scene = demo.scene_obj()
     specs = task_objects(task)
@@ -59,6 +71,10 @@ def new_layout_poses(demo, seed: int, *, kin=None, check_transfer: bool = True) 
     scenario = demo.meta.get("scenario", "sim")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7919]))
     kw = {"distractors": distractors} if scenario == "com" and distractors else {}
+    if layouts == "geometric":
+        new = sample_layout(specs, scenario, rng, workspace=GEOMETRIC_WORKSPACE, **kw)
+        return {o.spec.name: [round(float(o.x), 4), round(float(o.y), 4), round(float(o.yaw), 4)] for o in new.objects}
+    kin = kin or PandaKinematics()
     for attempt in range(MAX_LAYOUT_TRIES if check_transfer else 1):
         new = sample_layout(specs, scenario, rng, reachable=top_down_reachable(kin), **kw)
         poses = {o.spec.name: [round(float(o.x), 4), round(float(o.y), 4), round(float(o.yaw), 4)]
