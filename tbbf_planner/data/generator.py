@@ -77,7 +77,23 @@ logger = logging.getLogger(__name__)
 #: 5: spoon tilting's scoop goes down until the spoon's lowest point is at the sugar bowl's top (the
 #: sugar's surface: ``scoop_depth`` 0), so the spoon touches the sugar (it stopped 1.5-2 cm above it);
 #: every other task unchanged.
-GENERATOR_VERSION = 5
+#: 6: demonstrations checked against their own simulated replays. Novel tasks: spoon tilting's scoop
+#: completes its tilt first, brings the spoon's lowest edge over the sugar bowl's centre (it came down
+#: 8 cm off the bowl's axis, beside the bowl), quickly to 3 mm above the sugar and slowly onto it, and
+#: builds its force there (as the stamp's press); board rolling's pin lies across its strokes
+#: (``tool_yaw`` pi/2: it rolls instead of sliding along its own axis), the two passes at cy = -/+5 cm.
+#: Training tasks (small): tool pick-and-place puts the screwdriver and the pliers 4 cm either side of
+#: the tray's axis (they overlapped on it); bricks gluing and cup pouring grasp the glue stick and the
+#: cup 1.5 cm below their tops (1.5 cm higher than before: the hand's collision geometry reaches 2.3 cm
+#: above the TCP); the compliant press (bricks gluing) stays 2 cm above the brick before and after
+#: the press (it touched it twice more); a transport after a Release leaves straight up (the fingers
+#: knocked the glue stick over). Every grasp: its offset along the fingers' closing line is cut to half
+#: the open fingers' clearance either side of the object (a finger landed on the 7-cm sponge and tipped
+#: it), and the hand comes over the grasp point in the first 45 % of its descent, then straight down (a
+#: hesitation before the grasp drifted it up to 1.5 cm sideways). Every task: the tools' friction (scene
+#: data only) matches the strokes' ``mu`` under Drake's combination (saw 0.31, glue 0.19, brush 0.36,
+#: sponge 0.48).
+GENERATOR_VERSION = 6
 GRAVITY = 9.81
 
 
@@ -235,11 +251,13 @@ def _perform(spec: TaskSpec, scenario: str, scene: Scene, specs: Mapping[str, Ob
     states[:, 20:23], states[:, 23:26] = f_E, tau_E
     labels, seg_meta = _labels(timeline, bounds, n, cfg, rng)
 
-    image = None
+    image = depth = None
     if cfg.render_image:
+        from tbbf_planner.data.depth_sensor import simulate_depth_sensor
         from tbbf_planner.data.render import render
 
-        image = render(scene, rng=rng).rgb
+        shot = render(scene, rng=rng)
+        image, depth = shot.rgb, simulate_depth_sensor(shot.depth, rng)
     meta = {
         "task": spec.name,
         "scenario": scenario,
@@ -255,7 +273,8 @@ def _perform(spec: TaskSpec, scenario: str, scene: Scene, specs: Mapping[str, Ob
         "final_poses": {k: v.tolist() for k, v in perf.world.poses.items()},
         "task_objects": list(spec.object_names),
     }
-    demo = Demonstration(states=states, t=t, labels=labels, image=image, scene=scene.to_dict(), meta=meta)
+    demo = Demonstration(states=states, t=t, labels=labels, image=image, scene=scene.to_dict(), meta=meta,
+                         depth=depth)
     return demo.validate()
 
 

@@ -76,6 +76,30 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+#: m, the Franka Hand's opening (stroke, datasheet): the fingers' inner faces when open
+_HAND_OPENING = 0.08
+#: share of a Grasp's descent over which the hand comes over the grasp point; the rest is straight down
+_GRASP_ALIGN = 0.45
+
+#: a scoop's deepest point (normalised time of its Use); its tilt is complete before it comes down
+_SCOOP_TAU = 0.35
+#: m, a scoop comes down quickly to this above the content's surface, then slowly onto it
+_SCOOP_SLOW = 0.003
+
+
+def _scoop_profile(tau: np.ndarray, drop: float = 0.08) -> tuple[np.ndarray, np.ndarray]:
+    """A scoop's descent (0..1 of the way down onto the content) and its force share (0..1) at the Use's
+    normalised times ``tau``: from ``tau`` = 0.20 quickly down to :data:`_SCOOP_SLOW` above the surface
+    (of a ``drop`` m descent) by 0.25, slowly onto it by 0.30; the force builds over 0.30-0.33 (as a
+    stamp's press: the spoon comes to rest on the content first), is held to 0.37 and gone by 0.40; the
+    spoon leaves the same way by 0.50."""
+    u = np.clip((0.15 - np.abs(tau - _SCOOP_TAU)) / 0.1, 0.0, 1.0)
+    slow = min(_SCOOP_SLOW / max(drop, 1e-6), 1.0)
+    down = (1 - slow) * _min_jerk(u / 0.5) + slow * _min_jerk((u - 0.5) / 0.5)
+    load = np.sin(0.5 * np.pi * np.clip((0.05 - np.abs(tau - _SCOOP_TAU)) / 0.03, 0.0, 1.0)) ** 2
+    return down, load
+
+
 # ----------------------------------------------------------------------------- the performer
 @dataclass
 class _World:
@@ -120,6 +144,7 @@ class Performer:
         self._resting = False
         self._pending_for: Step | None = None  # the step a Transport aimed at (its start pose is prepared)
         self._turn_joints: tuple[np.ndarray, np.ndarray] | None = None  # a flip's joints at both ends
+        self._released = False  # the hand has just opened around an object it put down
         for name in task.object_names:
             self.world.content[name] = 0.0
         # content a held container starts with: the largest running sum of what its Use steps pour out
@@ -193,7 +218,25 @@ class Performer:
                         break
                     cands = [c for c in cands if np.abs(build(c) - X).max() > 1e-9]
                     X = self._nearest_yaw(build, cands) if cands else X
+        X = self._centred_between_fingers(name, X)
         self.grasp_log[name] = {"offset_xy": off.tolist(), "yaw_error": float(dyaw)}
+        return X
+
+    def _centred_between_fingers(self, name: str, X: np.ndarray) -> np.ndarray:
+        """The grasp pose ``X`` with its offset along the closing line (the hand's y axis) from the object's
+        axis cut to half the fingers' clearance: the open fingers (:data:`_HAND_OPENING`) come down either
+        side of the object and do not land on it (a 7-cm sponge leaves 5 mm a side)."""
+        spec, X_WO = self.specs[name], self.world.poses[name]
+        y = X[:3, 1]
+        if spec.shape == "box":
+            width = float(np.abs(X_WO[:3, :3].T @ y) @ np.asarray(spec.size, dtype=float))
+        else:
+            width = 2.0 * float(spec.size[0])
+        c = X_WO[:3, 3] + X_WO[:3, 2] * float((X[:3, 3] - X_WO[:3, 3]) @ X_WO[:3, 2])  # the axis at the grasp height
+        along = float((X[:3, 3] - c) @ y)
+        room = max(0.5 * (0.5 * (_HAND_OPENING - width)), 0.0)
+        X = X.copy()
+        X[:3, 3] -= (along - float(np.clip(along, -room, room))) * y
         return X
 
     def start_pose(self, step: Step) -> np.ndarray:
@@ -241,7 +284,15 @@ class Performer:
                     X = X.copy()
                     X[:2, 3] += goal[:2] - centre[:2]
                     tilted = self.turned(step, X, angle)
+                scoop = "scoop_force" in P
+                if scoop:  # the held object's lowest edge, turned, comes down over the place (dx, dy)
+                    X = self._over_place(X, tilted, X_WS, P)
+                    tilted = self.turned(step, X, angle)
                 checks = [X, self.turned(step, X, 0.5 * angle), tilted]
+                if scoop:  # the dip itself: the lowest edge down on the content's surface
+                    deep = tilted.copy()
+                    deep[2, 3] += X_WS[2, 3] - self._lowest_point(tilted)
+                    checks.append(deep)
                 if step.motion == "flip":  # the Release that follows lowers the turned object onto the target
                     lowered = tilted.copy()
                     lowered[2, 3] += X_WS[2, 3] - self._lowest_point(tilted)
@@ -286,13 +337,31 @@ class Performer:
 
         return self._nearest_yaw(build, [0.0, math.pi])
 
-    def _lowest_point(self, X_WE: np.ndarray) -> float:
-        """World height of the held object's lowest corner when the hand is at ``X_WE``."""
+    def _corners_W(self, X_WE: np.ndarray) -> np.ndarray:
+        """``(8, 3)`` world positions of the held object's bounding-box corners when the hand is at ``X_WE``."""
         spec = self.specs[self.world.held]
         X_WH = X_WE @ pose_inv(self.world.X_HE)
         sx, sy, sz = (spec.size if spec.shape == "box" else (2 * spec.size[0], 2 * spec.size[0], spec.size[1]))
         corners = np.array([[x, y, z, 1.0] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2) for z in (0, sz)])
-        return float((corners @ X_WH.T)[:, 2].min())
+        return (corners @ X_WH.T)[:, :3]
+
+    def _lowest_point(self, X_WE: np.ndarray) -> float:
+        """World height of the held object's lowest corner when the hand is at ``X_WE``."""
+        return float(self._corners_W(X_WE)[:, 2].min())
+
+    def _lowest_edge(self, X_WE: np.ndarray) -> np.ndarray:
+        """(3,) the middle of the held object's lowest corners (within 1 mm of the lowest: a tilted box's
+        lowest edge) when the hand is at ``X_WE``."""
+        C = self._corners_W(X_WE)
+        return C[C[:, 2] <= C[:, 2].min() + 1e-3].mean(axis=0)
+
+    def _over_place(self, X: np.ndarray, X_deep: np.ndarray, X_WS: np.ndarray, P: Mapping) -> np.ndarray:
+        """``X`` moved horizontally so that the lowest edge of the held object at the hand pose ``X_deep``
+        (``X`` turned) comes over the place ``(dx, dy)`` of the top-surface frame ``X_WS``."""
+        goal = X_WS[:3, 3] + X_WS[:3, :3] @ np.array([P.get("dx", 0.0), P.get("dy", 0.0), 0.0])
+        X = X.copy()
+        X[:2, 3] += goal[:2] - self._lowest_edge(X_deep)[:2]
+        return X
 
     def place_pose(self, step: Step) -> np.ndarray:
         P = step.params
@@ -373,6 +442,9 @@ class Performer:
         top = max(p0[2], p1[2]) + lift
         lateral = np.r_[self.rng.normal(0, 0.05, 2), 0.0]
         c1 = np.r_[p0[:2] + 0.25 * (p1[:2] - p0[:2]), top] + 0.5 * lateral
+        if self._released:  # the fingers still surround the object just put down: leave it straight up
+            c1[:2] = p0[:2]
+            self._released = False
         c2 = np.r_[p1[:2] + 0.25 * (p0[:2] - p1[:2]), top] + lateral
         s = _min_jerk(_warp(self.rng)(tau))
         b = ((1 - s) ** 3)[:, None] * p0 + (3 * (1 - s) ** 2 * s)[:, None] * c1 + \
@@ -390,6 +462,10 @@ class Performer:
         X0 = self.world.X_WE
         s = _min_jerk(_warp(self.rng, 0.2)(np.clip(tau / 0.55, 0, 1)))
         X = interpolate_pose(X0, X_grasp, s)
+        # the hand comes over the grasp point in the first part of the descent and then straight down: the
+        # open fingers pass either side of the object (a hesitation before it may have drifted the hand)
+        s_xy = _min_jerk(np.clip(s / _GRASP_ALIGN, 0, 1))
+        X[:, :2, 3] = (1 - s_xy)[:, None] * X0[:2, 3] + s_xy[:, None] * X_grasp[:2, 3]
         # closing fingers squeeze unevenly: a small transient along the finger axis (E y)
         squeeze = np.exp(-(((tau - 0.7) / 0.07) ** 2)) * self.rng.uniform(0.3, 1.0)
         f = (X[:, :3, 1] * squeeze[:, None])
@@ -411,6 +487,7 @@ class Performer:
         w.poses[w.held] = self._pending_held_place
         w.held, w.X_HE = None, None
         self._resting = False
+        self._released = True
         return out
 
     def _use(self, step: Step, tau: np.ndarray) -> Piece:
@@ -467,12 +544,15 @@ class Performer:
                         np.sin(0.5 * np.pi * np.clip((1 - c_touch - cyc) / ramp, 0, 1))) ** 2
                 X[:, 2, 3] += approach + 0.02 * (1 - lower) - float(P.get("compression", 0.002)) * load
                 Fn = float(P["force"]) * load * fvar
-            else:  # a compliant press (a brick into mortar): the force builds over the last 2 cm
-                X[:, 2, 3] += approach + 0.02 * (1 - bump) * _min_jerk(env)
+            else:  # a compliant press (a brick into mortar): the force builds over the last 2 cm; the hand
+                # comes down to 2 cm above the surface and leaves from there (it does not touch it before
+                # or after the press)
+                X[:, 2, 3] += np.maximum(approach, 0.02 * (1 - bump))
                 Fn = float(P["force"]) * env * bump * fvar
         else:  # tilt / flip
             angle = float(P["angle"]) * rng.uniform(0.9, 1.1)
-            ramp = _min_jerk(np.clip((tau - 0.1) / (0.3 if motion == "tilt" else 0.6), 0, 1))
+            scoop = "scoop_force" in P  # its tilt is complete before it comes down onto the content
+            ramp = _min_jerk(np.clip((tau - 0.1) / (0.12 if scoop else 0.3 if motion == "tilt" else 0.6), 0, 1))
             if motion == "tilt":
                 ramp = ramp * (1 - _min_jerk(np.clip((tau - 0.65) / 0.3, 0, 1)))
             if motion == "flip" and self._turn_joints is not None:
@@ -484,13 +564,14 @@ class Performer:
                 for i in range(k):
                     X[i] = self.turned(step, X_base, angle * ramp[i])
             Fn = np.zeros(k)
-            if "scoop_force" in P:  # scooping drags the spoon through the sugar: down onto the content's
-                # surface (the container's top), ``scoop_depth`` below it, at the deepest point (tau = 0.35)
-                X_deep = self.turned(step, X_base, angle * float(_min_jerk(np.array([0.25 / 0.3]))[0]))
-                drop = self._lowest_point(X_deep) - self.X_WS(step.obj)[2, 3] + float(P.get("scoop_depth", 0.0))
-                dip = np.exp(-(((tau - 0.35) / 0.1) ** 2))
-                X[:, 2, 3] -= drop * dip
-                Fn = float(P["scoop_force"]) * dip * fvar
+            if scoop:  # the turned object's lowest edge down over its place, onto the content's surface
+                X_WS = self.X_WS(step.obj)
+                X_deep = self.turned(step, X_base, angle)
+                shift = self._over_place(X_base, X_deep, X_WS, P)[:3, 3] - X_base[:3, 3]
+                shift[2] = X_WS[2, 3] - self._lowest_point(X_deep) - float(P.get("scoop_depth", 0.0))
+                dip, load = _scoop_profile(tau, -float(shift[2]))
+                X[:, :3, 3] += dip[:, None] * shift
+                Fn = float(P["scoop_force"]) * load * fvar
         # payload handed over during the Use (poured out or scooped up)
         m_out = float(P.get("mass_out", 0.0))
         held = self.world.held

@@ -16,7 +16,9 @@ Motion vocabulary of a step (``Step.motion``):
 ``release``    lower the held object onto the target (or back to where it was picked, ``at_origin``),
                let the surface take its weight and open the gripper (Release).
 ``strokes``    back-and-forth tool strokes on the target's top surface under a normal force
-               (wiping, sweeping, sawing, rolling); params below.
+               (wiping, sweeping, sawing, rolling) along ``angle`` in the target's frame; the tool is
+               turned by ``tool_yaw`` (rad, default 0) from the stroke direction (a rolling pin lies
+               across its strokes).
 ``circles``    small circles with a normal force while advancing (scrubbing).
 ``press``      vertical presses of the held object onto the target (stamping, gluing): by default
                a compliant press whose force builds over the last 2 cm (a brick into mortar); with
@@ -97,6 +99,9 @@ class Grasp:
     object frame (rad), and the object's rotational symmetry about z used to pick the grasp yaw
     nearest the hand's (pi for boxes, 0 for none, a small value for cylinders = any yaw).
 
+    A top-down grasp of a tall object holds it at most 1.5 cm below its top: the Franka hand's
+    collision model (a 5-cm-radius cylinder across the palm) reaches 2.3 cm above the TCP.
+
     ``x`` (m) moves the TCP along the hand's x axis (before ``tilt``, i.e. horizontally in the object's
     xy plane, turning with the grasp yaw) and ``tilt`` (rad) turns the hand about its own y axis (the
     finger axis) from pointing straight down: a grasp of a box's top edge with the hand leaning over it
@@ -145,9 +150,9 @@ def _box(name, size, mass, color, texture, category="tool", **material):
                              "color": tuple(color), "texture": texture, "category": category, **material})
 
 
-def _cyl(name, radius, height, mass, color, texture, category="tool"):
+def _cyl(name, radius, height, mass, color, texture, category="tool", **material):
     return MappingProxyType({"name": name, "shape": "cylinder", "size": (radius, height), "mass": mass,
-                             "color": tuple(color), "texture": texture, "category": category})
+                             "color": tuple(color), "texture": texture, "category": category, **material})
 
 
 def _s(th, obj, dur, motion, optional=0.0, **params) -> Step:
@@ -164,6 +169,10 @@ def _pick(obj, *, delay=0.5, te=(2.5, 4.0), g=(1.5, 2.5)):
             _s(G, obj, g, "grasp"))
 
 
+# A tool that slides on its target under force has its own ``friction``: Drake combines it with the
+# target's (the simulator's default 0.8) as 2 mu1 mu2 / (mu1 + mu2), which then equals the ``mu`` of its
+# strokes in the demonstration's wrench (saw 0.31 -> 0.45, glue 0.19 -> 0.3, brush 0.36 -> 0.5, sponge
+# 0.48 -> 0.6, scrub brush 0.3 -> 0.44); at the default 0.8 a pressed stroke stick-slips in the simulator.
 TASKS_LIST: tuple[TaskSpec, ...] = (
     # ------------------------------------------------------------------ training tasks
     TaskSpec(
@@ -173,14 +182,16 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
                  _box("tool_tray", (0.30, 0.20, 0.03), 0.6, (0.6, 0.6, 0.6), "motorcycle_b", "container")),
         grasps={"screwdriver": Grasp(0.02), "pliers": Grasp(0.015)},
         steps=(*_START, *_pick("screwdriver"), _s(TL, "tool_tray", (3.0, 5.0), "transport"),
-               _s(RL, "tool_tray", (1.5, 2.5), "release", dx=-0.06, dy=0.0, dyaw=0.0),
+               _s(RL, "tool_tray", (1.5, 2.5), "release", dx=-0.06, dy=-0.04, dyaw=0.0),
                *_pick("pliers", delay=0.3), _s(TL, "tool_tray", (3.0, 5.0), "transport"),
-               _s(RL, "tool_tray", (1.5, 2.5), "release", dx=0.06, dy=0.0, dyaw=0.0), *_END),
+               _s(RL, "tool_tray", (1.5, 2.5), "release", dx=0.06, dy=0.04, dyaw=0.0), *_END),
         yaw_range={"tool_tray": (-0.4, 0.4)},
+        # side by side in the tray (4 cm either side of its long axis): the 17-cm screwdriver and the
+        # 15-cm pliers, 12 cm apart along it, would overlap by 4 cm on the same line
         description="Pick a screwdriver and pliers from the table and put both into the tool tray."),
     TaskSpec(
         "crossbeam_cutting", "Crossbeam cutting", False,
-        objects=(_box("saw", (0.22, 0.05, 0.03), 0.35, (0.7, 0.7, 0.75), "camera"),
+        objects=(_box("saw", (0.22, 0.05, 0.03), 0.35, (0.7, 0.7, 0.75), "camera", friction=0.31),
                  _box("crossbeam", (0.34, 0.06, 0.05), 0.5, (0.8, 0.6, 0.4), "wood_dark", "workpiece"),
                  _box("tool_mat", (0.24, 0.14, 0.01), 0.1, (0.2, 0.5, 0.2), "grass", "surface")),
         grasps={"saw": Grasp(0.02)},
@@ -196,10 +207,10 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         description="Saw two cuts across a crossbeam, then lay the saw on its mat."),
     TaskSpec(
         "bricks_gluing", "Bricks gluing", False,
-        objects=(_cyl("glue", 0.025, 0.12, 0.15, (0.9, 0.8, 0.2), "text"),
+        objects=(_cyl("glue", 0.025, 0.12, 0.15, (0.9, 0.8, 0.2), "text", friction=0.19),
                  _box("brick_a", (0.12, 0.06, 0.05), 0.35, (0.7, 0.3, 0.2), "retina", "workpiece"),
                  _box("brick_b", (0.12, 0.06, 0.05), 0.35, (0.7, 0.35, 0.25), "gravel", "workpiece")),
-        grasps={"glue": Grasp(0.09, symmetry=0.01), "brick_a": Grasp(0.035)},
+        grasps={"glue": Grasp(0.105, symmetry=0.01), "brick_a": Grasp(0.035)},
         steps=(*_START, *_pick("glue"), _s(TL, "brick_b", (2.5, 4.0), "transport"),
                _s(U, "brick_b", (4.0, 6.0), "strokes", amp=0.08, cycles=2, angle=0.0, force=3.0, mu=0.3,
                   tool_len=0.12),
@@ -212,7 +223,7 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         description="Spread glue on brick B with the glue stick, put the stick back, press brick A onto brick B."),
     TaskSpec(
         "tissue_sweeping", "Tissue sweeping", False,
-        objects=(_box("brush", (0.18, 0.05, 0.04), 0.15, (0.3, 0.2, 0.1), "chelsea"),
+        objects=(_box("brush", (0.18, 0.05, 0.04), 0.15, (0.3, 0.2, 0.1), "chelsea", friction=0.36),
                  _box("tissue", (0.12, 0.12, 0.004), 0.01, (0.95, 0.95, 0.95), "paper", "surface"),
                  _box("dustpan", (0.20, 0.18, 0.015), 0.2, (0.1, 0.4, 0.7), "coffee", "container")),
         grasps={"brush": Grasp(0.025)},
@@ -228,7 +239,7 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
     TaskSpec(
         "surface_wiping", "Surface wiping", False,
         objects=(_box("sponge", (0.10, 0.07, 0.04), 0.05, (0.95, 0.85, 0.2), "astronaut",
-                      contact_modulus=3e4),
+                      contact_modulus=3e4, friction=0.48),
                  _box("panel", (0.32, 0.22, 0.01), 0.8, (0.5, 0.5, 0.55), "moon", "surface")),
         grasps={"sponge": Grasp(0.025)},
         steps=(*_START, *_pick("sponge"), _s(TL, "panel", (2.5, 4.0), "transport"),
@@ -246,7 +257,7 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         objects=(_cyl("cup", 0.035, 0.10, 0.20, (0.9, 0.9, 0.95), "astronaut"),
                  _cyl("bowl", 0.075, 0.06, 0.3, (0.6, 0.2, 0.2), "coffee", "container"),
                  _box("coaster", (0.11, 0.11, 0.008), 0.05, (0.4, 0.3, 0.2), "gravel", "surface")),
-        grasps={"cup": Grasp(0.07, symmetry=0.01)},
+        grasps={"cup": Grasp(0.085, symmetry=0.01)},
         steps=(*_START, *_pick("cup"), _s(TL, "bowl", (3.0, 4.5), "transport"),
                _s(U, "bowl", (4.0, 6.0), "tilt", angle=1.1, height=0.16, dx=-0.06, mass_out=0.1),
                _s(TL, "bowl", (1.5, 2.5), "transport"),
@@ -261,13 +272,15 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
                       friction=0.05),
                  _box("dough_board", (0.34, 0.26, 0.02), 1.0, (0.9, 0.85, 0.7), "paper", "surface",
                       contact_modulus=3e4)),
+        # the pin lies across its strokes (``tool_yaw``: it rolls, it does not slide along its own axis),
+        # the two passes side by side (cy = -/+5 cm), each over the board's whole length
         grasps={"rolling_pin": Grasp(0.035)},
         steps=(*_START, *_pick("rolling_pin"), _s(TL, "dough_board", (2.5, 4.0), "transport"),
-               _s(U, "dough_board", (8.0, 12.0), "strokes", amp=0.14, cycles=3, angle=PI / 2, cy=0.0,
-                  force=30.0, mu=0.05),
+               _s(U, "dough_board", (8.0, 12.0), "strokes", amp=0.14, cycles=3, angle=PI / 2, tool_yaw=PI / 2,
+                  cy=-0.05, force=30.0, mu=0.05),
                _s(TL, "dough_board", (1.5, 2.5), "transport"),
-               _s(U, "dough_board", (8.0, 12.0), "strokes", amp=0.14, cycles=3, angle=PI / 2, cx=0.05,
-                  force=30.0, mu=0.05),
+               _s(U, "dough_board", (8.0, 12.0), "strokes", amp=0.14, cycles=3, angle=PI / 2, tool_yaw=PI / 2,
+                  cy=0.05, force=30.0, mu=0.05),
                _s(TL, "rolling_pin", (2.5, 4.0), "transport"),
                _s(RL, "rolling_pin", (1.5, 2.5), "release", at_origin=True), *_END),
         yaw_range={"dough_board": (-0.3, 0.3)},

@@ -116,13 +116,7 @@ def _effect_verdicts(task, demo, scene_sim: Scene, moved: str | None = None):
     return {c.name: c for c in rep.criteria if c.name.startswith(EFFECT_NAMES)}
 
 
-#: the generator's spoon-tilting scoop (version 5) comes down beside the sugar bowl, about 8 cm off its axis:
-#: its demonstrations do not dip into the sugar, and the effect is read (rightly) as a tilt
-SCOOP_BESIDE_THE_BOWL = pytest.mark.xfail(strict=True, reason="generator v5: the spoon's scoop misses the sugar bowl")
-
-
-@pytest.mark.parametrize("task", [pytest.param(t, marks=SCOOP_BESIDE_THE_BOWL) if t == "spoon_tilting" else t
-                                  for t in TASKS])
+@pytest.mark.parametrize("task", list(TASKS))
 def test_demo_effects_follow_the_script(task, kin):
     """One effect per Use segment, of the kind the script's motion means (a scoop is a dip: the spoon
     touches the sugar), one placement per Release; JSON-able."""
@@ -182,19 +176,53 @@ def _replay(task, kin, scene=None, duration=40.0):
     return simulate(scene, traj, criteria=crit), demo
 
 
-#: the physics replays below take minutes each; they are run on request (``TBBF_REPLAY_TESTS=1``) until
-#: every task's own demonstration meets every criterion in the simulation (the simulation-truth issue is
-#: open: the force loop loses the sustained force of strokes at their reversals, see the README)
-REPLAYS = pytest.mark.skipif(not os.environ.get("TBBF_REPLAY_TESTS"),
-                             reason="physics replays of every task: set TBBF_REPLAY_TESTS=1 (minutes each)")
+#: one task per kind of Use, whose seed-0 replay runs by default (CI; about half a minute of CPU each on an
+#: idle core): a pick-and-place without Use, a pour (tilt), a circular scrub, a rolled stroke and a flip
+DEFAULT_REPLAYS = ("tool_pick_and_place", "cup_pouring", "plate_scrubbing", "board_rolling", "foam_block_flipping")
+#: the other tasks' replays (minutes in all) run on request
+ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
+#: the tasks whose own seed-0 replay (generator v6) fails a criterion today, as measured, with why: a
+#: strict expected failure, so the day one passes the test says so
+#:
+#: * strokes with a sliding friction of 0.3-0.6 (saw, sponge, glue stick) lose their sustained force at the
+#:   strokes' reversals (32-78 % of the band's samples in the band, 90 % needed; 0-105 N): the friction
+#:   turns round when the tool stops, the contact feed-forward's planned friction turns round over the
+#:   trajectory's knot interval, and the arm's compliance turns the difference into a normal-force swing
+#:   (a feed-forward of the planned normal force alone took the sponge's share from 64 to 72 %). The
+#:   rolling pin (friction 0.05) and the circular scrub (its friction turns smoothly) hold their bands;
+#: * the spoon comes down onto the sugar within one 10-Hz frame, and the replay's 5-Hz knots cut its slow
+#:   last 3 mm: it strikes the sugar at about 0.25 m/s (28 N peak against 1.9-4.5 N), and its pour point
+#:   ends 3.9 mm outside the mug's opening;
+#: * tissue sweeping: the hand itself meets the 4-mm tissue under the brush's stroke force (3.2 kN peak)
+#:   and drives it through the table; paper stamping: the simulation's state becomes non-finite at 14.2 s.
+KNOWN_REPLAY_FAILURES = {
+    "crossbeam_cutting": "the saw's stroke force is lost at the strokes' reversals (37 %, 32 % in band)",
+    "surface_wiping": "the sponge's stroke force is lost at the strokes' reversals (65 %, 78 % in band)",
+    "bricks_gluing": "the glue stroke's force is lost at its reversals (46 % in band); the brick's press "
+                     "peaks at 34 N (band 10-20 N)",
+    "tissue_sweeping": "the hand meets the tissue under the stroke force and drives it through the table",
+    "paper_stamping": "the simulation's state becomes non-finite at 14.2 s",
+    "spoon_tilting": "the spoon strikes the sugar (28 N peak, band 1.9-4.5 N); its pour point 3.9 mm outside "
+                     "the mug's opening",
+}
 
 
-@REPLAYS
-@pytest.mark.slow
-@pytest.mark.parametrize("task", list(TASKS))
+def _replay_param(task):
+    marks = [pytest.mark.slow]
+    if task not in DEFAULT_REPLAYS:
+        marks.append(pytest.mark.skipif(not ALL_REPLAYS, reason="physics replay: set TBBF_REPLAY_TESTS=1 (minutes)"))
+    if task in KNOWN_REPLAY_FAILURES:
+        marks.append(pytest.mark.xfail(strict=True, reason=KNOWN_REPLAY_FAILURES[task]))
+    return pytest.param(task, marks=marks)
+
+
+@pytest.mark.parametrize("task", [_replay_param(t) for t in TASKS])
 def test_the_demonstrations_replay_meets_every_criterion(task, kin):
     rep, _ = _replay(task, kin)
     assert rep.ok, rep.diagnosis
+
+
+REPLAYS = pytest.mark.skipif(not ALL_REPLAYS, reason="physics replays: set TBBF_REPLAY_TESTS=1 (minutes each)")
 
 
 @REPLAYS

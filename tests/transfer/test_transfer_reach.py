@@ -47,26 +47,32 @@ def test_unreachable_flip_is_diagnosed_by_segment_and_family(foam_sim, kin):
     assert "flip_pad" in r.message
 
 
-def test_board_turned_round_and_branch_warm_start_solve_a_far_board():
-    """board_rolling sim layout 0 (seed 1000): at the nearest heading the second stroke's end is out of
-    reach; with the board taken the other way round every pose is reachable, but IK tracking from the
-    demonstration's posture loses the path (joint 7 at its limit): the branch warm start finds it."""
+def test_pin_turned_round_and_branch_warm_start_solve_a_far_board():
+    """board_rolling sim layout 17 (seed 1017): IK tracking from the demonstration's posture loses the
+    path for about 100 knots; the pin is taken the other way round (its grasp's half turn) and the branch
+    warm start finds the path. (Generator v6 rolls the two passes either side of the board's centre, so a
+    half turn of the board maps them onto each other: it used to be the board that was turned round, at
+    layout 0, where every pose is now reachable as it lies.)"""
     demo = generate_demonstration("board_rolling", "sim", 0, index=0)
-    p = make_problem(demo, new_layout_poses(demo, 1000))
+    p = make_problem(demo, new_layout_poses(demo, 1017))
     r = solve(p, diagnose=False)
     assert r.status is TransferStatus.SOLVED, r.message
-    assert abs(abs(r.stats["symmetry_turns"]["dough_board"]) - np.pi) < 1e-9
+    assert abs(abs(r.stats["symmetry_turns"]["rolling_pin"]) - np.pi) < 1e-9
 
 
 def test_warm_start_branches_reach_what_tracking_loses():
+    """board_rolling sim layout 17 (seed 1017), the board at the heading nearest the demonstration's: IK
+    tracking from the demonstration's posture loses the path for about 100 knots; the branch warm start
+    reaches (nearly) every knot and every contact knot. (Generator v6's pin lies across its strokes:
+    at layout 0, taken the other way round, as this test used to, tracking now keeps the path.)"""
     from tbbf_planner.transfer.kinematics import symbolic_panda
     from tbbf_planner.transfer.retarget import build_plan
     from tbbf_planner.transfer.warm_start import warm_start
 
     demo = generate_demonstration("board_rolling", "sim", 0, index=0)
-    p = make_problem(demo, new_layout_poses(demo, 1000))
+    p = make_problem(demo, new_layout_poses(demo, 1017))
     kin = symbolic_panda().kin
-    plan = build_plan(p, {"rolling_pin": np.pi, "dough_board": np.pi})
+    plan = build_plan(p)
     tracked = kin.ik_track(plan.X_ref, plan.q_demo[0], max_joint_step=1.0)
     Q, ok = warm_start(plan, kin, p.panda_limits(), p.limits.joint_margin)
     assert (~np.asarray(tracked.ok)).sum() > 20
