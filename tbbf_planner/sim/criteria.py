@@ -192,6 +192,9 @@ class UseEffect:
         tool_points, target_points: ``(N, 3)`` hull points of the tool and of ``obj`` in their frames.
         opening: m, the radius of ``obj``'s opening (a container's rim, less ``rim_margin``), for tilt/dip.
         contact_min: N, the contact force on ``obj`` from which the tool counts as touching it.
+        target_symmetry: rad, the yaw symmetry of ``obj``'s shape about its own z axis (``0`` continuous, as
+            a round plate; ``pi`` a box; ``2 pi`` none): the effect is compared in the best of O's equivalent
+            frames, since a shape that looks the same turned has no observable heading.
     """
 
     kind: str
@@ -208,6 +211,7 @@ class UseEffect:
     tilt_tol_deg: float = 10.0
     opening: float | None = None
     contact_min: float = 1.0
+    target_symmetry: float = 2 * math.pi
 
     def __post_init__(self) -> None:
         if self.kind not in EFFECT_KINDS:
@@ -231,14 +235,15 @@ class UseEffect:
                 "t_stop": self.t_stop, "demo": dict(self.demo), "tool_points": self.tool_points.tolist(),
                 "target_points": self.target_points.tolist(), "segment": self.segment, "spot_tol": self.spot_tol,
                 "min_cover": self.min_cover, "tilt_tol_deg": self.tilt_tol_deg, "opening": self.opening,
-                "contact_min": self.contact_min}
+                "contact_min": self.contact_min, "target_symmetry": self.target_symmetry}
 
     @classmethod
     def from_dict(cls, d: Mapping) -> UseEffect:
         return cls(str(d["kind"]), str(d["object"]), str(d["tool"]), float(d["t_start"]), float(d["t_stop"]),
                    dict(d["demo"]), d["tool_points"], d["target_points"], d.get("segment"),
                    float(d.get("spot_tol", 0.01)), float(d.get("min_cover", 0.9)),
-                   float(d.get("tilt_tol_deg", 10.0)), d.get("opening"), float(d.get("contact_min", 1.0)))
+                   float(d.get("tilt_tol_deg", 10.0)), d.get("opening"), float(d.get("contact_min", 1.0)),
+                   float(d.get("target_symmetry", 2 * math.pi)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,6 +256,8 @@ class PlacedPose:
         symmetry: ``"box"`` (a turn by pi about any of O's axes looks the same), ``"cylinder"`` (only the
             axis's direction counts) or ``"none"``; the orientation error is the smallest over these.
         position_tol: m; angle_tol_deg: degrees.
+        support_symmetry: rad, the yaw symmetry of the support's shape (as ``UseEffect.target_symmetry``):
+            the demonstrated pose is taken relative to the best of the support's equivalent frames.
     """
 
     obj: str
@@ -260,6 +267,7 @@ class PlacedPose:
     symmetry: str = "none"
     position_tol: float = 0.01
     angle_tol_deg: float = 5.0
+    support_symmetry: float = 2 * math.pi
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "X_SO", _pose(self.X_SO, f"placements[{self.obj}].X_SO"))
@@ -273,13 +281,13 @@ class PlacedPose:
     def to_dict(self) -> dict:
         return {"object": self.obj, "support": self.support, "X_SO": np.asarray(self.X_SO).tolist(),
                 "centre_O": list(self.centre_O), "symmetry": self.symmetry, "position_tol": self.position_tol,
-                "angle_tol_deg": self.angle_tol_deg}
+                "angle_tol_deg": self.angle_tol_deg, "support_symmetry": self.support_symmetry}
 
     @classmethod
     def from_dict(cls, d: Mapping) -> PlacedPose:
         return cls(str(d["object"]), d.get("support"), d["X_SO"], tuple(d.get("centre_O", (0.0, 0.0, 0.0))),
                    str(d.get("symmetry", "none")), float(d.get("position_tol", 0.01)),
-                   float(d.get("angle_tol_deg", 5.0)))
+                   float(d.get("angle_tol_deg", 5.0)), float(d.get("support_symmetry", 2 * math.pi)))
 
 
 @dataclass(frozen=True)

@@ -102,6 +102,12 @@ def pour_point(P_O: np.ndarray, X_WT: np.ndarray, tol: float = PATCH_TOL) -> np.
     return P[P[:, 2] <= P[:, 2].min() + tol].mean(axis=0)
 
 
+def _rz(a: float) -> np.ndarray:
+    X = np.eye(4)
+    X[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+    return X
+
+
 def _in_frame(X_WO: np.ndarray, p_W: np.ndarray) -> np.ndarray:
     return X_WO[:3, :3].T @ (np.asarray(p_W) - X_WO[:3, 3])
 
@@ -384,6 +390,50 @@ def _window(log, e) -> np.ndarray:
     return np.flatnonzero((log.t >= e.t_start) & (log.t < e.t_stop))
 
 
+#: rad, the step over which a continuous symmetry (a round object) is searched for its best equivalent frame.
+SYMMETRY_STEP = math.radians(2.0)
+
+
+def symmetry_turns(sigma: float) -> np.ndarray:
+    """The turns (rad, about the object's own z axis) that map a shape of yaw symmetry ``sigma`` onto itself:
+    ``[0]`` for none (``2 pi``), ``k sigma`` for a discrete one, a :data:`SYMMETRY_STEP` grid for a continuous
+    one (``0``)."""
+    if sigma >= 2 * math.pi - 1e-9:
+        return np.zeros(1)
+    if sigma <= 1e-9:
+        return np.arange(0.0, 2 * math.pi, SYMMETRY_STEP)
+    return sigma * np.arange(int(round(2 * math.pi / sigma)))
+
+
+def _turned_xy(p: np.ndarray, a: float) -> np.ndarray:
+    c, s_ = math.cos(a), math.sin(a)
+    return np.asarray(p, float)[..., :2] @ np.array([[c, s_], [-s_, c]])
+
+
+def _best_cover(raster: Raster, want: np.ndarray, got: np.ndarray, sigma: float) -> tuple[float, float]:
+    """The largest fraction of the demonstrated cells ``want`` covered by ``got`` over the equivalent frames of
+    a target of yaw symmetry ``sigma`` (the demonstrated raster turned about O's z axis), and that turn."""
+    got_set = np.zeros(int(np.prod(raster.shape)), dtype=bool)
+    got_set[got] = True
+    best, best_a = 0.0, 0.0
+    for a in symmetry_turns(sigma):
+        ij = np.round((_turned_xy(raster.centres[want], a) - raster.origin) / raster.cell).astype(int)
+        ok = np.all((ij >= 0) & (ij < np.array(raster.shape)), axis=1)
+        flat = np.ravel_multi_index(ij[ok].T, raster.shape) if ok.any() else np.zeros(0, int)
+        frac = float(got_set[flat].sum()) / max(want.size, 1)
+        if frac > best + 1e-12:
+            best, best_a = frac, float(a)
+    return best, best_a
+
+
+def _best_spot(p: np.ndarray, spot: np.ndarray, sigma: float) -> float:
+    """m, the distance in xy from ``p`` to the demonstrated ``spot`` in the best equivalent frame of O."""
+    p, spot = np.asarray(p, float)[:2], np.asarray(spot, float)[:2]
+    if sigma <= 1e-9:
+        return abs(float(np.linalg.norm(p)) - float(np.linalg.norm(spot)))
+    return min(float(np.linalg.norm(p - _turned_xy(spot, a))) for a in symmetry_turns(sigma))
+
+
 def _use_effect_results(i: int, e, log) -> list:
     """The criteria of one :class:`~tbbf_planner.sim.criteria.UseEffect` on ``log`` (module docstring)."""
     k = _window(log, e)
@@ -395,10 +445,12 @@ def _use_effect_results(i: int, e, log) -> list:
         raster = Raster(e.target_points, float(d["raster"]["cell"]))
         want = np.array(d["raster"]["cells"], dtype=int)
         got = covered_cells(raster, e.tool_points, X_T[touched], X_O[touched]) if touched.any() else np.zeros(0, int)
-        frac = float(np.isin(want, got).mean()) if want.size else 0.0
+        frac, turn = _best_cover(raster, want, got, e.target_symmetry) if want.size else (0.0, 0.0)
+        frame = f", in {e.obj}'s frame turned {math.degrees(turn):.0f} deg (its symmetry)" if turn else ""
         return [_result(f"cover[{i}:{e.obj}]", frac, e.min_cover, frac >= e.min_cover, "fraction", ">=", seg,
                         f"{frac:.1%} of the demonstrated {want.size} cells ({d['raster']['cell'] * 1e3:g} mm) of "
-                        f"{e.obj} covered by {e.tool} in contact (>= {e.contact_min:g} N; margin {frac - e.min_cover:+.3f})")]
+                        f"{e.obj} covered by {e.tool} in contact (>= {e.contact_min:g} N{frame}; "
+                        f"margin {frac - e.min_cover:+.3f})")]
     spot = np.asarray(d["spot_O"], dtype=float)
     if e.kind == "tilt":
         tilts = np.array([tilt_of(X) for X in X_T]) if k.size else np.zeros(1)
@@ -418,7 +470,7 @@ def _use_effect_results(i: int, e, log) -> list:
                        f"peak contact force on {e.obj} {f[j]:.2f} N at t = {log.t[k[j]]:.2f} s")]
         p = _in_frame(X_O[j], patch_centre(e.tool_points, X_T[j])[0])[:2]
         what = "contact patch centre"
-    dist = float(np.linalg.norm(p - spot))
+    dist = _best_spot(p, spot, e.target_symmetry)
     out.append(_result(f"{e.kind}_spot[{i}:{e.obj}]", dist, e.spot_tol, dist <= e.spot_tol, "m", "<=", seg,
                        f"{e.tool}'s {what} at {np.round(p, 4).tolist()} m in {e.obj}, demonstrated "
                        f"{np.round(spot, 4).tolist()} m (margin {e.spot_tol - dist:+.4f} m)"))
@@ -442,10 +494,12 @@ def _placement_results(p, log) -> list:
     from tbbf_planner.sim.report import CriterionResult
 
     X_WS = log.object_poses[p.support][-1] if p.support else log.object_poses[p.obj][0]
-    want = X_WS @ p.X_SO
     got = log.object_poses[p.obj][-1]
     c = np.r_[p.centre_O, 1.0]
-    dp = float(np.linalg.norm((got @ c)[:3] - (want @ c)[:3]))
+    turns = symmetry_turns(p.support_symmetry) if p.support else np.zeros(1)
+    wants = [X_WS @ _rz(a) @ p.X_SO for a in turns]  # the support's equivalent frames
+    dps = [float(np.linalg.norm((got @ c)[:3] - (w @ c)[:3])) for w in wants]
+    want, dp = wants[int(np.argmin(dps))], min(dps)
     if p.symmetry == "cylinder":
         da = math.degrees(math.acos(float(np.clip(got[:3, 2] @ want[:3, 2], -1.0, 1.0))))
     else:

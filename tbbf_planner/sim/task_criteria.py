@@ -46,6 +46,7 @@ with what the demonstration did, in the frame of the object acted on:
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -53,6 +54,7 @@ import numpy as np
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.sim.criteria import EFFECT_KINDS, PlacedPose, SuccessCriteria, UseBand, UseEffect
+from tbbf_planner.transfer.symmetry import yaw_symmetry
 
 __all__ = ["criteria_for_task"]
 
@@ -167,7 +169,7 @@ def _effect(scene, eff: Mapping, i: int, a: float, b: float, **tol) -> UseEffect
         opening = float(half) - RIM_MARGIN
     return UseEffect(eff["kind"], eff["object"], eff["tool"], a, b, dict(eff),
                      scene.object(eff["tool"]).spec.hull_points_O(), tgt.hull_points_O(), i, opening=opening,
-                     **tol)
+                     target_symmetry=yaw_symmetry(tgt), **tol)
 
 
 def _placements(scene, effects: Mapping, tol: float, angle: float) -> tuple[PlacedPose, ...]:
@@ -178,8 +180,10 @@ def _placements(scene, effects: Mapping, tol: float, angle: float) -> tuple[Plac
         spec = scene.object(obj).spec
         H = spec.hull_points_O()
         sym = spec.shape if spec.shape in ("box", "cylinder") else "none"
-        out.append(PlacedPose(obj, p.get("support"), p["X_SO"], tuple(0.5 * (H.min(axis=0) + H.max(axis=0))), sym,
-                              tol, angle))
+        support = p.get("support")
+        s_sym = yaw_symmetry(scene.object(support).spec) if support else 2 * math.pi
+        out.append(PlacedPose(obj, support, p["X_SO"], tuple(0.5 * (H.min(axis=0) + H.max(axis=0))), sym,
+                              tol, angle, s_sym))
     return tuple(out)
 
 
