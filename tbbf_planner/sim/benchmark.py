@@ -8,7 +8,8 @@ real-time factors (wall and CPU: on a shared machine the wall time also counts o
 status, and the machine's load average.
 
 ``--sensitivity`` replays the seed-0 demonstration of each task (its own joint path, retimed, in its own
-scene, judged by :func:`~tbbf_planner.sim.task_criteria.criteria_for_task`) under each contact setting of
+scene, judged by :func:`~tbbf_planner.sim.task_criteria.criteria_for_task` with the demonstration's
+effects, :func:`~tbbf_planner.sim.effects.demo_effects`) under each contact setting of
 :data:`SENSITIVITY` and prints a table: the verdict, the failed criteria, how far the lowest object sank
 and the real-time factor.
 """
@@ -34,6 +35,7 @@ def _scene_with_clutter(scene):
 SENSITIVITY = (
     ("default", {}, {}),
     ("2-ms step", {"time_step": 0.002}, {}),
+    ("6-ms step", {"time_step": 0.006}, {}),
     ("SAP near-rigid beta 1 (Drake's default)", {}, {"near_rigid_threshold": 1.0}),
     ("relaxation time 0.1 s (Drake's default)", {}, {"relaxation_time": 0.1}),
     ("table modulus x10", {}, {"table_modulus": 5e7}),
@@ -48,6 +50,7 @@ def sensitivity(tasks: list[str], console) -> None:
     from tbbf_planner.data.generator import generate_demonstration
     from tbbf_planner.scene import Scene
     from tbbf_planner.sim import ContactConfig, SimConfig, simulate
+    from tbbf_planner.sim.effects import demo_effects
     from tbbf_planner.sim.task_criteria import criteria_for_task
     from tbbf_planner.timing import retime
     from tbbf_planner.trajectory import JointPath
@@ -59,13 +62,15 @@ def sensitivity(tasks: list[str], console) -> None:
         demo = generate_demonstration(task, "sim", 0)
         scene = Scene.from_dict(demo.scene)
         traj = retime(JointPath.from_demonstration(demo, stride=2)).trajectory
-        crit = criteria_for_task(task, scene, traj)
+        crit = criteria_for_task(task, scene, traj, effects=demo_effects(demo))
         for label, top, contact in SENSITIVITY:
             r = simulate(scene, traj, criteria=crit, config=SimConfig(contact=ContactConfig(**contact), **top))
             low = min(float(P[:, 2, 3].min()) for P in r.log.object_poses.values()) if r.log is not None else float("nan")
-            failed = ", ".join(c.name for c in r.failed()) or "-"
-            table.add_row(task, label, r.status.value, failed, f"{low * 1e3:.2f}",
-                          f"{r.metrics.get('real_time_factor_cpu', float('nan')):.2f}")
+            failed = ", ".join(c.name for c in r.failed()) or (r.diagnosis[0] if r.diagnosis else "-")
+            row = (task, label, r.status.value, failed, f"{low * 1e3:.2f}",
+                   f"{r.metrics.get('real_time_factor_cpu', float('nan')):.2f}")
+            console.print(" | ".join(row), highlight=False)  # each row as it is done: the study takes a while
+            table.add_row(*row)
     console.print(table)
 
 
@@ -78,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=6, help="carries of the block (6 gives about 57 s)")
     p.add_argument("--html", metavar="OUT.html", help="also time a run that records a replay here")
     p.add_argument("--compliant", action="store_true", help="also time compliant hydroelastic objects")
+    p.add_argument("--time-steps", nargs="*", type=float, metavar="S", default=[0.002, 0.003],
+                   help="plant steps (s) timed besides the default one (default: 0.002 0.003; none: the default "
+                        "step only)")
     p.add_argument("--sensitivity", nargs="*", metavar="TASK",
                    help="run the contact-parameter sensitivity study instead (default tasks: paper_stamping, "
                         "board_rolling, foam_block_flipping)")
@@ -89,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.sensitivity is not None:
         sensitivity(args.sensitivity or ["paper_stamping", "board_rolling", "foam_block_flipping"], Console())
         return 0
+    if any(ts <= 0 for ts in args.time_steps):
+        p.error("--time-steps: each step must be > 0 s")
 
     from tbbf_planner.sim import ContactConfig, SimConfig, pick_place_example, simulate
 
@@ -96,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     scene = _scene_with_clutter(ex.scene)
     default = SimConfig()
     configs = [(f"{default.time_step * 1e3:g} ms (default)", default, None)]
-    configs += [(f"{ts * 1e3:g} ms", SimConfig(time_step=ts), None) for ts in (0.002, 0.003, 0.004)
+    configs += [(f"{ts * 1e3:g} ms", SimConfig(time_step=ts), None) for ts in args.time_steps
                 if ts != default.time_step]
     if args.compliant:
         compliant = SimConfig(time_step=0.002, contact=ContactConfig(compliant_objects=True))

@@ -276,6 +276,9 @@ class SimConfig:
         realtime_rate: target real-time rate of the simulator; 0 = as fast as possible.
         max_wall_time: s of wall-clock time after which the run stops with status SIM_ERROR and the
             simulated time it reached (None: no limit).
+        sleep_margin: m, an object the plan never acts on is held still at its scene pose until some other
+            geometry comes within this distance of it, then simulated (:mod:`tbbf_planner.sim.sleep`);
+            None: every object is simulated from the start.
         contact: :class:`ContactConfig`. arm: :class:`ArmControlConfig`. grasp: :class:`GraspConfig`.
         force: :class:`ForceConfig`, or None for no force loop (the contact feed-forward then follows
             the plan's timing alone). replay: :class:`ReplayConfig`.
@@ -286,6 +289,7 @@ class SimConfig:
     settle_time: float = 0.5
     realtime_rate: float = 0.0
     max_wall_time: float | None = None
+    sleep_margin: float | None = 0.05
     contact: ContactConfig = field(default_factory=ContactConfig)
     arm: ArmControlConfig = field(default_factory=ArmControlConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
@@ -294,6 +298,7 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         _require_positive_or_none(self, "", "max_wall_time", "None or a finite number of seconds > 0")
+        _require_positive_or_none(self, "", "sleep_margin", "None or a distance > 0 in m")
         _require_positive(self, "", ("time_step", "log_dt"))
         if self.log_dt < self.time_step:
             raise ValidationError(f"log_dt {self.log_dt} < time_step {self.time_step}", field="log_dt",

@@ -11,11 +11,16 @@ ContactConfig`) holds:
   limits;
 * one SAP weld constraint per grasp between the hand and the object, built inactive at the planned
   ``X_HO`` (a weld's relative pose is fixed before the plant is finalized); the run loop switches it on
-  at the close if the fingers hold the object (:mod:`tbbf_planner.sim.grasp_check`) and off at the open.
+  at the close if the fingers hold the object (:mod:`tbbf_planner.sim.grasp_check`) and off at the open;
+* one weld per object the plan never acts on, to an anchor welded to the world, at the object's scene
+  pose: it holds the object while it sleeps (:mod:`tbbf_planner.sim.sleep`); the robot's base and first
+  link do not collide with the table (neither moves against it).
 
-The arm is driven by an ``InverseDynamicsController`` on an arm-only, continuous controller plant
-(fingers welded open, 7 DoF) tracking a cubic-Hermite ``PiecewisePolynomial`` through the trajectory's
-samples, with the joint impedance of :class:`~tbbf_planner.sim.config.ArmControlConfig` as actuator PDs.
+The arm is driven by inverse dynamics on an arm-only, continuous controller plant (fingers welded open,
+7 DoF; without an integral gain a stateless ``InverseDynamics`` behind matrix gains, so that the diagram
+has no continuous state, otherwise an ``InverseDynamicsController``) tracking a cubic-Hermite
+``PiecewisePolynomial`` through the trajectory's samples, with the joint impedance of
+:class:`~tbbf_planner.sim.config.ArmControlConfig` as actuator PDs.
 A trajectory with planned contact (``TimedTrajectory.wrench_W``) adds the feed-forward ``-J(q_plan)ᵀ w``
 to the arm torques and, with ``SimConfig.force``, the admittance loop
 (:class:`~tbbf_planner.sim.force_loop.ForceLoop`) that shifts the set-point and gates the feed-forward.
@@ -49,6 +54,7 @@ from tbbf_planner.sim.config import ContactConfig, SimConfig
 from tbbf_planner.sim.contacts import BodyLabels
 from tbbf_planner.sim.force_loop import ForceLoop
 from tbbf_planner.sim.planned import Grasp
+from tbbf_planner.sim.sleep import Sleeper
 
 __all__ = ["SimDiagram", "Weld", "build_diagram"]
 
@@ -79,6 +85,11 @@ class SimDiagram:
         hand: the hand's body. bodies: object name -> its body. welds: one :class:`Weld` per grasp.
         labels: :class:`~tbbf_planner.sim.contacts.BodyLabels` of the plant's bodies.
         force_loop: the :class:`ForceLoop` system, or None. visualizer: the ``MeshcatVisualizer``, or None.
+        controller_plant: the arm-only plant of the inverse dynamics (held here: the diagram's inverse
+            dynamics system points to it). scene_graph: the ``SceneGraph``.
+        sleepers: a :class:`~tbbf_planner.sim.sleep.Sleeper` per object the plan never acts on, held at its
+            scene pose by a weld to an anchor welded to the world while it sleeps; none with
+            ``SimConfig.sleep_margin`` None.
     """
 
     diagram: object
@@ -90,6 +101,9 @@ class SimDiagram:
     labels: BodyLabels
     force_loop: ForceLoop | None = None
     visualizer: object | None = None
+    controller_plant: object | None = None
+    scene_graph: object | None = None
+    sleepers: tuple[Sleeper, ...] = ()
 
 
 def build_diagram(scene, traj, cfg: SimConfig, grasps: list[Grasp], X_HOs: list[np.ndarray], *,
@@ -113,7 +127,9 @@ def build_diagram(scene, traj, cfg: SimConfig, grasps: list[Grasp], X_HOs: list[
     hand = plant.GetBodyByName(handles.description.tcp_parent, handles.model_instance)
     specs = {o.name: o.spec for o in scene.objects}
     welds = _add_grasp_welds(plant, hand, handles, bodies, specs, grasps, X_HOs)
+    holds = _add_sleep_holds(plant, scene, bodies, involved, cfg)
     panda = finalize_panda(plant, scene_graph, handles)
+    _filter_base_and_table(plant, scene_graph, handles)
 
     idc = _add_arm_controller(builder, plant, panda, cfg)
     t_hold = float(traj.t[-1]) + cfg.settle_time + 1.0
@@ -124,14 +140,21 @@ def build_diagram(scene, traj, cfg: SimConfig, grasps: list[Grasp], X_HOs: list[
 
     diagram = builder.Build()
     # every body labelled: robot bodies by name, objects by object name, the world (the table) by index
+    inspector = scene_graph.model_inspector()
     labels = BodyLabels(
         robot={b.index(): b.name() for b in handles.bodies},
         object_of={b.index(): name for name, b in bodies.items()},
         body_of_geometry={g: b.index() for b in [plant.world_body(), *handles.bodies, *bodies.values()]
-                          for g in plant.GetCollisionGeometriesForBody(b)})
+                          for g in plant.GetCollisionGeometriesForBody(b)},
+        geometries_of_object={name: frozenset(plant.GetCollisionGeometriesForBody(b)) for name, b in bodies.items()},
+        robot_hydroelastic=any(inspector.GetProximityProperties(g).HasProperty("hydroelastic", "compliance_type")
+                               for b in handles.bodies for g in plant.GetCollisionGeometriesForBody(b)))
     if force_loop is not None:
         force_loop.labels = labels
-    return SimDiagram(diagram, plant, panda, hand, bodies, tuple(welds), labels, force_loop, visualizer)
+    sleepers = tuple(Sleeper(name, cid, tuple(plant.GetCollisionGeometriesForBody(bodies[name])))
+                     for name, cid in holds)
+    return SimDiagram(diagram, plant, panda, hand, bodies, tuple(welds), labels, force_loop, visualizer,
+                      idc.plant, scene_graph, sleepers)
 
 
 # --------------------------------------------------------------------------------------- the plant
@@ -150,6 +173,20 @@ def _proximity(contact: ContactConfig, min_size: float, compliant: bool, modulus
     elif hydro:
         AddRigidHydroelasticProperties(hint, pr)
     return pr
+
+
+def _filter_base_and_table(plant, scene_graph, handles: PandaHandles) -> None:
+    """No contact between the table (the world's geometry) and the robot's base or first link: the base
+    is welded to the world and the first link turns about the base's vertical axis, so neither moves
+    against the table (the first link's collision cylinder reaches 9 cm into it, a contact pair that
+    SAP would carry every step)."""
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
+    base = plant.GetBodyByName(handles.description.base_link, handles.model_instance)
+    first = handles.arm_joints[0].child_body()
+    robot = GeometrySet(plant.GetCollisionGeometriesForBody(base) + plant.GetCollisionGeometriesForBody(first))
+    table = GeometrySet(plant.GetCollisionGeometriesForBody(plant.world_body()))
+    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeBetween(robot, table))
 
 
 def _add_robot(plant, cfg: SimConfig, limits: PandaLimits | None) -> PandaHandles:
@@ -209,6 +246,20 @@ def _add_object(plant, spec, contact: ContactConfig, involved: bool):
     return body
 
 
+def _add_sleep_holds(plant, scene, bodies: dict, involved: set, cfg: SimConfig) -> list[tuple[str, object]]:
+    """``(name, weld)`` per object the plan never acts on: a weld holding it at its scene pose to an anchor
+    body welded to the world (Drake 1.51 crashes on a weld constraint to the world body itself); none
+    with ``SimConfig.sleep_margin`` None."""
+    rest = [] if cfg.sleep_margin is None else [o for o in scene.objects if o.name not in involved]
+    if not rest:
+        return []
+    anchor = plant.AddRigidBody("sleep_anchor", plant.AddModelInstance("sleep_anchor"),
+                                SpatialInertia.SolidBoxWithMass(1.0, 0.01, 0.01, 0.01))
+    plant.WeldFrames(plant.world_frame(), anchor.body_frame(), RigidTransform())
+    return [(o.name, plant.AddWeldConstraint(anchor, RigidTransform(np.asarray(o.X_WO)), bodies[o.name],
+                                             RigidTransform())) for o in rest]
+
+
 def _add_grasp_welds(plant, hand, handles: PandaHandles, bodies: dict, specs: dict, grasps: list[Grasp],
                      X_HOs: list[np.ndarray]) -> list[Weld]:
     """One inactive weld per grasp at its planned ``X_HO``, with the planned TCP's gap to the object."""
@@ -227,8 +278,33 @@ def _add_grasp_welds(plant, hand, handles: PandaHandles, bodies: dict, specs: di
 
 
 # ---------------------------------------------------------------------------------- the controllers
-def _add_arm_controller(builder, plant, panda: PandaPlant, cfg: SimConfig):
-    """The inverse-dynamics controller on an arm-only plant (fingers welded open), fed the arm's state."""
+class _ArmController:
+    """The arm controller's ports: the desired state ``[q; dq]`` and acceleration in, the torques out."""
+
+    def __init__(self, desired_state, desired_acceleration, control, plant) -> None:
+        self._xd, self._ad, self._u = desired_state, desired_acceleration, control
+        self.plant = plant  # the controller's plant: the inverse dynamics system keeps a pointer to it
+
+    def get_input_port_desired_state(self):
+        return self._xd
+
+    def get_input_port_desired_acceleration(self):
+        return self._ad
+
+    def get_output_port_control(self):
+        return self._u
+
+
+def _add_arm_controller(builder, plant, panda: PandaPlant, cfg: SimConfig) -> _ArmController:
+    """Inverse dynamics on an arm-only plant (fingers welded open), fed the arm's state.
+
+    With ``ki`` 0 the commanded acceleration ``a_des + kp (q_des - q) + kd (dq_des - dq)`` is a sum of
+    matrix gains into a stateless ``InverseDynamics``: the diagram then has no continuous state and the
+    simulator only steps the discrete plant. With ``ki`` > 0 it is Drake's ``InverseDynamicsController``,
+    whose integral is a continuous state that the simulator integrates between the plant's steps. Both
+    compute the same torques for the same gains."""
+    from pydrake.systems.controllers import InverseDynamics
+
     ctrl = MultibodyPlant(0.0)
     hc = add_panda(ctrl, add_gripper_actuators=False)
     for j in hc.finger_joints:
@@ -237,17 +313,32 @@ def _add_arm_controller(builder, plant, panda: PandaPlant, cfg: SimConfig):
         ctrl.WeldFrames(pf, cf, RigidTransform(axis * hc.description.finger_opening))
     ctrl.Finalize()
     arm = cfg.arm
-    idc = builder.AddSystem(InverseDynamicsController(ctrl, [arm.kp] * _N_ARM, [arm.ki] * _N_ARM,
-                                                      [arm.kd] * _N_ARM, True))
-    idc.set_name("arm_controller")
     nq, nv = plant.num_positions(), plant.num_velocities()
     S = np.zeros((2 * _N_ARM, nq + nv))
     S[np.arange(_N_ARM), panda.arm_q_indices] = 1.0
     S[_N_ARM + np.arange(_N_ARM), nq + panda.arm_v_indices] = 1.0
     sel = builder.AddSystem(MatrixGain(S))
     builder.Connect(plant.get_state_output_port(), sel.get_input_port())
-    builder.Connect(sel.get_output_port(), idc.get_input_port_estimated_state())
-    return idc
+    if arm.ki > 0.0:
+        idc = builder.AddSystem(InverseDynamicsController(ctrl, [arm.kp] * _N_ARM, [arm.ki] * _N_ARM,
+                                                          [arm.kd] * _N_ARM, True))
+        idc.set_name("arm_controller")
+        builder.Connect(sel.get_output_port(), idc.get_input_port_estimated_state())
+        return _ArmController(idc.get_input_port_desired_state(), idc.get_input_port_desired_acceleration(),
+                              idc.get_output_port_control(), ctrl)
+    eye = np.eye(_N_ARM)
+    K = np.hstack([arm.kp * eye, arm.kd * eye])
+    fb = builder.AddSystem(MatrixGain(-K))  # -kp q - kd dq, from the estimated state
+    ref = builder.AddSystem(MatrixGain(K))  # kp q_des + kd dq_des
+    acc = builder.AddSystem(Adder(3, _N_ARM))
+    inv = builder.AddSystem(InverseDynamics(ctrl, InverseDynamics.InverseDynamicsMode.kInverseDynamics))
+    inv.set_name("arm_controller")
+    builder.Connect(sel.get_output_port(), fb.get_input_port())
+    builder.Connect(sel.get_output_port(), inv.get_input_port_estimated_state())
+    builder.Connect(fb.get_output_port(), acc.get_input_port(0))
+    builder.Connect(ref.get_output_port(), acc.get_input_port(1))
+    builder.Connect(acc.get_output_port(), inv.get_input_port_desired_acceleration())
+    return _ArmController(ref.get_input_port(), acc.get_input_port(2), inv.get_output_port_generalized_force(), ctrl)
 
 
 def _add_arm_commands(builder, plant, panda: PandaPlant, idc, traj, cfg: SimConfig, t_hold: float):

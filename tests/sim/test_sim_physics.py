@@ -67,8 +67,11 @@ def test_every_object_of_every_task_scene_rests_within_a_millimetre(task):
     from tbbf_planner.sim import SimConfig, SimStatus, simulate
 
     scene = sample_layout(task_objects(TASKS[task]), "com", np.random.default_rng(0))
-    r = simulate(scene, _hold(), config=SimConfig(settle_time=0.5))
+    # sleep_margin None: every object is simulated (none is held asleep), so its contact with the table
+    # carries it
+    r = simulate(scene, _hold(), config=SimConfig(settle_time=0.5, sleep_margin=None))
     assert r.status is SimStatus.SUCCESS, r.diagnosis
+    assert r.metrics["asleep_at_end"] == []
     for name, poses in r.log.object_poses.items():
         dz = np.abs(poses[:, 2, 3] - poses[0, 2, 3]).max()
         assert dz < 1e-3, (name, dz)

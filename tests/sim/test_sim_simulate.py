@@ -87,6 +87,30 @@ def test_sweeping_through_a_distractor_is_reported():
     assert r.contacts and r.contacts[0].obj == "bottle"
     assert any("bottle" in line for line in r.diagnosis)
     assert "bottle" in r.segments[c.segment].touched
+    # the bottle slept (held at its scene pose) until the arm came near, and was simulated before the touch
+    assert set(r.metrics["woken"]) == {"bottle"} and r.metrics["woken"]["bottle"] < r.contacts[0].t
+
+
+def test_a_sleeping_object_is_held_until_something_comes_near():
+    """An object the plan never acts on sleeps while nothing is within the margin: a bottle far from the
+    path stays asleep all run; one 4.5 cm beside the block wakes at the start and is simulated from
+    then on, resting where it stood, untouched, as in a run without sleeping."""
+    far = pick_place_example(move_time=0.6, hold_time=0.6, distractor_xy=(0.3, 0.45))
+    r = simulate(far.scene, far.traj, config=SimConfig(settle_time=0.1))
+    assert r.status is SimStatus.SUCCESS, r.diagnosis
+    assert r.metrics["asleep_at_end"] == ["bottle"] and r.metrics["woken"] == {}
+    poses = r.log.object_poses["bottle"]
+    assert np.abs(poses - poses[0]).max() < 1e-4  # held still, to the weld's compliance
+    near = pick_place_example(move_time=0.6, hold_time=0.6, distractor_xy=(0.40, -0.15))
+    cfg = SimConfig(settle_time=0.1)
+    r = simulate(near.scene, near.traj, config=cfg)
+    assert r.metrics["woken"] == {"bottle": 0.0} and r.metrics["asleep_at_end"] == []
+    assert r.criterion("untouched[bottle]").passed
+    poses = r.log.object_poses["bottle"]
+    assert np.abs(poses[:, 2, 3] - poses[0, 2, 3]).max() < 1e-3
+    r_off = simulate(near.scene, near.traj, config=dataclasses.replace(cfg, sleep_margin=None))
+    assert r_off.metrics["woken"] == {} and r_off.metrics["asleep_at_end"] == []
+    assert r.status is r_off.status
 
 
 def test_use_band_on_a_press(short):
@@ -308,3 +332,64 @@ def test_plot_sim_writes_a_png_with_the_therblig_key(short, tmp_path):
         plt.close(fig)
     out = plot_sim(r, tmp_path / "sim.png", criteria=criteria)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_stateless_arm_controller_matches_drakes_inverse_dynamics_controller(short):
+    """With ki = 0 the arm's inverse dynamics is a stateless sum of gains (no continuous state for the
+    simulator to integrate); with ki > 0 it is Drake's InverseDynamicsController. At a negligible ki the
+    two runs are the same to rounding."""
+    from tbbf_planner.sim.diagram import build_diagram
+    from tbbf_planner.sim.planned import pair_events, planned_object_poses
+
+    grasps = pair_events(short.traj, list(short.scene.object_names))
+    _, X_HOs = planned_object_poses(short.scene, short.traj)
+    states = {}
+    for ki in (0.0, 1e-9):
+        sim = build_diagram(short.scene, short.traj, SimConfig(arm=ArmControlConfig(ki=ki)), grasps, X_HOs)
+        states[ki] = sim.diagram.CreateDefaultContext().num_continuous_states()
+    assert states == {0.0: 0, 1e-9: 7}
+    cfg = SimConfig(settle_time=0.2)
+    r0 = simulate(short.scene, short.traj, config=cfg)
+    r1 = simulate(short.scene, short.traj, config=dataclasses.replace(cfg, arm=ArmControlConfig(ki=1e-9)))
+    assert r0.status is SimStatus.SUCCESS and r1.status is SimStatus.SUCCESS, (r0.diagnosis, r1.diagnosis)
+    np.testing.assert_allclose(r0.log.q, r1.log.q, atol=1e-8)
+    np.testing.assert_allclose(r0.log.tau, r1.log.tau, atol=1e-5)
+    np.testing.assert_allclose(r0.log.object_poses["block"], r1.log.object_poses["block"], atol=1e-8)
+
+
+def test_robot_side_pairs_are_the_pairs_across_the_sides(short):
+    """The logged contacts read only the pairs that join the robot's side and the environment: they are
+    those of all pairs (contact_pairs) whose bodies lie on different sides, with the same forces, with
+    and without a held object; the robot's base and first link never meet the table."""
+    from tbbf_planner.sim.contacts import contact_pairs, robot_side_pairs
+    from tbbf_planner.sim.diagram import build_diagram
+    from tbbf_planner.sim.planned import pair_events, planned_object_poses
+    from tbbf_planner.sim.simulate import _start
+
+    cfg = SimConfig()
+    grasps = pair_events(short.traj, list(short.scene.object_names))
+    _, X_HOs = planned_object_poses(short.scene, short.traj)
+    sim = build_diagram(short.scene, short.traj, cfg, grasps, X_HOs)
+    assert not sim.labels.robot_hydroelastic  # the robot meets objects as point contact
+    simulator, _root, pc = _start(sim, short.scene, short.traj, cfg)
+    first_links = {sim.plant.GetBodyByName("panda_link0").index(), sim.plant.GetBodyByName("panda_link1").index()}
+    world = sim.plant.world_body().index()
+    seen = {"robot-block": 0, "held-table": 0}
+    for t in np.linspace(0.1, float(grasps[0].t_close) + 0.45, 12):
+        simulator.AdvanceTo(float(t))
+        res = sim.plant.get_contact_results_output_port().Eval(pc)
+        everything = contact_pairs(res, sim.labels)
+        assert not any({a, b} & first_links and world in (a, b) for a, b, _ in everything)
+        for held in ("", "block"):
+            want = []
+            for a, b, f_B in everything:
+                sa, sb = sim.labels.on_robot_side(a, held), sim.labels.on_robot_side(b, held)
+                if sa != sb:
+                    want.append((a, b, -f_B) if sa else (b, a, f_B))
+            got = robot_side_pairs(res, sim.labels, held)
+            assert [(a, b) for a, b, _ in got] == [(a, b) for a, b, _ in want]
+            for (_, _, f1), (_, _, f2) in zip(got, want):
+                np.testing.assert_allclose(f1, f2)
+            seen["robot-block"] += sum(held == "" and sim.labels.object_of.get(b) == "block" for _, b, _ in got)
+            seen["held-table"] += sum(held == "block" and b == world for _, b, _ in got)
+    assert seen["robot-block"] > 0 and seen["held-table"] > 0, seen  # both kinds of pair were compared
