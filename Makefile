@@ -13,7 +13,7 @@ venv:
 # exit status 1 means the run completed and some success criterion failed (the verdict and the reasons
 # are printed and in out/demo/summary.json); anything else is an error
 demo: venv
-	@$(PY) -m tbbf_planner solve problems/board_rolling_com_moved.yaml -o out/demo --html; rc=$$?; \
+	@$(PY) -m tbbf_planner solve problems/paper_stamping_com_relayout.yaml -o out/demo --html; rc=$$?; \
 	  if [ $$rc -eq 1 ]; then echo "(demo completed: see out/demo/summary.json for the failed criteria)"; \
 	  elif [ $$rc -ne 0 ]; then exit $$rc; fi
 

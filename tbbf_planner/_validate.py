@@ -112,3 +112,11 @@ def prefixed(e: ValidationError, prefix: str, file: str | Path | None = None) ->
     """The same error with ``prefix`` put in front of its field (``objects[2]`` + ``size``)."""
     fld = f"{prefix}.{e.field}" if e.field else prefix
     return ValidationError(e.message, file=file if file is not None else e.file, field=fld, expected=e.expected)
+
+
+def check_type(value: Any, types: type | tuple[type, ...], field_name: str, expected: str) -> Any:
+    """``value`` if it is an instance of ``types``; else a :class:`ValidationError` naming ``field_name``
+    (a library call given the wrong kind of argument)."""
+    if not isinstance(value, types):
+        raise ValidationError(f"{field_name} is {type(value).__name__}", field=field_name, expected=expected)
+    return value

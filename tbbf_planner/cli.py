@@ -221,7 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Modules whose ``register(subparsers)`` adds the stage verbs (segment, solve, retime, simulate, ...).
-_STAGE_CLIS = ("tbbf_planner.segmentation.cli", "tbbf_planner.stage_cli")
+_STAGE_CLIS = ("tbbf_planner.segmentation.cli", "tbbf_planner.stage_cli", "tbbf_planner.evaluation.cli",
+               "tbbf_planner.perception.cli")
 
 
 #: exit statuses of every verb (also in ``tbbf --help``)
@@ -255,6 +256,16 @@ def _crash_log(args, exc: BaseException) -> Path:
     return Path("-")
 
 
+def _written_file(name) -> str:
+    """The file a failed write was for: an atomic write's temporary ``DIR/.NAME.XXXXXXXX`` (see
+    :func:`tbbf_planner.io.atomic_write_bytes`) reads as ``DIR/NAME``."""
+    import re
+
+    p = Path(os.fsdecode(name))
+    m = re.fullmatch(r"\.(.+)\.[A-Za-z0-9_]{8}", p.name)
+    return str(p.with_name(m.group(1))) if m else str(p)
+
+
 #: verbs that run the Drake simulation: started as a program, they re-execute once with a tuned allocator
 _SIMULATING = ("solve", "simulate")
 
@@ -278,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         print("tbbf: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except OSError as exc:  # an unwritable or full output, an unreadable input
-        where = f" '{exc.filename}'" if exc.filename else ""
+        where = f" '{_written_file(exc.filename)}'" if exc.filename else ""
         print(f"tbbf: error: cannot read or write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except Exception as exc:  # noqa: BLE001 - one line, never a traceback on the console

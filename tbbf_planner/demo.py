@@ -26,7 +26,8 @@ Jacobian in :mod:`tbbf_planner.robot`.
 
 On disk a demonstration is a ``.npz`` archive (``numpy.savez_compressed``, no pickles) with keys
 ``states``, ``t``, optionally ``labels`` (int8), ``image`` (uint8 H×W×3), ``scene_json``,
-``meta_json`` (task, seed, scenario, the object each segment acts on, ...) and ``feature_names``;
+``meta_json`` (task, seed, scenario, the object each segment acts on, ...), ``feature_names`` and
+optionally ``depth_mm`` (uint16 H×W, the RGB-D camera's depth in mm, 0 = no reading);
 ``format_version`` is 1. Users' own recordings load from CSV with named columns
 (:meth:`Demonstration.from_csv`).
 
@@ -152,6 +153,8 @@ class Demonstration:
         scene: the scene (:class:`tbbf_planner.scene.Scene`) as a JSON-able dict, or None.
         meta: free JSON-able metadata (task, seed, scenario, segment-object bindings, ...).
         source: the file it was loaded from, for error messages.
+        depth: ``(H, W)`` float32 depth image (z in the camera frame, m, whole millimetres; NaN = no reading)
+            taken with ``image``, or None.
     """
 
     states: np.ndarray
@@ -161,6 +164,7 @@ class Demonstration:
     scene: dict[str, Any] | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     source: str | None = None
+    depth: np.ndarray | None = None
 
     # ------------------------------------------------------------------ views
     @property
@@ -258,9 +262,23 @@ class Demonstration:
             if not isinstance(im, np.ndarray) or im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
                 raise ValidationError(f"image has shape {getattr(im, 'shape', None)} dtype {getattr(im, 'dtype', None)}",
                                       file=src, field="image", expected="(H, W, 3) uint8 RGB")
+        self._check_depth()
         if self.scene is not None and not isinstance(self.scene, dict):
             raise ValidationError("scene is not a mapping", file=src, field="scene", expected="a scene dict")
         return self
+
+    def _check_depth(self) -> None:
+        """``depth``: (H, W) floating point, the image's size, > 0 m or NaN."""
+        d = self.depth
+        if d is None:
+            return
+        hw = None if self.image is None else self.image.shape[:2]
+        ok = isinstance(d, np.ndarray) and d.ndim == 2 and np.issubdtype(d.dtype, np.floating) \
+            and (hw is None or d.shape == hw)
+        if not ok or np.isinf(d).any() or bool(((d[np.isfinite(d)] <= 0) | (d[np.isfinite(d)] > 65.5)).any()):
+            raise ValidationError(f"depth has shape {getattr(d, 'shape', None)} dtype {getattr(d, 'dtype', None)}",
+                                  file=self.source, field="depth",
+                                  expected=f"a float (H, W){'' if hw is None else f' = {hw}'} depth image, 0..65.5 m or NaN")
 
     def _check_states(self) -> None:
         src = self.source
@@ -452,6 +470,9 @@ class Demonstration:
             arrays["labels"] = self.labels.astype(np.int8)
         if self.image is not None:
             arrays["image"] = self.image
+        if self.depth is not None:
+            ok = np.isfinite(self.depth)
+            arrays["depth_mm"] = np.where(ok, np.round(np.where(ok, self.depth, 0.0) * 1000.0), 0).astype(np.uint16)
         if self.scene is not None:
             arrays["scene_json"] = np.array(json.dumps(self.scene, sort_keys=True))
         import io
@@ -465,7 +486,9 @@ class Demonstration:
         """Load a ``.npz`` demonstration (or a ``.csv`` via :meth:`from_csv`): validated, checked for
         consistency (:meth:`check_consistency`) and, when recorded at another uniform rate, resampled to
         :data:`RATE_HZ` (the file is not changed)."""
-        path = Path(path)
+        from tbbf_planner._validate import check_type
+
+        path = Path(check_type(path, (str, Path), "path", "a file path (str or Path)"))
         if not path.exists():
             raise ValidationError("no such file", file=path, expected="an existing .npz or .csv demonstration")
         if path.suffix.lower() == ".csv":
@@ -487,14 +510,27 @@ class Demonstration:
             raise ValidationError(f"format_version {version} is newer than this library", file=path,
                                   field="format_version", expected=f"<= {FORMAT_VERSION}")
         labels = data.get("labels")
+        if labels is not None and not (labels.dtype.kind in "iu" or (labels.dtype.kind == "f" and labels.size
+                                                                      and np.all(labels == np.round(labels)))):
+            raise ValidationError(f"labels of dtype {labels.dtype}" + (" with fractions" if labels.dtype.kind == "f" else ""),
+                                  file=path, field="labels", expected="integer therblig indices 0..6")
+
+        def from_json(key: str, default):
+            try:
+                return json.loads(str(data[key])) if key in data else default
+            except ValueError as exc:
+                raise ValidationError(f"not valid JSON ({exc})", file=path, field=key, expected="a JSON text") from None
+
         demo = cls(
             states=np.asarray(data["states"]),
             t=np.asarray(data["t"]),
             labels=None if labels is None else labels.astype(np.int64),
             image=data.get("image"),
-            scene=json.loads(str(data["scene_json"])) if "scene_json" in data else None,
-            meta=json.loads(str(data["meta_json"])) if "meta_json" in data else {},
+            scene=from_json("scene_json", None),
+            meta=from_json("meta_json", {}),
             source=str(path),
+            depth=(np.where(data["depth_mm"] > 0, data["depth_mm"] / 1000.0, np.nan).astype(np.float32)
+                   if "depth_mm" in data else None),
         )
         return demo._loaded()
 
@@ -509,17 +545,21 @@ class Demonstration:
         resampled as :meth:`load` does.
         """
         path = Path(path)
-        with open(path, newline="") as fh:
-            reader = csv.DictReader(fh)
-            header = reader.fieldnames or []
-            missing = [c for c in STATE_FEATURES if c not in header]
-            if missing:
-                raise ValidationError(f"missing column(s) {', '.join(missing)}", file=path, field="header",
-                                      expected="the 26 columns " + ", ".join(STATE_FEATURES))
-            extra = [c for c in header if c not in STATE_FEATURES and c not in ("t", "label")]
-            if extra:
-                logger.info("%s: ignoring extra columns %s", path, extra)
-            rows = list(reader)
+        try:
+            with open(path, newline="") as fh:
+                reader = csv.DictReader(fh)
+                header = reader.fieldnames or []
+                missing = [c for c in STATE_FEATURES if c not in header]
+                if missing:
+                    raise ValidationError(f"missing column(s) {', '.join(missing)}", file=path, field="header",
+                                          expected="the 26 columns " + ", ".join(STATE_FEATURES))
+                extra = [c for c in header if c not in STATE_FEATURES and c not in ("t", "label")]
+                if extra:
+                    logger.info("%s: ignoring extra columns %s", path, extra)
+                rows = list(reader)
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise ValidationError(f"cannot read as CSV ({exc})", file=path,
+                                  expected="a UTF-8 CSV text with a header row") from None
         n = len(rows)
         states = np.empty((n, NUM_FEATURES))
         t = np.arange(n) / rate_hz

@@ -122,6 +122,10 @@ def export_trajectory(traj: TimedTrajectory, out: str | Path, *, fmt: str = "csv
         ExportError: a limit is broken (nothing is written).
         ValidationError: a bad format or rate, or ``out`` exists and ``overwrite`` is not set.
     """
+    from tbbf_planner._validate import check_type
+    from tbbf_planner.trajectory import TimedTrajectory
+
+    check_type(traj, TimedTrajectory, "traj", "a TimedTrajectory")
     if fmt not in FORMATS:
         raise ValidationError(f"got {fmt!r}", field="--format", expected=" or ".join(FORMATS))
     if limits is None:

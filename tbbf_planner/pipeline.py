@@ -205,9 +205,10 @@ def retime_stage(path: JointPath, *, problem: TransferProblem | None = None,
 
 
 def simulate_stage(traj: TimedTrajectory, *, scene: Scene | None = None, criteria=None, config=None,
-                   html: str | Path | None = None) -> tuple[SimReport, Any]:
+                   html: str | Path | None = None, progress=None) -> tuple[SimReport, Any]:
     """Simulate a timed trajectory in the scene, under the limits and with the task's success criteria
-    its hand-off record names (``scene`` / ``criteria`` override them). Returns ``(report, criteria)``."""
+    its hand-off record names (``scene`` / ``criteria`` override them; ``progress`` goes to
+    :func:`~tbbf_planner.sim.simulate.simulate`). Returns ``(report, criteria)``."""
     from tbbf_planner.sim.simulate import simulate
     from tbbf_planner.sim.task_criteria import criteria_for_task
 
@@ -215,7 +216,8 @@ def simulate_stage(traj: TimedTrajectory, *, scene: Scene | None = None, criteri
     scene = ho.new_scene() if scene is None else scene
     if criteria is None and ho.task:
         criteria = criteria_for_task(ho.task, scene, traj, effects=ho.effects)
-    sr = simulate(scene, traj, criteria=criteria, html=html, config=config, limits=ho.panda_limits())
+    sr = simulate(scene, traj, criteria=criteria, html=html, config=config, limits=ho.panda_limits(),
+                  progress=progress)
     return sr, criteria
 
 
@@ -292,7 +294,7 @@ def timed_report(evaluator: PlanEvaluator, path: JointPath, tm: TimingResult) ->
 
 def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, simulate: bool = True,
                 html: bool = False, plots: bool = True, diagnose: bool = True, sim_config=None,
-                **solver_options) -> PipelineResult:
+                sim_progress=None, **solver_options) -> PipelineResult:
     """Solve, retime and (by default) simulate a transfer problem, writing the artefacts to ``out_dir``.
 
     Each stage reads the previous stage's saved file (the joint path, then the timed trajectory) and the
@@ -310,6 +312,7 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
         plots: write the PNG plots.
         diagnose: on a failed solve, find the blocking segments and families.
         sim_config: a :class:`~tbbf_planner.sim.simulate.SimConfig` (default: its defaults).
+        sim_progress: ``progress(done, total)`` (simulated s) for the simulation, or None.
         solver_options: passed to the back-end (e.g. ``max_iter``).
     """
     out, src = _output_folder(problem, out_dir)
@@ -318,13 +321,13 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
         if src is not None:  # segment -> bind -> build, with segments.json and bindings.json in out
             problem = prepare_problem(src, out)
         res = _run_stages(problem, src, out, backend=backend, simulate=simulate, html=html, plots=plots,
-                          diagnose=diagnose, sim_config=sim_config, **solver_options)
+                          diagnose=diagnose, sim_config=sim_config, sim_progress=sim_progress, **solver_options)
         run.finish(res.verdict, summary=res.to_dict())
     return res
 
 
 def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backend, simulate, html, plots, diagnose,
-                sim_config, **solver_options) -> PipelineResult:
+                sim_config, sim_progress=None, **solver_options) -> PipelineResult:
     """The stages of :func:`run_problem`, each reading the previous stage's saved file."""
     from tbbf_planner.trajectory import JointPath, TimedTrajectory
     from tbbf_planner.transfer import solve
@@ -368,7 +371,8 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
         _plot_transfer(problem, scene, traj, out)
     if simulate:
         t0 = time.perf_counter()
-        sr, criteria = simulate_stage(traj, config=sim_config, html=(out / "replay.html") if html else None)
+        sr, criteria = simulate_stage(traj, config=sim_config, html=(out / "replay.html") if html else None,
+                                      progress=sim_progress)
         times["simulation"] = time.perf_counter() - t0
         res.sim, res.sim_status = sr, sr.status
         sr.save(out / "sim_report.json")
@@ -382,6 +386,11 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
 
 def _output_folder(problem, out_dir: str | Path) -> tuple[Path, Path | None]:
     """The output folder and the problem file (None for a problem built in code); the two must differ."""
+    from tbbf_planner._validate import check_type
+    from tbbf_planner.transfer.problem import TransferProblem
+
+    check_type(problem, (str, Path, TransferProblem), "problem", "a TransferProblem or a problem file path")
+    check_type(out_dir, (str, Path), "out_dir", "a folder path (str or Path)")
     out = Path(out_dir)
     src = Path(problem).resolve() if isinstance(problem, (str, Path)) else None
     if src is not None and out.resolve() == src:

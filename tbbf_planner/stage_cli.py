@@ -21,14 +21,19 @@ def cmd_solve(args) -> int:
     from rich.console import Console
 
     from tbbf_planner.pipeline import run_problem
+    from tbbf_planner.progress import bars_wanted, progress_bar
 
     console = Console(quiet=args.quiet or args.json)
     opts = {}
     if args.max_iter is not None:
         opts["max_iter"] = args.max_iter
-    with console.status("solving the transfer, retiming and simulating ..."):
+    if args.time_limit is not None:
+        opts["time_limit"] = args.time_limit
+    with progress_bar("simulating", unit="s", console=console, waiting="solving the transfer and retiming ...",
+                      enabled=bars_wanted(quiet=args.quiet, json=args.json)) as sim_progress:
         res = run_problem(Path(args.problem), Path(args.output), backend=args.backend, simulate=not args.no_sim,
-                          html=args.html, plots=not args.no_plots, diagnose=not args.no_diagnose, **opts)
+                          html=args.html, plots=not args.no_plots, diagnose=not args.no_diagnose,
+                          sim_progress=sim_progress, **opts)
     summary = res.to_dict()
     if args.json:
         print(json.dumps({**summary, "segments": _segment_lines(Path(args.output))}, indent=1, default=str))
@@ -130,9 +135,14 @@ def _print_criteria(console, report) -> None:
 def _load_joint_path(src: Path, stride: int):
     """A JointPath file, or a demonstration's own joint path (every ``stride``-th frame)."""
     from tbbf_planner.demo import Demonstration
+    from tbbf_planner.errors import ValidationError
     from tbbf_planner.trajectory import JointPath, npz_kind
 
-    if npz_kind(src) == "joint_path" or src.suffix.lower() != ".npz":
+    kind = npz_kind(src)
+    if kind not in (None, "joint_path"):
+        raise ValidationError(f"this is a {kind.replace('_', ' ')} file", file=src, field="kind",
+                              expected="a joint path .npz (tbbf solve output) or a demonstration .npz")
+    if kind == "joint_path" or src.suffix.lower() != ".npz":
         return JointPath.load(src), False
     return JointPath.from_demonstration(Demonstration.load(src), stride=stride), True
 
@@ -195,6 +205,7 @@ def cmd_simulate(args) -> int:
 
     from tbbf_planner.errors import ValidationError
     from tbbf_planner.pipeline import simulate_stage
+    from tbbf_planner.progress import bars_wanted, progress_bar
     from tbbf_planner.scene import Scene
     from tbbf_planner.sim.criteria import SuccessCriteria
     from tbbf_planner.sim.report import SimStatus
@@ -206,13 +217,16 @@ def cmd_simulate(args) -> int:
     scene = Scene.load(args.scene) if args.scene else None
     criteria = SuccessCriteria.load(args.criteria) if args.criteria else None
     cfg = SimConfig() if args.time_step is None else SimConfig(time_step=args.time_step)
-    if "handoff" in traj.meta:
-        report, criteria = simulate_stage(traj, scene=scene, criteria=criteria, config=cfg, html=args.html)
-    else:
-        if scene is None:
-            raise ValidationError("the trajectory carries no scene (not a tbbf retime output of a solve)",
-                                  file=args.trajectory, field="SCENE", expected="a scene .json argument")
-        report = simulate(scene, traj, criteria=criteria, config=cfg, html=args.html)
+    if "handoff" not in traj.meta and scene is None:
+        raise ValidationError("the trajectory carries no scene (not a tbbf retime output of a solve)",
+                              file=args.trajectory, field="SCENE", expected="a scene .json argument")
+    with progress_bar("simulating", unit="s", console=console, waiting="building the simulation ...",
+                      enabled=bars_wanted()) as progress:
+        if "handoff" in traj.meta:
+            report, criteria = simulate_stage(traj, scene=scene, criteria=criteria, config=cfg, html=args.html,
+                                              progress=progress)
+        else:
+            report = simulate(scene, traj, criteria=criteria, config=cfg, html=args.html, progress=progress)
     _print_criteria(console, report)
     m = report.metrics
     if "real_time_factor" in m:
@@ -233,6 +247,7 @@ def cmd_simulate(args) -> int:
 def cmd_export(args) -> int:
     from rich.console import Console
 
+    from tbbf_planner.errors import TbbfError
     from tbbf_planner.export import export_trajectory
     from tbbf_planner.trajectory import TimedTrajectory
 
@@ -240,7 +255,13 @@ def cmd_export(args) -> int:
     traj_file = src / "trajectory.npz" if src.is_dir() else src
     traj = TimedTrajectory.load(traj_file)
     out = Path(args.output) if args.output else traj_file.with_name(f"trajectory_{args.rate:g}hz.{args.format}")
-    written = export_trajectory(traj, out, fmt=args.format, rate_hz=args.rate, overwrite=args.overwrite)
+    try:
+        written = export_trajectory(traj, out, fmt=args.format, rate_hz=args.rate, overwrite=args.overwrite)
+    except TbbfError as e:  # name the trajectory the error is about
+        if e.file is not None:
+            raise
+        raise type(e)(e.message, file=traj_file, field=e.field, frame=e.frame, therblig=e.therblig,
+                      expected=e.expected) from None
     Console().print(f"wrote {written} ({args.format}, {args.rate:g} Hz, {traj.duration:.2f} s, within the "
                     f"limits it was planned under)")
     return 0
@@ -257,6 +278,9 @@ def register(sub) -> None:
                    help="result folder (joint_path.npz, report.json, trajectory.npz, sim_report.json, plots)")
     p.add_argument("--backend", choices=("casadi", "drake"), default=None, help="default: the problem's")
     p.add_argument("--max-iter", type=positive_int, default=None, help="solver iteration limit")
+    p.add_argument("--time-limit", type=positive_float, default=None, metavar="S",
+                   help="time budget of the transfer, s of CPU time (default: the problem's "
+                        "backend.options.time_limit, else 30)")
     p.add_argument("--no-diagnose", action="store_true", help="skip relaxing families on failure")
     p.add_argument("--no-sim", action="store_true", help="skip the Drake simulation check")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 import json
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -70,6 +71,21 @@ def _load_npz(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dict]
         raise ValidationError(f"this is a {meta.get('kind', 'unknown')!r} file", file=path, field="kind",
                               expected=kind)
     return data, meta
+
+
+@contextmanager
+def _in_file(path: str | Path):
+    """A :class:`ValidationError` raised inside names ``path`` when it names no file itself; a missing
+    array is one too."""
+    try:
+        yield
+    except ValidationError as e:
+        if e.file is not None:
+            raise
+        raise ValidationError(e.message, file=path, field=e.field, frame=e.frame, therblig=e.therblig,
+                              expected=e.expected) from None
+    except KeyError as e:
+        raise ValidationError(f"missing entry {e}", file=path, expected="a file written by tbbf_planner") from None
 
 
 def npz_kind(path: str | Path) -> str | None:
@@ -195,10 +211,11 @@ class JointPath:
     @classmethod
     def load(cls, path: str | Path) -> JointPath:
         data, meta = _load_npz(path, "joint_path")
-        return cls(q=data["q"], t_demo=data["t_demo"], segment=data["segment"].astype(np.int64),
-                   segments=tuple(Segment.from_dict(s) for s in meta["segments"]),
-                   wrench_W=data.get("wrench_W"), events=tuple(GripperEvent.from_dict(e) for e in meta["events"]),
-                   meta=meta.get("meta", {})).validate()
+        with _in_file(path):
+            return cls(q=data["q"], t_demo=data["t_demo"], segment=data["segment"].astype(np.int64),
+                       segments=tuple(Segment.from_dict(s) for s in meta["segments"]),
+                       wrench_W=data.get("wrench_W"), events=tuple(GripperEvent.from_dict(e) for e in meta["events"]),
+                       meta=meta.get("meta", {})).validate()
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,7 +289,9 @@ class TimedTrajectory:
     @classmethod
     def load(cls, path: str | Path) -> TimedTrajectory:
         data, meta = _load_npz(path, "timed_trajectory")
-        return cls(t=data["t"], q=data["q"], dq=data["dq"], ddq=data["ddq"], segment=data["segment"].astype(np.int64),
-                   segments=tuple(Segment.from_dict(s) for s in meta["segments"]),
-                   events=tuple(GripperEvent.from_dict(e) for e in meta["events"]), meta=meta.get("meta", {}),
-                   wrench_W=data.get("wrench_W")).validate()
+        with _in_file(path):
+            return cls(t=data["t"], q=data["q"], dq=data["dq"], ddq=data["ddq"],
+                       segment=data["segment"].astype(np.int64),
+                       segments=tuple(Segment.from_dict(s) for s in meta["segments"]),
+                       events=tuple(GripperEvent.from_dict(e) for e in meta["events"]), meta=meta.get("meta", {}),
+                       wrench_W=data.get("wrench_W")).validate()

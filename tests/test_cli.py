@@ -50,3 +50,36 @@ def test_bad_input_is_one_line_error(tmp_path, capsys):
     np.savez(bad, states=np.zeros((3, 5)), t=np.arange(3.0))
     assert main(["inspect", str(bad)]) == 2
     assert "states" in capsys.readouterr().err
+
+
+def test_progress_bars_only_on_a_terminal_and_not_when_quiet():
+    import io
+
+    from rich.console import Console
+
+    from tbbf_planner.progress import bars_wanted, progress_bar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert bars_wanted(stream=Tty()) and not bars_wanted(stream=io.StringIO())
+    assert not bars_wanted(quiet=True, stream=Tty()) and not bars_wanted(json=True, stream=Tty())
+    with progress_bar("simulating", enabled=False) as cb:
+        assert cb is None
+    buf = io.StringIO()
+    with progress_bar("simulating", enabled=True, unit="s", console=Console(file=buf, force_terminal=True, width=100),
+                      waiting="solving ...") as cb:
+        for k in range(5):
+            cb(k * 1.5, 6.0)
+    text = buf.getvalue()
+    assert "simulating" in text and "6.0/6.0 s" in text
+
+
+def test_solve_json_prints_no_bar(tmp_path, capsys):
+    """--json: stdout is the JSON document alone (no bar, no verdict line), even for a bad problem."""
+    bad = tmp_path / "p.yaml"
+    bad.write_text("demo: [1, 2\n")
+    assert main(["solve", str(bad), "-o", str(tmp_path / "out"), "--json"]) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and "p.yaml" in out.err

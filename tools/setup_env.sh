@@ -3,6 +3,31 @@
 # Idempotent: a complete .venv is left as it is (a stamp file records the pyproject it was built from).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+# A Chromium for the HTML replay's browser test (tests/sim/test_replay_browser.py, driven by playwright
+# from the test extra; playwright's own browser download is not used). Without one that test skips.
+install_browser() {
+  local b
+  for b in chromium chromium-browser google-chrome; do
+    command -v "$b" >/dev/null 2>&1 && return 0
+  done
+  if ! command -v apt-get >/dev/null 2>&1; then
+    echo "[setup] no apt-get: no Chromium installed (the browser test will skip)" >&2; return 0
+  fi
+  local sudo=""
+  if [ "$(id -u)" -ne 0 ]; then
+    if command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then sudo="sudo -n"; else
+      echo "[setup] not root and no sudo: no Chromium installed (the browser test will skip)" >&2; return 0
+    fi
+  fi
+  echo "[setup] installing chromium with apt-get" >&2
+  { $sudo apt-get update -qq && $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } >/dev/null \
+    || echo "[setup] apt-get install chromium failed (the browser test will skip)" >&2
+}
+if [ "${1:-}" = "--browser" ]; then
+  install_browser
+  exit 0
+fi
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 VENV=.venv
@@ -24,6 +49,7 @@ if $VENV/bin/python -m pip show opencv-python >/dev/null 2>&1; then
   hv=$($VENV/bin/python -m pip show opencv-python-headless | sed -n 's/^Version: //p')
   $PIP install --quiet --force-reinstall --no-deps "opencv-python-headless==$hv"
 fi
+install_browser
 $VENV/bin/python -c "import cv2, pydrake, pinocchio, casadi, toppra, ruckig, torch, torchvision, ultralytics, skimage" 
 echo "$want" > "$STAMP"
 echo "[setup] $VENV ready" >&2

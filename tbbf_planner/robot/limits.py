@@ -82,7 +82,11 @@ class PandaLimits:
         Raises:
             ModelError: the file is missing, not YAML, or an entry is missing / of the wrong length /
                 not finite / of the wrong sign; the error names the field (e.g. ``joints.jerk_max``).
+            ValidationError: ``path`` is not a str, Path or None.
         """
+        from tbbf_planner._validate import check_type
+
+        check_type(path, (str, Path, type(None)), "path", "a limits file path (str or Path) or None")
         return _load_cached(Path(path).resolve() if path is not None else LIMITS_YAML)
 
     def clip_q(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:

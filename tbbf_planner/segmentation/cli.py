@@ -61,7 +61,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg = replace(cfg, feature_set=args.feature_set)
     console.print(f"training {args.model} (seed {args.seed}) on {len(data.train)} demonstrations, "
                   f"validating on {len(data.val)}, testing on {len(data.test)}")
-    res = train_model(data, args.model, args.seed, cfg)
+    from tbbf_planner.progress import bars_wanted, progress_bar
+
+    with progress_bar(f"training {args.model}", unit="epochs", console=console, enabled=bars_wanted()) as progress:
+        res = train_model(data, args.model, args.seed, cfg, progress=progress)
     scores = evaluate_model(res.model, data.test)
     out = save_checkpoint(res.model, args.out, {"test_metrics": scores.row(), "per_task_recall": scores.per_task_recall})
     console.print(f"{res.stopped} after {len(res.history)} epochs ({res.train_time_s:.0f} s); test weighted recall "

@@ -129,6 +129,10 @@ def segment(demo: Demonstration, model=None, *, threads: int | None = INFERENCE_
             from tbbf_planner.segmentation.train import load_checkpoint
 
             model = load_checkpoint(model)
+        from tbbf_planner._validate import check_type
+        from tbbf_planner.demo import Demonstration
+
+        check_type(demo, Demonstration, "demo", "a Demonstration")
         demo.validate()
         work = demo
         if abs(demo.rate_hz / RATE_HZ - 1.0) > 1e-3:

@@ -128,8 +128,10 @@ def _loss(net, x, y, m):
     return total / len(outs), outs[-1]
 
 
-def train_model(data: SplitDataset, model_name: str, seed: int, config: TrainConfig | None = None) -> TrainResult:
-    """Train ``model_name`` on ``data.train`` with early stopping on ``data.val`` (deterministic for ``seed``)."""
+def train_model(data: SplitDataset, model_name: str, seed: int, config: TrainConfig | None = None,
+                progress=None) -> TrainResult:
+    """Train ``model_name`` on ``data.train`` with early stopping on ``data.val`` (deterministic for ``seed``).
+    ``progress(done, total)``, if given, is called after each epoch with the epochs done and ``max_epochs``."""
     import torch
 
     from tbbf_planner.segmentation.models import build_model
@@ -175,6 +177,8 @@ def train_model(data: SplitDataset, model_name: str, seed: int, config: TrainCon
         history.append({"epoch": epoch, "train_loss": tr_loss / len(Xtr), "val_loss": vl, "val_acc": vacc})
         logger.info("%s seed %d epoch %d: train %.4f val %.4f acc %.4f", model_name, seed, epoch,
                     tr_loss / len(Xtr), vl, vacc)
+        if progress is not None:
+            progress(epoch + 1, cfg.max_epochs)
         if vl < best - 1e-5:
             best, best_epoch, bad = vl, epoch, 0
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}

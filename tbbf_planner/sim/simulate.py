@@ -16,6 +16,10 @@ is, as a real gripper would leave it. Each close event's outcome is reported in
 "moved"), the weld's residual (m, deg) and the grasp check's figures (``grasp_offset``,
 ``grasp_tilt_deg``, ...). The weld is switched off at the matching open.
 
+Objects the plan never acts on sleep, held at their scene poses, until something comes within
+``SimConfig.sleep_margin`` of them (:mod:`tbbf_planner.sim.sleep`; ``metrics['woken']``: when each woke,
+``metrics['asleep_at_end']``: those that slept all run).
+
 The run logs every ``SimConfig.log_dt``: joint tracking error, applied arm torques and the limits they
 are checked against, finger openings, the net contact force on the hand and the held object from the
 environment, contacts of the robot (or the held object) with every other object, and all object
@@ -88,7 +92,8 @@ def _check_inputs(scene, traj, limits) -> None:
 
 
 def simulate(scene, traj, *, criteria: SuccessCriteria | None = None, config: SimConfig | None = None,
-             html: str | Path | None = None, limits: PandaLimits | None = None) -> SimReport:
+             html: str | Path | None = None, limits: PandaLimits | None = None,
+             progress=None) -> SimReport:
     """Simulate ``traj`` in ``scene`` and check ``criteria``.
 
     Args:
@@ -101,6 +106,8 @@ def simulate(scene, traj, *, criteria: SuccessCriteria | None = None, config: Si
         limits: the Panda's limits the simulated robot is built with and checked against (the torque
             ratio's ``tau_max``, in the log and the criteria); default the datasheet's
             (:meth:`PandaLimits.load`).
+        progress: if given, called as ``progress(done, total)`` (simulated seconds) as the run advances,
+            once per logged sample (``SimConfig.log_dt``), and with ``done == total`` at the end.
 
     Returns:
         :class:`SimReport`; SIM_ERROR (with ``diagnosis``) if the simulation could not be built or run.
@@ -130,7 +137,7 @@ def simulate(scene, traj, *, criteria: SuccessCriteria | None = None, config: Si
 
         sim = build_diagram(scene, traj, cfg, grasps, X_HOs, meshcat=meshcat, limits=limits)
         t_build = time.perf_counter() - t_wall0
-        log_, metrics = _run(sim, scene, traj, cfg)
+        log_, metrics = _run(sim, scene, traj, cfg, progress)
     except TbbfError:
         raise
     except Exception as exc:  # noqa: BLE001 - Drake raises RuntimeError subclasses; report, never crash
@@ -140,10 +147,9 @@ def simulate(scene, traj, *, criteria: SuccessCriteria | None = None, config: Si
     metrics["build_time"] = t_build
     report = evaluate(criteria, log_, seg_times, metrics)
     if html is not None:
-        from tbbf_planner.io import atomic_write_bytes
+        from tbbf_planner.sim.replay import write_replay
 
-        sim.visualizer.PublishRecording()
-        out = atomic_write_bytes(html, meshcat.StaticHtml().encode("utf-8"))
+        out = write_replay(meshcat, sim.visualizer, scene, html)
         report = SimReport(report.status, report.criteria, report.segments, report.contacts, report.diagnosis,
                            report.metrics, report.log, str(out))
     log.info("simulate: %s in %.1f s wall for %.1f s sim (x%.1f real time)", report.status.value,
@@ -250,7 +256,7 @@ def _start(sim, scene, traj, cfg: SimConfig):
     plant.SetVelocities(pc, panda.model_instance, np.r_[dq0, 0.0, 0.0])
     for o in scene.objects:
         plant.SetFreeBodyPose(pc, sim.bodies[o.name], RigidTransform(np.asarray(o.X_WO)))
-    for w in sim.welds:
+    for w in (*sim.welds, *sim.sleepers):  # the sleepers' holds go on in _run (Sleepers.start)
         plant.SetConstraintActiveStatus(pc, w.constraint, False)
     if sim.visualizer is not None:
         sim.visualizer.StartRecording(False)
@@ -258,14 +264,20 @@ def _start(sim, scene, traj, cfg: SimConfig):
     return simulator, root, pc
 
 
-def _run(sim, scene, traj, cfg: SimConfig) -> tuple[SimLog, dict]:
+def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]:
     """Run the built diagram ``sim`` over ``traj`` and ``settle_time`` beyond: switch the welds at their
-    close and open times, log every ``log_dt``. Returns the log and the run's metrics.
+    close and open times, log every ``log_dt`` (and call ``progress(done, total)``, simulated s, if given).
+    Returns the log and the run's metrics.
 
     Raises:
         RuntimeError: the state became non-finite, or the run passed ``max_wall_time``.
     """
+    from tbbf_planner.sim.sleep import Sleepers
+
     simulator, root, pc = _start(sim, scene, traj, cfg)
+    table = sim.plant.GetCollisionGeometriesForBody(sim.plant.world_body())
+    sleepers = Sleepers(sim.plant, sim.scene_graph, sim.sleepers, table, cfg.sleep_margin or 0.0)
+    sleepers.start(root)
     t_end = float(traj.t[-1]) + cfg.settle_time
     n = int(math.floor((t_end - traj.t[0]) / cfg.log_dt + 1e-9)) + 1
     times = traj.t[0] + cfg.log_dt * np.arange(n)
@@ -287,12 +299,15 @@ def _run(sim, scene, traj, cfg: SimConfig) -> tuple[SimLog, dict]:
             si += 1
         if tl > root.get_time():
             simulator.AdvanceTo(float(tl))
+        sleepers.update(root)  # wake the resting objects something has come near
         q = rec.record(i, pc, grip.held)
         if not np.all(np.isfinite(q)):
             raise RuntimeError(f"the state became non-finite at t = {tl:.3f} s")
         if cfg.max_wall_time is not None and time.perf_counter() - t0 > cfg.max_wall_time:
             raise RuntimeError(f"stopped after {cfg.max_wall_time:.0f} s of wall-clock time at simulated "
                                f"t = {tl:.2f} of {times[-1]:.2f} s (SimConfig.max_wall_time)")
+        if progress is not None:
+            progress(float(tl - times[0]), float(times[-1] - times[0]))
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     sim_time = float(times[-1] - times[0])
@@ -300,5 +315,6 @@ def _run(sim, scene, traj, cfg: SimConfig) -> tuple[SimLog, dict]:
     metrics = {"sim_time": sim_time, "wall_time": wall, "real_time_factor": sim_time / max(wall, 1e-9),
                "cpu_time": cpu, "real_time_factor_cpu": sim_time / max(cpu, 1e-9),
                "time_step": cfg.time_step, "contact_approximation": cfg.contact.approximation,
-               "log_dt": cfg.log_dt, "weld_snap": grip.snaps}
+               "log_dt": cfg.log_dt, "weld_snap": grip.snaps, "woken": dict(sleepers.woken),
+               "asleep_at_end": sorted(sleepers.asleep)}
     return rec.log(times, q_des), metrics

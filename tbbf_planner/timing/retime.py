@@ -93,6 +93,9 @@ def retime(path: JointPath, *, config: TimingConfig | None = None, kin=None, lim
         :class:`TimingResult`; a failure is a status with a message, not an exception.
     """
     t_start = time.perf_counter()
+    from tbbf_planner._validate import check_type
+
+    check_type(path, JointPath, "path", "a JointPath")
     cfg = config or TimingConfig()
     path.validate()
     if kin is None:

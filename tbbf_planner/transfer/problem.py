@@ -565,6 +565,10 @@ def make_problem(demo: Demonstration, new_poses: Mapping[str, Any] | Scene, *,
         segmenter: for ``"predict"``, as for :func:`load_problem`.
         demo_spec: where the demo came from, for :func:`save_problem` (default: its source file, if any).
     """
+    from tbbf_planner._validate import check_type
+    from tbbf_planner.demo import Demonstration
+
+    check_type(demo, Demonstration, "demo", "a Demonstration")
     if segments is None or isinstance(segments, (str, Mapping)):
         sspec = segments_spec(segments, None, Path.cwd())
         if sspec.kind == "predict" and segmenter is not None:
