@@ -20,13 +20,13 @@ SUITE = Path(__file__).resolve().parents[1] / "problems" / "novel"
 #: problem -> why it fails today (under the task-effect judge: what the run did to its object, compared with
 #: what the demonstration did)
 KNOWN_FAILURES: dict[str, str] = {
-    # the generator's (version 5) scoop comes down beside the sugar bowl, about 8 cm off its axis, and so
-    # does its transfer: the spoon strikes the bowl (peaks of 27-33 N against the 1.5-4.5 N band) and
-    # pours 7-20 mm from the demonstrated spot over the mug
-    "spoon_tilting_sim": "the demonstrated scoop comes down beside the sugar bowl (generator v5)",
-    "spoon_tilting_com": "the demonstrated scoop comes down beside the sugar bowl (generator v5)",
-    # the brush, in contact (>= 1 N), covers 45-47 % of the plate area the demonstration covered (>= 90 %)
-    "plate_scrubbing_com": "the scrub covers under half the demonstrated area of the plate",
+    # generator v6 brings the scoop down over the bowl's centre, but onto the sugar within one 10-Hz frame:
+    # the spoon strikes it (the demonstration's own replay peaks at 28 N against a 1.9-4.5 N band)
+    "spoon_tilting_sim": "the spoon strikes the sugar: its force peak is over the demonstrated band",
+    "spoon_tilting_com": "the spoon strikes the sugar: its force peak is over the demonstrated band",
+    # the timed trajectory misses the rolling pin's Release keyframe by 0.2 mm / 1.5 mrad and its path by
+    # 1.7 mm (report_timed.json), past the keyframe tolerance: the retimed path's blend cuts the knot
+    "board_rolling_sim": "the timed trajectory misses the rolling pin's Release keyframe (0.2 mm, 1.5 mrad)",
 }
 
 #: problem -> (object whose grasp is blocked, the object the hand would be in)

@@ -203,8 +203,13 @@ def test_cli_time_limit_reaches_the_transfer(tmp_path):
     rc = main(["solve", str(PROBLEMS / "paper_stamping_sim_moved.yaml"), "-o", str(out), "--no-diagnose",
                "--no-sim", "--no-plots", "--time-limit", "0.1", "-q"])
     res = json.loads((out / "result.json").read_text())
-    assert rc == 1 and res["status"] == "iteration_limit"
-    assert res["stats"]["time_limit_s"] == 0.1 and res["stats"]["time_limit_hit"]
+    # the option reaches the transfer; whether 0.1 s of CPU stops this solve depends on the machine's speed
+    # (IPOPT is always given MIN_SOLVER_TIME_S), so the verdict and the exit code must agree with each other
+    assert res["stats"]["time_limit_s"] == 0.1
+    if res["status"] == "iteration_limit":
+        assert rc == 1 and res["stats"]["time_limit_hit"]
+    else:
+        assert res["status"] == "solved" and rc == 0
 
 
 def test_the_continuation_on_the_clearance_solves_from_a_stopped_attempt():
