@@ -179,19 +179,23 @@ def test_a_between_knot_failure_alone_is_not_diagnosed_by_relaxing_families():
     assert diagnose_families(prob, plan, None, None, None, "casadi", {}, rep) == ([], [])
 
 
-def test_the_time_budget_stops_the_attempts_and_the_solver():
+def test_the_time_budget_stops_the_attempts_and_the_solver(monkeypatch):
     """A budget too small for the moved stamp: IPOPT is given what is left (its own CPU-time limit stops
     it), no retry and no diagnosis trial starts, and the verdict is the iteration / time limit with the
-    families violated at the last iterate."""
+    families violated at the last iterate. (The solver's least allotment is lowered to 10 ms so that no
+    machine is fast enough to reach a feasible iterate in it.)"""
+    import tbbf_planner.transfer.backends as backends
+
+    monkeypatch.setattr(backends, "MIN_SOLVER_TIME_S", 0.01)
     prob = load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml")
-    r = solve(prob, time_limit=0.1)
+    r = solve(prob, time_limit=0.01)
     assert r.status is TransferStatus.ITERATION_LIMIT, r.message
-    assert r.stats["time_limit_hit"] and r.stats["time_limit_s"] == 0.1 and r.stats["time_clock"] == "cpu"
+    assert r.stats["time_limit_hit"] and r.stats["time_limit_s"] == 0.01 and r.stats["time_clock"] == "cpu"
     assert r.stats["raw_status"] == "Maximum_CpuTime_Exceeded"
     assert r.stats["attempts"] == 1 and r.blocking["families_blocking"] == [] and r.blocking["families"]
     assert "time limit" in r.message
     # on the wall clock: IPOPT's wall-time limit is set too
-    w = solve(prob, time_limit=0.1, time_clock="wall", diagnose=False)
+    w = solve(prob, time_limit=0.01, time_clock="wall", diagnose=False)
     assert w.status is TransferStatus.ITERATION_LIMIT and w.stats["time_clock"] == "wall"
     assert w.stats["raw_status"] in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
 
