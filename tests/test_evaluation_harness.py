@@ -31,7 +31,7 @@ def test_a_trial_is_a_function_of_task_scenario_and_seed():
     assert fixed.demonstration_seed == 0 and fixed.layout_seed_used == 1003
 
 
-@pytest.mark.parametrize("kwargs, field", [({"poses": "registered"}, "--poses"), ({"segments": "gt"}, "--segments"),
+@pytest.mark.parametrize("kwargs, field", [({"poses": "gt"}, "--poses"), ({"segments": "gt"}, "--segments"),
                                            ({"layouts": "any"}, "--layouts"), ({"cap_s": 0.0}, "--cap"),
                                            ({"cpu_cap_s": math.inf}, "--cpu-cap"),
                                            ({"max_iter": 0}, "--max-iter")])
@@ -52,7 +52,7 @@ def test_bad_trials_are_named_errors(args, field):
 def test_the_verb_refuses_bad_arguments_with_exit_status_2(tmp_path, capsys):
     from tbbf_planner.cli import main
 
-    for extra in (["--poses", "registered"], ["--seeds", "4:2"], ["--tasks", "novel,juggling"],
+    for extra in (["--seeds", "4:2"], ["--tasks", "novel,juggling"],
                   ["--seeds", "0:3", "--trials", "2"]):
         assert main(["evaluate", *extra, "-o", str(tmp_path / "x")]) == 2
         assert "tbbf: error: field '--" in capsys.readouterr().err

@@ -2,8 +2,11 @@
 
 ``tbbf evaluate --tasks novel --scenarios sim com --seeds 0:10 --segments oracle --layouts geometric -o OUT``
 runs every (task, scenario, seed) through :mod:`tbbf_planner.evaluation.harness` and writes
-``OUT/trials.csv`` and ``OUT/summary.md`` (:mod:`tbbf_planner.evaluation.tables`). Nothing heavy is
-imported until the verb runs.
+``OUT/trials.csv`` and ``OUT/summary.md`` (:mod:`tbbf_planner.evaluation.tables`); ``--workers N`` / ``--ray``
+run trials at once (:mod:`tbbf_planner.evaluation.pool`), ``--methods`` runs several methods on the same
+trials into ``OUT/<method>/`` and writes Table III (:mod:`tbbf_planner.evaluation.table3`), ``--attribute``
+writes the failures by module (:mod:`tbbf_planner.evaluation.attribution`). Nothing heavy is imported until
+the verb runs.
 """
 
 from __future__ import annotations
@@ -69,48 +72,104 @@ def _shard(text: str) -> tuple[int, int]:
     return i, n
 
 
-def cmd_evaluate(args) -> int:
-    from rich.console import Console
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                               TimeRemainingColumn)
+def _methods(arg: str | None) -> list[str] | None:
+    """The methods of ``--methods a,b`` (validated), or None without the option."""
+    if arg is None:
+        return None
+    from tbbf_planner.errors import ValidationError
+    from tbbf_planner.evaluation.harness import _check_method
 
-    from tbbf_planner.evaluation.harness import EvaluationConfig, plan_trials, run_evaluation
-    from tbbf_planner.evaluation.tables import write_tables
+    names: list[str] = []
+    for m in (x.strip() for x in arg.split(",")):
+        if m and m not in names:
+            _check_method(m)
+            names.append(m)
+    if not names:
+        raise ValidationError(f"--methods {arg!r}", field="--methods", expected="one method name or more")
+    return names
 
-    config = EvaluationConfig(segments=args.segments, poses=args.poses, layouts=args.layouts,
-                              simulate=not args.no_sim, cap_s=args.cap, cpu_cap_s=args.cpu_cap,
-                              max_iter=args.max_iter)
-    trials = plan_trials(_tasks(args.tasks), args.scenarios, parse_seeds(args.seeds, args.trials))
-    out = Path(args.output)
-    console = Console()
+
+def _with_bar(console, label: str, run):
+    """``run(progress)`` with a bar (trials done / failed / ETA) on a terminal, one line per trial otherwise."""
     failed = [0]
 
     def line(done: int, total: int, row: dict | None) -> str:
-        if row is not None and not row["success"] and row["verdict"] != "planned":
-            failed[0] += 1
         if row is None:
-            return f"{total} trials to run"
-        return (f"{done}/{total} {row['task']} {row['scenario']} seed {row['seed']}: {row['verdict']}"
+            return f"{label}: {total} trials to run"
+        if not row["success"] and row["failed_stage"]:
+            failed[0] += 1
+        return (f"{label} {done}/{total} {row['task']} {row['scenario']} seed {row['seed']}: {row['verdict']}"
                 + (f" ({row['failed_stage']}: {row['failure'][:80]})" if row["failed_stage"] else ""))
 
     if not sys.stdout.isatty():  # a log: one line per trial
-        rows = run_evaluation(trials, config, out, shard=args.shard,
-                              progress=lambda d, n, r: console.print(line(d, n, r), highlight=False))
-    else:
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("[red]{task.fields[failed]} failed"), TimeElapsedColumn(), TimeRemainingColumn(),
-                      console=console) as prog:
-            bar = prog.add_task("trials", total=None, failed=0)
+        return run(lambda d, n, r: console.print(line(d, n, r), highlight=False))
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
 
-            def progress(done: int, total: int, row: dict | None) -> None:
-                what = line(done, total, row)
-                prog.update(bar, completed=done, total=total, failed=failed[0], description=what[:70])
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("[red]{task.fields[failed]} failed"), TimeElapsedColumn(), TimeRemainingColumn(),
+                  console=console) as prog:
+        bar = prog.add_task(label, total=None, failed=0)
 
-            rows = run_evaluation(trials, config, out, shard=args.shard, progress=progress)
-    csv_path, md_path = write_tables(rows, out, planned=len(trials), config=config.to_dict())
-    console.print(md_path.read_text(), markup=False, highlight=False, soft_wrap=True)
-    console.print(f"{len(rows)} of {len(trials)} trials done; wrote {csv_path} and {md_path}")
+        def progress(done: int, total: int, row: dict | None) -> None:
+            what = line(done, total, row)
+            prog.update(bar, completed=done, total=total, failed=failed[0], description=what[:70])
+
+        return run(progress)
+
+
+def cmd_evaluate(args) -> int:
+    from rich.console import Console
+
+    from tbbf_planner.evaluation.harness import EvaluationConfig, plan_trials, run_evaluation
+    from tbbf_planner.evaluation.tables import write_tables
+    from tbbf_planner.machine import describe_machine
+
+    config = EvaluationConfig(segments=args.segments, poses=args.poses, layouts=args.layouts,
+                              simulate=not args.no_sim, cap_s=args.cap, cpu_cap_s=args.cpu_cap,
+                              max_iter=args.max_iter, bindings=args.bindings)
+    methods = _methods(args.methods)
+    trials = plan_trials(_tasks(args.tasks), args.scenarios, parse_seeds(args.seeds, args.trials))
+    out = Path(args.output)
+    console = Console()
+    machine = describe_machine()
+    pool = {"workers": args.workers, "ray": args.ray}
+    results: dict[str, list[dict]] = {}
+    for method in methods or [config.method]:
+        cfg = config.replace(method=method)
+        mout = out / method if methods else out
+        rows = _with_bar(console, method, lambda p, c=cfg, o=mout: run_evaluation(trials, c, o, shard=args.shard,
+                                                                                 progress=p, **pool))
+        csv_path, md_path = write_tables(rows, mout, planned=len(trials), config=cfg.to_dict(), machine=machine)
+        console.print(md_path.read_text(), markup=False, highlight=False, soft_wrap=True)
+        console.print(f"{method}: {len(rows)} of {len(trials)} trials done; wrote {csv_path} and {md_path}")
+        if args.attribute:
+            _attribute(console, trials, cfg, mout, rows, pool, machine)
+        results[method] = rows
+    if methods:
+        from tbbf_planner.evaluation.table3 import write_table3
+
+        paths = write_table3(results, out, planned=len(trials), machine=machine, modes=_modes(config))
+        console.print(paths[0].read_text(), markup=False, highlight=False, soft_wrap=True)
+        console.print("wrote " + ", ".join(str(p) for p in paths))
     return 0
+
+
+def _modes(cfg) -> str:
+    return (f"segments {cfg.segments}, poses {cfg.poses}, layouts {cfg.layouts}"
+            + ("" if cfg.simulate else ", not simulated"))
+
+
+def _attribute(console, trials, cfg, out: Path, rows, pool, machine: str) -> None:
+    from tbbf_planner.evaluation.attribution import attribute_failures, write_failures
+
+    def run(p):
+        return attribute_failures(trials, cfg, out, rows, progress=lambda m, d, n, r: p(d, n, r), **pool)
+
+    failures = _with_bar(console, f"{cfg.method} attribution", run)
+    paths = write_failures(failures, rows, out, machine=machine, modes=f"{cfg.method}: {_modes(cfg)}")
+    console.print(paths[2].read_text(), markup=False, highlight=False, soft_wrap=True)
+    console.print("wrote " + ", ".join(str(p) for p in paths))
 
 
 def register(sub) -> None:
@@ -126,14 +185,28 @@ def register(sub) -> None:
     ev.add_argument("--segments", choices=("oracle", "predict"), default="oracle",
                     help="ground-truth labels or the shipped MGSF")
     ev.add_argument("--poses", choices=("oracle", "registered"), default="oracle",
-                    help="the new layout's true poses ('registered' needs the perception stage: refused for now)")
+                    help="the new layout's true poses, or 'registered': found in its rendered image (plan on the "
+                         "perceived scene, judge in the true one)")
     ev.add_argument("--layouts", choices=("planner", "geometric"), default="geometric",
                     help="layouts the planner's reachability check accepts, or the arm's reach and non-overlap alone")
+    ev.add_argument("--bindings", choices=("rule", "oracle"), default="rule",
+                    help="predicted segments bound to objects by the binding rule, or to the true objects")
     ev.add_argument("--no-sim", action="store_true", help="plan and retime only (no verdict of success)")
     ev.add_argument("--cpu-cap", type=positive_float, default=900.0,
                     help="CPU-time cap per trial, s (900): a trial's process is stopped past it")
     ev.add_argument("--cap", type=positive_float, default=3600.0, help="wall-clock cap per trial, s (3600)")
     ev.add_argument("--max-iter", type=positive_int, default=None, help="the transfer solver's iteration limit")
+    ev.add_argument("--workers", type=positive_int, default=1,
+                    help="trials at once on this machine (each in its own capped process; default 1)")
+    ev.add_argument("--ray", nargs="?", const=True, default=False, metavar="ADDRESS",
+                    help="run the trials as Ray tasks: on a local Ray instance, or on the cluster at ADDRESS "
+                         "(needs the 'ray' extra)")
+    ev.add_argument("--methods", default=None,
+                    help="methods run on the same trials, comma-separated (tbbf and the baselines): "
+                         "OUT/<method>/ each, and OUT/table3.md/.csv/.png comparing them")
+    ev.add_argument("--attribute", action="store_true",
+                    help="re-run each failed trial with each predicted module replaced by ground truth and "
+                         "write OUT/failures.md/.csv (the failures by module)")
     ev.add_argument("--shard", type=_shard, default=(0, 1),
                     help="i/n: run the i-th of every n uncached trials (n processes on one -o)")
     ev.add_argument("-o", "--output", required=True, help="output folder")

@@ -6,9 +6,13 @@ own seed for the lighting of the new scene's image, so any trial is reproduced f
 ``trials.csv``. An :class:`EvaluationConfig` says where the planner's inputs come from:
 
 - ``segments``: ``oracle`` (the generator's ground-truth labels) or ``predict`` (the shipped MGSF);
-- ``poses``: ``oracle`` (the new layout's true object poses). ``registered`` (poses found again in the
-  new image by the registration stage) is the seam the perception work fills: refused today with a named
-  error, before any trial runs;
+- ``poses``: ``oracle`` (the new layout's true object poses) or ``registered`` (the new layout rendered
+  as an RGB-D image under the trial's lighting, the demonstration registered against it, the problem
+  built on the perceived scene and the simulation judged in the true one:
+  :mod:`tbbf_planner.evaluation.registered`; a failed registration is a failed trial of stage
+  ``registration``);
+- ``bindings``: ``rule`` (predicted segments bound to objects by the binding rule, the context matching)
+  or ``oracle`` (each bound to the object of the true segment it overlaps most);
 - ``layouts``: ``planner`` (layouts the planner's own reachability check accepts,
   :func:`~tbbf_planner.evaluation.suite.new_layout_poses`) or ``geometric`` (the arm's reach and
   non-overlap alone, :data:`~tbbf_planner.data.layouts.GEOMETRIC_WORKSPACE`); a layout the planner then
@@ -17,14 +21,18 @@ own seed for the lighting of the new scene's image, so any trial is reproduced f
 Each trial runs in its own process (``python -m tbbf_planner.evaluation.harness TRIAL_DIR``) into its own
 folder ``OUT/trials/KEY/`` (``trial.json``: the seeds, the modes and the lighting; ``problem.yaml``; the
 pipeline's run folder ``run/``), under a CPU-time cap and a wall-clock cap: a trial past either is
-stopped and counted as a ``timeout`` of the stage it was in. Its row is cached in ``OUT/trials/KEY.json``, so a rerun resumes;
-``shard = (i, n)`` runs the i-th of every n uncached trials, so n processes can share one ``OUT``.
+stopped and counted as a ``timeout`` of the stage it was in. Its row is cached in ``OUT/trials/KEY.json``,
+so a rerun resumes, and appended to ``OUT/trials.jsonl`` as it finishes; ``shard = (i, n)`` runs the i-th of
+every n uncached trials, so n processes can share one ``OUT``; ``workers`` trials run at once, or every
+trial is a Ray task (:mod:`tbbf_planner.evaluation.pool`). ``method`` names the planner a trial runs:
+``tbbf`` (this one) or a baseline of :mod:`tbbf_planner.baselines`, on the same problem.
 
 A failed trial is attributed to the first stage that failed (:data:`STAGES`): the demonstration, the
 layout, the segmentation, the transfer (a blocked layout included, with the objects it blocks), the
 timing (including the independent 1 kHz limit check) or the simulation (with the criteria that failed).
-:func:`attribute` is where a module attribution by oracle substitution (re-running a failed trial with one
-module's output replaced by the ground truth) plugs in.
+The attribution to a module by oracle substitution (a failed trial re-run with one module's output
+replaced by the ground truth) is :mod:`tbbf_planner.evaluation.attribution`; the evidence it reports
+(segmentation frame accuracy, keyframe boundary errors, wrong bindings) is recorded in every trial's row.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -48,13 +57,17 @@ import numpy as np
 from tbbf_planner.errors import ValidationError
 
 __all__ = ["SEGMENT_MODES", "POSE_MODES", "LAYOUT_MODES", "STAGES", "EvaluationConfig", "Trial", "plan_trials",
-           "run_trial", "run_trial_isolated", "run_evaluation", "attribute"]
+           "run_trial", "run_trial_isolated", "run_evaluation", "attribute", "boundary_errors",
+           "binding_errors", "method_names", "BINDING_MODES", "stop_live_trials"]
 
 log = logging.getLogger(__name__)
 
 SEGMENT_MODES = ("oracle", "predict")
 POSE_MODES = ("oracle", "registered")
 LAYOUT_MODES = ("planner", "geometric")
+#: how predicted segments are bound to objects: the binding rule (context matching), or each segment
+#: given the object of the true segment it overlaps most (an oracle for the attribution)
+BINDING_MODES = ("rule", "oracle")
 #: the stages of a trial in pipeline order; a failure is attributed to the first that failed
 STAGES = ("demonstration", "layout", "segmentation", "registration", "transfer", "timing", "simulation")
 
@@ -82,16 +95,18 @@ class EvaluationConfig:
     cap_s: float = 3600.0
     cpu_cap_s: float = 900.0
     max_iter: int | None = None
+    method: str = "tbbf"
+    bindings: str = "rule"
 
     def __post_init__(self) -> None:
+        _check_method(self.method)
+        if self.bindings not in BINDING_MODES:
+            raise ValidationError(f"bindings = {self.bindings!r}", field="--bindings",
+                                  expected=" or ".join(BINDING_MODES))
         for name, modes in (("segments", SEGMENT_MODES), ("poses", POSE_MODES), ("layouts", LAYOUT_MODES)):
             if getattr(self, name) not in modes:
                 raise ValidationError(f"{name} = {getattr(self, name)!r}", field=f"--{name}",
                                       expected=" or ".join(modes))
-        if self.poses == "registered":
-            raise ValidationError("poses = 'registered' needs the registration stage (ActionREG on the new "
-                                  "image), which the harness does not run yet", field="--poses",
-                                  expected="'oracle' (the new layout's true object poses)")
         for name, opt in (("cap_s", "--cap"), ("cpu_cap_s", "--cpu-cap")):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -102,9 +117,31 @@ class EvaluationConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def replace(self, **changes: Any) -> EvaluationConfig:
+        """This configuration with ``changes`` (validated again)."""
+        return dataclasses.replace(self, **changes)
+
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EvaluationConfig:
         return cls(**{f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d})
+
+
+def method_names() -> tuple[str, ...]:
+    """The methods a trial can run: ``tbbf`` (this planner) and those of :data:`tbbf_planner.baselines.METHODS`
+    where that package is importable."""
+    try:
+        from tbbf_planner.baselines import METHODS
+    except ImportError:
+        return ("tbbf",)
+    return ("tbbf", *(m for m in METHODS if m != "tbbf"))
+
+
+def _check_method(method: Any) -> None:
+    names = method_names()
+    known = len(names) > 1  # without the baselines package any identifier passes here and fails in its trial
+    if not isinstance(method, str) or not method.isidentifier() or (known and method not in names):
+        raise ValidationError(f"method = {method!r}", field="--methods", expected=" or ".join(names)
+                              if known else "'tbbf' or a method of tbbf_planner.baselines")
 
 
 def _task_index(task: str) -> int:
@@ -188,10 +225,13 @@ def plan_trials(tasks: Sequence[str], scenarios: Sequence[str], seeds: Sequence[
 # ----------------------------------------------------------------------------- one trial
 def _blank_row(trial: Trial, config: EvaluationConfig) -> dict[str, Any]:
     nan = float("nan")
-    return {**trial.to_dict(), "segments": config.segments, "poses": config.poses, "layouts": config.layouts,
+    return {**trial.to_dict(), "method": config.method, "segments": config.segments, "poses": config.poses,
+            "layouts": config.layouts, "bindings": config.bindings,
             "success": False, "verdict": "", "failed_stage": "", "failure": "", "blocked": False, "blocked_by": "",
             "transfer": "skipped", "timing": "skipped", "simulation": "skipped", "failed_criteria": "",
-            "limit_violations": "", "segment_frame_accuracy": nan, "n_segments": 0, "solve_s": nan,
+            "limit_violations": "", "segment_frame_accuracy": nan,
+            "seg_boundary_err_mean": nan, "seg_boundary_err_max": nan, "wrong_bindings": nan,
+            "wrong_binding_list": "", "n_segments": 0, "solve_s": nan,
             "retime_s": nan, "sim_wall_s": nan, "sim_cpu_s": nan, "duration_s": nan, "demo_duration_s": nan,
             "sim_rtf": nan, "sim_rtf_cpu": nan, "wall_s": nan, "cpu_s": nan}
 
@@ -203,7 +243,9 @@ def _mark(folder: Path, stage: str) -> None:
 
 def _segments(demo, config: EvaluationConfig, row: dict):
     """The segments the planner gets: None for the labels (oracle), or the shipped MGSF's (predict), with
-    the frame accuracy of the prediction against the labels."""
+    the frame accuracy of the prediction against the labels, its keyframe boundary errors and its wrong
+    bindings (:func:`binding_errors`); with ``bindings = oracle`` the predicted segments come bound to the
+    true objects (the binding rule then leaves them)."""
     if config.segments == "oracle":
         row["n_segments"] = len(demo.segments)
         return None
@@ -214,8 +256,55 @@ def _segments(demo, config: EvaluationConfig, row: dict):
     if demo.labels is not None:
         pred = segments_to_labels(segs, demo.n_frames)
         row["segment_frame_accuracy"] = float(np.mean(pred == np.asarray(demo.labels)))
+        row.update(boundary_errors(demo.segments, segs))
+        truth = _true_objects(demo.segments, segs)
+        row.update(binding_errors(demo, segs, truth))
+        if config.bindings == "oracle":
+            segs = tuple(dataclasses.replace(s, obj=o) if o is not None else s for s, o in zip(segs, truth))
     row["n_segments"] = len(segs)
     return segs
+
+
+def _true_objects(truth, predicted) -> list[str | None]:
+    """Per predicted segment, the object of the true segment it overlaps most (None where that acts on none)."""
+    out = []
+    for p in predicted:
+        best = max(truth, key=lambda t: min(t.stop, p.stop) - max(t.start, p.start), default=None)
+        overlap = 0 if best is None else min(best.stop, p.stop) - max(best.start, p.start)
+        out.append(best.obj if overlap > 0 else None)
+    return out
+
+
+def binding_errors(demo, predicted, truth_objects) -> dict[str, Any]:
+    """The binding rule's objects for the predicted segments against ``truth_objects`` (the segments with a
+    true object): how many it binds wrongly, and which (``index:therblig:bound->true``)."""
+    from tbbf_planner.transfer.binding import bind_objects
+
+    try:
+        bound = bind_objects([dataclasses.replace(s, obj=None) for s in predicted], demo)
+    except Exception as exc:  # noqa: BLE001 - evidence only: the trial's own binding reports its failure
+        log.warning("binding evidence not computed: %s", exc)
+        return {}
+    wrong = [f"{i}:{s.therblig.code}:{s.obj}->{t}" for i, (s, t) in enumerate(zip(bound, truth_objects))
+             if t is not None and s.obj != t]
+    return {"wrong_bindings": len(wrong), "wrong_binding_list": ";".join(wrong)}
+
+
+def boundary_errors(truth, predicted) -> dict[str, float]:
+    """Frames from each true segment boundary (a keyframe: where one therblig hands over to the next) to
+    the nearest predicted boundary between the same two therbligs (mean and max over the true boundaries;
+    a boundary with no such predicted one counts as the demonstration's length)."""
+    def bounds(segs):
+        segs = list(segs)
+        return [(a.therblig, b.therblig, b.start) for a, b in zip(segs, segs[1:])]
+
+    true_b, pred_b = bounds(truth), bounds(predicted)
+    horizon = max((s.stop for s in truth), default=0)
+    errs = [min((abs(f - g) for pa, pb, g in pred_b if (pa, pb) == (ta, tb)), default=horizon)
+            for ta, tb, f in true_b]
+    if not errs:
+        return {"seg_boundary_err_mean": math.nan, "seg_boundary_err_max": math.nan}
+    return {"seg_boundary_err_mean": float(np.mean(errs)), "seg_boundary_err_max": float(max(errs))}
 
 
 def run_trial(trial: Trial, config: EvaluationConfig, folder: str | Path, *, sim_wall_limit: bool = True
@@ -265,20 +354,41 @@ def _run_stages(trial: Trial, config: EvaluationConfig, folder: Path, row: dict,
     write_json(folder / "new_poses.json", poses)
     _mark(folder, "segmentation")
     segs = _segments(demo, config, row)
+    true_scene = None
+    if config.poses == "registered":  # plan on the perceived scene, judge in the true one
+        from tbbf_planner.evaluation.registered import register_trial
+
+        _mark(folder, "registration")
+        demo, poses, true_scene = register_trial(trial, demo, poses, folder, row)
     _mark(folder, "transfer")
     if segs is None:  # the demonstration's labels and bindings, as a problem file's from_demo
         problem = make_problem(demo, poses)
     else:  # bound to objects by the rule a predicted segmentation gets
         problem = make_problem(demo, poses, segments="predict", segmenter=lambda _d, _m: segs)
+    if true_scene is not None:  # its problem.yaml would name the perceived obstacles: registration.json has them
+        problem = dataclasses.replace(problem, perceived=True, true_scene=true_scene)
     try:
         from tbbf_planner.transfer.problem import save_problem
 
-        save_problem(problem, folder / "problem.yaml", overwrite=True)
+        if true_scene is None:
+            save_problem(problem, folder / "problem.yaml", overwrite=True)
     except Exception as exc:  # noqa: BLE001 - the problem file is a convenience copy; the trial goes on
         log.warning("trial %s: problem.yaml not written: %s", trial.key, exc)
     opts = {"max_iter": int(config.max_iter)} if config.max_iter is not None else {}
     sim_cfg = SimConfig(max_wall_time=max(SIM_WALL_MIN, SIM_WALL_PER_S * demo.duration) if sim_wall_limit else None)
-    return run_problem(problem, folder / "run", plots=False, simulate=config.simulate, sim_config=sim_cfg, **opts)
+    return _plan(config, problem, folder / "run", run_problem, plots=False, simulate=config.simulate,
+                 sim_config=sim_cfg, **opts)
+
+
+def _plan(config: EvaluationConfig, problem, run_dir: Path, run_problem, *, plots: bool, simulate: bool, sim_config,
+          **opts):
+    """The trial's planning: this planner (``run_problem``) or, for another ``config.method``,
+    :func:`tbbf_planner.baselines.run_method` on the same problem (the same :class:`PipelineResult`)."""
+    if config.method == "tbbf":
+        return run_problem(problem, run_dir, plots=plots, simulate=simulate, sim_config=sim_config, **opts)
+    from tbbf_planner.baselines import run_method
+
+    return run_method(config.method, problem, run_dir, simulate=simulate, sim_config=sim_config)
 
 
 def _fill_pipeline(row: dict, res) -> None:
@@ -316,8 +426,9 @@ def attribute(row: dict[str, Any]) -> dict[str, str]:
     or ``""`` for a success or a trial that planned but was not simulated) and ``failure`` (why).
 
     A stage that refused its input or ran out of time has already set both; otherwise they are read off
-    the pipeline's statuses. Module attribution by oracle substitution replaces this function's verdict
-    with the module whose ground truth rescues the trial."""
+    the pipeline's statuses. The attribution by oracle substitution
+    (:func:`~tbbf_planner.evaluation.attribution.attribute_failures`) names the module whose ground truth
+    rescues the trial beside them, and keeps this stage where none does."""
     if row.get("failed_stage"):
         return {"failed_stage": row["failed_stage"], "failure": row.get("failure", "")}
     if row["success"]:
@@ -366,6 +477,8 @@ def run_trial_isolated(trial: Trial, config: EvaluationConfig, folder: str | Pat
         proc = subprocess.Popen([sys.executable, "-m", "tbbf_planner.evaluation.harness", str(folder)],
                                 stdout=logf, stderr=subprocess.STDOUT, env=env,
                                 preexec_fn=_cpu_limit(config.cpu_cap_s))
+        with _LIVE_LOCK:
+            _LIVE.add(proc)
         try:
             rc = proc.wait(timeout=config.cap_s)
         except subprocess.TimeoutExpired:
@@ -376,6 +489,9 @@ def run_trial_isolated(trial: Trial, config: EvaluationConfig, folder: str | Pat
             proc.kill()
             proc.wait()
             raise
+        finally:
+            with _LIVE_LOCK:
+                _LIVE.discard(proc)
     if rc == 0 and (folder / "row.json").is_file():
         return json.loads((folder / "row.json").read_text())
     row = _blank_row(trial, config)
@@ -389,6 +505,22 @@ def run_trial_isolated(trial: Trial, config: EvaluationConfig, folder: str | Pat
         row.update(verdict="error", failed_stage=stage, failure=f"error (exit {rc}) in {stage}: {tail[0][:300]}")
     row["wall_s"] = time.perf_counter() - t0
     return row
+
+
+#: the trial processes this process runs now (several with a pool), killed when the evaluation is interrupted
+_LIVE: set[subprocess.Popen] = set()
+_LIVE_LOCK = threading.Lock()
+
+
+def stop_live_trials() -> int:
+    """Kill every trial process this process has running (an interrupted evaluation: the pool's other
+    threads then return at once, and their rows are not cached); returns how many were killed."""
+    with _LIVE_LOCK:
+        procs = list(_LIVE)
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+    return len(procs)
 
 
 def _cpu_limit(seconds: float) -> Callable[[], None]:
@@ -422,7 +554,9 @@ def _check_config(out: Path, config: EvaluationConfig) -> None:
     f = out / _CONFIG_FILE
     if f.is_file():
         old = json.loads(f.read_text())
-        diff = [k for k in ("segments", "poses", "layouts", "simulate", "max_iter") if old.get(k) != getattr(config, k)]
+        defaults = {"method": "tbbf", "bindings": "rule"}  # of folders written before these fields
+        diff = [k for k in ("method", "segments", "poses", "layouts", "bindings", "simulate", "max_iter")
+                if old.get(k, defaults.get(k)) != getattr(config, k)]
         if diff:
             ran = ", ".join(f"{k}={old.get(k)!r}" for k in diff)
             raise ValidationError(f"the evaluation in this folder ran with {ran}", file=f, field=diff[0],
@@ -435,12 +569,19 @@ Progress = Callable[[int, int, dict | None], None]
 
 def run_evaluation(trials: Sequence[Trial], config: EvaluationConfig, out: str | Path, *,
                    shard: tuple[int, int] = (0, 1), progress: Progress | None = None,
-                   runner: Callable[[Trial, EvaluationConfig, Path], dict] | None = None) -> list[dict]:
+                   runner: Callable[[Trial, EvaluationConfig, Path], dict] | None = None, workers: int = 1,
+                   ray: bool | str = False) -> list[dict]:
     """Run (or read from ``OUT/trials/KEY.json``) every trial; with ``shard = (i, n)`` run only the i-th of
     every n trials (processes on one ``out`` split the work; each reads the others' cached rows). Returns
-    the cached rows of all ``trials`` that have one, in order. ``progress(done, total, row)`` is called
-    once before the first trial (row None) and after each trial of this shard; ``runner`` (default
-    :func:`run_trial_isolated`) runs one trial into its folder."""
+    the cached rows of all ``trials`` that have one, in order.
+
+    ``workers`` trials run at once (:func:`~tbbf_planner.evaluation.pool.run_local`), or, with ``ray``
+    (True: a Ray instance on this machine; a string: that cluster's address), every trial is a Ray task
+    (:func:`~tbbf_planner.evaluation.pool.run_ray`). Each finished trial's row is cached and appended to
+    ``OUT/trials.jsonl`` as it arrives. ``progress(done, total, row)`` is called once before the first
+    trial (row None) and after each trial of this shard; ``runner`` (default :func:`run_trial_isolated`)
+    runs one trial into its folder."""
+    from tbbf_planner.evaluation.pool import JsonlSink, run_local, run_ray
     from tbbf_planner.io import atomic_write_bytes
 
     i, n = shard
@@ -457,10 +598,13 @@ def run_evaluation(trials: Sequence[Trial], config: EvaluationConfig, out: str |
     total = len(mine)
     if progress:
         progress(0, total, None)
-    for done, k in enumerate(mine, 1):
-        t = trials[k]
-        row = runner(t, config, out / "trials" / t.key)
-        atomic_write_bytes(out / "trials" / f"{t.key}.json", json.dumps(row).encode())
+    jobs = [(k, (trials[k], config, out / "trials" / trials[k].key)) for k in mine]
+    stream = (run_ray(jobs, runner, address=ray if isinstance(ray, str) else None) if ray
+              else run_local(jobs, runner, workers=workers, on_abort=stop_live_trials))
+    sink = JsonlSink(out / "trials.jsonl")
+    for done, (k, row) in enumerate(stream, 1):
+        atomic_write_bytes(out / "trials" / f"{trials[k].key}.json", json.dumps(row).encode())
+        sink.append(row)
         if progress:
             progress(done, total, row)
     return [json.loads(f.read_text()) for f in (out / "trials" / f"{t.key}.json" for t in trials) if f.is_file()]

@@ -20,11 +20,12 @@ from typing import Any
 __all__ = ["wilson_interval", "summarise", "write_tables", "TRIAL_COLUMNS"]
 
 #: the columns of ``trials.csv``, in order
-TRIAL_COLUMNS = ("task", "scenario", "seed", "demo_seed", "layout_seed", "lighting_seed", "segments", "poses",
-                 "layouts", "success", "verdict", "failed_stage", "failure", "blocked", "blocked_by", "transfer",
-                 "timing", "simulation", "failed_criteria", "limit_violations", "segment_frame_accuracy",
-                 "n_segments", "solve_s", "retime_s", "sim_wall_s", "sim_cpu_s", "duration_s", "demo_duration_s",
-                 "sim_rtf", "sim_rtf_cpu", "wall_s", "cpu_s")
+TRIAL_COLUMNS = ("method", "task", "scenario", "seed", "demo_seed", "layout_seed", "lighting_seed", "segments",
+                 "poses", "layouts", "bindings", "success", "verdict", "failed_stage", "failure", "blocked",
+                 "blocked_by", "transfer", "timing", "simulation", "failed_criteria", "limit_violations",
+                 "segment_frame_accuracy", "seg_boundary_err_mean", "seg_boundary_err_max", "wrong_bindings",
+                 "wrong_binding_list", "n_segments", "solve_s", "retime_s", "sim_wall_s", "sim_cpu_s", "duration_s",
+                 "demo_duration_s", "sim_rtf", "sim_rtf_cpu", "wall_s", "cpu_s")
 
 #: the failure columns of the summary, in pipeline order
 FAILURE_STAGES = ("demonstration", "layout", "segmentation", "registration", "transfer", "timing", "simulation")
@@ -105,19 +106,22 @@ def _markdown(summary: Sequence[dict], *, title: str, machine: str, notes: Seque
 
 def write_tables(rows: Sequence[dict[str, Any]], out: str | Path, *, planned: int, config: dict[str, Any],
                  machine: str | None = None) -> tuple[Path, Path]:
-    """Write ``OUT/trials.csv`` and ``OUT/summary.md`` from the rows done so far (``planned``: how many
+    """Write ``OUT/trials.csv`` (:data:`TRIAL_COLUMNS`, then any ``reg_*`` columns of the registration) and
+    ``OUT/summary.md`` from the rows done so far (``planned``: how many
     trials the evaluation has); returns their paths."""
     from tbbf_planner.io import atomic_write_bytes
     from tbbf_planner.machine import describe_machine
 
     out = Path(out)
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(TRIAL_COLUMNS), extrasaction="ignore")
+    extra = sorted({c for r in rows for c in r if c.startswith("reg_")})  # the registration's, where it ran
+    w = csv.DictWriter(buf, fieldnames=[*TRIAL_COLUMNS, *extra], extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
     csv_path = atomic_write_bytes(out / "trials.csv", buf.getvalue().encode())
     summary = summarise(rows)
-    notes = [f"Modes: segments {config.get('segments')}, poses {config.get('poses')}, layouts "
+    notes = [f"Method: {config.get('method', 'tbbf')}. Modes: segments {config.get('segments')}, "
+             f"poses {config.get('poses')}, layouts "
              f"{config.get('layouts')}; {'simulated' if config.get('simulate', True) else 'not simulated'}; "
              f"caps per trial: {config.get('cpu_cap_s')} s CPU, {config.get('cap_s')} s wall-clock. "
              f"{len(rows)} of {planned} trials done.",
