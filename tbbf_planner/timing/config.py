@@ -30,6 +30,8 @@ class TimingConfig:
     use_speed_scale: float = 1.0
     gripper_dwell: float = 0.8  # s: the Franka Hand's 40 mm finger stroke at 0.05 m/s
     approach_path_tolerance: float = 0.005  # m, Ruckig straight-line deviation allowed in Grasp/Release
+    # rad: a Grasp/Release is Ruckig's line only where it passes every knot of the piece this close
+    knot_tolerance: float = 1e-6
     gridpoints: int = 120
     verify_rate_hz: float = 1000.0
     output_rate_hz: float = 200.0
@@ -50,6 +52,9 @@ class TimingConfig:
             v = getattr(self, name)
             if not 0.0 < v <= (10.0 if name == "use_speed_scale" else 1.0):
                 raise ValidationError(f"{name} = {v}", field=name, expected="in (0, 1] (use_speed_scale in (0, 10])")
+        if not self.knot_tolerance > 0.0:
+            raise ValidationError(f"knot_tolerance = {self.knot_tolerance}", field="knot_tolerance",
+                                  expected="> 0 (rad)")
         if not self.slowdown_warning >= 1.0:
             raise ValidationError(f"slowdown_warning = {self.slowdown_warning}", field="slowdown_warning",
                                   expected=">= 1 (a slow-down factor)")

@@ -9,10 +9,12 @@ nearby, :func:`~tbbf_planner.timing.segments.rest_boundaries`):
   clamped cubic spline through the knots at their demonstration times.
 * **Grasp** and **Release** are short rest-to-rest approach moves: **Ruckig** plans them as
   time-optimal, jerk-limited state-to-state motions (the open-source build: no intermediate
-  waypoints, so the joint path is the synchronised straight line between the two knots). The TCP's
-  deviation from the planned Cartesian piece is checked; above ``approach_path_tolerance`` the piece
-  falls back to TOPPRA on the planned path. The arm then stops for ``gripper_dwell`` s while the
-  gripper closes/opens (the gripper event sits at the start of the dwell).
+  waypoints, so the joint path is the synchronised straight line between the two knots). The line
+  must pass every knot between them (within ``knot_tolerance``: they hold the segment's keyframes
+  and object-relative path) and its TCP keep within ``approach_path_tolerance`` of the planned
+  Cartesian piece; otherwise the piece falls back to TOPPRA on the planned path, through every knot.
+  The arm then stops for ``gripper_dwell`` s while the gripper closes/opens (the gripper event sits at
+  the start of the dwell).
 * **Transport Empty/Loaded** are as fast as the limits allow: **TOPPRA** over the planned path with
   joint velocity, acceleration and torque limits (Pinocchio inverse dynamics with the held payload's
   weight as an external wrench), :mod:`tbbf_planner.timing.toppra_piece`.
@@ -175,11 +177,18 @@ def _segment_piece(path: JointPath, i: int, a: int, b: int, w: np.ndarray, cfg: 
 
 def _approach_piece(seg: Segment, i: int, q: np.ndarray, t_knots: np.ndarray, a: int, w: np.ndarray,
                     cfg: TimingConfig, rt: ToppraRetimer) -> Piece:
-    """A Grasp or Release: Ruckig's straight joint line, or TOPPRA on the planned knots where the line's
-    TCP strays more than ``approach_path_tolerance`` from the planned TCP path (and there are more than
-    two knots)."""
+    """A Grasp or Release: Ruckig's straight joint line, or TOPPRA on the planned knots (more than two)
+    where the line misses one of the knots between its ends by more than ``knot_tolerance`` (joint
+    space) or its TCP strays more than ``approach_path_tolerance`` from the planned TCP path. The knots
+    of a Grasp or Release carry its keyframes and object-relative path, solved to their tolerances: a
+    line that passes near them, not through them, breaks those tolerances."""
     vscale = cfg.approach_speed_fraction
     f, T = ruckig_piece(q[0], q[-1], rt.plan.dq * vscale, rt.plan.ddq, rt.plan.dddq)
+    if q.shape[0] > 2:
+        miss = _knot_miss(f(np.linspace(0, T, 201))[0], q[1:-1])
+        if miss > cfg.knot_tolerance:
+            f, T = rt.toppra(q, vscale, w, t_knots, a)
+            return Piece(seg, i, "toppra", T, f, note=f"Ruckig line missed a knot by {miss:.2g} rad")
     ts = np.linspace(0, T, 25)
     X_lin = rt.kin.fk_batch(f(ts)[0])
     X_plan = rt.kin.fk_batch(q)
@@ -188,6 +197,18 @@ def _approach_piece(seg: Segment, i: int, q: np.ndarray, t_knots: np.ndarray, a:
         f, T = rt.toppra(q, vscale, w, t_knots, a)
         return Piece(seg, i, "toppra", T, f, note=f"Ruckig line deviated {dev * 1e3:.1f} mm")
     return Piece(seg, i, "ruckig", T, f)
+
+
+def _knot_miss(Q: np.ndarray, knots: np.ndarray) -> float:
+    """rad, the largest distance (joint space, Euclidean) from a knot of ``knots`` (k, 7) to the polyline
+    through the samples ``Q`` (M, 7) of a piece."""
+    if knots.shape[0] == 0:
+        return 0.0
+    A, D = Q[:-1], np.diff(Q, axis=0)  # (M-1, 7)
+    dd = np.maximum((D * D).sum(axis=1), 1e-300)
+    u = np.clip(((knots[:, None, :] - A[None]) * D[None]).sum(axis=2) / dd[None], 0.0, 1.0)  # (k, M-1)
+    d = np.linalg.norm(knots[:, None, :] - (A[None] + u[..., None] * D[None]), axis=2)
+    return float(d.min(axis=1).max())
 
 
 def _slow_piece(plan: _Plan, piece: Piece, w: np.ndarray, i: int, cfg: TimingConfig, rt: ToppraRetimer) -> None:

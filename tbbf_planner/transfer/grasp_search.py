@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from tbbf_planner.transfer.problem import TransferProblem
 
 __all__ = ["GRASP_ROLLS", "HAND_BLOCK_TOL", "TurnCheck", "alternative_plans", "blocked_objects", "choose_symmetry",
-           "object_turn_checks", "reachable_turns", "roll_grasps", "same_turn", "turn_check"]
+           "free_grasps", "object_turn_checks", "reachable_turns", "roll_grasps", "same_turn", "turn_check"]
 
 log = logging.getLogger(__name__)
 
@@ -350,3 +350,87 @@ def alternative_plans(problem: TransferProblem, kin: PandaKinematics, sp: Symbol
         scored.append((sc, len(scored), p, Q, o))
     scored.sort(key=lambda x: x[:2])
     return [(p, Q, o) for _, _, p, Q, o in scored[:limit]]
+
+
+def _holder(problem: TransferProblem, name: str) -> str | None:
+    """The object whose grasp places the hand at the contact runs on ``name``: ``name`` itself where a
+    Grasp takes it, else the object last grasped before the first Grasp / Use / Release on ``name`` (a held
+    tool meeting its target); None where nothing is held there."""
+    held = None
+    for s in problem.segments:
+        if s.therblig is Therblig.GRASP and s.obj == name:
+            return name
+        if s.therblig is Therblig.GRASP and s.obj in problem.X_WO_new:
+            held = s.obj
+        elif s.obj == name and s.therblig in CONTACT:
+            return held
+    return held
+
+
+def _clear(c: TurnCheck) -> bool:
+    return c.trackable and c.hand_margin >= -HAND_BLOCK_TOL
+
+
+def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, blocked: list[dict],
+                budget: Budget | None = None) -> tuple[PlanStart | None, list[dict]]:
+    """Other grasps for the objects the layout blocks under ``plan``'s grasps (``blocked``: entries of
+    :func:`blocked_objects` with ``plan``'s turns about the fingers' axis).
+
+    An object's grasps are its symmetry turns (:func:`~tbbf_planner.transfer.symmetry.symmetric_turns`: a
+    box from its other side) times the turns of the grasp that places the hand there
+    (:func:`_holder`) about the fingers' axis, none and :data:`GRASP_ROLLS` (the smallest first). They are
+    checked in that order (:func:`turn_check`) until one keeps the hand clear at the object's contact runs,
+    and, where it turns a grasp, also at those of the other objects acted on with the same grasp (each at
+    its turn in ``plan``). With ``budget``, no grasp is checked once it is spent.
+
+    Returns ``(start, still)``: ``start``, the plan with the freed objects' grasps and its warm start
+    (``(plan, Q0, ok)``, :func:`warm_start_score`), or None where no object was freed; ``still``, the
+    entries of ``blocked`` that no grasp freed, each with ``grasps`` (``turn_rad``, ``roll_rad``,
+    ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``, and ``blocks``, the other
+    object whose contact runs a grasp that clears this one leaves blocked: every grasp checked) and
+    ``complete`` (whether every grasp was checked before the budget ran out)."""
+    specs = {o.name: o.spec for o in problem.scene.objects}
+    turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}  # a plan keeps only turns other than 0
+    rolls = dict(plan.grasp_roll)
+    contact = _contact_objects(problem)
+    freed, still = [], []
+    for b in blocked:
+        name = b["object"]
+        holder = _holder(problem, name)
+        cands = symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])
+        tried, found, complete = [], None, True
+        for r in ((0.0,) + GRASP_ROLLS) if holder is not None else (0.0,):
+            rl = {k: v for k, v in dict(rolls, **({holder: r} if holder else {})).items() if v}
+            for a in cands:
+                if budget is not None and budget.spent():
+                    complete = False
+                    break
+                c = turn_check(problem, kin, name, a, sp, rl)
+                tried.append({"turn_rad": float(a), "roll_rad": float(r), "trackable": c.trackable,
+                              "hand_margin_m": c.hand_margin if c.trackable else None, "against": c.against})
+                if not _clear(c):
+                    continue
+                if rl != {k: v for k, v in rolls.items() if v}:  # a turned grasp: the others it places stay clear
+                    others = [o for o in contact if o != name and _holder(problem, o) == holder]
+                    bad = next((o for o in others
+                                if not _clear(turn_check(problem, kin, o, turns.get(o, 0.0), sp, rl))), None)
+                    if bad is not None:
+                        tried[-1]["blocks"] = bad
+                        continue
+                found = (a, rl)
+                break
+            if found is not None or not complete:
+                break
+        if found is None:
+            still.append(dict(b, grasps=tried, complete=complete))
+            continue
+        turns[name], rolls = found
+        freed.append(name)
+        log.info("%s: blocked under its grasp (hand %.1f mm short of its clearance from %s); the grasp at symmetry "
+                 "turn %.3f rad, turned %s about the fingers' axis, keeps it clear", name, -1e3 * b["hand_margin_m"],
+                 b["against"], found[0], {k: round(v, 3) for k, v in found[1].items()})
+    if not freed:
+        return None, still
+    p = build_plan(problem, turns, rolls=rolls)
+    _, Q, ok, _ = warm_start_score(p, kin, problem.panda_limits(), problem.limits.joint_margin, problem, sp)
+    return (p, Q, ok), still

@@ -29,7 +29,7 @@ from tbbf_planner.transfer.constraints import build_families
 from tbbf_planner.transfer.diagnose import diagnose_families, unreachable_keyframes
 from tbbf_planner.transfer.evaluator import plan_meta
 from tbbf_planner.transfer.family import Family
-from tbbf_planner.transfer.grasp_search import (alternative_plans, blocked_objects, choose_symmetry,
+from tbbf_planner.transfer.grasp_search import (alternative_plans, blocked_objects, choose_symmetry, free_grasps,
                                                 roll_grasps)
 from tbbf_planner.transfer.kinematics import SymbolicPanda, symbolic_panda
 from tbbf_planner.transfer.options import check_options
@@ -209,20 +209,20 @@ def _clearance_continuation(su: _Setup, att: Attempt) -> Attempt:
 
 def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries: int
               ) -> tuple[Attempt, int, list[dict], bool]:
-    """The first attempt, then (if it fails and ``retries > 0``, unless the layout blocks an object
-    whichever way round) the retries in turn, each while at least :data:`MIN_RETRY_S` of the budget is
-    left: after an iteration limit its last iterate continued once, then the continuation on the
+    """The first attempt, then (if it fails and ``retries > 0``) the retries in turn, each while at least
+    :data:`MIN_RETRY_S` of the budget is left: where the layout blocks the hand at an object under the
+    grasps chosen (:func:`~tbbf_planner.transfer.grasp_search.blocked_objects`), the other grasps it allows
+    (:func:`~tbbf_planner.transfer.grasp_search.free_grasps`; if one frees it, that attempt is the base of
+    the retries; if none frees every blocked object, the retries below stop there); after an iteration
+    limit its last iterate continued once, then the continuation on the
     clearance (:func:`_clearance_continuation`); the next-best symmetry turns; the grasps turned about
     the fingers' axis. Returns the attempt kept (the first that solves, else the first), the number of
-    attempts, the blocked objects and whether the time ran out before the retries were done.
+    attempts, the blocked objects and whether the time ran out before the retries were done. (Where
+    the chosen grasps were blocked and another grasp frees them, "the first" is that grasp's attempt.)
 
     Long: one sequence of guarded retries, each a few lines; split, the order would be harder to read."""
     problem, sp = su.problem, su.sp
     attempts, blocked, memo = 1, [], {}
-    out = _attempt(su, plan, Q0, ik_ok)
-    if not out.satisfied and any(plan.obstacles):
-        blocked = blocked_objects(problem, sp.kin, sp, memo, plan.grasp_roll)
-    retry = retries > 0 and not blocked
     short = False
 
     def time_for(what: str) -> bool:
@@ -232,6 +232,23 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
         short = True
         log.info("no time left for %s", what)
         return False
+
+    out = _attempt(su, plan, Q0, ik_ok)
+    if not out.satisfied and any(plan.obstacles):
+        blocked = blocked_objects(problem, sp.kin, sp, memo, plan.grasp_roll)
+    if blocked and retries > 0 and time_for("other grasps"):
+        # the hand blocked under the grasps chosen (no solver can move it: the keyframes fix it relative to
+        # the object): the other grasps the blocked objects allow, before anything else is retried
+        alt, blocked = free_grasps(problem, sp.kin, sp, plan, blocked, su.budget)
+        if alt is not None and time_for("the freed grasps"):
+            attempts += 1
+            again = _attempt(su, *alt)
+            if again.satisfied:
+                log.info("solved with the grasps %s, turned %s (attempt %d)", again.plan.symmetry_turn,
+                         again.plan.grasp_roll, attempts)
+            # the retries start from the grasps that free the hand; the blocked ones' failure says nothing more
+            out, (plan, Q0, ik_ok), memo = again, alt, {}
+    retry = retries > 0 and not blocked
 
     limit = out.result.outcome is BackendOutcome.ITERATION_LIMIT
     if not out.satisfied and retry and limit and time_for("continuing the first attempt"):
@@ -301,12 +318,15 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
         problem: a :class:`TransferProblem` or the path of a problem YAML file.
         backend: ``"casadi"`` or ``"drake"`` (default: the problem's).
         diagnose: on failure, relax the violated families one at a time to name those that block.
-        retries: after a failed solve (with ``retries > 0``, first continued once from its last iterate if
+        retries: after a failed solve (with ``retries > 0``, first, where the layout blocks the hand at an
+            object under the grasps chosen, solved again with the other grasps that object allows
+            (:func:`~tbbf_planner.transfer.grasp_search.free_grasps`), then continued once from its last iterate if
             IPOPT ran out of iterations, then the continuation on the clearance), how many other symmetric
             grasps to solve with in turn (:func:`~tbbf_planner.transfer.grasp_search.alternative_plans`),
             then (with ``retries > 0``) the grasps turned about the fingers' axis
             (:func:`~tbbf_planner.transfer.grasp_search.roll_grasps`) where that gives a better warm start;
-            the first that solves is the result, else the first attempt's failure is.
+            the first that solves is the result, else the first attempt's failure is (that of the freed
+            grasps, where the grasps chosen were blocked and others free them).
         options: back-end options overriding the problem's (``max_iter``, ``tol``, ``time_limit``, ...).
 
     The whole call keeps to the time budget ``time_limit`` (s, default :data:`TIME_LIMIT_S`), counted on
@@ -405,6 +425,26 @@ def _blocking(su: _Setup, att: Attempt, blocked: list[dict], diagnose: bool) -> 
     return blocking
 
 
+def _grasps_message(b: dict) -> str:
+    """The other grasps a blocked object was checked with
+    (:func:`~tbbf_planner.transfer.grasp_search.free_grasps`), as a clause of the one-line message."""
+    g = b["grasps"]
+    if not g:
+        return ", and no time was left to check its other grasps"
+    tracked = [x for x in g if x["trackable"] and "blocks" not in x]
+    best = max(tracked, key=lambda x: x["hand_margin_m"]) if tracked else None
+    out = (f", nor any of the {len(g)} grasps checked (its symmetry turns, turned about the fingers' axis by up to "
+           f"{max(abs(x['roll_rad']) for x in g):.2f} rad" + ("" if b.get("complete", True) else
+                                                             "; the time ran out before the rest") + ")")
+    if best is not None:
+        out += f": at best {-1e3 * best['hand_margin_m']:.1f} mm short of its clearance from {best['against']}"
+    others = sorted({x["blocks"] for x in g if "blocks" in x})
+    if others:
+        out += (f"; {sum('blocks' in x for x in g)} of them clear it but block the hand at "
+                + ", ".join(others) + " (the same grasp places it there)")
+    return out
+
+
 def _blocking_message(blocking: dict[str, list]) -> str:
     """What blocks a failed solve, as the tail of its one-line message."""
     message = ""
@@ -412,6 +452,8 @@ def _blocking_message(blocking: dict[str, list]) -> str:
         message += (f"; the hand at the keyframes of {b['object']} is {-1e3 * b['hand_margin_m']:.1f} mm short "
                     f"of its clearance from {b['against']} whichever way round it is taken with the grasp "
                     "turns chosen (no other symmetry turn can free it)")
+        if "grasps" in b:
+            message += _grasps_message(b)
     unr = blocking["unreachable_keyframes"]
     if unr:
         message += "; unreachable keyframes (IK) in segment(s) " + ", ".join(

@@ -311,3 +311,38 @@ def test_drake_toppra_cross_check_on_transports_ending_in_short_knot_intervals(k
         _, T = rt.toppra(q, 1.0, np.zeros(6), t_knots)
         T_drake = rt.drake_toppra(q, 1.0, t_knots)
         assert T_drake is not None and 0.7 < T / T_drake < 1.4, (T, T_drake)
+
+
+
+def test_grasp_and_release_pass_through_their_knots(timed, kin):
+    """The knots of a Grasp / Release carry its keyframes and object-relative path: the timed trajectory
+    passes every one of them (where it passes each knot: the pipeline's own ``knot_samples``), also where
+    they bend away from the straight joint line between the segment's ends (here a Release on that line,
+    its inner knots bent by up to 0.002 rad; the TCP may stray 2 cm, so only the knot rule decides).
+    Ruckig's line, allowed to miss them (``knot_tolerance`` opened to 1 rad: the rule before), cuts the
+    bend."""
+    import dataclasses
+
+    from tbbf_planner.pipeline import knot_samples
+
+    _, path, _ = timed
+    i, rl = next((i, s) for i, s in enumerate(path.segments) if s.therblig is Therblig.RELEASE)
+    assert rl.stop - rl.start >= 12
+    a, b = rl.start + 4, rl.stop - 4  # clear of the boundaries' moves to rest points (3 knots)
+    q = path.q.copy()
+    u = np.linspace(0.0, 1.0, rl.stop - rl.start + 1)[:, None]  # the Release on its straight joint line,
+    q[rl.start:rl.stop + 1] = (1 - u) * q[rl.start] + u * q[rl.stop]
+    q[a:b + 1, [0, 2]] += (0.002 * np.sin(np.linspace(0.0, np.pi, b - a + 1)) ** 2)[:, None]  # then bent
+    bent = dataclasses.replace(path, q=q).validate()
+    cfg = TimingConfig(approach_path_tolerance=0.02, cross_check_drake=False)  # the TCP rule out of the way
+    strict = retime(bent, kin=kin, payload_masses={"cup": 0.4}, config=cfg)
+    loose = retime(bent, kin=kin, payload_masses={"cup": 0.4}, config=dataclasses.replace(cfg, knot_tolerance=1.0))
+    inner = np.arange(a, b + 1)
+    _, _, dev = knot_samples(bent, strict.trajectory)
+    _, _, dev_loose = knot_samples(bent, loose.trajectory)
+    assert strict.status is TimingStatus.OK, strict.message
+    assert dev[path.segment == i].max() < 1e-5, dev[path.segment == i].max()
+    assert "missed a knot" in next(p["note"] for p in strict.pieces if p["segment"] == i)
+    assert dev_loose[inner].max() > 1e-3, dev_loose[inner].max()
+    with pytest.raises(Exception, match="knot_tolerance"):
+        TimingConfig(knot_tolerance=0.0)
