@@ -38,6 +38,8 @@ class Prompt:
         p_WE: (3,) TCP position at the keyframe, m in W.
         uv: (2,) its pixel in the demonstration image (NaN if behind the camera).
         obj: the object the segment's label names (None if unlabelled); a name, not a pose.
+        contact_force: the largest wrist |F_z| (N) in the segment, when the wrench was given (None
+            otherwise): a Use or Release that touched its target (the RGB-only path reads heights from it).
     """
 
     segment: int
@@ -46,14 +48,16 @@ class Prompt:
     p_WE: tuple[float, float, float]
     uv: tuple[float, float]
     obj: str | None
+    contact_force: float | None = None
 
     def to_dict(self) -> dict:
         return {"segment": self.segment, "therblig": self.therblig.code, "frame": self.frame,
-                "p_WE": list(self.p_WE), "uv": list(self.uv), "object": self.obj}
+                "p_WE": list(self.p_WE), "uv": list(self.uv), "object": self.obj,
+                "contact_force": self.contact_force}
 
 
 def keyframe_prompts(p_WE: np.ndarray, segments: list[Segment], camera: Camera,
-                     X_WB: np.ndarray | None = None) -> list[Prompt]:
+                     X_WB: np.ndarray | None = None, wrench_E: np.ndarray | None = None) -> list[Prompt]:
     """The prompts of every Grasp, Use and Release segment (module docstring).
 
     Args:
@@ -61,6 +65,7 @@ def keyframe_prompts(p_WE: np.ndarray, segments: list[Segment], camera: Camera,
         segments: its segments (half-open frame ranges).
         camera: the demonstration camera (intrinsics, hand-eye calibration ``X_BC``).
         X_WB: pose of the robot base in W (identity by default).
+        wrench_E: (n, 6) wrist force and torque (optional): fills ``Prompt.contact_force``.
 
     Raises:
         ValidationError: a segment outside the states, or no Grasp / Use / Release segment at all.
@@ -78,7 +83,9 @@ def keyframe_prompts(p_WE: np.ndarray, segments: list[Segment], camera: Camera,
                                   therblig=seg.therblig.code, expected=f"a frame range inside 0..{n}")
         k = seg.start + int(np.argmin(p[seg.start:seg.stop, 2]))
         uv = project_points(camera.K, X_CW, p[k])
-        out.append(Prompt(i, seg.therblig, k, tuple(float(v) for v in p[k]), (float(uv[0]), float(uv[1])), seg.obj))
+        force = None if wrench_E is None else float(np.max(np.abs(np.asarray(wrench_E)[seg.start:seg.stop, 2])))
+        out.append(Prompt(i, seg.therblig, k, tuple(float(v) for v in p[k]), (float(uv[0]), float(uv[1])), seg.obj,
+                          force))
     if not out:
         raise ValidationError("the demonstration has no Grasp, Use or Release segment", field="segments",
                               expected="segments (labels) with at least one G, U or RL")

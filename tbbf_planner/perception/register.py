@@ -23,6 +23,11 @@
 
 Every object of the new view not matched is an obstacle (footprint and height). Nothing here reads a
 scene's objects: the inputs are images, depth, the camera and the prompts.
+
+Before step 2 a corrector (LAP-VC, :mod:`~tbbf_planner.perception.correct`) may move the prompts onto
+the objects they belong to; without depth the views take the RGB-only path
+(:mod:`~tbbf_planner.perception.rgb_only`): each prompted object is taken as a prism of the height its
+keyframes show, in both views.
 """
 
 from __future__ import annotations
@@ -66,6 +71,10 @@ class RegisterConfig:
         shape_gate: with SIFT, a runner-up whose shape distance exceeds the best's by more than this is
             no contender however many inliers it has.
         seed: seeds the RANSAC.
+        undo_shift: with a corrector, take the shared shift and turn it found between the prompts and the
+            demonstration's objects as the calibration's error on the table and undo it in every perceived
+            pose (demonstration and new: the same camera took both images) — when at least two objects
+            support it (``Correction.shift_support``): one object's offset may be its grasp's.
     """
 
     prompt_radius: float = 0.05
@@ -78,6 +87,7 @@ class RegisterConfig:
     shape_margin: float = 0.08
     shape_gate: float = 0.5
     seed: int = 0
+    undo_shift: bool = False
 
 
 def _top_xy(view: View, seg: Segmentation, c: Candidate, step: int = 2) -> np.ndarray:
@@ -233,33 +243,50 @@ def _segment(backend: MaskBackend, view: View, where: str, file: str | None) -> 
                               field=f"{where}.{exc.field}" if exc.field else where, expected=exc.expected) from None
 
 
-def register_views(demo_view: View, new_view: View, prompts: list[Prompt], *, backend: MaskBackend | None = None,
-                   config: RegisterConfig | None = None,
-                   files: tuple[str | None, str | None] = (None, None)) -> Registration:
-    """Register the prompted objects of ``demo_view`` in ``new_view`` (module docstring).
+def _object_heights(groups: dict, prompts: list[Prompt]) -> dict[str, float | None]:
+    """RGB-only: object -> its top's height as the demonstration shows it (a Grasp's, else the median of
+    its Use contacts'; :func:`~tbbf_planner.perception.rgb_only.prompt_heights`), None if it shows none."""
+    from tbbf_planner.perception.rgb_only import prompt_heights
 
-    Raises:
-        ValidationError: an image perception cannot use (wrong size, blank, no depth, no table plane); its
-            field starts with ``demo.`` or ``new_image.`` and its file is from ``files`` (demo, new).
-    """
-    t0 = time.perf_counter()
-    backend = backend or ClassicalBackend()
-    cfg = config or RegisterConfig()
-    seg_d = _segment(backend, demo_view, "demo", files[0])
-    seg_n = _segment(backend, new_view, "new_image", files[1])
-    groups = _group(prompts, _select(prompts, seg_d, cfg))
-    objects, used, notes = {}, set(), []
-    feats_new: dict[int, Features] = {}
-    pending = []
+    by_seg = {p.segment: h for p, h in zip(prompts, prompt_heights(prompts))}
+    out = {}
+    for name, (ps, _) in groups.items():
+        grasp = [by_seg[p.segment] for p in ps if p.therblig.code == "G" and by_seg[p.segment] is not None]
+        use = [by_seg[p.segment] for p in ps if p.therblig.code == "U" and by_seg[p.segment] is not None]
+        out[name] = float(np.median(grasp)) if grasp else (float(np.median(use)) if use else None)
+    return out
+
+
+def _pending(groups, seg_d: Segmentation, seg_n: Segmentation, cfg: RegisterConfig, rgb_heights, notes, objects):
+    """The prompted objects found in the demonstration, each with its candidates scored (:func:`_identify`);
+    the others go to ``objects`` as not in the demonstration (or, RGB-only, of unknown height)."""
+    from tbbf_planner.perception.rgb_only import at_height, realise
+
+    pending, feats_new, by_height = [], {}, {}
     for name, (ps, ci) in groups.items():
         pd = [p.to_dict() for p in ps]
         if ci is None:
             objects[name] = ObjectRegistration(name, pd, ObjectStatus.NOT_IN_DEMO)
             notes.append(f"{name}: no object under the hand at frames {[p.frame for p in ps]} of the demonstration")
             continue
-        d = seg_d.candidates[ci]
+        d, seg_obj, feats = seg_d.candidates[ci], seg_n, feats_new
+        if rgb_heights is not None:  # RGB-only: the object as a prism of the height the demonstration shows
+            h = rgb_heights[name]
+            d = None if h is None else at_height(seg_d.view, seg_d.plane, d, h)
+            if d is None:
+                objects[name] = ObjectRegistration(name, pd, ObjectStatus.NOT_FOUND, demo_candidate=ci)
+                notes.append(f"{name}: no depth, and the demonstration does not show its height (no Grasp of it, "
+                             "no Use touching it)")
+                continue
+            seg_obj, feats = by_height.setdefault(round(h, 4), (realise(seg_n, h), {}))
         fd = features(topdown(seg_d.view, seg_d.plane, _feature_mask(d), d.height, d.footprint.corners()))
-        pending.append((name, pd, ci, d, fd, _identify(d, fd, seg_n, feats_new, cfg, name)[0]))
+        pending.append((name, pd, ci, d, fd, _identify(d, fd, seg_obj, feats, cfg, name)[0]))
+    return pending
+
+
+def _choose(pending, cfg: RegisterConfig, notes, objects) -> set[int]:
+    """Decide each pending object's candidate, best-supported first; returns the candidates taken."""
+    used: set[int] = set()
     # the best-supported objects choose first; a candidate one object took is no other's
     pending.sort(key=lambda it: -(it[5][0][1].inliers if it[5] else 0))
     for name, pd, ci, d, fd, scored in pending:
@@ -287,6 +314,50 @@ def register_views(demo_view: View, new_view: View, prompts: list[Prompt], *, ba
                             used.add(c2.index)
                 notes.append(f"{name}: ambiguous between candidates {[c.index for c, _ in chosen]}")
         objects[name] = reg
+    return used
+
+
+def register_views(demo_view: View, new_view: View, prompts: list[Prompt], *, backend: MaskBackend | None = None,
+                   config: RegisterConfig | None = None, files: tuple[str | None, str | None] = (None, None),
+                   corrector=None) -> Registration:
+    """Register the prompted objects of ``demo_view`` in ``new_view`` (module docstring).
+
+    ``corrector`` (a :class:`~tbbf_planner.perception.correct.Corrector`, default none: the prompts as
+    given) corrects the prompts on the demonstration's segmentation first; the registration then selects
+    with the corrected prompts, and records the correction (``Registration.correction``, which keeps the
+    prompts as given) beside them.
+
+    Without depth in either view and no ``backend`` given, both views take the RGB-only path
+    (:mod:`~tbbf_planner.perception.rgb_only`): objects whose height the demonstration shows are
+    registered, the others are reported not found; obstacles get no height (NaN).
+
+    Raises:
+        ValidationError: an image perception cannot use (wrong size, blank, no depth for a depth backend, no
+            table plane); its field starts with ``demo.`` or ``new_image.`` and its file is from ``files``.
+    """
+    t0 = time.perf_counter()
+    rgb_only = backend is None and (demo_view.depth is None or new_view.depth is None)
+    if rgb_only:
+        from tbbf_planner.perception.rgb_only import RGBOnlyBackend
+
+        backend = RGBOnlyBackend()
+    backend = backend or ClassicalBackend()
+    cfg = config or RegisterConfig()
+    seg_d = _segment(backend, demo_view, "demo", files[0])
+    seg_n = _segment(backend, new_view, "new_image", files[1])
+    correction = None
+    if corrector is not None:
+        correction = corrector.correct(prompts, seg_d)
+        correction_doc = {**correction.to_dict(), "prompts_given": [p.to_dict() for p in prompts]}
+        prompts = correction.prompts
+    groups = _group(prompts, _select(prompts, seg_d, cfg))
+    objects, notes = {}, []
+    if rgb_only:
+        notes.append("RGB-only: no depth; heights from the demonstration's keyframes, the table plane from the "
+                     "calibration (z = 0 of W)")
+    pending = _pending(groups, seg_d, seg_n, cfg, _object_heights(groups, prompts) if rgb_only else None, notes,
+                       objects)
+    used = _choose(pending, cfg, notes, objects)
     objects = [objects[name] for name in groups]
     shared = {}
     for o in objects:
@@ -294,7 +365,8 @@ def register_views(demo_view: View, new_view: View, prompts: list[Prompt], *, ba
             shared.setdefault(o.demo_candidate, []).append(o.name)
     notes += [f"{', '.join(names)}: the prompts of these objects select the same object of the demonstration"
               for names in shared.values() if len(names) > 1]
-    obstacles = [Obstacle(c.index, c.footprint.to_dict(), c.height) for c in seg_n.candidates if c.index not in used]
+    obstacles = [Obstacle(c.index, c.footprint.to_dict(), math.nan if rgb_only else c.height)
+                 for c in seg_n.candidates if c.index not in used]
     if any(o.status == ObjectStatus.AMBIGUOUS for o in objects):
         status = RegistrationStatus.AMBIGUOUS
     elif all(o.status == ObjectStatus.OK for o in objects):
@@ -302,5 +374,38 @@ def register_views(demo_view: View, new_view: View, prompts: list[Prompt], *, ba
     else:
         status = RegistrationStatus.INCOMPLETE
     planes = {"demo": seg_d.plane.to_dict(), "new": seg_n.plane.to_dict()}
+    if correction is not None and cfg.undo_shift and correction.status == "ok" and correction.shift_support >= 2:
+        _undo_shift(objects, obstacles, correction)
+        correction_doc["undone_in_poses"] = True
     return Registration(status, objects, obstacles, backend.name, planes, time.perf_counter() - t0, notes,
-                        segmentations=(seg_d, seg_n))
+                        segmentations=(seg_d, seg_n), correction=None if correction is None else correction_doc)
+
+
+def _undo_shift(objects: list[ObjectRegistration], obstacles: list[Obstacle], corr) -> None:
+    """Map every perceived pose back through the correction's shared shift and turn (in place): a point
+    seen at p lies at c + R(-theta) (p - t - c) (c the turn's centre; the inverse of the correction's map)."""
+    t = np.asarray(corr.shift_mm) / 1e3
+    th = math.radians(corr.turn_deg)
+    qc = np.asarray(corr.center_mm) / 1e3  # the turn's centre
+    c, s = math.cos(-th), math.sin(-th)
+    R = np.array([[c, -s], [s, c]])
+
+    def back(x: float, y: float) -> tuple[float, float]:
+        p = R @ (np.array([x, y]) - t - qc) + qc
+        return float(p[0]), float(p[1])
+
+    def pose(pp: PerceivedPose | None) -> PerceivedPose | None:
+        if pp is None:
+            return None
+        x, y = back(pp.x, pp.y)
+        fp = {**pp.footprint, "x": x, "y": y}
+        return PerceivedPose(x, y, wrap_angle(pp.yaw - th), pp.height, fp)
+
+    for o in objects:
+        o.demo_pose, o.new_pose = pose(o.demo_pose), pose(o.new_pose)
+        for a in o.alternatives:
+            if "pose" in a:
+                a["pose"] = pose(PerceivedPose(**a["pose"])).to_dict()
+    for i, ob in enumerate(obstacles):
+        x, y = back(ob.footprint["x"], ob.footprint["y"])
+        obstacles[i] = Obstacle(ob.candidate, {**ob.footprint, "x": x, "y": y}, ob.height)

@@ -119,6 +119,8 @@ class Registration:
     planes: dict[str, Any]
     seconds: float
     notes: list[str] = field(default_factory=list)
+    #: the prompt correction (LAP-VC, ``Correction.to_dict`` plus ``prompts_given``); None without a corrector
+    correction: dict[str, Any] | None = None
     #: the two segmentations (demonstration, new) the result came from, for the overlay; not saved
     segmentations: tuple[Any, Any] | None = field(default=None, repr=False)
 
@@ -137,7 +139,8 @@ class Registration:
         return {"format": REGISTRATION_FORMAT, "version": REGISTRATION_VERSION, "status": self.status.value,
                 "backend": self.backend, "seconds": self.seconds, "planes": self.planes,
                 "objects": [o.to_dict() for o in self.objects],
-                "obstacles": [o.to_dict() for o in self.obstacles], "notes": self.notes}
+                "obstacles": [o.to_dict() for o in self.obstacles], "notes": self.notes,
+                "correction": self.correction}
 
     def save(self, path: str | Path, *, overwrite: bool = True) -> Path:
         """Write the JSON (non-finite numbers as null)."""

@@ -116,7 +116,12 @@ def test_bad_new_image_names_which_image(demo_scene, demo_view, new_view):
     from tbbf_planner.errors import ValidationError
     from tbbf_planner.perception.planar import View
 
+    from tbbf_planner.perception.segment import ClassicalBackend
+
     v = new_view[0]
+    # without depth the default takes the RGB-only path (tests/perception/test_perc_rgb_only.py); a depth
+    # backend asked for by name still refuses the image, and names it
     with pytest.raises(ValidationError) as ei:
-        register_views(demo_view[0], View(v.rgb, None, v.camera, v.X_WB), _prompts(demo_scene), files=("d", "n.npz"))
+        register_views(demo_view[0], View(v.rgb, None, v.camera, v.X_WB), _prompts(demo_scene), files=("d", "n.npz"),
+                       backend=ClassicalBackend())
     assert ei.value.field == "new_image.depth" and ei.value.file == "n.npz"
