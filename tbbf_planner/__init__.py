@@ -53,6 +53,7 @@ _EXPORTS = {
     "TransferProblem": "tbbf_planner.transfer",
     "load_problem": "tbbf_planner.stages",
     "prepare_problem": "tbbf_planner.stages",
+    "run_from_images": "tbbf_planner.run_images",
     "make_problem": "tbbf_planner.transfer",
     "solve": "tbbf_planner.transfer",
     "TransferResult": "tbbf_planner.transfer",

@@ -222,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Modules whose ``register(subparsers)`` adds the stage verbs (segment, solve, retime, simulate, ...).
 _STAGE_CLIS = ("tbbf_planner.segmentation.cli", "tbbf_planner.stage_cli", "tbbf_planner.evaluation.cli",
-               "tbbf_planner.perception.cli")
+               "tbbf_planner.perception.cli", "tbbf_planner.run_images")
 
 
 #: exit statuses of every verb (also in ``tbbf --help``)

@@ -59,6 +59,10 @@ class Handoff:
         effects: what the demonstration did to its objects, in their frames
             (:func:`tbbf_planner.sim.effects.demo_effects`): the task-effect criteria the simulation judges
             the run by. None: no demonstrated effects (the weaker criteria of force bands and planned poses).
+        true_scene: the scene as it truly is, where the plan was made for a perceived ``scene`` and the
+            truth is known (a generated new-scene image carries it): the simulation runs in it and every
+            success criterion is built from it. None: the simulation runs in ``scene``.
+        perceived: ``scene`` is the registered (perceived) one, not a given layout.
     """
 
     problem: str | None
@@ -72,6 +76,8 @@ class Handoff:
     retime_clearance: float
     obstacle_model: str = OBSTACLE_MODEL
     effects: dict[str, Any] | None = None
+    true_scene: dict[str, Any] | None = None
+    perceived: bool = False
     version: int = field(default=HANDOFF_VERSION)
 
     def to_dict(self) -> dict[str, Any]:
@@ -95,7 +101,9 @@ class Handoff:
                        held=tuple(d["held"]), clearance=float(d["clearance"]),
                        retime_clearance=float(d["retime_clearance"]),
                        obstacle_model=str(d.get("obstacle_model", OBSTACLE_MODEL)),
-                       effects=None if d.get("effects") is None else dict(d["effects"]), version=int(d["version"]))
+                       effects=None if d.get("effects") is None else dict(d["effects"]),
+                       true_scene=None if d.get("true_scene") is None else dict(d["true_scene"]),
+                       perceived=bool(d.get("perceived", False)), version=int(d["version"]))
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ValidationError(f"malformed hand-off record ({exc})", file=file, field="meta.handoff",
                                   expected="the record tbbf solve writes") from None
@@ -133,7 +141,18 @@ class Handoff:
         return PandaLimits.load(self.limits_file)
 
     def new_scene(self):
-        """The new :class:`tbbf_planner.scene.Scene`."""
+        """The new :class:`tbbf_planner.scene.Scene` the plan was made for."""
         from tbbf_planner.scene import Scene
 
         return Scene.from_dict(self.scene)
+
+    def judge_scene(self):
+        """``(scene, judged_in)``: the scene the simulation runs in and the criteria are built from —
+        :attr:`true_scene` (``"true"``) where known, else the planned scene: ``"perceived"`` when that was
+        registered from an image (the weaker judge: no truth to check the perception against), ``"given"``
+        when the problem gave the layout itself."""
+        from tbbf_planner.scene import Scene
+
+        if self.true_scene is not None:
+            return Scene.from_dict(self.true_scene), "true"
+        return Scene.from_dict(self.scene), "perceived" if self.perceived else "given"

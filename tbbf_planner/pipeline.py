@@ -11,7 +11,9 @@
 ``report_timed.json``       the constraint report re-evaluated on the timed trajectory (where it
                             passes each knot), its path deviation from the knots, the verification
 ``sim_report.json``         simulation success per criterion and per therblig
-``scene_new.json``          the new scene the plan was made for
+``scene_new.json``          the new scene the plan was made for (the perceived one for a problem
+                            registered from an image; ``scene_true.json`` beside it where the truth
+                            is known, and the simulation and its criteria use that)
 ``summary.json``            one status per stage and the headline figures
 ``trajectory.png``          q, dq, ddq against the limits, manipulability, with therblig bands
 ``sim.png``                 contact force against its band during Use, tracking error, torques
@@ -20,7 +22,9 @@
 ==========================  =====================================================================
 
 Each stage's failure is a status with a message in ``summary.json``; later stages are skipped.
-Inputs are never overwritten.
+``summary.json``'s ``judged_in`` says which scene the simulation judged: ``true`` (the true scene of a
+perceived problem), ``perceived`` (a perceived problem without its truth: the judge sees only what the
+planner saw, logged as a warning) or ``given`` (the problem's own layout). Inputs are never overwritten.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ if TYPE_CHECKING:
     from tbbf_planner.transfer.problem import TransferProblem
     from tbbf_planner.transfer.solve import TransferResult, TransferStatus
 
-__all__ = ["PipelineResult", "run_problem", "independent_limit_check", "new_scene_of", "make_handoff", "retime_stage", "simulate_stage",
+__all__ = ["PipelineResult", "run_problem", "run_prepared", "independent_limit_check", "new_scene_of", "make_handoff", "retime_stage", "simulate_stage",
            "timed_report", "knot_samples"]
 
 log = logging.getLogger(__name__)
@@ -74,6 +78,8 @@ class PipelineResult:
     #: an independent check of the timed trajectory, resampled at 1 kHz, against the limits the problem
     #: names (:func:`tbbf_planner.export.check_limits`): what it breaks (None: not checked)
     limit_violations: list[dict] | None = None
+    #: the scene the simulation judged in: "true", "perceived" or "given" (module docstring); None: not simulated
+    judged_in: str | None = None
 
     @property
     def success(self) -> bool:
@@ -103,7 +109,7 @@ class PipelineResult:
         d: dict[str, Any] = {"success": self.success, "verdict": self.verdict, "transfer": _value(self.transfer_status),
                              "timing": _value(self.timing_status), "simulation": _value(self.sim_status),
                              "times_s": self.times, "timed_report_satisfied": self.timed_report_satisfied,
-                             "limit_violations": self.limit_violations}
+                             "limit_violations": self.limit_violations, "judged_in": self.judged_in}
         if self.timing is not None:
             d["duration_s"] = self.timing.duration
         if self.sim is not None:
@@ -137,14 +143,19 @@ def _held_per_segment(path: JointPath) -> tuple[str | None, ...]:
     return tuple(out)
 
 
-def make_handoff(problem: TransferProblem, path: JointPath, scene: Scene | None = None) -> Handoff:
+def make_handoff(problem: TransferProblem, path: JointPath, scene: Scene | None = None, *,
+                 true_scene: Scene | None = None) -> Handoff:
     """The record the stages after the transfer rebuild their inputs from (see :mod:`tbbf_planner.handoff`).
+
+    ``scene`` (default :func:`new_scene_of`) is the scene planned in; ``true_scene`` (default the
+    problem's ``true_scene``) the one the simulation judges in, where it differs.
 
     The demonstration's effects on its objects (what the judge compares the run with) are measured in the
     demonstration's own scene; a demonstration without one gives none (weaker criteria, logged)."""
     from tbbf_planner.sim.effects import demo_effects
 
     scene = new_scene_of(problem) if scene is None else scene
+    true_scene = problem.true_scene if true_scene is None else true_scene
     effects = None
     if problem.demo.scene is not None and problem.demo.meta.get("task"):
         effects = demo_effects(problem.demo, problem.segments)
@@ -159,7 +170,8 @@ def make_handoff(problem: TransferProblem, path: JointPath, scene: Scene | None 
                    held=_held_per_segment(path), clearance=clearance,
                    # the cubic TOPPRA times must not come closer to the objects than half the clearance (the
                    # transfer's own criterion between knots, see its knot refinement)
-                   retime_clearance=0.5 * clearance, obstacle_model=OBSTACLE_MODEL, effects=effects)
+                   retime_clearance=0.5 * clearance, obstacle_model=OBSTACLE_MODEL, effects=effects,
+                   true_scene=None if true_scene is None else true_scene.to_dict(), perceived=bool(problem.perceived))
 
 
 def _with_handoff(artefact, ho: Handoff, **extra: Any):
@@ -208,12 +220,14 @@ def simulate_stage(traj: TimedTrajectory, *, scene: Scene | None = None, criteri
                    html: str | Path | None = None, progress=None) -> tuple[SimReport, Any]:
     """Simulate a timed trajectory in the scene, under the limits and with the task's success criteria
     its hand-off record names (``scene`` / ``criteria`` override them; ``progress`` goes to
-    :func:`~tbbf_planner.sim.simulate.simulate`). Returns ``(report, criteria)``."""
+    :func:`~tbbf_planner.sim.simulate.simulate`). The scene is the record's true scene where it has one
+    (:meth:`~tbbf_planner.handoff.Handoff.judge_scene`), and the criteria are built from that scene: every
+    target of a perceived plan is the true scene's. Returns ``(report, criteria)``."""
     from tbbf_planner.sim.simulate import simulate
     from tbbf_planner.sim.task_criteria import criteria_for_task
 
     ho = Handoff.of(traj)
-    scene = ho.new_scene() if scene is None else scene
+    scene = ho.judge_scene()[0] if scene is None else scene
     if criteria is None and ho.task:
         criteria = criteria_for_task(ho.task, scene, traj, effects=ho.effects)
     sr = simulate(scene, traj, criteria=criteria, html=html, config=config, limits=ho.panda_limits(),
@@ -294,7 +308,7 @@ def timed_report(evaluator: PlanEvaluator, path: JointPath, tm: TimingResult) ->
 
 def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, simulate: bool = True,
                 html: bool = False, plots: bool = True, diagnose: bool = True, sim_config=None,
-                sim_progress=None, **solver_options) -> PipelineResult:
+                sim_progress=None, sim_scene: Scene | None = None, **solver_options) -> PipelineResult:
     """Solve, retime and (by default) simulate a transfer problem, writing the artefacts to ``out_dir``.
 
     Each stage reads the previous stage's saved file (the joint path, then the timed trajectory) and the
@@ -313,14 +327,33 @@ def run_problem(problem, out_dir: str | Path, *, backend: str | None = None, sim
         diagnose: on a failed solve, find the blocking segments and families.
         sim_config: a :class:`~tbbf_planner.sim.simulate.SimConfig` (default: its defaults).
         sim_progress: ``progress(done, total)`` (simulated s) for the simulation, or None.
+        sim_scene: the true new scene to simulate and judge in, where the problem was planned on another
+            (a perceived one); default the problem's ``true_scene`` (None: the planned scene).
         solver_options: passed to the back-end (e.g. ``max_iter``).
     """
     out, src = _output_folder(problem, out_dir)
     inputs = {"problem": str(src) if src else None, "backend": backend, "simulate": simulate}
     with RunFolder(out, command="solve", inputs=inputs) as run:
-        if src is not None:  # segment -> bind -> build, with segments.json and bindings.json in out
+        if src is not None:  # (register ->) segment -> bind -> build, each step's artefact in out
             problem = prepare_problem(src, out)
+        if sim_scene is not None:
+            problem = replace(problem, true_scene=_scene_arg(sim_scene))
         res = _run_stages(problem, src, out, backend=backend, simulate=simulate, html=html, plots=plots,
+                          diagnose=diagnose, sim_config=sim_config, sim_progress=sim_progress, **solver_options)
+        run.finish(res.verdict, summary=res.to_dict())
+    return res
+
+
+def run_prepared(prepare, out_dir: str | Path, *, command: str = "run", inputs: dict | None = None,
+                 backend: str | None = None, simulate: bool = True, html: bool = False, plots: bool = True,
+                 diagnose: bool = True, sim_config=None, sim_progress=None, **solver_options) -> PipelineResult:
+    """:func:`run_problem` for a problem that ``prepare(out)`` builds inside the run's folder, so that the
+    front stages' artefacts (segments, bindings, registration) are part of the run (``tbbf run``,
+    :func:`tbbf_planner.run_images.run_from_images`). The other arguments are :func:`run_problem`'s."""
+    out = Path(out_dir)
+    with RunFolder(out, command=command, inputs=dict(inputs or {})) as run:
+        problem = prepare(out)
+        res = _run_stages(problem, None, out, backend=backend, simulate=simulate, html=html, plots=plots,
                           diagnose=diagnose, sim_config=sim_config, sim_progress=sim_progress, **solver_options)
         run.finish(res.verdict, summary=res.to_dict())
     return res
@@ -341,6 +374,8 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
     if tr.path is not None:
         _with_handoff(tr.path, make_handoff(problem, tr.path, scene), transfer_status=tr.status.value).save(
             out / "joint_path.npz", overwrite=True)
+    if problem.true_scene is not None:
+        atomic_write_bytes(out / "scene_true.json", problem.true_scene.to_json().encode())
     if tr.report is not None:
         write_json(out / "report.json", tr.report.to_dict())
     d = tr.to_dict()
@@ -370,6 +405,9 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
     if plots:
         _plot_transfer(problem, scene, traj, out)
     if simulate:
+        res.judged_in = Handoff.of(traj).judge_scene()[1]
+        if res.judged_in == "perceived":
+            log.warning("no true scene is known: the simulation judges in the perceived scene it planned on")
         t0 = time.perf_counter()
         sr, criteria = simulate_stage(traj, config=sim_config, html=(out / "replay.html") if html else None,
                                       progress=sim_progress)
@@ -382,6 +420,17 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
             plot_sim(sr, out / "sim.png", criteria=criteria)
     write_json(out / "summary.json", res.to_dict())
     return res
+
+
+def _scene_arg(scene) -> Scene:
+    """A :class:`~tbbf_planner.scene.Scene` from a Scene or its dict (``sim_scene=``)."""
+    from tbbf_planner.scene import Scene
+
+    if isinstance(scene, Scene):
+        return scene
+    if isinstance(scene, dict):
+        return Scene.from_dict(scene)
+    raise ValidationError(f"sim_scene is {type(scene).__name__}", field="sim_scene", expected="a Scene or its dict")
 
 
 def _output_folder(problem, out_dir: str | Path) -> tuple[Path, Path | None]:

@@ -39,7 +39,8 @@ PREVIOUS = "previous"
 #: the names a run writes into its folder (see :mod:`tbbf_planner.pipeline`)
 ARTEFACTS = ("manifest.json", "joint_path.npz", "report.json", "result.json", "trajectory.npz", "timing.json",
              "report_timed.json", "sim_report.json", "scene_new.json", "summary.json", "trajectory.png", "sim.png",
-             "tcp_paths.png", "replay.html", "segments.json", "bindings.json", "tbbf.log")
+             "tcp_paths.png", "replay.html", "segments.json", "bindings.json", "tbbf.log", "registration.json",
+             "overlay.png", "scene_true.json")
 
 
 class RunFolder:

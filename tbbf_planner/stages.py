@@ -13,6 +13,15 @@
 3. **build** (:func:`tbbf_planner.transfer.problem.build_problem`): new poses, limits and the rest,
    validated.
 
+A file that gives ``new_image:`` (a :class:`~tbbf_planner.perception.scene_image.SceneImage` ``.npz``, or
+an RGB PNG with ``<stem>_depth.png``, relative to the file) instead of ``new_poses`` / ``new_scene`` is
+**registered** first (:func:`register_stage`): the demonstration's task objects are found in the image
+(:func:`tbbf_planner.perception.api.register_demonstration`; artefacts ``registration.json`` and
+``overlay.png``), and the problem is built on the perceived scene
+(:func:`tbbf_planner.perception.api.perceived_inputs`: the perceived poses, every other object of the
+image an obstacle). Where the image file carries the scene it was rendered from (a generated one does),
+that is the problem's ``true_scene``, the scene the simulation judges in.
+
 The segmenter lives here, not in :mod:`tbbf_planner.transfer`, which takes it as an argument
 (:func:`mgsf_segmenter`).
 """
@@ -21,7 +30,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -38,7 +47,7 @@ if TYPE_CHECKING:
     from tbbf_planner.demo import Demonstration
 
 __all__ = ["SegmentsResult", "segment_stage", "mgsf_segmenter", "prepare_problem", "load_problem",
-           "SEGMENTS_FORMAT"]
+           "register_stage", "predict_segments", "SEGMENTS_FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +99,12 @@ def _run_mgsf(demo: Demonstration, checkpoint: Path | None) -> SegmentsResult:
     return SegmentsResult(tuple(res.segments), "predict", "ok", res.model, ckpt, res.probabilities)
 
 
+def predict_segments(demo: Demonstration, checkpoint: Path | None = None) -> SegmentsResult:
+    """The shipped MGSF's (or ``checkpoint``'s) segments of ``demo``, objects unset; a failure is a result
+    (status ``"failed"``), so that its artefact can be saved."""
+    return _run_mgsf(demo, checkpoint)
+
+
 def _failed(result: SegmentsResult, file: str | Path | None) -> ValidationError:
     return ValidationError(f"the segmenter failed: {result.message}", file=file, field="segments",
                            expected="a demonstration the segmenter can read, or segments given as a list")
@@ -134,18 +149,95 @@ def prepare_problem(source: str | Path | Mapping[str, Any], out_dir: str | Path 
     out = None if out_dir is None else Path(out_dir)
     spec = read_problem_spec(source)
     demo_spec, demo = problem_demo(spec)
+    true_scene, perceived = None, "new_image" in spec.raw
+    if perceived:
+        spec, demo, true_scene = register_stage(spec, demo, out)
     seg = segment_stage(spec, demo)
     if out is not None:
         write_json(out / "segments.json", seg.to_dict())
     if seg.status != "ok":
         raise _failed(seg, spec.file)
-    bindings = bind_problem_segments(spec, demo, seg.segments)
+    bindings = bind_problem_segments(spec, demo, seg.segments, scene=_task_scene(demo) if perceived else None)
     if out is not None:
         write_json(out / "bindings.json", bindings.to_dict())
-    return build_problem(spec, demo_spec, demo, bindings.segments)
+    problem = build_problem(spec, demo_spec, demo, bindings.segments)
+    if perceived:
+        problem = replace(problem, perceived=True, true_scene=true_scene)
+    return problem
+
+
+def register_stage(spec: ProblemSpec, demo: Demonstration, out_dir: Path | None = None):
+    """The registration step of a ``new_image`` problem (module docstring): ``(spec, demo, true_scene)``
+    — the spec with the perceived ``new_poses`` in place of ``new_image``, the demonstration with its
+    perceived scene record, and the image's true scene (None where it carries none). Writes
+    ``registration.json`` and ``overlay.png`` to ``out_dir`` (also when the registration fails).
+
+    Raises:
+        ValidationError: ``new_image`` beside ``new_poses`` / ``new_scene``, not a path, a missing or
+            unreadable file, another camera than the demonstration's (field ``new_image ...``), or a
+            registration that is ambiguous or incomplete (field ``registration``).
+    """
+    from tbbf_planner.perception.api import (check_registration, demo_camera, perceived_inputs,
+                                             register_demonstration, write_registration)
+    from tbbf_planner.perception.scene_image import SceneImage
+    from tbbf_planner.scene import Scene
+
+    raw, file = spec.raw, spec.file
+    given = [k for k in ("new_poses", "new_scene") if k in raw]
+    if given:
+        raise ValidationError(f"new_image given with {given[0]}", file=file, field="new_image",
+                              expected="exactly one of new_poses / new_scene / new_image")
+    if not isinstance(raw["new_image"], str):
+        raise ValidationError(f"got {raw['new_image']!r}", file=file, field="new_image",
+                              expected="the path of a new-scene image (.npz, or .png with _depth.png)")
+    path = spec.base / raw["new_image"]
+    demo = _demo_with_image(spec, demo)
+    try:
+        cam, _ = demo_camera(demo)
+        image = SceneImage.load(path, camera=cam)
+        reg = register_demonstration(demo, image)
+    except ValidationError as exc:
+        raise ValidationError(exc.message, file=file, field=f"new_image ({exc.file or path}: {exc.field or '-'})",
+                              expected=exc.expected) from None
+    if out_dir is not None:
+        write_registration(reg, out_dir, None)
+    check_registration(reg, file)
+    demo, poses = perceived_inputs(reg, demo, file=file)
+    raw = {k: v for k, v in raw.items() if k != "new_image"}
+    raw["new_poses"] = poses
+    true = None if image.true_scene is None else Scene.from_dict(image.true_scene, file=path)
+    log.info("registered %d objects and %d obstacles in %s", len(reg.objects), len(reg.obstacles), path)
+    return ProblemSpec(raw, file, spec.base), demo, true
 
 
 def load_problem(path: str | Path) -> TransferProblem:
     """Read and validate a problem YAML file of any ``segments`` kind (``predict`` runs the shipped
     segmenter): :func:`prepare_problem` without artefacts."""
     return prepare_problem(path)
+
+
+def _demo_with_image(spec: ProblemSpec, demo: Demonstration) -> Demonstration:
+    """``demo``, or for a generated one without its image (problem files generate none) the same
+    demonstration generated again with its RGB-D image, which the registration needs."""
+    d = spec.raw.get("demo")
+    if demo.image is not None or not isinstance(d, Mapping) or "generate" not in d:
+        return demo
+    from tbbf_planner.data.generator import GeneratorConfig, generate_demonstration
+    from tbbf_planner.transfer.problem_checks import check_generate
+
+    g = check_generate(d["generate"], spec.file)
+    full = generate_demonstration(g["task"], g["scenario"], g["seed"], index=g["index"],
+                                  config=GeneratorConfig(duration=g["duration"], render_image=True))
+    if not np.array_equal(full.states, demo.states):
+        raise ValidationError("the demonstration generated with its image differs from the one without",
+                              file=spec.file, field="demo.generate", expected="a deterministic generator")
+    return full
+
+
+def _task_scene(demo: Demonstration):
+    """The perceived scene record without its obstacles: the objects a segment may be bound to (an obstacle
+    lies where the NEW image shows it, and may lie under a demonstrated keyframe)."""
+    from tbbf_planner.perception.api import OBSTACLE_PREFIX
+
+    scene = demo.scene_obj()
+    return replace(scene, objects=tuple(o for o in scene.objects if not o.name.startswith(OBSTACLE_PREFIX)))

@@ -359,7 +359,7 @@ def _run_stages(trial: Trial, config: EvaluationConfig, folder: Path, row: dict,
         from tbbf_planner.evaluation.registered import register_trial
 
         _mark(folder, "registration")
-        demo, poses, true_scene = register_trial(trial, demo, poses, folder, row)
+        demo, poses, true_scene, segs = register_trial(trial, demo, poses, folder, row, segs)
     _mark(folder, "transfer")
     if segs is None:  # the demonstration's labels and bindings, as a problem file's from_demo
         problem = make_problem(demo, poses)

@@ -6,6 +6,13 @@ demonstration's camera (intrinsics and hand-eye calibration) from its scene reco
 — no object poses. :func:`write_registration` writes ``registration.json``, ``overlay.png`` and
 ``problem.yaml`` (the demonstration file and the perceived new poses, ready for ``tbbf solve``;
 :func:`problem_poses` says how a yaw known only up to the object's symmetry is written).
+
+:func:`perceived_inputs` turns a registration into what the problem builder takes: the demonstration
+with its scene record reduced to the task objects (the objects its Grasp / Use / Release segments act
+on) plus every other object of the new image as an obstacle (a fitted box or cylinder from its footprint
+and height, ``obstacle_<candidate>``), and the perceived new poses. The planner then sees the perceived
+scene; the demonstration's other recorded objects (clutter where the demonstration was recorded) are not
+in it. :func:`check_registration` is the gate: an ambiguous or incomplete registration is a named error.
 """
 
 from __future__ import annotations
@@ -27,7 +34,15 @@ from tbbf_planner.perception.segment import MaskBackend
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["demo_camera", "register_demonstration", "problem_poses", "write_registration"]
+__all__ = ["demo_camera", "register_demonstration", "problem_poses", "write_registration", "check_registration",
+           "perceived_inputs", "obstacle_spec", "OBSTACLE_PREFIX"]
+
+#: the name of an obstacle of the perceived scene is this and its candidate index in the new image
+OBSTACLE_PREFIX = "obstacle_"
+#: kg, the mass given to a perceived obstacle (it is never grasped; the planner only keeps clear of it)
+OBSTACLE_MASS = 0.5
+#: m, the thinnest obstacle modelled (a sheet whose top the depth barely separates from the table)
+MIN_OBSTACLE_HEIGHT = 0.003
 
 
 def demo_camera(demo) -> tuple[Camera, np.ndarray]:
@@ -114,3 +129,67 @@ def write_registration(reg: Registration, out: str | Path, demo_path: str | Path
         paths["problem"] = atomic_write_bytes(out / "problem.yaml", (head + yaml.safe_dump(
             doc, sort_keys=False, default_flow_style=None)).encode(), overwrite=True)
     return paths
+
+
+def check_registration(reg: Registration, file: str | Path | None = None) -> Registration:
+    """``reg`` if every task object was found once in both images.
+
+    Raises:
+        ValidationError: field ``registration``, naming each object that is ambiguous (with its
+            candidates) or not found, and the registration's notes.
+    """
+    if reg.status.value == "ok":
+        return reg
+    bad = [f"{o.name} {o.status.value}" for o in reg.objects if o.status.value != "ok"] or ["no task object"]
+    notes = "; ".join(reg.notes)
+    raise ValidationError(f"registration {reg.status.value}: " + "; ".join(bad) + (f" [{notes}]" if notes else ""),
+                          file=file, field="registration",
+                          expected="every object the demonstration acts on found once in the new image")
+
+
+def obstacle_spec(obstacle, name: str):
+    """The :class:`~tbbf_planner.scene.ObjectSpec` of a perceived obstacle: a box of the fitted rectangle's
+    sides or a cylinder of the fitted disc's radius, as tall as its perceived top face."""
+    from tbbf_planner.scene import ObjectSpec
+
+    fp = obstacle.footprint
+    h = max(float(obstacle.height), MIN_OBSTACLE_HEIGHT)
+    if fp.get("kind") == "cylinder":
+        return ObjectSpec(name, "cylinder", (float(fp["radius"]), h), OBSTACLE_MASS, category="obstacle")
+    return ObjectSpec(name, "box", (float(fp["length"]), float(fp["width"]), h), OBSTACLE_MASS, category="obstacle")
+
+
+def perceived_inputs(reg: Registration, demo, *, file: str | Path | None = None):
+    """``(demonstration, new_poses)`` for the problem builder from a registration (module docstring).
+
+    The demonstration is ``demo`` with its scene record's objects replaced by the task objects (their
+    recorded geometry and demonstration poses) and the perceived obstacles (where the new image shows
+    them); ``new_poses`` is :func:`problem_poses` plus each obstacle's fitted pose.
+
+    Raises:
+        ValidationError: the registration is not ``ok`` (:func:`check_registration`), or a task object is
+            not in the demonstration's scene record.
+    """
+    import dataclasses
+
+    from tbbf_planner.scene import SceneObject
+
+    check_registration(reg, file)
+    record = dict(demo.scene or {})
+    objects = list(record.get("objects", []))
+    names = {o.name for o in reg.objects}
+    kept = [o for o in objects if o.get("spec", {}).get("name") in names]
+    missing = names - {o["spec"]["name"] for o in kept}
+    if missing:
+        raise ValidationError(f"registered objects {sorted(missing)} are not in the demonstration's scene record",
+                              file=demo.source, field="scene.objects",
+                              expected="the geometry of every object the demonstration acts on")
+    poses = problem_poses(reg, demo)
+    for ob in reg.obstacles:
+        name = f"{OBSTACLE_PREFIX}{ob.candidate}"
+        fp = ob.footprint
+        kept.append(SceneObject(obstacle_spec(ob, name), float(fp["x"]), float(fp["y"]), float(fp["yaw"])).to_dict())
+        poses[name] = [round(float(fp["x"]), 5), round(float(fp["y"]), 5), round(float(fp["yaw"]), 5)]
+    record["objects"] = kept
+    meta = {**demo.meta, "perceived_scene": {"obstacles": len(reg.obstacles), "backend": reg.backend}}
+    return dataclasses.replace(demo, scene=record, meta=meta), poses

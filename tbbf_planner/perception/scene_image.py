@@ -1,6 +1,7 @@
 """An RGB-D image of a new scene from the calibrated camera, as a file: ``.npz`` (``format`` tbbf.scene_image).
 
-Keys: ``rgb`` (uint8 H×W×3), ``depth_mm`` (uint16 H×W, mm, 0 = no reading; optional), ``camera_json``
+Keys: ``rgb`` (uint8 H×W×3; or ``rgb_jpeg``, the JPEG bytes of it, for a small file: a real camera's
+stream is often JPEG too), ``depth_mm`` (uint16 H×W, mm, 0 = no reading; optional), ``camera_json``
 (:meth:`tbbf_planner.camera.Camera.to_dict`), ``X_WB`` (4×4), ``meta_json`` (free: lighting, seed, ...)
 and, for generated scenes only, ``true_scene_json``: the scene that was rendered, for evaluation.
 Registration never reads ``true_scene_json``.
@@ -43,12 +44,25 @@ class SceneImage:
     true_scene: dict[str, Any] | None = None
     source: str | None = None
 
-    def save(self, path: str | Path, *, overwrite: bool = True) -> Path:
+    def save(self, path: str | Path, *, overwrite: bool = True, jpeg_quality: int | None = None) -> Path:
+        """Write the ``.npz``; with ``jpeg_quality`` (1-100) the colour image is stored as JPEG bytes
+        (``rgb_jpeg``: lossy, about an eighth of the size), else losslessly (``rgb``)."""
         from tbbf_planner.data.depth_sensor import depth_to_mm
 
-        arrays = {"format": np.array(SCENE_IMAGE_FORMAT), "rgb": self.rgb,
+        arrays = {"format": np.array(SCENE_IMAGE_FORMAT),
                   "camera_json": np.array(json.dumps(self.camera.to_dict())), "X_WB": np.asarray(self.X_WB),
                   "meta_json": np.array(json.dumps(self.meta, sort_keys=True))}
+        if jpeg_quality is None:
+            arrays["rgb"] = self.rgb
+        else:
+            import cv2
+
+            ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(self.rgb[:, :, ::-1]),
+                                   [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+            if not ok:
+                raise ValidationError("the image cannot be JPEG-encoded", file=path, field="rgb",
+                                      expected="an H×W×3 uint8 image")
+            arrays["rgb_jpeg"] = np.asarray(buf, dtype=np.uint8).ravel()
         if self.depth is not None:
             arrays["depth_mm"] = depth_to_mm(self.depth)
         if self.true_scene is not None:
@@ -72,6 +86,8 @@ class SceneImage:
                 data = {k: z[k] for k in z.files}
         except Exception as exc:  # noqa: BLE001 - any unreadable file is one user error
             raise ValidationError(f"cannot read as .npz ({exc})", file=path, expected="a new-scene image .npz") from None
+        if "rgb" not in data and "rgb_jpeg" in data:
+            data["rgb"] = _decode_jpeg(data["rgb_jpeg"], path)
         if "rgb" not in data:
             raise ValidationError("missing array 'rgb'", file=path, field="rgb",
                                   expected="keys rgb, depth_mm, camera_json (a tbbf.scene_image .npz)")
@@ -110,6 +126,16 @@ class SceneImage:
                                       expected="uint16 depth in mm")
             depth = depth_from_mm(raw)
         return cls(np.ascontiguousarray(bgr[:, :, ::-1]), depth, camera, np.eye(4), {}, None, str(path))
+
+
+def _decode_jpeg(raw: np.ndarray, path: Path) -> np.ndarray:
+    import cv2
+
+    bgr = cv2.imdecode(np.asarray(raw, dtype=np.uint8).ravel(), cv2.IMREAD_COLOR) if raw.size else None
+    if bgr is None:
+        raise ValidationError("rgb_jpeg is not a JPEG image", file=path, field="rgb_jpeg",
+                              expected="the JPEG bytes of the colour image")
+    return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
 #: The new scenes' base light: from the other side of the table, dimmer, harder shadows.

@@ -14,6 +14,7 @@ A problem file (every key but ``demo`` and ``new_poses``/``new_scene`` is option
     new_poses:                     # object -> [x m, y m, yaw rad]; objects not named keep their demo pose
       stamp: [0.45, -0.20, 0.3]
     # new_scene: scene.json        # alternatively a whole scene file (relative to this YAML file)
+    # new_image: new.npz           # or an RGB-D image of the new scene: registered first (tbbf_planner.stages)
     limits: {joint_margin: 0.05, force_max: 50.0, ...}          # see :class:`Limits`
     tolerances: {keyframe_position: 0.001, ...}                 # see :class:`Tolerances`
     knots: {stride: 6, contact_stride: 3}                       # see :class:`KnotConfig`
@@ -71,8 +72,8 @@ __all__ = ["Limits", "Tolerances", "KnotConfig", "BackendConfig", "DemoSpec", "T
 BACKENDS = ("casadi", "drake")
 PROBLEM_FORMAT = "tbbf.transfer_problem"
 #: The top-level keys of a problem file.
-PROBLEM_KEYS = ("format", "demo", "segments", "bindings", "new_poses", "new_scene", "limits", "tolerances",
-                "knots", "backend")
+PROBLEM_KEYS = ("format", "demo", "segments", "bindings", "new_poses", "new_scene", "new_image", "limits",
+                "tolerances", "knots", "backend")
 
 #: ``segmenter(demo, checkpoint or None) -> segments``: the therbligs of a demonstration (objects unset).
 Segmenter = Callable[["Demonstration", Path | None], Sequence[Segment]]
@@ -249,6 +250,8 @@ class TransferProblem:
         scene: the demonstration's :class:`tbbf_planner.scene.Scene` (object geometry, table).
         limits, tolerances, knots, backend: settings.
         source: the YAML file, for messages (None when built in code).
+        perceived: the new poses were registered from an image; true_scene: the true new scene where known
+            (the simulation and its criteria use it, :func:`tbbf_planner.pipeline.run_problem`).
     """
 
     demo: Any
@@ -262,6 +265,8 @@ class TransferProblem:
     knots: KnotConfig = field(default_factory=KnotConfig)
     backend: BackendConfig = field(default_factory=BackendConfig)
     source: str | None = None
+    perceived: bool = False
+    true_scene: Any = None
 
     def panda_limits(self) -> PandaLimits:
         from tbbf_planner.robot import PandaLimits
@@ -462,6 +467,9 @@ def build_problem(spec: ProblemSpec, demo_spec: DemoSpec, demo: Demonstration,
     raw, file, base = spec.raw, spec.file, spec.base
     scene = _scene_of(demo, file)
     X_demo = {o.name: o.X_WO for o in scene.objects}
+    if "new_image" in raw:  # tbbf_planner.stages.register_stage replaces it with the perceived new_poses
+        raise ValidationError("new_image needs the registration step", file=file, field="new_image",
+                              expected="the problem loaded with tbbf_planner.load_problem or prepare_problem")
     if ("new_poses" in raw) == ("new_scene" in raw):
         raise ValidationError("give exactly one of new_poses / new_scene", file=file, field="new_poses",
                               expected="'new_poses: {obj: [x, y, yaw]}' or 'new_scene: scene.json'")

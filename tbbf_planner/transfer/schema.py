@@ -7,7 +7,7 @@ the file below, then tightened with the loader's own constants: no unknown keys,
 :data:`~tbbf_planner.transfer.problem_checks.SETTING_RANGES` (limits, tolerances, knots), the known tasks,
 the generator's durations, non-negative seeds, indices and frames, the new poses' ranges, each back-end's
 options (:data:`~tbbf_planner.transfer.options.BACKEND_OPTIONS`), exactly one of ``new_poses`` /
-``new_scene``. The loader (:mod:`tbbf_planner.transfer.problem`) stays the authority: the schema cannot
+``new_scene`` / ``new_image``. The loader (:mod:`tbbf_planner.transfer.problem`) stays the authority: the schema cannot
 see whether objects, files and segment indices exist, a task's own shortest duration, or a limits file's
 joint ranges (which bound ``limits.joint_margin``).
 
@@ -101,6 +101,7 @@ class ProblemFile:
     bindings: dict[int, str | None] = field(default_factory=dict)
     new_poses: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     new_scene: str | None = None
+    new_image: str | None = None
     limits: Limits = field(default_factory=Limits)
     tolerances: Tolerances = field(default_factory=Tolerances)
     knots: KnotConfig = field(default_factory=KnotConfig)
@@ -139,15 +140,18 @@ def problem_json_schema() -> dict[str, Any]:
     props = schema["properties"]
     if set(props) != set(PROBLEM_KEYS):
         raise AssertionError(f"the schema's keys {sorted(props)} are not the loader's {sorted(PROBLEM_KEYS)}")
-    # exactly one of new_poses / new_scene, neither with a default
+    # exactly one of new_poses / new_scene / new_image, none with a default
     props["new_poses"]["description"] = "object -> [x m, y m, yaw rad]; objects not named keep their demo pose"
     props["new_scene"] = {"title": "New Scene", "type": "string",
                           "description": "a scene JSON file (relative to the problem file) with the new poses"}
+    props["new_image"] = {"title": "New Image", "type": "string",
+                          "description": "an RGB-D image of the new scene (a tbbf.scene_image .npz, or an RGB PNG "
+                                         "with <stem>_depth.png; relative to the problem file), registered first"}
     props["bindings"]["propertyNames"] = {"pattern": "^[0-9]+$"}
     for item, lim in zip(props["new_poses"]["additionalProperties"]["prefixItems"],
                          (POSE_XY_MAX, POSE_XY_MAX, POSE_YAW_MAX)):
         item["minimum"], item["maximum"] = -lim, lim
-    schema["oneOf"] = [{"required": ["new_poses"]}, {"required": ["new_scene"]}]
+    schema["oneOf"] = [{"required": ["new_poses"]}, {"required": ["new_scene"]}, {"required": ["new_image"]}]
     schema["title"] = "tbbf transfer problem"
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", **schema}
 
