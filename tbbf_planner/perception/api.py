@@ -60,8 +60,14 @@ def demo_camera(demo) -> tuple[Camera, np.ndarray]:
 
 
 def register_demonstration(demo, new: SceneImage, *, backend: MaskBackend | None = None,
-                           config: RegisterConfig | None = None) -> Registration:
+                           config: RegisterConfig | None = None, corrector="local") -> Registration:
     """Register ``demo``'s Grasp / Use / Release objects in ``new`` (:func:`register_views`).
+
+    ``corrector``: LAP-VC, the correction of the keyframe prompts before they select objects
+    (:mod:`~tbbf_planner.perception.correct`): ``"local"`` (default, the convex alignment), ``"llm"`` (the
+    vision-LLM interface: a named error, no model offline), a :class:`~tbbf_planner.perception.correct.Corrector`,
+    or None (the prompts as projected). The Use keyframes' wrist forces go with the prompts, so a contact
+    shows an object's height where the view has no depth.
 
     Raises:
         ValidationError: no image or depth, wrong size, blank, another camera, no table plane, no
@@ -75,10 +81,15 @@ def register_demonstration(demo, new: SceneImage, *, backend: MaskBackend | None
         raise ValidationError("the new image was taken by another camera than the demonstration's",
                               file=new.source, field="camera_json",
                               expected=f"the calibrated camera {cam.width_px}x{cam.height_px}, fx {cam.fx:g}")
-    prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB)
+    prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB, wrench_E=demo.wrench_E)
     d_view = View(demo.image, demo.depth, cam, X_WB)
     n_view = View(new.rgb, new.depth, new.camera, np.asarray(new.X_WB))
-    return register_views(d_view, n_view, prompts, backend=backend, config=config, files=(demo.source, new.source))
+    if isinstance(corrector, str):
+        from tbbf_planner.perception.correct import make_corrector
+
+        corrector = make_corrector(corrector)
+    return register_views(d_view, n_view, prompts, backend=backend, config=config, corrector=corrector,
+                          files=(demo.source, new.source))
 
 
 def _camera_differs(a: Camera, b: Camera) -> bool:

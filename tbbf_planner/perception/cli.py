@@ -18,7 +18,7 @@ def cmd_register(args) -> int:
     demo = Demonstration.load(args.demo)
     cam, _ = demo_camera(demo)
     new = SceneImage.load(args.new_image, camera=cam)
-    reg = register_demonstration(demo, new)
+    reg = register_demonstration(demo, new, corrector=None if args.corrector == "none" else args.corrector)
     paths = write_registration(reg, Path(args.output), args.demo, demo)
     console = Console()
     for o in reg.objects:
@@ -61,6 +61,9 @@ def register(sub) -> None:
     p.add_argument("demo", metavar="DEMO.npz", help="a demonstration with labels, image and depth")
     p.add_argument("new_image", metavar="NEW_IMAGE", help="a new-scene image .npz (or an RGB PNG with _depth.png)")
     p.add_argument("-o", "--output", required=True, metavar="OUT/")
+    p.add_argument("--corrector", choices=("local", "llm", "none"), default="local",
+                   help="LAP-VC on the keyframe prompts: local (convex alignment, default), llm (needs a model: "
+                        "none offline), none")
     p.set_defaults(func=cmd_register)
 
     r = sub.add_parser("render-new-scene", help="render a generated problem's new scene as an RGB-D image",
