@@ -24,9 +24,6 @@ KNOWN_FAILURES: dict[str, str] = {
     # the spoon strikes it (the demonstration's own replay peaks at 28 N against a 1.9-4.5 N band)
     "spoon_tilting_sim": "the spoon strikes the sugar: its force peak is over the demonstrated band",
     "spoon_tilting_com": "the spoon strikes the sugar: its force peak is over the demonstrated band",
-    # the timed trajectory misses the rolling pin's Release keyframe by 0.2 mm / 1.5 mrad and its path by
-    # 1.7 mm (report_timed.json), past the keyframe tolerance: the retimed path's blend cuts the knot
-    "board_rolling_sim": "the timed trajectory misses the rolling pin's Release keyframe (0.2 mm, 1.5 mrad)",
 }
 
 #: problem -> (object whose grasp is blocked, the object the hand would be in)

@@ -40,6 +40,7 @@ SENSITIVITY = (
     ("relaxation time 0.1 s (Drake's default)", {}, {"relaxation_time": 0.1}),
     ("table modulus x10", {}, {"table_modulus": 5e7}),
     ("object modulus / 5", {}, {"hydroelastic_modulus": 1e6}),
+    ("no hydroelastic margin", {}, {"hydroelastic_margin": 0.0}),
 )
 
 

@@ -84,6 +84,15 @@ class ContactConfig:
         relaxation_time: s, the linear Kelvin-Voigt dissipation time of the SAP contact of the table and
             every object (Drake's default 0.1 s lets a pressed 5-g paper stick to the stamp lifting off it
             and throws it off the table; about the plant's step keeps it lying).
+        hydroelastic_margin: m, Drake's hydroelastic ``margin`` of the table: an object closer to the
+            table than the margin enters SAP's problem as a contact constraint at zero pressure, so that
+            the solver sees a contact the step will close before it closes (0: a contact enters the
+            problem only once the geometries overlap). Without it a 5-g paper that a lifting stamp
+            leaves tilted by 0.01 rad lands on one edge already 1 mm inside the table at the next 4-ms
+            step, is thrown off it at 4 m/s and spins up until the state becomes non-finite; with 1 mm
+            it stays within 0.02 mm of the table. The objects' own geometry has none: on every object
+            it also changed the sponge-on-panel stroke of surface wiping (65 / 78 % of its force
+            samples in band without, 48 / 58 % with).
     """
 
     model: str = "hydroelastic_with_fallback"
@@ -98,11 +107,12 @@ class ContactConfig:
     table_thickness: float = 0.05
     near_rigid_threshold: float = 0.1
     relaxation_time: float = 0.004
+    hydroelastic_margin: float = 0.001
 
     def __post_init__(self) -> None:
         _require_positive(self, "contact.", ("friction", "hydroelastic_modulus", "thin_rigid", "mesh_sagitta",
                                              "table_modulus", "table_thickness"))
-        _require_non_negative(self, "contact.", ("near_rigid_threshold", "relaxation_time"))
+        _require_non_negative(self, "contact.", ("near_rigid_threshold", "relaxation_time", "hydroelastic_margin"))
         if self.model not in CONTACT_MODELS:
             raise ValidationError(f"{self.model!r}", field="contact.model",
                                   expected="'hydroelastic_with_fallback' or 'point'")
@@ -279,6 +289,8 @@ class SimConfig:
         sleep_margin: m, an object the plan never acts on is held still at its scene pose until some other
             geometry comes within this distance of it, then simulated (:mod:`tbbf_planner.sim.sleep`);
             None: every object is simulated from the start.
+        max_object_speed: m/s, max_object_spin: rad/s, an object moving or turning faster has run away
+            (:mod:`tbbf_planner.sim.divergence`): the run stops as a simulation error naming it.
         contact: :class:`ContactConfig`. arm: :class:`ArmControlConfig`. grasp: :class:`GraspConfig`.
         force: :class:`ForceConfig`, or None for no force loop (the contact feed-forward then follows
             the plan's timing alone). replay: :class:`ReplayConfig`.
@@ -290,6 +302,8 @@ class SimConfig:
     realtime_rate: float = 0.0
     max_wall_time: float | None = None
     sleep_margin: float | None = 0.05
+    max_object_speed: float = 100.0
+    max_object_spin: float = 1000.0
     contact: ContactConfig = field(default_factory=ContactConfig)
     arm: ArmControlConfig = field(default_factory=ArmControlConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
@@ -299,7 +313,7 @@ class SimConfig:
     def __post_init__(self) -> None:
         _require_positive_or_none(self, "", "max_wall_time", "None or a finite number of seconds > 0")
         _require_positive_or_none(self, "", "sleep_margin", "None or a distance > 0 in m")
-        _require_positive(self, "", ("time_step", "log_dt"))
+        _require_positive(self, "", ("time_step", "log_dt", "max_object_speed", "max_object_spin"))
         if self.log_dt < self.time_step:
             raise ValidationError(f"log_dt {self.log_dt} < time_step {self.time_step}", field="log_dt",
                                   expected=">= time_step")

@@ -208,7 +208,7 @@ def _add_robot(plant, cfg: SimConfig, limits: PandaLimits | None) -> PandaHandle
 
 def _add_table(plant, table, cfg: SimConfig) -> None:
     """The table: a box of ``ContactConfig.table_thickness`` with its top at z = 0, compliant hydroelastic
-    (``table_modulus``) for collision, and the same box for illustration."""
+    (``table_modulus``, with ``hydroelastic_margin``) for collision, and the same box for illustration."""
     lx, wy = table.size
     contact = cfg.contact
     thickness = contact.table_thickness
@@ -219,6 +219,8 @@ def _add_table(plant, table, cfg: SimConfig) -> None:
     props.AddProperty("material", "relaxation_time", contact.relaxation_time)
     if contact.model != "point":
         AddCompliantHydroelasticProperties(thickness, contact.table_modulus, props)  # boxes ignore the hint
+        if contact.hydroelastic_margin > 0.0:
+            props.AddProperty("hydroelastic", "margin", contact.hydroelastic_margin)
     box = Box(lx, wy, thickness)
     plant.RegisterCollisionGeometry(plant.world_body(), X_WT, box, "table", props)
     plant.RegisterVisualGeometry(plant.world_body(), X_WT, box, "table_visual",

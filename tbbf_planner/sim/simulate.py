@@ -264,14 +264,34 @@ def _start(sim, scene, traj, cfg: SimConfig):
     return simulator, root, pc
 
 
+def _advance(simulator, t: float) -> None:
+    """Advance ``simulator`` to ``t`` s (if it is not there yet). A failed Drake assertion inside the step
+    (pydrake raises it as ``SystemExit``, e.g. ``SetPositionsAndVelocities`` on a non-finite state)
+    becomes a ``RuntimeError`` with the simulated time, so that :func:`simulate` reports it instead of
+    the process exiting.
+    """
+    if t <= simulator.get_context().get_time():
+        return
+    try:
+        simulator.AdvanceTo(t)
+    except SystemExit as exc:
+        if not str(exc).startswith("Failure at"):  # not a Drake assertion
+            raise
+        at = float(simulator.get_context().get_time())
+        raise RuntimeError(f"Drake stopped the step from t = {at:.3f} s: {exc}") from None
+
+
 def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]:
     """Run the built diagram ``sim`` over ``traj`` and ``settle_time`` beyond: switch the welds at their
     close and open times, log every ``log_dt`` (and call ``progress(done, total)``, simulated s, if given).
     Returns the log and the run's metrics.
 
     Raises:
-        RuntimeError: the state became non-finite, or the run passed ``max_wall_time``.
+        RuntimeError: the state ran away (:func:`~tbbf_planner.sim.divergence.find_divergence`: an object
+            non-finite or beyond ``max_object_speed`` / ``max_object_spin``, named), or the run passed
+            ``max_wall_time``.
     """
+    from tbbf_planner.sim.divergence import find_divergence
     from tbbf_planner.sim.sleep import Sleepers
 
     simulator, root, pc = _start(sim, scene, traj, cfg)
@@ -288,21 +308,23 @@ def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]
     rec = _Recorder(sim, n)
     q_des = np.array(traj.at(np.clip(times, traj.t[0], traj.t[-1]))[0], dtype=float)
     si = 0
+    robot_q = np.r_[sim.panda.arm_q_indices, sim.panda.finger_q_indices]
+    robot_v = np.r_[sim.panda.arm_v_indices, sim.panda.finger_v_indices]
     t0 = time.perf_counter()
     c0 = time.process_time()
     for i, tl in enumerate(times):
         while si < len(switches) and switches[si][0] <= tl + 1e-12:
             ts, k, on = switches[si]
-            if ts > root.get_time():
-                simulator.AdvanceTo(float(ts))
+            _advance(simulator, float(ts))
             grip.switch(k, on)
             si += 1
-        if tl > root.get_time():
-            simulator.AdvanceTo(float(tl))
+        _advance(simulator, float(tl))
+        runaway = find_divergence(sim.plant, pc, sim.bodies, robot_v, robot_q, cfg.max_object_speed,
+                                  cfg.max_object_spin)
+        if runaway is not None:  # before anything evaluates the state (Drake may abort on a non-finite one)
+            raise RuntimeError(f"the simulation diverged at t = {float(root.get_time()):.3f} s: {runaway}")
         sleepers.update(root)  # wake the resting objects something has come near
-        q = rec.record(i, pc, grip.held)
-        if not np.all(np.isfinite(q)):
-            raise RuntimeError(f"the state became non-finite at t = {tl:.3f} s")
+        rec.record(i, pc, grip.held)
         if cfg.max_wall_time is not None and time.perf_counter() - t0 > cfg.max_wall_time:
             raise RuntimeError(f"stopped after {cfg.max_wall_time:.0f} s of wall-clock time at simulated "
                                f"t = {tl:.2f} of {times[-1]:.2f} s (SimConfig.max_wall_time)")

@@ -189,19 +189,28 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #:   turns round when the tool stops, the contact feed-forward's planned friction turns round over the
 #:   trajectory's knot interval, and the arm's compliance turns the difference into a normal-force swing
 #:   (a feed-forward of the planned normal force alone took the sponge's share from 64 to 72 %). The
-#:   rolling pin (friction 0.05) and the circular scrub (its friction turns smoothly) hold their bands;
+#:   rolling pin (friction 0.05) and the circular scrub (its friction turns smoothly) hold their bands.
+#:   Regulating only the planned force's vertical (normal) part left the sponge at 46 / 59 % (48 / 58 %
+#:   beside it); in the sponge's trace the force follows the TCP's height (r = -0.47), which rises about
+#:   2 mm at stroke speed and dips after each reversal (joint tracking error up to 0.01 rad): a tracking
+#:   error of the stroke's dynamics more than the force loop's direction;
 #: * the spoon comes down onto the sugar within one 10-Hz frame, and the replay's 5-Hz knots cut its slow
 #:   last 3 mm: it strikes the sugar at about 0.25 m/s (28 N peak against 1.9-4.5 N), and its pour point
 #:   ends 3.9 mm outside the mug's opening;
 #: * tissue sweeping: the hand itself meets the 4-mm tissue under the brush's stroke force (3.2 kN peak)
-#:   and drives it through the table; paper stamping: the simulation's state becomes non-finite at 14.2 s.
+#:   and drives it through the table.
+#:
+#: Paper stamping passes since the table has a hydroelastic margin (``ContactConfig.hydroelastic_margin``,
+#: 1 mm): without it the lifting stamp leaves the 5-g paper tilted, its edge lands 1 mm inside the table
+#: within one 4-ms step and it is thrown off at 4 m/s, spinning up until the state diverges (at 14.15 s: 1.5e3 rad/s, a simulation error naming
+#: the paper); with it the paper stays within 0.02 mm of the table (seeds 0 and 1 succeed; seed 2 runs to
+#: the end and fails the second inking's peak force, 13.0 N against a 12-N band).
 KNOWN_REPLAY_FAILURES = {
     "crossbeam_cutting": "the saw's stroke force is lost at the strokes' reversals (37 %, 32 % in band)",
     "surface_wiping": "the sponge's stroke force is lost at the strokes' reversals (65 %, 78 % in band)",
     "bricks_gluing": "the glue stroke's force is lost at its reversals (46 % in band); the brick's press "
                      "peaks at 34 N (band 10-20 N)",
     "tissue_sweeping": "the hand meets the tissue under the stroke force and drives it through the table",
-    "paper_stamping": "the simulation's state becomes non-finite at 14.2 s",
     "spoon_tilting": "the spoon strikes the sugar (28 N peak, band 1.9-4.5 N); its pour point 3.9 mm outside "
                      "the mug's opening",
 }
