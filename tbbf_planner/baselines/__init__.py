@@ -1,0 +1,36 @@
+"""The methods of the success table, in the same harness: the planner and the paper's baselines.
+
+Each method plans a joint path for a transfer problem; the same downstream stages (retiming, the 1 kHz
+limit check, the simulation in the new scene with the task's criteria) then judge every method alike
+(:func:`run_method`). Light: the methods' modules load when used.
+
+* ``tbbf`` — the planner (:func:`tbbf_planner.pipeline.run_problem`).
+* ``paper`` — the paper's trajectory generalisation by object transforms, then IK
+  (:mod:`tbbf_planner.baselines.paper`).
+* ``sm`` — a generic pick / use / place state machine with fixed Use primitives
+  (:mod:`tbbf_planner.baselines.sm`).
+* ``dmp`` — Cartesian DMPs per segment aimed at the retargeted end poses, then IK
+  (:mod:`tbbf_planner.baselines.dmp`; needs movement_primitives).
+"""
+
+from __future__ import annotations
+
+from tbbf_planner._lazy import lazy_exports
+
+#: the methods :func:`run_method` runs, in table order
+METHODS: tuple[str, ...] = ("tbbf", "paper", "sm", "dmp")
+#: one line per method
+DESCRIPTIONS: dict[str, str] = {
+    "tbbf": "TBBF planner: per-therblig constraints, trajectory optimisation (ours)",
+    "paper": "the paper's planner: demonstrated segments mapped by the object transforms, then IK",
+    "sm": "state machine (SM + ST): pick, a fixed Use primitive per task, place back; IK through waypoints",
+    "dmp": "DMP transfer: a Cartesian DMP per segment aimed at the retargeted end pose, then IK",
+}
+#: the methods that are baselines (not the planner)
+BASELINES: tuple[str, ...] = METHODS[1:]
+
+_EXPORTS = {"run_method": "run", "plan_baseline": "run", "BaselineOutcome": "common"}
+
+__all__ = sorted(["METHODS", "DESCRIPTIONS", "BASELINES", *_EXPORTS])
+
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

@@ -1,0 +1,160 @@
+"""``run_method``: one method on one transfer problem, through the same downstream stages as the planner.
+
+For ``"tbbf"`` it is :func:`tbbf_planner.pipeline.run_problem` (its ``result.json`` then gets
+``"method": "tbbf"``). For a baseline, the baseline plans the
+joint path, which gets the same hand-off record as the planner's (:func:`tbbf_planner.pipeline.make_handoff`),
+and then the planner's own stages run on it, each reading the previous stage's saved file: the retiming
+(:func:`~tbbf_planner.pipeline.retime_stage`), the independent 1 kHz limit check, the constraint report
+on the timed trajectory (:func:`~tbbf_planner.pipeline.timed_report`) and the simulation in the new scene
+with the task's criteria (:func:`~tbbf_planner.pipeline.simulate_stage`). The run folder holds
+``joint_path.npz``, ``result.json`` (which method planned, its status and message), ``scene_new.json``,
+``timing.json``, ``trajectory.npz``, ``report_timed.json``, ``sim_report.json`` and ``summary.json``.
+
+A baseline that cannot follow its poses is a failed transfer (``infeasible``, the segments named in
+``result.json``'s ``blocking``), not an exception.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from tbbf_planner.errors import ValidationError
+
+if TYPE_CHECKING:
+    from tbbf_planner.pipeline import PipelineResult
+    from tbbf_planner.transfer.problem import TransferProblem
+
+__all__ = ["plan_baseline", "run_method"]
+
+
+def plan_baseline(method: str, problem: TransferProblem):
+    """The :class:`~tbbf_planner.baselines.common.BaselineOutcome` of baseline ``method`` on ``problem``."""
+    if method == "paper":
+        from tbbf_planner.baselines.paper import plan_paper as fn
+    elif method == "sm":
+        from tbbf_planner.baselines.sm import plan_sm as fn
+    elif method == "dmp":
+        from tbbf_planner.baselines.dmp import plan_dmp as fn
+    else:
+        from tbbf_planner.baselines import BASELINES
+
+        raise ValidationError(f"unknown baseline {method!r}", field="method", expected=f"one of {list(BASELINES)}")
+    return fn(problem)
+
+
+def run_method(method: str, problem, out_dir: str | Path, *, simulate: bool = True, sim_config=None,
+               html: bool = False, plots: bool = False, **solver_options: Any) -> PipelineResult:
+    """Run ``method`` (:data:`tbbf_planner.baselines.METHODS`) on ``problem`` into ``out_dir``.
+
+    Args:
+        method: ``"tbbf"`` (the planner, :func:`~tbbf_planner.pipeline.run_problem`), ``"paper"``, ``"sm"``
+            or ``"dmp"``.
+        problem: a :class:`~tbbf_planner.transfer.TransferProblem` or the path of its YAML file.
+        out_dir: the run folder (:class:`~tbbf_planner.run_folder.RunFolder`).
+        simulate: run the simulation check. sim_config: its :class:`~tbbf_planner.sim.simulate.SimConfig`.
+        html: also write ``replay.html``.
+        plots: (``tbbf`` only) write the PNG plots.
+        solver_options: (``tbbf`` only) passed to the planner's back-end.
+
+    Raises:
+        ValidationError: an unknown method, or a bad problem / output folder.
+        ModelError: the method's optional dependency is missing (``dmp``: movement_primitives).
+    """
+    from tbbf_planner.baselines import METHODS
+
+    if method not in METHODS:
+        raise ValidationError(f"unknown method {method!r}", field="method", expected=f"one of {list(METHODS)}")
+    from tbbf_planner import pipeline
+
+    if method == "tbbf":
+        res = pipeline.run_problem(problem, out_dir, simulate=simulate, sim_config=sim_config, html=html,
+                                   plots=plots, **solver_options)
+        _name_method(Path(out_dir) / "result.json", method)
+        return res
+    if solver_options:
+        raise ValidationError(f"options {sorted(solver_options)} are the planner's", field="options",
+                              expected=f"no solver options for the {method!r} baseline")
+    from tbbf_planner.run_folder import RunFolder
+    from tbbf_planner.stages import prepare_problem
+
+    out, src = pipeline._output_folder(problem, out_dir)
+    inputs = {"problem": str(src) if src else None, "method": method, "simulate": simulate}
+    with RunFolder(out, command=f"baseline {method}", inputs=inputs) as run:
+        if src is not None:
+            problem = prepare_problem(src, out)
+        res = _run_baseline(method, problem, src, out, simulate=simulate, sim_config=sim_config, html=html)
+        run.finish(res.verdict, summary={**res.to_dict(), "method": method})
+    return res
+
+
+def _name_method(result_file: Path, method: str) -> None:
+    """Add ``"method"`` to the planner's ``result.json`` (where it wrote one), as a baseline's has it."""
+    import json
+
+    from tbbf_planner.io import write_json
+
+    if result_file.is_file():
+        d = json.loads(result_file.read_text())
+        if isinstance(d, dict):
+            write_json(result_file, {"method": method, **d})
+
+
+def _run_baseline(method: str, problem: TransferProblem, src: Path | None, out: Path, *, simulate: bool,
+                  sim_config, html: bool) -> PipelineResult:
+    """Plan with the baseline, then the planner's downstream stages, each from the saved file."""
+    from tbbf_planner.io import atomic_write_bytes, write_json
+    from tbbf_planner.pipeline import PipelineResult, _with_handoff, make_handoff, new_scene_of
+    from tbbf_planner.transfer.solve import TransferResult, TransferStatus
+
+    t0 = time.perf_counter()
+    bo = plan_baseline(method, problem)
+    times = {"transfer": time.perf_counter() - t0}
+    status = TransferStatus.SOLVED if bo.ok else TransferStatus.INFEASIBLE
+    scene = new_scene_of(problem)
+    if bo.path is not None:
+        _with_handoff(bo.path, make_handoff(problem, bo.path, scene), transfer_status=status.value).save(
+            out / "joint_path.npz", overwrite=True)
+    blocking = {"segments": [{"index": f["index"], "therblig": f["therblig"], "object": f["object"]}
+                             for f in bo.failed_segments], "ik_failures": bo.failed_segments}
+    tr = TransferResult(status, bo.path, None, {**bo.stats, "backend": method, "total_time_s": times["transfer"]},
+                        bo.message, blocking if bo.failed_segments else {})
+    write_json(out / "result.json", {"method": method, **tr.to_dict(), "problem": str(src) if src else None})
+    atomic_write_bytes(out / "scene_new.json", scene.to_json().encode())
+    res = PipelineResult(status, transfer=tr, out_dir=out, times=times)
+    if bo.ok:
+        _downstream(problem, out, res, simulate=simulate, sim_config=sim_config, html=html)
+    write_json(out / "summary.json", {**res.to_dict(), "method": method})
+    return res
+
+
+def _downstream(problem: TransferProblem, out: Path, res: PipelineResult, *, simulate: bool, sim_config,
+                html: bool) -> None:
+    """The planner's stages after the transfer (as :func:`tbbf_planner.pipeline.run_problem` runs them),
+    on the saved joint path; fills ``res``."""
+    from tbbf_planner.io import write_json
+    from tbbf_planner.pipeline import independent_limit_check, retime_stage, simulate_stage, timed_report
+    from tbbf_planner.trajectory import JointPath, TimedTrajectory
+    from tbbf_planner.transfer.evaluator import PlanEvaluator
+
+    path = JointPath.load(out / "joint_path.npz")
+    t0 = time.perf_counter()
+    tm = retime_stage(path, problem=problem)
+    res.times["timing"] = time.perf_counter() - t0
+    res.timing, res.timing_status = tm, tm.status
+    write_json(out / "timing.json", tm.to_dict())
+    if tm.trajectory is None or tm.status.value == "failed":
+        return
+    tm.trajectory.save(out / "trajectory.npz", overwrite=True)
+    traj = TimedTrajectory.load(out / "trajectory.npz")
+    res.limit_violations = independent_limit_check(traj)
+    timed = timed_report(PlanEvaluator.from_path(problem, path), path, tm)
+    res.timed_report_satisfied = timed["satisfied"]
+    write_json(out / "report_timed.json", timed)
+    if simulate:
+        t0 = time.perf_counter()
+        sr, _ = simulate_stage(traj, config=sim_config, html=(out / "replay.html") if html else None)
+        res.times["simulation"] = time.perf_counter() - t0
+        res.sim, res.sim_status = sr, sr.status
+        sr.save(out / "sim_report.json")
