@@ -175,7 +175,8 @@ def perceived_inputs(reg: Registration, demo, *, file: str | Path | None = None)
 
     The demonstration is ``demo`` with its scene record's objects replaced by the task objects (their
     recorded geometry and demonstration poses) and the perceived obstacles (where the new image shows
-    them); ``new_poses`` is :func:`problem_poses` plus each obstacle's fitted pose.
+    them; fits that overlap merged, :func:`~tbbf_planner.perception.obstacles.merge_overlapping`);
+    ``new_poses`` is :func:`problem_poses` plus each obstacle's fitted pose.
 
     Raises:
         ValidationError: the registration is not ``ok`` (:func:`check_registration`), or a task object is
@@ -195,12 +196,17 @@ def perceived_inputs(reg: Registration, demo, *, file: str | Path | None = None)
         raise ValidationError(f"registered objects {sorted(missing)} are not in the demonstration's scene record",
                               file=demo.source, field="scene.objects",
                               expected="the geometry of every object the demonstration acts on")
+    from tbbf_planner.perception.obstacles import merge_overlapping
+    from tbbf_planner.scene import LAYOUT_TOLERANCE
+
     poses = problem_poses(reg, demo)
-    for ob in reg.obstacles:
+    obstacles = merge_overlapping(reg.obstacles, LAYOUT_TOLERANCE)  # one object seen as several candidates
+    for ob in obstacles:
         name = f"{OBSTACLE_PREFIX}{ob.candidate}"
         fp = ob.footprint
         kept.append(SceneObject(obstacle_spec(ob, name), float(fp["x"]), float(fp["y"]), float(fp["yaw"])).to_dict())
         poses[name] = [round(float(fp["x"]), 5), round(float(fp["y"]), 5), round(float(fp["yaw"]), 5)]
     record["objects"] = kept
-    meta = {**demo.meta, "perceived_scene": {"obstacles": len(reg.obstacles), "backend": reg.backend}}
+    meta = {**demo.meta, "perceived_scene": {"obstacles": len(obstacles), "obstacles_seen": len(reg.obstacles),
+                                             "backend": reg.backend}}
     return dataclasses.replace(demo, scene=record, meta=meta), poses
