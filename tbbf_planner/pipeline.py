@@ -54,7 +54,7 @@ if TYPE_CHECKING:
     from tbbf_planner.transfer.solve import TransferResult, TransferStatus
 
 __all__ = ["PipelineResult", "run_problem", "run_prepared", "independent_limit_check", "new_scene_of", "make_handoff", "retime_stage", "simulate_stage",
-           "timed_report", "knot_samples"]
+           "timed_report", "knot_samples", "downstream_stages"]
 
 log = logging.getLogger(__name__)
 
@@ -362,9 +362,7 @@ def run_prepared(prepare, out_dir: str | Path, *, command: str = "run", inputs: 
 def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backend, simulate, html, plots, diagnose,
                 sim_config, sim_progress=None, **solver_options) -> PipelineResult:
     """The stages of :func:`run_problem`, each reading the previous stage's saved file."""
-    from tbbf_planner.trajectory import JointPath, TimedTrajectory
     from tbbf_planner.transfer import solve
-    from tbbf_planner.transfer.evaluator import PlanEvaluator
 
     times: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -387,14 +385,30 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
         write_json(out / "summary.json", res.to_dict())
         return res
 
+    downstream_stages(problem, out, res, simulate=simulate, sim_config=sim_config, html=html, plots=plots,
+                      sim_progress=sim_progress, scene=scene)
+    write_json(out / "summary.json", res.to_dict())
+    return res
+
+
+def downstream_stages(problem: TransferProblem, out: Path, res: PipelineResult, *, simulate: bool = True,
+                      sim_config=None, html: bool = False, plots: bool = False, sim_progress=None,
+                      scene: Scene | None = None) -> PipelineResult:
+    """The stages after the transfer, on the joint path saved in ``out/joint_path.npz`` (whoever planned
+    it: the planner, or a baseline of :mod:`tbbf_planner.baselines`): retime, the independent 1 kHz limit
+    check, the constraint report on the timed trajectory, the plots and the simulation, each reading the
+    previous stage's saved file. Fills ``res`` (its times, timing, limit violations, simulation) and
+    returns it; ``summary.json`` is the caller's."""
+    from tbbf_planner.trajectory import JointPath, TimedTrajectory
+    from tbbf_planner.transfer.evaluator import PlanEvaluator
+
     path = JointPath.load(out / "joint_path.npz")  # the stage's saved output is the next stage's input
     t0 = time.perf_counter()
     tm = retime_stage(path, problem=problem)
-    times["timing"] = time.perf_counter() - t0
+    res.times["timing"] = time.perf_counter() - t0
     res.timing, res.timing_status = tm, tm.status
     write_json(out / "timing.json", tm.to_dict())
     if tm.trajectory is None or tm.status.value == "failed":
-        write_json(out / "summary.json", res.to_dict())
         return res
     tm.trajectory.save(out / "trajectory.npz", overwrite=True)
     traj = TimedTrajectory.load(out / "trajectory.npz")
@@ -403,7 +417,7 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
     res.timed_report_satisfied = timed["satisfied"]
     write_json(out / "report_timed.json", timed)
     if plots:
-        _plot_transfer(problem, scene, traj, out)
+        _plot_transfer(problem, scene if scene is not None else new_scene_of(problem), traj, out)
     if simulate:
         res.judged_in = Handoff.of(traj).judge_scene()[1]
         if res.judged_in == "perceived":
@@ -411,14 +425,13 @@ def _run_stages(problem: TransferProblem, src: Path | None, out: Path, *, backen
         t0 = time.perf_counter()
         sr, criteria = simulate_stage(traj, config=sim_config, html=(out / "replay.html") if html else None,
                                       progress=sim_progress)
-        times["simulation"] = time.perf_counter() - t0
+        res.times["simulation"] = time.perf_counter() - t0
         res.sim, res.sim_status = sr, sr.status
         sr.save(out / "sim_report.json")
         if plots and sr.log is not None:
             from tbbf_planner.sim.plots import plot_sim
 
             plot_sim(sr, out / "sim.png", criteria=criteria)
-    write_json(out / "summary.json", res.to_dict())
     return res
 
 

@@ -13,8 +13,9 @@ import sys
 import pytest
 
 HEAVY = ("scipy", "pydrake", "torch", "pinocchio", "casadi", "toppra")
-PACKAGES = ("tbbf_planner", "tbbf_planner.data", "tbbf_planner.evaluation", "tbbf_planner.robot",
-            "tbbf_planner.segmentation", "tbbf_planner.sim", "tbbf_planner.timing", "tbbf_planner.transfer")
+PACKAGES = ("tbbf_planner", "tbbf_planner.baselines", "tbbf_planner.data", "tbbf_planner.evaluation", "tbbf_planner.robot",
+            "tbbf_planner.segmentation", "tbbf_planner.sim", "tbbf_planner.timing", "tbbf_planner.transfer",
+            "tbbf_planner.perception")
 
 
 def _run(code: str) -> dict:

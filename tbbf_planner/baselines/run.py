@@ -105,7 +105,7 @@ def _run_baseline(method: str, problem: TransferProblem, src: Path | None, out: 
                   sim_config, html: bool) -> PipelineResult:
     """Plan with the baseline, then the planner's downstream stages, each from the saved file."""
     from tbbf_planner.io import atomic_write_bytes, write_json
-    from tbbf_planner.pipeline import PipelineResult, _with_handoff, make_handoff, new_scene_of
+    from tbbf_planner.pipeline import PipelineResult, _with_handoff, downstream_stages, make_handoff, new_scene_of
     from tbbf_planner.transfer.solve import TransferResult, TransferStatus
 
     t0 = time.perf_counter()
@@ -122,39 +122,10 @@ def _run_baseline(method: str, problem: TransferProblem, src: Path | None, out: 
                         bo.message, blocking if bo.failed_segments else {})
     write_json(out / "result.json", {"method": method, **tr.to_dict(), "problem": str(src) if src else None})
     atomic_write_bytes(out / "scene_new.json", scene.to_json().encode())
+    if problem.true_scene is not None:
+        atomic_write_bytes(out / "scene_true.json", problem.true_scene.to_json().encode())
     res = PipelineResult(status, transfer=tr, out_dir=out, times=times)
     if bo.ok:
-        _downstream(problem, out, res, simulate=simulate, sim_config=sim_config, html=html)
+        downstream_stages(problem, out, res, simulate=simulate, sim_config=sim_config, html=html, scene=scene)
     write_json(out / "summary.json", {**res.to_dict(), "method": method})
     return res
-
-
-def _downstream(problem: TransferProblem, out: Path, res: PipelineResult, *, simulate: bool, sim_config,
-                html: bool) -> None:
-    """The planner's stages after the transfer (as :func:`tbbf_planner.pipeline.run_problem` runs them),
-    on the saved joint path; fills ``res``."""
-    from tbbf_planner.io import write_json
-    from tbbf_planner.pipeline import independent_limit_check, retime_stage, simulate_stage, timed_report
-    from tbbf_planner.trajectory import JointPath, TimedTrajectory
-    from tbbf_planner.transfer.evaluator import PlanEvaluator
-
-    path = JointPath.load(out / "joint_path.npz")
-    t0 = time.perf_counter()
-    tm = retime_stage(path, problem=problem)
-    res.times["timing"] = time.perf_counter() - t0
-    res.timing, res.timing_status = tm, tm.status
-    write_json(out / "timing.json", tm.to_dict())
-    if tm.trajectory is None or tm.status.value == "failed":
-        return
-    tm.trajectory.save(out / "trajectory.npz", overwrite=True)
-    traj = TimedTrajectory.load(out / "trajectory.npz")
-    res.limit_violations = independent_limit_check(traj)
-    timed = timed_report(PlanEvaluator.from_path(problem, path), path, tm)
-    res.timed_report_satisfied = timed["satisfied"]
-    write_json(out / "report_timed.json", timed)
-    if simulate:
-        t0 = time.perf_counter()
-        sr, _ = simulate_stage(traj, config=sim_config, html=(out / "replay.html") if html else None)
-        res.times["simulation"] = time.perf_counter() - t0
-        res.sim, res.sim_status = sr, sr.status
-        sr.save(out / "sim_report.json")
