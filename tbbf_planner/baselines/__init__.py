@@ -5,6 +5,10 @@ limit check, the simulation in the new scene with the task's criteria) then judg
 (:func:`run_method`). Light: the methods' modules load when used.
 
 * ``tbbf`` — the planner (:func:`tbbf_planner.pipeline.run_problem`).
+* ``bert`` — the planner on the segments of a BERT-shaped Transformer encoder instead of MGSF (the
+  paper's "LLM (BERT) + TBBF" row): the checkpoint :data:`BERT_CHECKPOINT`, an encoder of BERT's shape
+  trained here on the MGSF's training data (no pretrained BERT), its segments bound to objects by the
+  same rule (:func:`tbbf_planner.baselines.run.bert_segmenter`).
 * ``paper`` — the paper's trajectory generalisation by object transforms, then IK
   (:mod:`tbbf_planner.baselines.paper`).
 * ``sm`` — a generic pick / use / place state machine with fixed Use primitives
@@ -15,22 +19,28 @@ limit check, the simulation in the new scene with the task's criteria) then judg
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from tbbf_planner._lazy import lazy_exports
 
 #: the methods :func:`run_method` runs, in table order
-METHODS: tuple[str, ...] = ("tbbf", "paper", "sm", "dmp")
+METHODS: tuple[str, ...] = ("tbbf", "bert", "paper", "sm", "dmp")
 #: one line per method
 DESCRIPTIONS: dict[str, str] = {
     "tbbf": "TBBF planner: per-therblig constraints, trajectory optimisation (ours)",
+    "bert": "TBBF planner on a BERT-shaped Transformer segmenter trained here (LLM (BERT) + TBBF)",
     "paper": "the paper's planner: demonstrated segments mapped by the object transforms, then IK",
     "sm": "state machine (SM + ST): pick, a fixed Use primitive per task, place back; IK through waypoints",
     "dmp": "DMP transfer: a Cartesian DMP per segment aimed at the retargeted end pose, then IK",
 }
-#: the methods that are baselines (not the planner)
-BASELINES: tuple[str, ...] = METHODS[1:]
+#: the methods that plan with their own planner (not this one); ``bert`` is this planner on other segments
+BASELINES: tuple[str, ...] = tuple(m for m in METHODS if m not in ("tbbf", "bert"))
+#: the ``bert`` method's segmenter: a Transformer encoder (``TransformerSeg``, model ``Transformer``) trained
+#: here on the shipped MGSF's data (``models/segmentation/README.md``)
+BERT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "segmentation" / "transformer_bert_like.pt"
 
-_EXPORTS = {"run_method": "run", "plan_baseline": "run", "BaselineOutcome": "common"}
+_EXPORTS = {"run_method": "run", "plan_baseline": "run", "bert_segmenter": "run", "BaselineOutcome": "common"}
 
-__all__ = sorted(["METHODS", "DESCRIPTIONS", "BASELINES", *_EXPORTS])
+__all__ = sorted(["METHODS", "DESCRIPTIONS", "BASELINES", "BERT_CHECKPOINT", *_EXPORTS])
 
 __getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

@@ -1,7 +1,9 @@
 """``run_method``: one method on one transfer problem, through the same downstream stages as the planner.
 
 For ``"tbbf"`` it is :func:`tbbf_planner.pipeline.run_problem` (its ``result.json`` then gets
-``"method": "tbbf"``). For a baseline, the baseline plans the
+``"method": "tbbf"``). ``"bert"`` is the same planner on the segments of the BERT-like segmenter
+(:func:`bert_segmenter`, bound to objects by the binding rule): a problem file's ``segments: predict`` is
+run with that checkpoint instead of the one it names. For a baseline, the baseline plans the
 joint path, which gets the same hand-off record as the planner's (:func:`tbbf_planner.pipeline.make_handoff`),
 and then the planner's own stages run on it, each reading the previous stage's saved file: the retiming
 (:func:`~tbbf_planner.pipeline.retime_stage`), the independent 1 kHz limit check, the constraint report
@@ -26,7 +28,25 @@ if TYPE_CHECKING:
     from tbbf_planner.pipeline import PipelineResult
     from tbbf_planner.transfer.problem import TransferProblem
 
-__all__ = ["plan_baseline", "run_method"]
+__all__ = ["bert_segmenter", "plan_baseline", "run_method"]
+
+
+def bert_segmenter(demo, _checkpoint=None):
+    """The ``bert`` method's segmenter as a :data:`tbbf_planner.transfer.problem.Segmenter`: ``demo``'s
+    therbligs by the checkpoint :data:`tbbf_planner.baselines.BERT_CHECKPOINT` (whatever checkpoint the
+    problem names), objects unset.
+
+    Raises:
+        ModelError: the checkpoint is missing. ValidationError: the segmenter failed (field ``segments``).
+    """
+    from tbbf_planner.baselines import BERT_CHECKPOINT
+    from tbbf_planner.errors import ModelError
+    from tbbf_planner.stages import mgsf_segmenter
+
+    if not BERT_CHECKPOINT.is_file():
+        raise ModelError("the BERT-like segmenter's checkpoint is missing (trained by the command in "
+                         "models/segmentation/README.md)", file=BERT_CHECKPOINT)
+    return mgsf_segmenter(demo, BERT_CHECKPOINT)
 
 
 def plan_baseline(method: str, problem: TransferProblem):
@@ -49,9 +69,12 @@ def run_method(method: str, problem, out_dir: str | Path, *, simulate: bool = Tr
     """Run ``method`` (:data:`tbbf_planner.baselines.METHODS`) on ``problem`` into ``out_dir``.
 
     Args:
-        method: ``"tbbf"`` (the planner, :func:`~tbbf_planner.pipeline.run_problem`), ``"paper"``, ``"sm"``
-            or ``"dmp"``.
-        problem: a :class:`~tbbf_planner.transfer.TransferProblem` or the path of its YAML file.
+        method: ``"tbbf"`` (the planner, :func:`~tbbf_planner.pipeline.run_problem`), ``"bert"`` (the
+            planner on the BERT-like segmenter's segments), ``"paper"``, ``"sm"`` or ``"dmp"``.
+        problem: a :class:`~tbbf_planner.transfer.TransferProblem` or the path of its YAML file. For
+            ``"bert"`` a file must say ``segments: predict`` (its demonstration is segmented by
+            :func:`bert_segmenter`); a problem built in code is planned on the segments it holds, so build
+            it with ``make_problem(demo, poses, segments="predict", segmenter=bert_segmenter)``.
         out_dir: the run folder (:class:`~tbbf_planner.run_folder.RunFolder`).
         simulate: run the simulation check. sim_config: its :class:`~tbbf_planner.sim.simulate.SimConfig`.
         html: also write ``replay.html``.
@@ -68,7 +91,9 @@ def run_method(method: str, problem, out_dir: str | Path, *, simulate: bool = Tr
         raise ValidationError(f"unknown method {method!r}", field="method", expected=f"one of {list(METHODS)}")
     from tbbf_planner import pipeline
 
-    if method == "tbbf":
+    if method == "bert" and isinstance(problem, (str, Path)):
+        problem = _bert_problem(Path(problem))
+    if method in ("tbbf", "bert"):
         res = pipeline.run_problem(problem, out_dir, simulate=simulate, sim_config=sim_config, html=html,
                                    plots=plots, **solver_options)
         _name_method(Path(out_dir) / "result.json", method)
@@ -87,6 +112,17 @@ def run_method(method: str, problem, out_dir: str | Path, *, simulate: bool = Tr
         res = _run_baseline(method, problem, src, out, simulate=simulate, sim_config=sim_config, html=html)
         run.finish(res.verdict, summary={**res.to_dict(), "method": method})
     return res
+
+
+def _bert_problem(src: Path) -> TransferProblem:
+    """The problem file ``src`` (``segments: predict``) built on :func:`bert_segmenter`'s segments."""
+    from tbbf_planner.transfer.problem import load_problem, read_problem_spec, segments_spec
+
+    spec = read_problem_spec(src)
+    if segments_spec(spec.raw.get("segments"), spec.file, spec.base).kind != "predict":
+        raise ValidationError(f"segments: {spec.raw.get('segments', 'from_demo')!r}", file=src, field="segments",
+                              expected="'predict': the bert method plans on the BERT-like segmenter's segments")
+    return load_problem(src, segmenter=bert_segmenter)
 
 
 def _name_method(result_file: Path, method: str) -> None:

@@ -4,7 +4,8 @@
 runs every (task, scenario, seed) through :mod:`tbbf_planner.evaluation.harness` and writes
 ``OUT/trials.csv`` and ``OUT/summary.md`` (:mod:`tbbf_planner.evaluation.tables`); ``--workers N`` / ``--ray``
 run trials at once (:mod:`tbbf_planner.evaluation.pool`), ``--methods`` runs several methods on the same
-trials into ``OUT/<method>/`` and writes Table III (:mod:`tbbf_planner.evaluation.table3`), ``--attribute``
+trials into ``OUT/<method>/`` and writes Table III (:mod:`tbbf_planner.evaluation.table3`), ``--segmenter``
+picks the segmenter of ``--segments predict`` (``mgsf``, ``bert`` or a checkpoint), ``--attribute``
 writes the failures by module (:mod:`tbbf_planner.evaluation.attribution`). Nothing heavy is imported until
 the verb runs.
 """
@@ -127,7 +128,7 @@ def cmd_evaluate(args) -> int:
 
     config = EvaluationConfig(segments=args.segments, poses=args.poses, layouts=args.layouts,
                               simulate=not args.no_sim, cap_s=args.cap, cpu_cap_s=args.cpu_cap,
-                              max_iter=args.max_iter, bindings=args.bindings)
+                              max_iter=args.max_iter, bindings=args.bindings, segmenter=args.segmenter)
     methods = _methods(args.methods)
     trials = plan_trials(_tasks(args.tasks), args.scenarios, parse_seeds(args.seeds, args.trials))
     out = Path(args.output)
@@ -136,7 +137,7 @@ def cmd_evaluate(args) -> int:
     pool = {"workers": args.workers, "ray": args.ray}
     results: dict[str, list[dict]] = {}
     for method in methods or [config.method]:
-        cfg = config.replace(method=method)
+        cfg = config.replace(method=method, **_method_modes(method))
         mout = out / method if methods else out
         rows = _with_bar(console, method, lambda p, c=cfg, o=mout: run_evaluation(trials, c, o, shard=args.shard,
                                                                                  progress=p, **pool))
@@ -149,14 +150,21 @@ def cmd_evaluate(args) -> int:
     if methods:
         from tbbf_planner.evaluation.table3 import write_table3
 
-        paths = write_table3(results, out, planned=len(trials), machine=machine, modes=_modes(config))
+        paths = write_table3(results, out, planned=len(trials), machine=machine, modes=_modes(config)
+                             + ("; bert: segments predicted by its own segmenter" if "bert" in methods else ""))
         console.print(paths[0].read_text(), markup=False, highlight=False, soft_wrap=True)
         console.print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
 
+def _method_modes(method: str) -> dict[str, str]:
+    """What a method fixes whatever the options say: ``bert`` plans on its own segmenter's predictions."""
+    return {"segments": "predict", "segmenter": "bert"} if method == "bert" else {}
+
+
 def _modes(cfg) -> str:
-    return (f"segments {cfg.segments}, poses {cfg.poses}, layouts {cfg.layouts}"
+    seg = f" ({cfg.segmenter})" if cfg.segments == "predict" else ""
+    return (f"segments {cfg.segments}{seg}, poses {cfg.poses}, layouts {cfg.layouts}"
             + ("" if cfg.simulate else ", not simulated"))
 
 
@@ -183,7 +191,10 @@ def register(sub) -> None:
     ev.add_argument("--trials", type=positive_int, default=None, help="trials per task and scenario")
     ev.add_argument("--seeds", default=None, help="trial seeds A:B (A <= seed < B) or a first seed A (default 0)")
     ev.add_argument("--segments", choices=("oracle", "predict"), default="oracle",
-                    help="ground-truth labels or the shipped MGSF")
+                    help="ground-truth labels or predicted by --segmenter (the method bert always predicts)")
+    ev.add_argument("--segmenter", default="mgsf", metavar="PATH|mgsf|bert",
+                    help="the segmenter of --segments predict: mgsf (the shipped MGSF, default), bert (the "
+                         "BERT-like Transformer encoder trained here) or a checkpoint's path")
     ev.add_argument("--poses", choices=("oracle", "registered"), default="oracle",
                     help="the new layout's true poses, or 'registered': found in its rendered image (plan on the "
                          "perceived scene, judge in the true one)")

@@ -5,7 +5,9 @@ the demonstration (a new human-like demonstration every trial), its own seed for
 own seed for the lighting of the new scene's image, so any trial is reproduced from its row of
 ``trials.csv``. An :class:`EvaluationConfig` says where the planner's inputs come from:
 
-- ``segments``: ``oracle`` (the generator's ground-truth labels) or ``predict`` (the shipped MGSF);
+- ``segments``: ``oracle`` (the generator's ground-truth labels) or ``predict`` (by ``segmenter``: ``mgsf``
+  the shipped MGSF, ``bert`` the BERT-like Transformer of :data:`tbbf_planner.baselines.BERT_CHECKPOINT`,
+  or a checkpoint's path; the method ``bert`` always predicts with the BERT-like one);
 - ``poses``: ``oracle`` (the new layout's true object poses) or ``registered`` (the new layout rendered
   as an RGB-D image under the trial's lighting, the demonstration registered against it, the problem
   built on the perceived scene and the simulation judged in the true one:
@@ -55,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from tbbf_planner.errors import ValidationError
+from tbbf_planner.evaluation.segmenters import SEGMENTERS, segmenter_checkpoint
 
 __all__ = ["SEGMENT_MODES", "POSE_MODES", "LAYOUT_MODES", "STAGES", "EvaluationConfig", "Trial", "plan_trials",
            "run_trial", "run_trial_isolated", "run_evaluation", "attribute", "boundary_errors",
@@ -86,7 +89,9 @@ class EvaluationConfig:
     ``cpu_cap_s`` caps the CPU time of one trial's process (the kernel stops it past it: a limit that other
     jobs on a shared machine do not shorten), ``cap_s`` its wall-clock time (a guard against a process that
     waits without computing); ``max_iter`` (None: the back-end's default) is passed to the transfer's
-    solver."""
+    solver. ``segmenter`` (``mgsf``, ``bert`` or a checkpoint's path, kept absolute) predicts the segments
+    of ``segments = predict``; the method ``bert`` sets it to ``bert`` (and plans on the labels only with
+    ``segments = oracle``, the attribution's substitution)."""
 
     segments: str = "oracle"
     poses: str = "oracle"
@@ -97,9 +102,17 @@ class EvaluationConfig:
     max_iter: int | None = None
     method: str = "tbbf"
     bindings: str = "rule"
+    segmenter: str = "mgsf"
 
     def __post_init__(self) -> None:
         _check_method(self.method)
+        if self.method == "bert" and self.segmenter not in SEGMENTERS:
+            raise ValidationError(f"segmenter = {self.segmenter!r} with method 'bert'", field="--segmenter",
+                                  expected="'bert' (the method's own segmenter)")
+        if self.method == "bert":  # its segments are the BERT-like segmenter's
+            object.__setattr__(self, "segmenter", "bert")
+        elif segmenter_checkpoint(self.segmenter) is not None and self.segmenter != "bert":
+            object.__setattr__(self, "segmenter", str(Path(self.segmenter).resolve()))
         if self.bindings not in BINDING_MODES:
             raise ValidationError(f"bindings = {self.bindings!r}", field="--bindings",
                                   expected=" or ".join(BINDING_MODES))
@@ -242,7 +255,8 @@ def _mark(folder: Path, stage: str) -> None:
 
 
 def _segments(demo, config: EvaluationConfig, row: dict):
-    """The segments the planner gets: None for the labels (oracle), or the shipped MGSF's (predict), with
+    """The segments the planner gets: None for the labels (oracle), or the predicted ones (predict: the
+    segmenter of :func:`segmenter_checkpoint`), with
     the frame accuracy of the prediction against the labels, its keyframe boundary errors and its wrong
     bindings (:func:`binding_errors`); with ``bindings = oracle`` the predicted segments come bound to the
     true objects (the binding rule then leaves them)."""
@@ -252,7 +266,7 @@ def _segments(demo, config: EvaluationConfig, row: dict):
     from tbbf_planner.stages import mgsf_segmenter
     from tbbf_planner.therbligs import segments_to_labels
 
-    segs = mgsf_segmenter(demo)
+    segs = mgsf_segmenter(demo, segmenter_checkpoint(config.segmenter, config.method))
     if demo.labels is not None:
         pred = segments_to_labels(segs, demo.n_frames)
         row["segment_frame_accuracy"] = float(np.mean(pred == np.asarray(demo.labels)))
@@ -383,12 +397,14 @@ def _run_stages(trial: Trial, config: EvaluationConfig, folder: Path, row: dict,
 def _plan(config: EvaluationConfig, problem, run_dir: Path, run_problem, *, plots: bool, simulate: bool, sim_config,
           **opts):
     """The trial's planning: this planner (``run_problem``) or, for another ``config.method``,
-    :func:`tbbf_planner.baselines.run_method` on the same problem (the same :class:`PipelineResult`)."""
+    :func:`tbbf_planner.baselines.run_method` on the same problem (the same :class:`PipelineResult`; for
+    ``bert`` the planner on the problem :func:`_segments` built from the BERT-like segmenter's segments)."""
     if config.method == "tbbf":
         return run_problem(problem, run_dir, plots=plots, simulate=simulate, sim_config=sim_config, **opts)
     from tbbf_planner.baselines import run_method
 
-    return run_method(config.method, problem, run_dir, simulate=simulate, sim_config=sim_config)
+    return run_method(config.method, problem, run_dir, simulate=simulate, sim_config=sim_config,
+                      **(opts if config.method == "bert" else {}))  # the planner's own solver options
 
 
 def _fill_pipeline(row: dict, res) -> None:
@@ -554,8 +570,8 @@ def _check_config(out: Path, config: EvaluationConfig) -> None:
     f = out / _CONFIG_FILE
     if f.is_file():
         old = json.loads(f.read_text())
-        defaults = {"method": "tbbf", "bindings": "rule"}  # of folders written before these fields
-        diff = [k for k in ("method", "segments", "poses", "layouts", "bindings", "simulate", "max_iter")
+        defaults = {"method": "tbbf", "bindings": "rule", "segmenter": "mgsf"}  # of folders written before these
+        diff = [k for k in ("method", "segments", "poses", "layouts", "bindings", "simulate", "max_iter", "segmenter")
                 if old.get(k, defaults.get(k)) != getattr(config, k)]
         if diff:
             ran = ", ".join(f"{k}={old.get(k)!r}" for k in diff)

@@ -39,7 +39,7 @@ def runs(problem, tmp_path_factory):
 
 
 def test_methods_are_named_and_described():
-    assert METHODS == ("tbbf", "paper", "sm", "dmp")
+    assert METHODS == ("tbbf", "bert", "paper", "sm", "dmp")
     assert set(DESCRIPTIONS) == set(METHODS) and all(DESCRIPTIONS[m] for m in METHODS)
     assert BASELINES == ("paper", "sm", "dmp")
 
