@@ -7,7 +7,9 @@ and sensor noise seeded by the trial, registers the demonstration against it
 (:func:`~tbbf_planner.perception.api.register_demonstration`), writes ``registration.json`` and
 ``overlay.png`` into the trial's folder, and returns what the problem is built from: the demonstration
 with its perceived scene record and the perceived new poses
-(:func:`~tbbf_planner.perception.api.perceived_inputs`: every other object of the image an obstacle), and
+(:func:`~tbbf_planner.perception.api.perceived_inputs`: the task objects as fitted in the demonstration
+image, ``geometry="perceived"``, or their recorded shapes and demonstration poses, ``"recorded"``; every
+other object of the image an obstacle; the row's ``reg_geometry`` says which), and
 the true scene, in which the pipeline simulates and builds every success criterion
 (``run_problem(..., sim_scene=true_scene)``). A registration that is ambiguous or incomplete raises a
 named error after its evidence is in the row: the harness counts a failed trial of stage
@@ -33,7 +35,7 @@ __all__ = ["register_trial", "registration_evidence", "true_scene_of", "EVIDENCE
 
 #: the columns a registered trial adds to its row
 EVIDENCE_COLUMNS = ("reg_status", "reg_identity_ok", "reg_pos_err_mm_max", "reg_yaw_err_deg_max", "reg_objects",
-                    "reg_obstacles", "reg_s")
+                    "reg_obstacles", "reg_s", "reg_geometry")
 
 
 def true_scene_of(demo, poses: dict[str, Any]):
@@ -54,8 +56,10 @@ def _yaw_err_deg(a: float, b: float, period: float) -> float:
     return abs(math.degrees(d))
 
 
-def registration_evidence(reg, true_scene, demo) -> dict[str, Any]:
-    """Per task object and summed up: the registration against the truth (module docstring).
+def registration_evidence(reg, true_scene, demo, geometry: str = "recorded") -> dict[str, Any]:
+    """Per task object and summed up: the registration against the truth (module docstring). ``geometry``:
+    the yaw the planner is given (:func:`~tbbf_planner.perception.api.problem_poses`): ``"recorded"`` the
+    record's demonstration yaw plus the perceived turn, ``"perceived"`` the perceived yaw.
 
     Returns ``{"objects": [...], "identity_ok", "pos_err_mm_max", "yaw_err_deg_max"}``; an object not
     found has NaN errors and a wrong identity."""
@@ -63,7 +67,8 @@ def registration_evidence(reg, true_scene, demo) -> dict[str, Any]:
     from tbbf_planner.transfer.symmetry import yaw_symmetry
 
     # the yaw the planner is given (perception.api.problem_poses), for an ambiguous object's first candidate too
-    rec = {x.get("spec", {}).get("name"): x.get("yaw") for x in (demo.scene or {}).get("objects", [])}
+    rec = ({x.get("spec", {}).get("name"): x.get("yaw") for x in (demo.scene or {}).get("objects", [])}
+           if geometry == "recorded" else {})
     planned = {o.name: (o.new_pose.yaw if rec.get(o.name) is None or o.demo_pose is None
                         else float(rec[o.name]) + wrap_angle(o.new_pose.yaw - o.demo_pose.yaw))
                for o in reg.objects if o.new_pose is not None}
@@ -88,12 +93,16 @@ def registration_evidence(reg, true_scene, demo) -> dict[str, Any]:
             "yaw_err_deg_max": float(np.max(yaw)) if rows else math.nan}
 
 
-def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: dict[str, Any], segments=None):
+def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: dict[str, Any], segments=None,
+                   geometry: str | None = None):
     """Render, register and compare one trial's new scene (module docstring): ``(demo, new_poses,
     true_scene, segments)`` for the problem builder and the pipeline. Fills the :data:`EVIDENCE_COLUMNS`
-    of ``row``. Predicted ``segments`` (None: the labels) come back bound to the demonstration's objects
-    by the binding rule on its own scene, before the perceived obstacles (which lie where the NEW image
-    shows them, perhaps under a demonstrated keyframe) join its record.
+    of ``row`` (``reg_geometry``: where the task objects' shapes and demonstration poses came from).
+    ``geometry``: :func:`~tbbf_planner.perception.api.perceived_inputs`'s (None: its default). Predicted
+    ``segments`` (None: the labels) come back bound to the demonstration's objects by the binding rule on
+    the demonstration's scene as the planner sees it (``"perceived"``: the task objects fitted in the
+    demonstration image; ``"recorded"``: its record), before the perceived obstacles (which lie where the
+    NEW image shows them, perhaps under a demonstrated keyframe) join it.
 
     Raises:
         ValidationError: the registration is ambiguous or incomplete (field ``registration``), or the
@@ -102,25 +111,32 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     from tbbf_planner.io import write_json
     from tbbf_planner.perception.api import (check_registration, perceived_inputs, register_demonstration,
                                              write_registration)
+    from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY, check_geometry
     from tbbf_planner.perception.scene_image import render_new_scene
 
+    geometry = check_geometry(DEFAULT_GEOMETRY if geometry is None else geometry)
     folder = Path(folder)
     true = true_scene_of(demo, poses)
     rng = np.random.default_rng(np.random.SeedSequence([int(trial.lighting_seed), 0x1AC3]))
     image = render_new_scene(true, rng, lighting=trial.lighting())
     reg = register_demonstration(demo, image)
     write_registration(reg, folder, None)
-    ev = registration_evidence(reg, true, demo)
+    ev = registration_evidence(reg, true, demo, geometry)
     write_json(folder / "registration_evidence.json", ev)
     row.update(reg_status=reg.status.value, reg_identity_ok=ev["identity_ok"],
                reg_pos_err_mm_max=ev["pos_err_mm_max"], reg_yaw_err_deg_max=ev["yaw_err_deg_max"],
-               reg_obstacles=len(reg.obstacles), reg_s=float(reg.seconds),
+               reg_obstacles=len(reg.obstacles), reg_s=float(reg.seconds), reg_geometry=geometry,
                reg_objects=";".join(f"{o['name']}:{o['status']}:{o['pos_err_mm']:.1f}mm:{o['yaw_err_deg']:.1f}deg:"
                                     f"{'id' if o['identity_ok'] else 'WRONG'}" for o in ev["objects"]))
     check_registration(reg)
+    demo_p, new_poses = perceived_inputs(reg, demo, geometry=geometry)
     if segments is not None:
+        from tbbf_planner.perception.api import OBSTACLE_PREFIX
+        from tbbf_planner.scene import Scene
         from tbbf_planner.transfer.binding import BindingSource, bind_segments
 
-        segments = bind_segments(segments, demo, origin=BindingSource.GIVEN, use_rule=True).segments
-    demo_p, new_poses = perceived_inputs(reg, demo)
+        record = dict(demo_p.scene)
+        record["objects"] = [o for o in record["objects"] if not o["spec"]["name"].startswith(OBSTACLE_PREFIX)]
+        segments = bind_segments(segments, demo, origin=BindingSource.GIVEN, use_rule=True,
+                                 scene=Scene.from_dict(record) if geometry == "perceived" else None).segments
     return demo_p, new_poses, true, segments

@@ -12,7 +12,10 @@ with its scene record reduced to the task objects (the objects its Grasp / Use /
 on) plus every other object of the new image as an obstacle (a fitted box or cylinder from its footprint
 and height, ``obstacle_<candidate>``), and the perceived new poses. The planner then sees the perceived
 scene; the demonstration's other recorded objects (clutter where the demonstration was recorded) are not
-in it. :func:`check_registration` is the gate: an ambiguous or incomplete registration is a named error.
+in it. The task objects' shapes and demonstration poses are the ones perceived in the demonstration image
+(``geometry="perceived"``, :mod:`~tbbf_planner.perception.geometry`) or the record's (``"recorded"``, the
+default :data:`~tbbf_planner.perception.geometry.DEFAULT_GEOMETRY`).
+:func:`check_registration` is the gate: an ambiguous or incomplete registration is a named error.
 """
 
 from __future__ import annotations
@@ -98,25 +101,19 @@ def _camera_differs(a: Camera, b: Camera) -> bool:
         [a.fx, a.fy, a.cx, a.cy], [b.fx, b.fy, b.cx, b.cy], atol=1e-6) or not np.allclose(a.X_BC, b.X_BC, atol=1e-6)
 
 
-def problem_poses(reg: Registration, demo=None) -> dict[str, list[float]]:
+def problem_poses(reg: Registration, demo=None, *, geometry: str = "recorded") -> dict[str, list[float]]:
     """The new poses to write in a problem file: object -> [x, y, yaw] (m, rad).
 
-    x, y are the perceived ones. The problem builder takes the objects' demonstration poses from the
-    demonstration's scene record, and a perceived yaw is known only up to the object's symmetry (a half
-    turn for a box): so the yaw written is the record's demonstration yaw plus the perceived turn
-    (new perceived yaw - demonstration perceived yaw), which keeps the grasp turning with the object.
-    Without a record (``demo`` None or the object absent from it) the perceived yaw is written."""
-    from tbbf_planner.perception.planar import wrap_angle
+    x, y are the perceived ones. A perceived yaw is known only up to the object's symmetry (a half turn
+    for a box). ``geometry="recorded"`` (a problem file that names the demonstration, whose scene record
+    gives the objects' demonstration poses): the yaw written is the record's demonstration yaw plus the
+    perceived turn (new perceived yaw - demonstration perceived yaw), which keeps the grasp turning with
+    the object; without a record (``demo`` None or the object absent from it) the perceived yaw.
+    ``geometry="perceived"`` (the demonstration poses are the perceived ones too,
+    :mod:`~tbbf_planner.perception.geometry`): the perceived yaw."""
+    from tbbf_planner.perception.geometry import new_task_poses
 
-    recorded = {o.get("spec", {}).get("name"): o.get("yaw") for o in ((demo.scene or {}).get("objects", [])
-                                                                      if demo is not None else [])}
-    out = {}
-    for name, (x, y, yaw) in reg.new_poses().items():
-        o = reg.object(name)
-        if recorded.get(name) is not None:
-            yaw = float(recorded[name]) + wrap_angle(o.new_pose.yaw - o.demo_pose.yaw)
-        out[name] = [round(x, 5), round(y, 5), round(wrap_angle(yaw), 5)]
-    return out
+    return new_task_poses(reg, demo, geometry)
 
 
 def write_registration(reg: Registration, out: str | Path, demo_path: str | Path | None,
@@ -170,36 +167,45 @@ def obstacle_spec(obstacle, name: str):
     return ObjectSpec(name, "box", (float(fp["length"]), float(fp["width"]), h), OBSTACLE_MASS, category="obstacle")
 
 
-def perceived_inputs(reg: Registration, demo, *, file: str | Path | None = None):
+def perceived_inputs(reg: Registration, demo, *, file: str | Path | None = None, geometry: str | None = None):
     """``(demonstration, new_poses)`` for the problem builder from a registration (module docstring).
 
-    The demonstration is ``demo`` with its scene record's objects replaced by the task objects (their
-    recorded geometry and demonstration poses) and the perceived obstacles (where the new image shows
-    them; fits that overlap merged, :func:`~tbbf_planner.perception.obstacles.merge_overlapping`);
-    ``new_poses`` is :func:`problem_poses` plus each obstacle's fitted pose.
+    The demonstration is ``demo`` with its scene record's objects replaced by the task objects and the
+    perceived obstacles (where the new image shows them; fits that overlap merged,
+    :func:`~tbbf_planner.perception.obstacles.merge_overlapping`); ``new_poses`` is :func:`problem_poses`
+    plus each obstacle's fitted pose. ``geometry`` (None: :data:`~tbbf_planner.perception.geometry.DEFAULT_GEOMETRY`):
+    ``"perceived"``, each task object the box or cylinder fitted in the demonstration image at its
+    perceived demonstration pose (mass and category from the record,
+    :func:`~tbbf_planner.perception.geometry.perceived_task_objects`); ``"recorded"``, the record's
+    geometry and demonstration poses. The demonstration's ``meta["perceived_scene"]["geometry"]`` says which.
 
     Raises:
-        ValidationError: the registration is not ``ok`` (:func:`check_registration`), or a task object is
-            not in the demonstration's scene record.
+        ValidationError: the registration is not ``ok`` (:func:`check_registration`), ``geometry`` is
+            unknown, or (``"recorded"``) a task object is not in the demonstration's scene record.
     """
     import dataclasses
 
+    from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY, check_geometry, perceived_task_objects
     from tbbf_planner.scene import SceneObject
 
+    geometry = check_geometry(DEFAULT_GEOMETRY if geometry is None else geometry)
     check_registration(reg, file)
     record = dict(demo.scene or {})
-    objects = list(record.get("objects", []))
     names = {o.name for o in reg.objects}
-    kept = [o for o in objects if o.get("spec", {}).get("name") in names]
-    missing = names - {o["spec"]["name"] for o in kept}
-    if missing:
-        raise ValidationError(f"registered objects {sorted(missing)} are not in the demonstration's scene record",
-                              file=demo.source, field="scene.objects",
-                              expected="the geometry of every object the demonstration acts on")
+    defaulted: list[str] = []
+    if geometry == "perceived":
+        kept, defaulted = perceived_task_objects(reg, demo)
+    else:
+        kept = [o for o in record.get("objects", []) if o.get("spec", {}).get("name") in names]
+        missing = names - {o["spec"]["name"] for o in kept}
+        if missing:
+            raise ValidationError(f"registered objects {sorted(missing)} are not in the demonstration's scene record",
+                                  file=demo.source, field="scene.objects",
+                                  expected="the geometry of every object the demonstration acts on")
     from tbbf_planner.perception.obstacles import merge_overlapping
     from tbbf_planner.scene import LAYOUT_TOLERANCE
 
-    poses = problem_poses(reg, demo)
+    poses = problem_poses(reg, demo, geometry=geometry)
     obstacles = merge_overlapping(reg.obstacles, LAYOUT_TOLERANCE)  # one object seen as several candidates
     for ob in obstacles:
         name = f"{OBSTACLE_PREFIX}{ob.candidate}"
@@ -208,5 +214,6 @@ def perceived_inputs(reg: Registration, demo, *, file: str | Path | None = None)
         poses[name] = [round(float(fp["x"]), 5), round(float(fp["y"]), 5), round(float(fp["yaw"]), 5)]
     record["objects"] = kept
     meta = {**demo.meta, "perceived_scene": {"obstacles": len(obstacles), "obstacles_seen": len(reg.obstacles),
-                                             "backend": reg.backend}}
+                                             "backend": reg.backend, "geometry": geometry,
+                                             "recordless": defaulted}}
     return dataclasses.replace(demo, scene=record, meta=meta), poses

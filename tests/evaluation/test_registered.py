@@ -35,6 +35,23 @@ def test_one_registered_trial_end_to_end(tmp_path, monkeypatch):
     for o in new["objects"]:
         x, y, _ = layout[o["spec"]["name"]]
         assert 0.0 < np.hypot(o["x"] - x, o["y"] - y) < 0.005
+    # the row says which geometry the task objects planned on had: the primitives fitted in the
+    # demonstration image ("perceived") or the record's ("recorded")
+    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY
+
+    assert row["reg_geometry"] == DEFAULT_GEOMETRY
+    fitted = {o["name"]: o for o in json.loads((tmp_path / "registration.json").read_text())["objects"]}
+    demo = generate_demonstration("paper_stamping", "sim", trial.demonstration_seed, index=0)
+    recorded = {o["spec"]["name"]: o["spec"]["size"] for o in demo.scene["objects"]}
+    for o in new["objects"]:
+        f = fitted[o["spec"]["name"]]
+        fp, h = f["demo_pose"]["footprint"], max(f["demo_pose"]["height"], 0.002)
+        assert o["spec"]["shape"] == f["shape"] == fp["kind"]
+        want = [fp["radius"], h] if fp["kind"] == "cylinder" else [fp["length"], fp["width"], h]
+        assert np.allclose(o["spec"]["size"], want, atol=1e-9) == (DEFAULT_GEOMETRY == "perceived")
+        assert np.allclose(o["spec"]["size"], recorded[o["spec"]["name"]], atol=1e-9) == (
+            DEFAULT_GEOMETRY == "recorded")
     # the simulation stage (run on the saved trajectory, as tbbf simulate does) runs in the true scene and
     # builds its criteria there (the simulator itself replaced: its run takes a minute)
     import importlib
