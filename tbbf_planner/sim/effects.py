@@ -410,17 +410,31 @@ def _turned_xy(p: np.ndarray, a: float) -> np.ndarray:
     return np.asarray(p, float)[..., :2] @ np.array([[c, s_], [-s_, c]])
 
 
-def _best_cover(raster: Raster, want: np.ndarray, got: np.ndarray, sigma: float) -> tuple[float, float]:
-    """The largest fraction of the demonstrated cells ``want`` covered by ``got`` over the equivalent frames of
-    a target of yaw symmetry ``sigma`` (the demonstrated raster turned about O's z axis), and that turn."""
+def demo_cell_centres(d_raster: dict) -> np.ndarray:
+    """``(n, 2)`` m: the centres, in O, of the demonstrated cells of a saved raster (its ``cell``, ``origin``,
+    ``shape`` and flat ``cells``). Positions, not indices: the judge's raster of the true object need not
+    be the same grid (a perceived plate 0.5 mm smaller than the true one has one cell fewer per row)."""
+    cells = np.asarray(d_raster["cells"], dtype=int)
+    if cells.size == 0:
+        return np.zeros((0, 2))
+    ij = np.stack(np.unravel_index(cells, tuple(int(v) for v in d_raster["shape"])), axis=1)
+    return ij * float(d_raster["cell"]) + np.asarray(d_raster["origin"], dtype=float)[:2]
+
+
+def _best_cover(raster: Raster, want_xy: np.ndarray, got: np.ndarray, sigma: float) -> tuple[float, float]:
+    """The largest fraction of the demonstrated cells (their centres ``want_xy (n, 2)`` in O) covered by the
+    cells ``got`` of ``raster`` over the equivalent frames of a target of yaw symmetry ``sigma`` (the
+    demonstrated cells turned about O's z axis), and that turn. A demonstrated cell outside ``raster``'s
+    footprint counts as not covered."""
+    want_xy = np.asarray(want_xy, dtype=float).reshape(-1, 2)
     got_set = np.zeros(int(np.prod(raster.shape)), dtype=bool)
     got_set[got] = True
     best, best_a = 0.0, 0.0
     for a in symmetry_turns(sigma):
-        ij = np.round((_turned_xy(raster.centres[want], a) - raster.origin) / raster.cell).astype(int)
+        ij = np.round((_turned_xy(want_xy, a) - raster.origin) / raster.cell).astype(int)
         ok = np.all((ij >= 0) & (ij < np.array(raster.shape)), axis=1)
         flat = np.ravel_multi_index(ij[ok].T, raster.shape) if ok.any() else np.zeros(0, int)
-        frac = float(got_set[flat].sum()) / max(want.size, 1)
+        frac = float(got_set[flat].sum()) / max(len(want_xy), 1)
         if frac > best + 1e-12:
             best, best_a = frac, float(a)
     return best, best_a
@@ -443,12 +457,12 @@ def _use_effect_results(i: int, e, log) -> list:
     touched = f >= e.contact_min
     if e.kind == "cover":
         raster = Raster(e.target_points, float(d["raster"]["cell"]))
-        want = np.array(d["raster"]["cells"], dtype=int)
+        want = demo_cell_centres(d["raster"])
         got = covered_cells(raster, e.tool_points, X_T[touched], X_O[touched]) if touched.any() else np.zeros(0, int)
-        frac, turn = _best_cover(raster, want, got, e.target_symmetry) if want.size else (0.0, 0.0)
+        frac, turn = _best_cover(raster, want, got, e.target_symmetry) if len(want) else (0.0, 0.0)
         frame = f", in {e.obj}'s frame turned {math.degrees(turn):.0f} deg (its symmetry)" if turn else ""
         return [_result(f"cover[{i}:{e.obj}]", frac, e.min_cover, frac >= e.min_cover, "fraction", ">=", seg,
-                        f"{frac:.1%} of the demonstrated {want.size} cells ({d['raster']['cell'] * 1e3:g} mm) of "
+                        f"{frac:.1%} of the demonstrated {len(want)} cells ({d['raster']['cell'] * 1e3:g} mm) of "
                         f"{e.obj} covered by {e.tool} in contact (>= {e.contact_min:g} N{frame}; "
                         f"margin {frac - e.min_cover:+.3f})")]
     spot = np.asarray(d["spot_O"], dtype=float)

@@ -39,11 +39,11 @@ def test_a_scrub_turned_about_a_round_plate_covers_the_demonstrated_area(turn_de
     raster = Raster(_disc_points())
     want = _cells_in(raster, (-0.035, 0.004), 0.03)
     got = _cells_in(raster, _turn(np.array([-0.035, 0.004]), math.radians(turn_deg)), 0.03)
-    frac_round, turn = _best_cover(raster, want, got, 0.0)
+    frac_round, turn = _best_cover(raster, raster.centres[want], got, 0.0)
     assert frac_round >= 0.9
     assert abs(math.degrees(turn) - turn_deg) <= 4.0
     # the same cells judged as if the plate had no symmetry: the scrub is elsewhere
-    assert _best_cover(raster, want, got, 2 * math.pi)[0] < 0.5
+    assert _best_cover(raster, raster.centres[want], got, 2 * math.pi)[0] < 0.5
 
 
 def test_a_box_allows_its_half_turn_only():
@@ -52,9 +52,9 @@ def test_a_box_allows_its_half_turn_only():
     want = _cells_in(raster, (0.05, 0.02), 0.025)
     half = _cells_in(raster, (-0.05, -0.02), 0.025)
     quarter = _cells_in(raster, _turn(np.array([0.05, 0.02]), math.pi / 2), 0.025)
-    assert _best_cover(raster, want, half, math.pi)[0] >= 0.95
-    assert _best_cover(raster, want, quarter, math.pi)[0] < 0.3
-    assert _best_cover(raster, want, half, 2 * math.pi)[0] < 0.3
+    assert _best_cover(raster, raster.centres[want], half, math.pi)[0] >= 0.95
+    assert _best_cover(raster, raster.centres[want], quarter, math.pi)[0] < 0.3
+    assert _best_cover(raster, raster.centres[want], half, 2 * math.pi)[0] < 0.3
 
 
 def test_spot_distance_modulo_symmetry():
@@ -83,3 +83,26 @@ def test_a_placement_on_a_box_support_is_judged_in_its_turned_frame():
     assert pos.passed and pos.value < 1e-9 and ang.passed
     no_sym = PlacedPose("block", "pad", X_SO, symmetry="box")
     assert not _placement_results(no_sym, log)[0].passed  # 8 cm off in the pad's own frame
+
+
+def test_cover_is_judged_by_cell_positions_when_the_demonstrated_grid_differs():
+    """A demonstration measured on a plate 1 mm smaller than the true one (a perceived plate) has one cell
+    fewer per row: its cells, read as flat indices into the true plate's grid, would point elsewhere."""
+    from tbbf_planner.sim.effects import demo_cell_centres
+
+    def disc(r):
+        a = np.linspace(0, 2 * math.pi, 64, endpoint=False)
+        return np.c_[r * np.cos(a), r * np.sin(a), np.full(a.size, 0.02)]
+
+    seen, true = Raster(disc(0.1345)), Raster(disc(0.1355))
+    assert seen.shape != true.shape
+    want = _cells_in(seen, (-0.035, 0.004), 0.03)
+    d = seen.to_dict(want)
+    got = _cells_in(true, (-0.035, 0.004), 0.03)
+    assert _best_cover(true, demo_cell_centres(d), got, 2 * math.pi)[0] >= 0.97
+    # the same scrub 6 cm away covers little of it: the criterion still fails a miss
+    miss = _cells_in(true, (0.035, 0.004), 0.03)
+    assert _best_cover(true, demo_cell_centres(d), miss, 2 * math.pi)[0] < 0.2
+    # what the flat indices would have said
+    wrong = true.centres[np.asarray(d["cells"])]
+    assert _best_cover(true, wrong, got, 2 * math.pi)[0] < 0.9
