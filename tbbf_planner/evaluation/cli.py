@@ -128,7 +128,8 @@ def cmd_evaluate(args) -> int:
 
     config = EvaluationConfig(segments=args.segments, poses=args.poses, layouts=args.layouts,
                               simulate=not args.no_sim, cap_s=args.cap, cpu_cap_s=args.cpu_cap,
-                              max_iter=args.max_iter, bindings=args.bindings, segmenter=args.segmenter)
+                              max_iter=args.max_iter, bindings=args.bindings, segmenter=args.segmenter,
+                              **({"geometry": args.geometry} if args.geometry else {}))
     methods = _methods(args.methods)
     trials = plan_trials(_tasks(args.tasks), args.scenarios, parse_seeds(args.seeds, args.trials))
     out = Path(args.output)
@@ -198,6 +199,10 @@ def register(sub) -> None:
     ev.add_argument("--poses", choices=("oracle", "registered"), default="oracle",
                     help="the new layout's true poses, or 'registered': found in its rendered image (plan on the "
                          "perceived scene, judge in the true one)")
+    ev.add_argument("--geometry", choices=("perceived", "recorded"), default=None,
+                    help="with --poses registered: the task objects' shapes and demonstration poses fitted from "
+                         "the images (perceived) or read from the demonstration's scene record (recorded); "
+                         "default: the perception stage's")
     ev.add_argument("--layouts", choices=("planner", "geometric"), default="geometric",
                     help="layouts the planner's reachability check accepts, or the arm's reach and non-overlap alone")
     ev.add_argument("--bindings", choices=("rule", "oracle"), default="rule",

@@ -58,6 +58,7 @@ import numpy as np
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.evaluation.segmenters import SEGMENTERS, segmenter_checkpoint
+from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY, check_geometry
 
 __all__ = ["SEGMENT_MODES", "POSE_MODES", "LAYOUT_MODES", "STAGES", "EvaluationConfig", "Trial", "plan_trials",
            "run_trial", "run_trial_isolated", "run_evaluation", "attribute", "boundary_errors",
@@ -103,9 +104,11 @@ class EvaluationConfig:
     method: str = "tbbf"
     bindings: str = "rule"
     segmenter: str = "mgsf"
+    geometry: str = DEFAULT_GEOMETRY
 
     def __post_init__(self) -> None:
         _check_method(self.method)
+        check_geometry(self.geometry)
         if self.method == "bert" and self.segmenter not in SEGMENTERS:
             raise ValidationError(f"segmenter = {self.segmenter!r} with method 'bert'", field="--segmenter",
                                   expected="'bert' (the method's own segmenter)")
@@ -373,7 +376,8 @@ def _run_stages(trial: Trial, config: EvaluationConfig, folder: Path, row: dict,
         from tbbf_planner.evaluation.registered import register_trial
 
         _mark(folder, "registration")
-        demo, poses, true_scene, segs = register_trial(trial, demo, poses, folder, row, segs)
+        demo, poses, true_scene, segs = register_trial(trial, demo, poses, folder, row, segs,
+                                                       geometry=config.geometry)
     _mark(folder, "transfer")
     if segs is None:  # the demonstration's labels and bindings, as a problem file's from_demo
         problem = make_problem(demo, poses)
@@ -570,8 +574,10 @@ def _check_config(out: Path, config: EvaluationConfig) -> None:
     f = out / _CONFIG_FILE
     if f.is_file():
         old = json.loads(f.read_text())
-        defaults = {"method": "tbbf", "bindings": "rule", "segmenter": "mgsf"}  # of folders written before these
-        diff = [k for k in ("method", "segments", "poses", "layouts", "bindings", "simulate", "max_iter", "segmenter")
+        defaults = {"method": "tbbf", "bindings": "rule", "segmenter": "mgsf",  # of folders written before these
+                    "geometry": "recorded"}
+        diff = [k for k in ("method", "segments", "poses", "layouts", "bindings", "simulate", "max_iter", "segmenter",
+                            "geometry")
                 if old.get(k, defaults.get(k)) != getattr(config, k)]
         if diff:
             ran = ", ".join(f"{k}={old.get(k)!r}" for k in diff)
