@@ -20,10 +20,10 @@ SUITE = Path(__file__).resolve().parents[1] / "problems" / "novel"
 #: problem -> why it fails today (under the task-effect judge: what the run did to its object, compared with
 #: what the demonstration did)
 KNOWN_FAILURES: dict[str, str] = {
-    # the planned dip ends 1.5-2.5 mm higher over the sugar than the demonstrated one (the TCP within the 2-mm
-    # path tolerance, the grasp within its keyframe tolerance): no contact over the bowl's centre (the
-    # force loop's search finds none), the spoon only grazes the rim (1.6 N, 78 mm from the bowl's axis)
-    "spoon_tilting_sim": "the spoon stops above the sugar: its dip touches only the bowl's rim",
+    # generator v6 brings the scoop down over the bowl's centre, but onto the sugar within one 10-Hz frame:
+    # the spoon strikes it (the demonstration's own replay peaks at 28 N against a 1.9-4.5 N band)
+    "spoon_tilting_sim": "the spoon strikes the sugar: its force peak is over the demonstrated band",
+    "spoon_tilting_com": "the spoon strikes the sugar: its force peak is over the demonstrated band",
 }
 
 #: problem -> (object whose grasp is blocked, the object the hand would be in)

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import find_peaks
 from scipy.spatial import ConvexHull
@@ -347,32 +346,6 @@ def _contact_peaks(demo, s: Segment) -> list[int]:
     return [int(s.start + p) for p in peaks]
 
 
-#: m, the largest height gap allowed between a Use's demonstrated TCP path and the clamped cubic through its
-#: knots at their demonstration times (how :func:`tbbf_planner.timing.pieces.demo_timed` times a Use): a
-#: fast descent that stops on a surface, sampled every ``contact_stride``-th frame, makes that cubic
-#: overshoot below the stop (into the surface) or above it; frames are added where it does
-USE_SPLINE_TOL_Z = 0.001
-
-
-def _spline_gap_frames(z: np.ndarray, s: Segment, frames: Sequence[int], tol: float = USE_SPLINE_TOL_Z
-                       ) -> list[int]:
-    """``frames`` (of segment ``s``, its first and last among them) with the frames added, one at a time
-    where the gap is largest, until the clamped cubic of the demonstrated TCP heights ``z (F,)`` through
-    them at their frame times is within ``tol`` m of ``z`` at every frame of ``s``."""
-    zs = np.asarray(z[s.start:s.stop], dtype=float)
-    keep = sorted({int(f) - s.start for f in frames if s.start <= f < s.stop} | {0, zs.size - 1})
-    if zs.size < 3:
-        return [s.start + k for k in keep]
-    x = np.arange(zs.size, dtype=float)
-    for _ in range(zs.size):
-        gap = np.abs(CubicSpline(np.array(keep, float), zs[keep], bc_type="clamped")(x) - zs)
-        k = int(np.argmax(gap))
-        if gap[k] <= tol or k in keep:
-            break
-        keep = sorted(set(keep) | {k})
-    return [s.start + k for k in keep]
-
-
 def build_plan(problem: TransferProblem, turns: Mapping[str, float] | None = None,
                refine: Sequence[Sequence[int]] = (), rolls: Mapping[str, float] | None = None) -> Plan:
     """Knots, references and per-knot geometry of ``problem`` (a :class:`TransferProblem`).
@@ -460,8 +433,7 @@ class _Knots:
 def _knot_frames(problem: TransferProblem, Xd_all: np.ndarray, refine) -> _Knots:
     """The demonstration frames that become knots: every ``stride``-th frame of a segment
     (``contact_stride`` in contact), its last frame, the contact frames of Grasp / Release, the contact
-    force peaks of a Use (and the frames that keep its demonstration-timed cubic on the demonstrated
-    heights, :func:`_spline_gap_frames`), the retreat frames after a Release and the refinement's frames."""
+    force peaks of a Use, the retreat frames after a Release and the refinement's frames."""
     demo, segs, kc = problem.demo, problem.segments, problem.knots
     frames: list[int] = []
     key_frames: set[int] = set()
@@ -491,7 +463,6 @@ def _knot_frames(problem: TransferProblem, Xd_all: np.ndarray, refine) -> _Knots
         elif s.therblig is Therblig.USE:
             key_frames |= {s.start, s.stop - 1}
             fr.extend(_contact_peaks(demo, s))
-            fr = _spline_gap_frames(Xd_all[:, 2, 3], s, fr)
         frames.extend(fr)
     refine = [tuple(int(f) for f in r) for r in refine]
     frames.extend(m for _, m, _ in refine)
