@@ -33,12 +33,10 @@ __all__ = ["GEOMETRY_MODES", "DEFAULT_GEOMETRY", "DEFAULT_MASS", "MIN_TASK_HEIGH
 
 #: where the task objects' shapes and demonstration poses come from
 GEOMETRY_MODES = ("perceived", "recorded")
-#: the default of :func:`~tbbf_planner.perception.api.perceived_inputs` and ``--poses registered`` trials.
-#: ``"recorded"`` while the judge's cover criterion indexes the demonstrated cells in a raster rebuilt on the
-#: TRUE target (:func:`tbbf_planner.sim.effects.demo_effects` measures them on the planner's scene): a
-#: perceived plate 0.5 mm smaller gives a raster one cell narrower and scrambles the cells, failing a run
-#: whose motion is the recorded geometry's
-DEFAULT_GEOMETRY = "recorded"
+#: the default of :func:`~tbbf_planner.perception.api.perceived_inputs` and ``--poses registered`` trials:
+#: the planner's scene is what the images show (``"recorded"``, the demonstration's scene record, is the
+#: oracle for the task objects' shapes)
+DEFAULT_GEOMETRY = "perceived"
 #: kg, the mass of a perceived task object the demonstration's record does not name
 DEFAULT_MASS = 0.2
 #: m, the thinnest task object modelled (a sheet of paper: its top barely above the table in depth)
