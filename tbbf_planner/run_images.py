@@ -33,11 +33,10 @@ def _front(demo, image, checkpoint, out: Path):
     """Segment -> bind -> register -> the perceived problem, writing each step's artefact into ``out``."""
     from tbbf_planner.errors import ValidationError
     from tbbf_planner.io import write_json
-    from tbbf_planner.perception.api import (check_registration, perceived_inputs, register_demonstration,
-                                             write_registration)
+    from tbbf_planner.perception.api import (check_registration, perceived_inputs, prompted_by,
+                                             register_demonstration, write_registration)
     from tbbf_planner.scene import Scene
     from tbbf_planner.stages import predict_segments
-    from tbbf_planner.therbligs import segments_to_labels
     from tbbf_planner.transfer import make_problem
     from tbbf_planner.transfer.binding import BindingSource, bind_segments
 
@@ -49,9 +48,7 @@ def _front(demo, image, checkpoint, out: Path):
     bound = bind_segments(seg.segments, demo, origin=BindingSource.GIVEN, use_rule=True, file=demo.source)
     write_json(out / "bindings.json", bound.to_dict())
     segs = list(bound.segments)
-    # the registration is prompted by the predicted segments' keyframes and names objects by their bindings
-    meta = {**demo.meta, "segments": [{"therblig": s.therblig.code, "object": s.obj} for s in segs]}
-    demo_r = dataclasses.replace(demo, labels=segments_to_labels(segs, demo.n_frames), meta=meta)
+    demo_r = prompted_by(demo, segs)  # prompted by the predicted segments' keyframes, objects by their bindings
     reg = register_demonstration(demo_r, image)
     write_registration(reg, out, None)
     check_registration(reg, image.source)

@@ -14,7 +14,8 @@
    validated.
 
 A file that gives ``new_image:`` (a :class:`~tbbf_planner.perception.scene_image.SceneImage` ``.npz``, or
-an RGB PNG with ``<stem>_depth.png``, relative to the file) instead of ``new_poses`` / ``new_scene`` is
+an RGB PNG with ``<stem>_depth.png``, relative to the file; or ``{file: PATH, corrector: local|llm|none}``,
+the LAP-VC corrector of :func:`new_image_field`) instead of ``new_poses`` / ``new_scene`` is
 **registered** first (:func:`register_stage`): the demonstration's task objects are found in the image
 (:func:`tbbf_planner.perception.api.register_demonstration`; artefacts ``registration.json`` and
 ``overlay.png``), and the problem is built on the perceived scene
@@ -187,15 +188,13 @@ def register_stage(spec: ProblemSpec, demo: Demonstration, out_dir: Path | None 
     if given:
         raise ValidationError(f"new_image given with {given[0]}", file=file, field="new_image",
                               expected="exactly one of new_poses / new_scene / new_image")
-    if not isinstance(raw["new_image"], str):
-        raise ValidationError(f"got {raw['new_image']!r}", file=file, field="new_image",
-                              expected="the path of a new-scene image (.npz, or .png with _depth.png)")
-    path = spec.base / raw["new_image"]
+    image_file, corrector = new_image_field(raw["new_image"], file)
+    path = spec.base / image_file
     demo = _demo_with_image(spec, demo)
     try:
         cam, _ = demo_camera(demo)
         image = SceneImage.load(path, camera=cam)
-        reg = register_demonstration(demo, image)
+        reg = register_demonstration(demo, image, corrector=None if corrector == "none" else corrector)
     except ValidationError as exc:
         raise ValidationError(exc.message, file=file, field=f"new_image ({exc.file or path}: {exc.field or '-'})",
                               expected=exc.expected) from None
@@ -208,6 +207,35 @@ def register_stage(spec: ProblemSpec, demo: Demonstration, out_dir: Path | None 
     true = None if image.true_scene is None else Scene.from_dict(image.true_scene, file=path)
     log.info("registered %d objects and %d obstacles in %s", len(reg.objects), len(reg.obstacles), path)
     return ProblemSpec(raw, file, spec.base), demo, true
+
+
+#: the correctors a problem's ``new_image.corrector`` may name (LAP-VC, :mod:`tbbf_planner.perception.correct`)
+CORRECTORS = ("local", "llm", "none")
+
+
+def new_image_field(value, file: str | None = None) -> tuple[str, str]:
+    """``(image path, corrector)`` of a problem's ``new_image``: a path, or a mapping ``{file: PATH,
+    corrector: local|llm|none}`` (default corrector ``local``).
+
+    Raises:
+        ValidationError: neither a path nor such a mapping, an unknown key or corrector (field
+            ``new_image...``).
+    """
+    if isinstance(value, str):
+        return value, "local"
+    if not isinstance(value, Mapping) or not isinstance(value.get("file"), str):
+        raise ValidationError(f"got {value!r}", file=file, field="new_image",
+                              expected="the path of a new-scene image (.npz, or .png with _depth.png), or "
+                                       "{file: PATH, corrector: local|llm|none}")
+    for k in value:
+        if k not in ("file", "corrector"):
+            raise ValidationError(f"unknown key {k!r}", file=file, field=f"new_image.{k}",
+                                  expected="file, corrector")
+    corrector = value.get("corrector", "local")
+    if corrector not in CORRECTORS:
+        raise ValidationError(f"got {corrector!r}", file=file, field="new_image.corrector",
+                              expected="one of " + ", ".join(CORRECTORS))
+    return value["file"], corrector
 
 
 def load_problem(path: str | Path) -> TransferProblem:

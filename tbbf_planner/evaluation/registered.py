@@ -99,8 +99,9 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     true_scene, segments)`` for the problem builder and the pipeline. Fills the :data:`EVIDENCE_COLUMNS`
     of ``row`` (``reg_geometry``: where the task objects' shapes and demonstration poses came from).
     ``geometry``: :func:`~tbbf_planner.perception.api.perceived_inputs`'s (None: its default). Predicted
-    ``segments`` (None: the labels) come back bound to the demonstration's objects by the binding rule on
-    the demonstration's scene as the planner sees it (``"perceived"``: the task objects fitted in the
+    ``segments`` (None: the labels) prompt the registration (their Grasp / Use / Release keyframes,
+    :func:`~tbbf_planner.perception.api.prompted_by`) and come back bound to the demonstration's objects
+    by the binding rule on the demonstration's scene as the planner sees it (``"perceived"``: the task objects fitted in the
     demonstration image; ``"recorded"``: its record), before the perceived obstacles (which lie where the
     NEW image shows them, perhaps under a demonstrated keyframe) join it.
 
@@ -109,8 +110,8 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
             images are unusable (the registration's own named errors).
     """
     from tbbf_planner.io import write_json
-    from tbbf_planner.perception.api import (check_registration, perceived_inputs, register_demonstration,
-                                             write_registration)
+    from tbbf_planner.perception.api import (check_registration, perceived_inputs, prompted_by,
+                                             register_demonstration, write_registration)
     from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY, check_geometry
     from tbbf_planner.perception.scene_image import render_new_scene
 
@@ -119,7 +120,13 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     true = true_scene_of(demo, poses)
     rng = np.random.default_rng(np.random.SeedSequence([int(trial.lighting_seed), 0x1AC3]))
     image = render_new_scene(true, rng, lighting=trial.lighting())
-    reg = register_demonstration(demo, image)
+    prompting = demo
+    if segments is not None:  # prompted by the predicted segments' keyframes (bound by the rule on the record)
+        from tbbf_planner.transfer.binding import BindingSource, bind_segments
+
+        prompting = prompted_by(demo, bind_segments(segments, demo, origin=BindingSource.GIVEN,
+                                                    use_rule=True).segments)
+    reg = register_demonstration(prompting, image)
     write_registration(reg, folder, None)
     ev = registration_evidence(reg, true, demo, geometry)
     write_json(folder / "registration_evidence.json", ev)

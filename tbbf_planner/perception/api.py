@@ -37,7 +37,7 @@ from tbbf_planner.perception.segment import MaskBackend
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["demo_camera", "register_demonstration", "problem_poses", "write_registration", "check_registration",
+__all__ = ["demo_camera", "register_demonstration", "problem_poses", "write_registration", "check_registration", "prompted_by",
            "perceived_inputs", "obstacle_spec", "OBSTACLE_PREFIX"]
 
 #: the name of an obstacle of the perceived scene is this and its candidate index in the new image
@@ -101,6 +101,19 @@ def _camera_differs(a: Camera, b: Camera) -> bool:
         [a.fx, a.fy, a.cx, a.cy], [b.fx, b.fy, b.cx, b.cy], atol=1e-6) or not np.allclose(a.X_BC, b.X_BC, atol=1e-6)
 
 
+def prompted_by(demo, segments):
+    """``demo`` with its labels and segment objects replaced by ``segments`` (bound ones): the registration
+    is then prompted by THOSE segments' keyframes and names the objects by their bindings — a predicted
+    segmentation's errors reach the registration, as in the paper's pipeline."""
+    import dataclasses
+
+    from tbbf_planner.therbligs import segments_to_labels
+
+    segs = list(segments)
+    meta = {**demo.meta, "segments": [{"therblig": s.therblig.code, "object": s.obj} for s in segs]}
+    return dataclasses.replace(demo, labels=segments_to_labels(segs, demo.n_frames), meta=meta)
+
+
 def problem_poses(reg: Registration, demo=None, *, geometry: str = "recorded") -> dict[str, list[float]]:
     """The new poses to write in a problem file: object -> [x, y, yaw] (m, rad).
 
@@ -117,9 +130,15 @@ def problem_poses(reg: Registration, demo=None, *, geometry: str = "recorded") -
 
 
 def write_registration(reg: Registration, out: str | Path, demo_path: str | Path | None,
-                       demo=None) -> dict[str, Path]:
-    """Write ``registration.json``, ``overlay.png`` and (with ``demo_path``) ``problem.yaml`` into ``out``
-    (its new poses from :func:`problem_poses` with ``demo``)."""
+                       demo=None, *, image_path: str | Path | None = None, corrector: str = "local") -> dict[str, Path]:
+    """Write ``registration.json``, ``overlay.png`` and (with ``demo_path``) ``problem.yaml`` into ``out``.
+
+    With ``image_path`` (the new-scene image registered) the problem names the image (``new_image: {file,
+    corrector}``): ``tbbf solve`` registers it again, the same way (the registration is deterministic), and
+    plans on the whole perceived scene — the task objects' perceived shapes and poses and every other
+    object of the image an obstacle (:func:`perceived_inputs`) — and judges in the image's true scene where
+    it carries one. Without it the problem gives the perceived poses of the task objects alone
+    (``new_poses`` from :func:`problem_poses` with ``demo``; no obstacles: the header says so)."""
     import yaml
 
     from tbbf_planner.io import atomic_write_bytes
@@ -130,10 +149,18 @@ def write_registration(reg: Registration, out: str | Path, demo_path: str | Path
     paths = {"registration": reg.save(out / "registration.json"), "overlay": save_overlay(reg, out / "overlay.png")}
     if demo_path is not None:
         rel = os.path.relpath(Path(demo_path).resolve(), out.resolve())
-        doc = {"demo": {"file": rel}, "segments": "from_demo", "new_poses": problem_poses(reg, demo),
-               "backend": {"name": "casadi"}}
-        head = (f"# perceived new poses (tbbf register, {reg.backend} backend, status {reg.status.value});\n"
-                "# objects not listed keep their demonstration pose. See registration.json.\n")
+        doc: dict = {"demo": {"file": rel}, "segments": "from_demo"}
+        head = f"# tbbf register ({reg.backend} backend, status {reg.status.value}); see registration.json.\n"
+        if image_path is not None:
+            doc["new_image"] = {"file": os.path.relpath(Path(image_path).resolve(), out.resolve()),
+                                "corrector": corrector}
+            head += ("# tbbf solve registers new_image again (deterministic) and plans on the perceived scene:\n"
+                     f"# {len(reg.objects)} task objects, {len(reg.obstacles)} other objects as obstacles.\n")
+        else:
+            doc["new_poses"] = problem_poses(reg, demo)
+            head += ("# the perceived new poses of the task objects only (no obstacles: give the image for\n"
+                     "# the whole perceived scene); objects not listed keep their demonstration pose.\n")
+        doc["backend"] = {"name": "casadi"}
         paths["problem"] = atomic_write_bytes(out / "problem.yaml", (head + yaml.safe_dump(
             doc, sort_keys=False, default_flow_style=None)).encode(), overwrite=True)
     return paths

@@ -19,7 +19,8 @@ def cmd_register(args) -> int:
     cam, _ = demo_camera(demo)
     new = SceneImage.load(args.new_image, camera=cam)
     reg = register_demonstration(demo, new, corrector=None if args.corrector == "none" else args.corrector)
-    paths = write_registration(reg, Path(args.output), args.demo, demo)
+    paths = write_registration(reg, Path(args.output), args.demo, demo, image_path=args.new_image,
+                               corrector=args.corrector)
     console = Console()
     for o in reg.objects:
         pose = o.new_pose
@@ -56,7 +57,8 @@ def register(sub) -> None:
                        description="Register the objects the demonstration's Grasp / Use / Release segments act on "
                                    "in an RGB-D image of a new scene (classical backend: table plane from depth, "
                                    "SIFT on top-down warps). Writes registration.json, overlay.png and problem.yaml "
-                                   "(perceived new poses, for tbbf solve).",
+                                   "(for tbbf solve: the demonstration and the image, planned on the perceived "
+                                   "scene with its obstacles).",
                        epilog="Exit status: 0 every object found once, 1 ambiguous or missing objects, 2 bad input.")
     p.add_argument("demo", metavar="DEMO.npz", help="a demonstration with labels, image and depth")
     p.add_argument("new_image", metavar="NEW_IMAGE", help="a new-scene image .npz (or an RGB PNG with _depth.png)")

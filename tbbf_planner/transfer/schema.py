@@ -101,7 +101,7 @@ class ProblemFile:
     bindings: dict[int, str | None] = field(default_factory=dict)
     new_poses: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     new_scene: str | None = None
-    new_image: str | None = None
+    new_image: str | dict[str, str] | None = None
     limits: Limits = field(default_factory=Limits)
     tolerances: Tolerances = field(default_factory=Tolerances)
     knots: KnotConfig = field(default_factory=KnotConfig)
@@ -144,9 +144,13 @@ def problem_json_schema() -> dict[str, Any]:
     props["new_poses"]["description"] = "object -> [x m, y m, yaw rad]; objects not named keep their demo pose"
     props["new_scene"] = {"title": "New Scene", "type": "string",
                           "description": "a scene JSON file (relative to the problem file) with the new poses"}
-    props["new_image"] = {"title": "New Image", "type": "string",
-                          "description": "an RGB-D image of the new scene (a tbbf.scene_image .npz, or an RGB PNG "
-                                         "with <stem>_depth.png; relative to the problem file), registered first"}
+    image = {"type": "string", "description": "an RGB-D image of the new scene (a tbbf.scene_image .npz, or an RGB "
+                                              "PNG with <stem>_depth.png; relative to the problem file)"}
+    props["new_image"] = {"title": "New Image", "description": "the new scene's image, registered first",
+                          "anyOf": [image, {"type": "object", "additionalProperties": False, "required": ["file"],
+                                            "properties": {"file": image,
+                                                           "corrector": {"enum": ["local", "llm", "none"],
+                                                                         "default": "local"}}}]}
     props["bindings"]["propertyNames"] = {"pattern": "^[0-9]+$"}
     for item, lim in zip(props["new_poses"]["additionalProperties"]["prefixItems"],
                          (POSE_XY_MAX, POSE_XY_MAX, POSE_YAW_MAX)):

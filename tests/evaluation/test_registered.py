@@ -131,3 +131,38 @@ def test_register_trial_refuses_an_ambiguous_or_missing_object(tmp_path, monkeyp
         register_trial(Trial("paper_stamping", "sim", 1), demo, layout, tmp_path, row)
     assert exc.value.field == "registration" and exc.value.expected
     assert row["reg_status"] != "ok"
+
+
+def test_predicted_segments_prompt_the_registration(tmp_path, monkeypatch):
+    """With predicted segments the registration is prompted by THEIR keyframes, not the labels'."""
+    import dataclasses
+
+    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.evaluation import registered
+    from tbbf_planner.perception import api
+
+    from tbbf_planner.data.generator import GeneratorConfig
+
+    trial = Trial("paper_stamping", "sim", 7)
+    demo = generate_demonstration("paper_stamping", "sim", trial.demonstration_seed, index=0,
+                                  config=GeneratorConfig(render_image=True))
+    # a "prediction": every segment shifted 3 frames later (the first kept at 0, the last at the end)
+    shifted = []
+    segs = list(demo.segments)
+    for i, s in enumerate(segs):
+        start = 0 if i == 0 else s.start + 3
+        stop = demo.n_frames if i == len(segs) - 1 else s.stop + 3
+        shifted.append(dataclasses.replace(s, start=start, stop=stop, obj=None))
+    seen = {}
+
+    def fake(d, image, **kw):
+        seen["segments"] = [(s.therblig, s.start, s.stop, s.obj) for s in d.segments]
+        raise ValidationError("stop here", field="registration")
+
+    monkeypatch.setattr(api, "register_demonstration", fake)
+    poses = {o["spec"]["name"]: [o["x"], o["y"], o["yaw"]] for o in demo.scene["objects"]}
+    with pytest.raises(ValidationError, match="stop here"):
+        registered.register_trial(trial, demo, poses, tmp_path, {}, shifted)
+    assert [(t, a, b) for t, a, b, _ in seen["segments"]] == [(s.therblig, s.start, s.stop) for s in shifted]
+    labels = [(s.therblig, s.obj) for s in segs]
+    assert [(t, o) for t, _, _, o in seen["segments"]] == labels  # bound by the rule to the same objects

@@ -97,9 +97,50 @@ def test_tbbf_register_writes_registration_overlay_and_problem(generated, tmp_pa
     assert (tmp_path / "reg" / "overlay.png").stat().st_size > 10_000
     prob = yaml.safe_load((tmp_path / "reg" / "problem.yaml").read_text())
     assert (tmp_path / "reg" / prob["demo"]["file"]).resolve() == demo_path.resolve()
-    for name, (x, y, _) in prob["new_poses"].items():
-        t = scene.object(name)
-        assert math.hypot(x - t.x, y - t.y) < 0.004, name
+    assert (tmp_path / "reg" / prob["new_image"]["file"]).resolve() == new_path.resolve()
+    assert prob["new_image"]["corrector"] == "local" and "new_poses" not in prob
+    # the problem file is ready for tbbf solve: registered again, the perceived poses, judged in the true scene
+    from tbbf_planner.stages import prepare_problem
+
+    problem = prepare_problem(tmp_path / "reg" / "problem.yaml")
+    assert problem.perceived and problem.true_scene is not None
+    for name in ("stamp", "ink_pad", "paper"):
+        X, t = problem.X_WO_new[name], scene.object(name)
+        assert math.hypot(X[0, 3] - t.x, X[1, 3] - t.y) < 0.004, name
+
+
+def test_a_registered_problem_keeps_the_corrector_and_sees_the_obstacles(tmp_path):
+    import yaml
+
+    from tbbf_planner.cli import main
+    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.stages import prepare_problem
+
+    demo = generate_demonstration("paper_stamping", "com", 424243, index=0)
+    demo_path = demo.save(tmp_path / "demo.npz")
+    new_path = render_new_scene(demo.scene_obj(), np.random.default_rng(3)).save(tmp_path / "new.npz")
+    assert main(["register", str(demo_path), str(new_path), "-o", str(tmp_path / "reg"), "--corrector", "none"]) == 0
+    prob = yaml.safe_load((tmp_path / "reg" / "problem.yaml").read_text())
+    assert prob["new_image"]["corrector"] == "none"
+    problem = prepare_problem(tmp_path / "reg" / "problem.yaml")
+    reg = json.loads((tmp_path / "reg" / "registration.json").read_text())
+    assert reg["obstacles"], "a cluttered scene shows obstacles"
+    from tbbf_planner.perception.api import OBSTACLE_PREFIX
+
+    assert any(n.startswith(OBSTACLE_PREFIX) for n in problem.X_WO_new), "the obstacles reach the planner"
+
+
+def test_a_new_image_mapping_with_a_bad_corrector_is_named(tmp_path):
+    from tbbf_planner.stages import new_image_field
+
+    assert new_image_field("a.npz") == ("a.npz", "local")
+    assert new_image_field({"file": "a.npz", "corrector": "none"}) == ("a.npz", "none")
+    for bad, field in (({"file": "a.npz", "corrector": "gpt"}, "new_image.corrector"),
+                       ({"file": "a.npz", "light": 1}, "new_image.light"), ({"corrector": "local"}, "new_image"),
+                       (3, "new_image")):
+        with pytest.raises(ValidationError) as ei:
+            new_image_field(bad, "p.yaml")
+        assert ei.value.field == field and ei.value.file == "p.yaml"
 
 
 def test_tbbf_register_bad_input_exit_status(generated, tmp_path):
