@@ -5,8 +5,10 @@
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -168,3 +170,40 @@ def test_an_interrupted_pool_stops_the_trial_processes_still_running(tmp_path):
                        runner=runner, workers=2)
     assert time.perf_counter() - t0 < 20 and len(procs) == 1 and procs[0].poll() is not None
     assert not list((tmp_path / "trials").glob("*.json")) and not harness._LIVE
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_trial_process_dies_with_the_worker_that_started_it(tmp_path):
+    """A worker killed without cleanup (a Ray task cancelled with force=True) leaves no trial process."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    pid_file = tmp_path / "child.pid"
+    parent = (
+        "import subprocess, sys\n"
+        "from tbbf_planner.evaluation.harness import _cpu_limit\n"
+        "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'], preexec_fn=_cpu_limit(60))\n"
+        f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
+        "p.wait()\n")
+    worker = subprocess.Popen([sys.executable, "-c", parent])
+    deadline = time.monotonic() + 30
+    while not (pid_file.is_file() and pid_file.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    child = int(pid_file.read_text())
+    os.kill(worker.pid, signal.SIGKILL)
+    worker.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            return
+        # a zombie reaped by init is gone too; read its state where /proc has it
+        stat = Path(f"/proc/{child}/stat")
+        if stat.is_file() and stat.read_text().split()[2] == "Z":
+            return
+        time.sleep(0.05)
+    os.kill(child, signal.SIGKILL)
+    pytest.fail("the trial process outlived its killed worker")
