@@ -13,9 +13,12 @@ it set. Library users who want the same: start Python with
 from __future__ import annotations
 
 import logging
+import math
 import os
 import platform
+import signal
 import sys
+from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
@@ -59,3 +62,31 @@ def tune_allocator() -> None:
         os.execve(sys.executable, [sys.executable, *argv[1:]], env)
     except OSError as exc:  # not fatal: the program runs with the default allocator settings
         log.debug("could not re-execute with GLIBC_TUNABLES: %s", exc)
+
+
+def trial_preexec(seconds: float) -> Callable[[], None]:
+    """A ``preexec_fn`` capping the child's CPU time (SIGXCPU at ``seconds``, SIGKILL 10 s later) and, on
+    Linux, tying its life to its parent's (``PR_SET_PDEATHSIG``: SIGKILL when the parent dies): a trial
+    process never outlives the worker that waits for it, such as a Ray task cancelled with ``force=True``,
+    whose worker process is killed without running any cleanup."""
+    def limit() -> None:
+        import resource
+
+        soft = max(1, math.ceil(seconds))
+        resource.setrlimit(resource.RLIMIT_CPU, (soft, soft + 10))
+        _die_with_parent()
+
+    return limit
+
+
+def _die_with_parent() -> None:
+    """``prctl(PR_SET_PDEATHSIG, SIGKILL)`` in this (just forked) process, where the C library has it."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # no prctl: the interrupt handler still kills the trials it knows
+        pass

@@ -483,7 +483,7 @@ def run_trial_isolated(trial: Trial, config: EvaluationConfig, folder: str | Pat
     """:func:`run_trial` in a process of its own, stopped after ``config.cpu_cap_s`` of CPU time (by the
     kernel: ``RLIMIT_CPU``) or ``config.cap_s`` of wall-clock time: a ``timeout`` of the stage it was in;
     a crashed process is an ``error`` of its stage. Its output goes to ``folder/trial.log``."""
-    from tbbf_planner._runtime import allocator_env
+    from tbbf_planner._runtime import allocator_env, trial_preexec
     from tbbf_planner.io import write_json
 
     folder = Path(folder)
@@ -496,7 +496,7 @@ def run_trial_isolated(trial: Trial, config: EvaluationConfig, folder: str | Pat
     with open(folder / "trial.log", "wb") as logf:
         proc = subprocess.Popen([sys.executable, "-m", "tbbf_planner.evaluation.harness", str(folder)],
                                 stdout=logf, stderr=subprocess.STDOUT, env=env,
-                                preexec_fn=_cpu_limit(config.cpu_cap_s))
+                                preexec_fn=trial_preexec(config.cpu_cap_s))
         with _LIVE_LOCK:
             _LIVE.add(proc)
         try:
@@ -541,34 +541,6 @@ def stop_live_trials() -> int:
         if p.poll() is None:
             p.kill()
     return len(procs)
-
-
-def _cpu_limit(seconds: float) -> Callable[[], None]:
-    """A ``preexec_fn`` capping the child's CPU time (SIGXCPU at ``seconds``, SIGKILL 10 s later) and, on
-    Linux, tying its life to its parent's (``PR_SET_PDEATHSIG``: SIGKILL when the parent dies): a trial
-    process never outlives the worker that waits for it, such as a Ray task cancelled with ``force=True``,
-    whose worker process is killed without running any cleanup."""
-    def limit() -> None:
-        import resource
-
-        soft = max(1, math.ceil(seconds))
-        resource.setrlimit(resource.RLIMIT_CPU, (soft, soft + 10))
-        _die_with_parent()
-
-    return limit
-
-
-def _die_with_parent() -> None:
-    """``prctl(PR_SET_PDEATHSIG, SIGKILL)`` in this (just forked) process, where the C library has it."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # no prctl: the interrupt handler still kills the trials it knows
-        pass
 
 
 def _worker_main(folder: str) -> int:

@@ -21,7 +21,8 @@ from tbbf_planner.transfer.retarget import Plan
 if TYPE_CHECKING:
     from tbbf_planner.transfer.problem import TransferProblem
 
-__all__ = ["ACTIVE_SET_ROUNDS", "PRUNE", "PRUNE_DRAKE", "initial_masks", "prune_table", "solve_active_set"]
+__all__ = ["ACTIVE_SET_ROUNDS", "PRUNE", "PRUNE_DRAKE", "couples_spheres", "initial_masks", "prune_table",
+           "solve_active_set"]
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +69,20 @@ def initial_masks(families: list[Family], Q0: np.ndarray, sp: SymbolicPanda,
     return masks
 
 
+def couples_spheres(families: list[Family], masks: dict[str, np.ndarray] | None) -> bool:
+    """Whether a family whose rows couple two spheres (``lifted = False``: the self-clearance) has rows for
+    the solver. The CasADi back-end's lifted Hessian holds one block per sphere, not pairs of them, so such a
+    solve takes the plain NLP (``formulation: plain``, CasADi's own derivatives); it is rare (an arm
+    folding onto itself), and the usual solve stays lifted."""
+    for f in families:
+        if getattr(f, "lifted", True):
+            continue
+        m = None if masks is None else masks.get(f.name)
+        if m is None or bool(np.any(m)):
+            return True
+    return False
+
+
 def _near_rows(f: Family, g: np.ndarray, lb: np.ndarray, ub: np.ndarray, kind: str) -> np.ndarray:
     """The rows violated, or within 10 % (relative pruning) / 5 mm (the others) of their bound."""
     _, margin = f.measure(g, lb, ub)
@@ -89,7 +104,8 @@ def solve_active_set(problem: TransferProblem, plan: Plan, families: list[Family
     masks = initial_masks(families, Q0, sp, prune, cache)
     Q_start = Q0
     for round_ in range(ACTIVE_SET_ROUNDS):
-        res = be.solve(families, sp, plan, Q_start, options, masks, budget=budget)
+        opts = dict(options, formulation="plain") if couples_spheres(families, masks) else options
+        res = be.solve(families, sp, plan, Q_start, opts, masks, budget=budget)
         report = build_report(problem, plan, families, sp, res.Q, res.expressed, backend_name, cache)
         grow = False
         for f in families:

@@ -426,7 +426,8 @@ def _sphere_travel(plan: Plan, sp: SymbolicPanda, Q: np.ndarray, ks: np.ndarray)
 
 def sample_clearance(plan: Plan, sp: SymbolicPanda, Qv: np.ndarray, pos: np.ndarray, clearance: float) -> np.ndarray:
     """m, per configuration ``Qv (M, 7)`` lying in the knot interval that starts at knot ``pos (M,)``,
-    its smallest distance to the table and the objects of that interval (and its held object's), as a
+    its smallest distance to the table, the objects of that interval and its own far-apart links
+    (:class:`~tbbf_planner.transfer.self_clearance.SelfClearance`; and its held object's), as a
     distance against the full ``clearance``: ``>= clearance`` is clear; rows with a lower bound of 0 (the
     hand near a contact) count ``clearance`` less tight. ``inf`` where nothing is checked. The rows are the
     clearance families' own (:func:`interval_clearance` samples the joint-space chords; the retiming
@@ -440,7 +441,9 @@ def sample_clearance(plan: Plan, sp: SymbolicPanda, Qv: np.ndarray, pos: np.ndar
     vplan = _IntervalPlan(tuple(plan.obstacles[k] for k in pos), tuple(plan.held[k] for k in pos),
                           plan.held_vs_table[pos] & plan.held_vs_table[nxt],
                           plan.hand_vs_table[pos] & plan.hand_vs_table[nxt])
-    fams = [TableClearance(vplan, sp, clearance)]
+    from tbbf_planner.transfer.self_clearance import SelfClearance  # (it builds on this module)
+
+    fams = [TableClearance(vplan, sp, clearance), SelfClearance(vplan, sp, clearance)]
     if any(vplan.obstacles):
         fams.append(ObjectClearance(vplan, sp, clearance))
     cache = NumericCache()

@@ -32,12 +32,13 @@ from tbbf_planner.transfer.clearance import (ObjectClearance, TableClearance, in
 from tbbf_planner.transfer.family import INF, Family, NumericCache, Rows, evaluate_numeric, no_rows
 from tbbf_planner.transfer.kinematics import SymbolicPanda
 from tbbf_planner.transfer.retarget import Plan
+from tbbf_planner.transfer.self_clearance import SelfClearance
 
 if TYPE_CHECKING:
     from tbbf_planner.transfer.problem import TransferProblem
 
 __all__ = ["FAMILY_CLASSES", "FAMILY_UNITS", "FORMULATION", "TIMING_FAMILIES", "Family", "NumericCache",
-           "ObjectClearance", "Rows", "TableClearance", "build_families", "evaluate_numeric",
+           "ObjectClearance", "Rows", "SelfClearance", "TableClearance", "build_families", "evaluate_numeric",
            "interval_clearance", "objective", "sample_clearance"]
 
 #: the formulation of the four pose families in each back-end
@@ -371,7 +372,8 @@ class Retreat(Family):
 #: Every family class, in the order the diagnosis relaxes their groups (the pose group first).
 FAMILY_CLASSES: tuple[type[Family], ...] = (
     KeyframePosition, KeyframeOrientation, PathPosition, PathOrientation, JointVelocity, JointAcceleration,
-    HoldStill, RefinedKnot, Singularity, Torque, TableClearance, ObjectClearance, JointPosition, Retreat)
+    HoldStill, RefinedKnot, Singularity, Torque, TableClearance, ObjectClearance, SelfClearance, JointPosition,
+    Retreat)
 #: family name -> unit
 FAMILY_UNITS: dict[str, str] = {c.name: c.unit for c in FAMILY_CLASSES}
 #: back-end -> family name -> how the back-end expresses it (the report's ``meta["formulation"]``)
@@ -399,6 +401,7 @@ def build_families(problem: TransferProblem, plan: Plan, sp: SymbolicPanda) -> l
         Torque(plan, lim.tau_max, L.torque_margin),
         TableClearance(plan, sp, L.clearance),
         ObjectClearance(plan, sp, L.clearance),
+        SelfClearance(plan, sp, L.clearance),
         Retreat(plan, L.retreat_height, L.retreat_slope, L.retreat_finger_slope),
     ]
 

@@ -183,8 +183,8 @@ def test_a_trial_process_dies_with_the_worker_that_started_it(tmp_path):
     pid_file = tmp_path / "child.pid"
     parent = (
         "import subprocess, sys\n"
-        "from tbbf_planner.evaluation.harness import _cpu_limit\n"
-        "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'], preexec_fn=_cpu_limit(60))\n"
+        "from tbbf_planner._runtime import trial_preexec\n"
+        "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'], preexec_fn=trial_preexec(60))\n"
         f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
         "p.wait()\n")
     worker = subprocess.Popen([sys.executable, "-c", parent])

@@ -279,7 +279,7 @@ def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
 
 
 def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
-    """Between two Transport knots the check evaluates the object- and table-clearance rows at the
+    """Between two Transport knots the check evaluates the object-, table- and self-clearance rows at the
     chord's samples: per interval, the smallest distance of a plain loop over the arm and held-object
     spheres at ``(q_k + q_(k+1)) / 2``; intervals of other segments are not checked (inf)."""
     from tbbf_planner.transfer.constraints import interval_clearance
@@ -329,6 +329,15 @@ def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
             arm = ~hand7 & ~finger
             best = min(best, float((C0[2, arm] - radii[arm]).min()),
                        float((C0[2, hand7] - radii[hand7] + 0.01).min()))
+        # the arm's far-apart links (three joints or more) apart, and the held object off links 3 and 4
+        joints = np.array([s.joint for s in sp.sphere_list])
+        for a in range(sp.n_spheres):
+            for b in range(a + 1, sp.n_spheres):
+                if joints[b] - joints[a] >= 3:
+                    best = min(best, float(np.linalg.norm(C0[:, a] - C0[:, b]) - radii[a] - radii[b]))
+            if joints[a] in (3, 4) and Ch.shape[1]:
+                best = min(best, float((np.linalg.norm(Ch - C0[:, a:a + 1], axis=0) - plan.held[k][:, 3]
+                                        - radii[a]).min()))
         assert abs(gaps[k] - best) < 1e-8, k
         checked += 1
     assert checked > 10 and with_objects > 10

@@ -46,9 +46,9 @@ def test_the_diagnosis_groups_and_the_pruning_keep_their_order_and_values():
         ("joint_timing", ("joint_velocity", "joint_acceleration")), ("hold_still", ("hold_still",)),
         ("refined_knot", ("refined_knot",)), ("singularity", ("singularity",)), ("torque", ("torque",)),
         ("table_clearance", ("table_clearance",)), ("object_clearance", ("object_clearance",)),
-        ("joint_position", ("joint_position",)), ("retreat", ("retreat",))]
+        ("self_clearance", ("self_clearance",)), ("joint_position", ("joint_position",)), ("retreat", ("retreat",))]
     assert PRUNE == {"torque": ("rel", 0.6), "table_clearance": ("abs", 0.10), "singularity": ("abs", 0.02),
-                     "object_clearance": ("distance", 0.06)}
+                     "object_clearance": ("distance", 0.06), "self_clearance": ("distance", 0.06)}
     assert PRUNE_DRAKE == dict(PRUNE, joint_velocity=("rel", 0.5), joint_acceleration=("rel", 0.5))
     assert {o.value for o in BackendOutcome} == {"solved", "infeasible", "iteration_limit", "numerical_failure"}
 

@@ -30,7 +30,12 @@ def test_casadi_solves_a_moved_stamp(moved):
     # a clearance entry names the object its worst row keeps the arm off; other families name none
     names = {o.name for o in load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml").scene.objects}
     for e in moved.report.entries:
-        assert (e.against in names) if e.family == "object_clearance" else e.against is None, e
+        if e.family == "object_clearance":
+            assert e.against in names, e
+        elif e.family == "self_clearance":  # the other link its worst row keeps apart
+            assert e.against.startswith("panda_"), e
+        else:
+            assert e.against is None, e
 
 
 def test_unreachable_pose_is_infeasible_and_names_the_grasp():
