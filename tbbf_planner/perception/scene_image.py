@@ -27,7 +27,8 @@ from tbbf_planner.camera import Camera
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.io import atomic_write_bytes
 
-__all__ = ["SCENE_IMAGE_FORMAT", "SceneImage", "render_new_scene", "render_problem_new_scene", "NEW_LIGHTING"]
+__all__ = ["SCENE_IMAGE_FORMAT", "SceneImage", "render_new_scene", "render_problem_new_scene", "render_with",
+           "rerender_demo_image", "NEW_LIGHTING"]
 
 SCENE_IMAGE_FORMAT = "tbbf.scene_image"
 
@@ -142,17 +143,54 @@ def _decode_jpeg(raw: np.ndarray, path: Path) -> np.ndarray:
 NEW_LIGHTING = {"direction_W": (-0.3, -0.45, 1.0), "brightness": 0.9, "shadow_strength": 0.55}
 
 
-def render_new_scene(scene, rng: np.random.Generator, *, lighting=None, depth: bool = True) -> SceneImage:
-    """Render ``scene`` (a :class:`tbbf_planner.scene.Scene`) as a new-scene image (module docstring)."""
+def render_new_scene(scene, rng: np.random.Generator, *, lighting=None, depth: bool = True,
+                     renderer: str = "raycast") -> SceneImage:
+    """Render ``scene`` (a :class:`tbbf_planner.scene.Scene`) as a new-scene image (module docstring), by
+    the project's ray caster (``renderer="raycast"``, :func:`tbbf_planner.data.render.render`) or Drake's
+    ``RenderEngineVtk`` (``"drake"``, :func:`tbbf_planner.data.render_drake.render_drake`)."""
     from tbbf_planner.data.depth_sensor import simulate_depth_sensor
-    from tbbf_planner.data.render import Lighting, render
+    from tbbf_planner.data.render import Lighting
 
     light = lighting or Lighting.random(rng, Lighting(**NEW_LIGHTING))
-    shot = render(scene, rng=rng, lighting=light)
+    shot = render_with(renderer, scene, rng=rng, lighting=light)
     d = simulate_depth_sensor(shot.depth, rng) if depth else None
     meta = {"lighting": {"direction_W": list(light.direction_W), "brightness": light.brightness,
-                         "color": list(light.color), "shadow_strength": light.shadow_strength}}
+                         "color": list(light.color), "shadow_strength": light.shadow_strength},
+            "renderer": renderer}
     return SceneImage(shot.rgb, d, scene.camera, scene.X_WB, meta, scene.to_dict())
+
+
+def render_with(renderer: str, scene, **kw):
+    """:class:`~tbbf_planner.data.render.RenderResult` of ``scene`` by ``renderer`` (``"raycast"`` or
+    ``"drake"``; keyword arguments as :func:`tbbf_planner.data.render.render`'s).
+
+    Raises:
+        ValidationError: an unknown renderer (field ``renderer``).
+    """
+    from tbbf_planner.data.render_drake import RENDERERS
+
+    if renderer == "raycast":
+        from tbbf_planner.data.render import render
+
+        return render(scene, **kw)
+    if renderer == "drake":
+        from tbbf_planner.data.render_drake import render_drake
+
+        return render_drake(scene, **kw)
+    raise ValidationError(f"unknown renderer {renderer!r}", field="renderer", expected="one of " + ", ".join(RENDERERS))
+
+
+def rerender_demo_image(demo, rng: np.random.Generator, renderer: str = "drake"):
+    """``demo`` with its image and depth rendered again, from its scene before the task, by ``renderer``
+    (the demonstration's own lighting drawn from ``rng``, as the generator draws it): the same
+    demonstration seen by another camera pipeline."""
+    import dataclasses
+
+    from tbbf_planner.data.depth_sensor import simulate_depth_sensor
+
+    shot = render_with(renderer, demo.scene_obj(), rng=rng)
+    return dataclasses.replace(demo, image=shot.rgb, depth=simulate_depth_sensor(shot.depth, rng),
+                               meta={**demo.meta, "image_renderer": renderer})
 
 
 def render_problem_new_scene(problem: str | Path, seed: int = 0):

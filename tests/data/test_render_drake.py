@@ -1,0 +1,61 @@
+"""The second renderer, Drake's RenderEngineVtk: the same scene as the ray caster's, seen alike (masks,
+depth) but drawn by another engine; deterministic; named errors."""
+
+import numpy as np
+import pytest
+
+from tbbf_planner.errors import ModelError, ValidationError
+
+pytest.importorskip("pydrake")
+
+
+@pytest.fixture(scope="module")
+def shots():
+    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.data.render import render
+    from tbbf_planner.data.render_drake import render_drake
+
+    scene = generate_demonstration("paper_stamping", "com", 0).scene_obj()
+    try:
+        drake = render_drake(scene)
+    except ModelError as exc:  # no EGL on this machine
+        pytest.skip(str(exc))
+    return scene, render(scene), drake
+
+
+def test_drake_sees_the_scene_the_ray_caster_draws(shots):
+    scene, ray, drake = shots
+    assert drake.rgb.shape == ray.rgb.shape and drake.rgb.dtype == np.uint8
+    for o in scene.objects:
+        a, b = ray.masks[o.name], drake.masks[o.name]
+        assert b.any(), o.name
+        iou = (a & b).sum() / (a | b).sum()
+        assert iou > 0.9, (o.name, iou)
+        if o.spec.shape == "box":
+            assert drake.top_masks[o.name].sum() > 0.3 * b.sum(), o.name  # a box seen from above: its top
+    fin = np.isfinite(ray.depth) & np.isfinite(drake.depth)
+    assert fin.mean() > 0.95 and np.median(np.abs(ray.depth[fin] - drake.depth[fin])) < 0.003
+    # another engine: not the same pixels
+    assert np.abs(ray.rgb.astype(float) - drake.rgb.astype(float)).mean() > 5.0
+
+
+def test_drake_renders_are_reproducible(shots):
+    from tbbf_planner.data.render_drake import render_drake
+
+    scene, _, drake = shots
+    again = render_drake(scene)
+    assert np.array_equal(again.rgb, drake.rgb) and np.array_equal(again.labels, drake.labels)
+    a = render_drake(scene, rng=np.random.default_rng(3))
+    b = render_drake(scene, rng=np.random.default_rng(3))
+    assert np.array_equal(a.rgb, b.rgb)
+
+
+def test_a_new_scene_image_by_either_renderer(shots):
+    from tbbf_planner.perception.scene_image import render_new_scene, render_with
+
+    scene, _, _ = shots
+    img = render_new_scene(scene, np.random.default_rng(1), renderer="drake")
+    assert img.meta["renderer"] == "drake" and img.depth is not None and img.true_scene == scene.to_dict()
+    with pytest.raises(ValidationError) as ei:
+        render_with("blender", scene)
+    assert ei.value.field == "renderer"
