@@ -58,6 +58,7 @@ import numpy as np
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.evaluation.segmenters import SEGMENTERS, segmenter_checkpoint
+from tbbf_planner.data.render_drake import RENDERERS
 from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY, check_geometry
 
 __all__ = ["SEGMENT_MODES", "POSE_MODES", "LAYOUT_MODES", "STAGES", "EvaluationConfig", "Trial", "plan_trials",
@@ -105,6 +106,7 @@ class EvaluationConfig:
     bindings: str = "rule"
     segmenter: str = "mgsf"
     geometry: str = DEFAULT_GEOMETRY
+    renderer: str = "raycast"
 
     def __post_init__(self) -> None:
         _check_method(self.method)
@@ -119,7 +121,8 @@ class EvaluationConfig:
         if self.bindings not in BINDING_MODES:
             raise ValidationError(f"bindings = {self.bindings!r}", field="--bindings",
                                   expected=" or ".join(BINDING_MODES))
-        for name, modes in (("segments", SEGMENT_MODES), ("poses", POSE_MODES), ("layouts", LAYOUT_MODES)):
+        for name, modes in (("segments", SEGMENT_MODES), ("poses", POSE_MODES), ("layouts", LAYOUT_MODES),
+                            ("renderer", RENDERERS)):
             if getattr(self, name) not in modes:
                 raise ValidationError(f"{name} = {getattr(self, name)!r}", field=f"--{name}",
                                       expected=" or ".join(modes))
@@ -377,7 +380,7 @@ def _run_stages(trial: Trial, config: EvaluationConfig, folder: Path, row: dict,
 
         _mark(folder, "registration")
         demo, poses, true_scene, segs = register_trial(trial, demo, poses, folder, row, segs,
-                                                       geometry=config.geometry)
+                                                       geometry=config.geometry, renderer=config.renderer)
     _mark(folder, "transfer")
     if segs is None:  # the demonstration's labels and bindings, as a problem file's from_demo
         problem = make_problem(demo, poses)

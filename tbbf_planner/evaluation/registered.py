@@ -35,7 +35,7 @@ __all__ = ["register_trial", "registration_evidence", "true_scene_of", "EVIDENCE
 
 #: the columns a registered trial adds to its row
 EVIDENCE_COLUMNS = ("reg_status", "reg_identity_ok", "reg_pos_err_mm_max", "reg_yaw_err_deg_max", "reg_objects",
-                    "reg_obstacles", "reg_s", "reg_geometry")
+                    "reg_obstacles", "reg_s", "reg_geometry", "reg_renderer")
 
 
 def true_scene_of(demo, poses: dict[str, Any]):
@@ -94,7 +94,7 @@ def registration_evidence(reg, true_scene, demo, geometry: str = "recorded") -> 
 
 
 def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: dict[str, Any], segments=None,
-                   geometry: str | None = None):
+                   geometry: str | None = None, renderer: str = "raycast"):
     """Render, register and compare one trial's new scene (module docstring): ``(demo, new_poses,
     true_scene, segments)`` for the problem builder and the pipeline. Fills the :data:`EVIDENCE_COLUMNS`
     of ``row`` (``reg_geometry``: where the task objects' shapes and demonstration poses came from).
@@ -103,7 +103,9 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     :func:`~tbbf_planner.perception.api.prompted_by`) and come back bound to the demonstration's objects
     by the binding rule on the demonstration's scene as the planner sees it (``"perceived"``: the task objects fitted in the
     demonstration image; ``"recorded"``: its record), before the perceived obstacles (which lie where the
-    NEW image shows them, perhaps under a demonstrated keyframe) join it.
+    NEW image shows them, perhaps under a demonstrated keyframe) join it. ``renderer`` renders both images
+    (``"drake"``: the demonstration's image rendered again,
+    :func:`~tbbf_planner.perception.scene_image.rerender_demo_image`).
 
     Raises:
         ValidationError: the registration is ambiguous or incomplete (field ``registration``), or the
@@ -113,13 +115,16 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     from tbbf_planner.perception.api import (check_registration, perceived_inputs, prompted_by,
                                              register_demonstration, write_registration)
     from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY, check_geometry
-    from tbbf_planner.perception.scene_image import render_new_scene
+    from tbbf_planner.perception.scene_image import render_new_scene, rerender_demo_image
 
     geometry = check_geometry(DEFAULT_GEOMETRY if geometry is None else geometry)
     folder = Path(folder)
     true = true_scene_of(demo, poses)
     rng = np.random.default_rng(np.random.SeedSequence([int(trial.lighting_seed), 0x1AC3]))
-    image = render_new_scene(true, rng, lighting=trial.lighting())
+    if renderer != "raycast":  # the demonstration's image too, by the same renderer (its own lighting and noise)
+        demo = rerender_demo_image(demo, np.random.default_rng(np.random.SeedSequence([int(trial.lighting_seed),
+                                                                                      0xD1A])), renderer)
+    image = render_new_scene(true, rng, lighting=trial.lighting(), renderer=renderer)
     prompting = demo
     if segments is not None:  # prompted by the predicted segments' keyframes (bound by the rule on the record)
         from tbbf_planner.transfer.binding import BindingSource, bind_segments
@@ -133,6 +138,7 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     row.update(reg_status=reg.status.value, reg_identity_ok=ev["identity_ok"],
                reg_pos_err_mm_max=ev["pos_err_mm_max"], reg_yaw_err_deg_max=ev["yaw_err_deg_max"],
                reg_obstacles=len(reg.obstacles), reg_s=float(reg.seconds), reg_geometry=geometry,
+               reg_renderer=renderer,
                reg_objects=";".join(f"{o['name']}:{o['status']}:{o['pos_err_mm']:.1f}mm:{o['yaw_err_deg']:.1f}deg:"
                                     f"{'id' if o['identity_ok'] else 'WRONG'}" for o in ev["objects"]))
     check_registration(reg)

@@ -166,3 +166,16 @@ def test_predicted_segments_prompt_the_registration(tmp_path, monkeypatch):
     assert [(t, a, b) for t, a, b, _ in seen["segments"]] == [(s.therblig, s.start, s.stop) for s in shifted]
     labels = [(s.therblig, s.obj) for s in segs]
     assert [(t, o) for t, _, _, o in seen["segments"]] == labels  # bound by the rule to the same objects
+
+
+def test_a_registered_trial_on_images_of_the_second_renderer(tmp_path):
+    """--renderer drake: the demonstration's and the new scene's images come from Drake's RenderEngineVtk,
+    which perception was not developed on; the trial still registers every object and plans."""
+    pytest.importorskip("pydrake")
+    with pytest.raises(ValidationError) as ei:
+        EvaluationConfig(renderer="blender")
+    assert ei.value.field == "--renderer"
+    row = run_trial(Trial("paper_stamping", "sim", 7), EvaluationConfig(poses="registered", simulate=False,
+                                                                        renderer="drake"), tmp_path)
+    assert row["reg_renderer"] == "drake" and row["reg_status"] == "ok" and row["reg_identity_ok"] is True
+    assert row["reg_pos_err_mm_max"] < 5.0 and row["verdict"] == "planned", row["failure"]
