@@ -193,7 +193,9 @@ class CasadiBackend:
     constraints are held to ``constr_viol_tol``, 1e-7, whatever it is, and the cost only keeps the
     demonstration's shape), ``print_level`` (0), ``max_cpu_time`` s (20), ``hessian`` (``"exact"`` or
     ``"limited-memory"``), ``formulation`` (``"lifted"`` / ``"plain"``), ``custom_jacobian`` (True),
-    ``ipopt`` (a dict of further IPOPT options)."""
+    ``ipopt`` (a dict of further IPOPT options). ``solver: "fatrop"`` solves the same NLP written in
+    stages with Fatrop instead (:mod:`tbbf_planner.transfer.fatrop_backend`; ``fatrop``: further Fatrop
+    options; the IPOPT-only options are not read there)."""
 
     name = "casadi"
 
@@ -202,6 +204,10 @@ class CasadiBackend:
         """Solve; with ``budget`` (the transfer's), IPOPT's ``max_cpu_time`` (and, for a wall-clock budget,
         ``max_wall_time``) is at most what is left of it."""
         self._budget = budget
+        if options.get("solver", "ipopt") == "fatrop":
+            from tbbf_planner.transfer.fatrop_backend import solve_fatrop  # the staged NLP: only for Fatrop
+
+            return solve_fatrop(families, sp, plan, Q0, options, masks)
         if str(options.get("formulation", "lifted")) == "plain" or options.get("symbolic", "MX") == "SX":
             return self._solve_plain(families, sp, plan, Q0, options, masks)
         return self._solve_lifted(families, sp, plan, Q0, options, masks)
@@ -259,9 +265,11 @@ class CasadiBackend:
         return nlp, self._lifted_hessian(L, sp), jac_g, grad_f, lbx, ubx, cat(lbg), cat(ubg), expressed
 
     @staticmethod
-    def _lifted_rows(families, sp: SymbolicPanda, plan: Plan, masks: dict, custom_derivatives: bool):
-        """The families' rows and the cost on the lifted symbols: ``(_Lifted, lbx, ubx, lbg list, ubg
-        list, expressed)``."""
+    def _lifted_rows(families, sp: SymbolicPanda, plan: Plan, masks: dict, custom_derivatives: bool,
+                     w_smooth: float = 1.0):
+        """The families' rows and the cost (its smoothness term weighted by ``w_smooth``, see
+        :func:`~tbbf_planner.transfer.constraints.objective`) on the lifted symbols: ``(_Lifted, lbx, ubx,
+        lbg list, ubg list, expressed)``."""
         n = plan.n
         nyc, nyt = sp.ny_chain, sp.ny_torque
         kt = _dyn_knots(families, n, masks, "torque")
@@ -274,7 +282,7 @@ class CasadiBackend:
         sp.bind(Q, ca.reshape(yc, nyc, n), ca.reshape(yt, nyt, kt.size), kt, ca.reshape(ym, 1, km.size), km)
         try:
             lbx, ubx, gs, lbg, ubg, expressed, lin = family_rows(families, Q, sp, masks)
-            J = objective(Q, sp, plan)
+            J = objective(Q, sp, plan, w_smooth=w_smooth)
         finally:
             sp.unbind()
         # the rows linear in Q (joint families: most rows, none reading the lifted symbols) first, so that

@@ -24,7 +24,8 @@ from typing import Any
 
 from tbbf_planner.errors import ValidationError
 
-__all__ = ["OptionSpec", "BACKEND_OPTIONS", "IPOPT_OPTIONS", "SNOPT_OPTIONS", "check_options", "option_schema"]
+__all__ = ["OptionSpec", "BACKEND_OPTIONS", "FATROP_OPTIONS", "IPOPT_OPTIONS", "SNOPT_OPTIONS", "check_options",
+           "option_schema"]
 
 _DAY_S = 86400.0
 
@@ -195,6 +196,19 @@ SNOPT_OPTIONS: Mapping[str, OptionSpec] = {
     "Time limit": _pos("CPU time limit, s", _DAY_S),
 }
 
+#: Fatrop options accepted in a CasADi ``fatrop:`` mapping (those CasADi 3.8's Fatrop plugin passes on).
+FATROP_OPTIONS: Mapping[str, OptionSpec] = {
+    "tol": _pos("desired relative optimality tolerance", 1.0),
+    "constr_viol_tol": _pos("absolute tolerance on the constraint violation", 1.0),
+    "max_iter": _int("maximum number of iterations", 0, 100000),
+    "print_level": _int("console output verbosity", 0, 12),
+    "mu_init": _pos("initial barrier parameter", 1e10),
+    "bound_push": _pos("push of the initial point from the bounds", 1.0),
+    "bound_frac": OptionSpec("float", "push from the bounds, relative", 0.0, 0.5, lo_open=True),
+    "acceptable_iter": _int("acceptable iterates in a row before stopping", 0, 100000),
+    "linsol_perturbed_mode": OptionSpec("bool", "perturbed mode of the Riccati solver"),
+}
+
 #: back-end -> option -> spec: what :class:`tbbf_planner.transfer.backends.CasadiBackend` and
 #: :class:`tbbf_planner.transfer.drake_backend.DrakeBackend` read from their options.
 BACKEND_OPTIONS: Mapping[str, Mapping[str, OptionSpec]] = {
@@ -208,11 +222,16 @@ BACKEND_OPTIONS: Mapping[str, Mapping[str, OptionSpec]] = {
         "formulation": _choice("the NLP: per-knot kinematics mapped, or CasADi's AD of it all ('lifted')",
                                "lifted", "plain"),
         "symbolic": _choice("CasADi symbols of the plain formulation ('MX'; 'SX' implies plain)", "MX", "SX"),
-        "expand": OptionSpec("bool", "expand the plain formulation's MX graph to SX (false)"),
+        "expand": OptionSpec("bool", "expand the MX graph to SX: the plain formulation's, or Fatrop's staged "
+                                     "NLP (false)"),
         "custom_jacobian": OptionSpec("bool", "the lifted formulation's assembled Jacobian (true)"),
         "ipopt": OptionSpec("map", "further IPOPT options, passed on verbatim", table=IPOPT_OPTIONS),
         "time_limit": _pos(_TIME_LIMIT, _DAY_S),
         "time_clock": _choice(_TIME_CLOCK, "cpu", "wall"),
+        "solver": _choice("the NLP solver: IPOPT/MUMPS, or Fatrop on the NLP written in stages ('ipopt'; "
+                          "Fatrop has no time limit: it runs to max_iter)", "ipopt", "fatrop"),
+        "fatrop": OptionSpec("map", "further Fatrop options (solver: fatrop), passed on verbatim",
+                             table=FATROP_OPTIONS),
     },
     "drake": {
         "solver": _choice("Drake's solver ('snopt', IPOPT where SNOPT is not available)", "snopt", "ipopt"),

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from tbbf_planner.errors import ValidationError
-from tbbf_planner.transfer.options import BACKEND_OPTIONS, IPOPT_OPTIONS, SNOPT_OPTIONS, check_options
+from tbbf_planner.transfer.options import BACKEND_OPTIONS, FATROP_OPTIONS, IPOPT_OPTIONS, SNOPT_OPTIONS, check_options
 
 TRANSFER = Path(__file__).resolve().parents[2] / "tbbf_planner" / "transfer"
 _READ = re.compile(r"options(?:\.get\(|\[)\"(\w+)\"")
@@ -18,7 +18,7 @@ def _read_by(*modules: str) -> set[str]:
 
 
 def test_the_table_lists_every_option_the_backends_read():
-    casadi = _read_by("backends.py")
+    casadi = _read_by("backends.py", "fatrop_backend.py")
     drake = _read_by("drake_backend.py") or _read_by("backends.py") - casadi
     assert {"max_iter", "tol", "max_cpu_time", "hessian", "ipopt"} <= casadi
     assert casadi <= set(BACKEND_OPTIONS["casadi"]), casadi - set(BACKEND_OPTIONS["casadi"])
@@ -30,7 +30,7 @@ def test_the_table_lists_every_option_the_backends_read():
 
 
 def test_every_option_has_a_meaning_and_a_checkable_spec():
-    for table in (*BACKEND_OPTIONS.values(), IPOPT_OPTIONS, SNOPT_OPTIONS):
+    for table in (*BACKEND_OPTIONS.values(), IPOPT_OPTIONS, SNOPT_OPTIONS, FATROP_OPTIONS):
         for name, spec in table.items():
             assert spec.meaning and spec.kind in ("int", "float", "bool", "str", "map"), name
             assert spec.expected()
