@@ -1,6 +1,9 @@
 """Perception benchmark: register the task objects of the five novel tasks in fresh new scenes.
 
-``python -m tbbf_planner.perception.benchmark --scenes N [--demos K] [--seed S] [--faults F,...] [--out DIR]``
+``python -m tbbf_planner.perception.benchmark --scenes N [--demos K] [--seed S] [--faults F,...] [--out DIR]
+[--masks classical|yolo]``
+
+``--masks`` picks the mask backend (:mod:`~tbbf_planner.perception.backends`; the same for every method).
 
 Per task and scenario (``sim``: task objects only; ``com``: with the demonstration's clutter), ``K``
 demonstrations are generated (seeds ``S + j``), and ``N`` new layouts are drawn (seeded from ``S``, the task,
@@ -101,12 +104,13 @@ def score_registration(reg, true_scene, true_demo=None) -> list[dict]:
 
 
 class _CachedBackend:
-    """The classical backend, each view segmented once (the registrations of one scene share them)."""
+    """A mask backend (``masks``: a name of :data:`~tbbf_planner.perception.backends.BACKENDS`), each view
+    segmented once (the registrations of one scene share them)."""
 
-    def __init__(self):
-        from tbbf_planner.perception.segment import ClassicalBackend
+    def __init__(self, masks: str = "classical"):
+        from tbbf_planner.perception.backends import make_backend
 
-        self.inner, self.name, self._cache = ClassicalBackend(), "classical", {}
+        self.inner, self.name, self._cache = make_backend(masks), masks, {}
 
     def segment(self, view):
         key = id(view)
@@ -277,7 +281,7 @@ def _register_scene(demo, image, prompts, backend):
 
 def run_benchmark(n_scenes: int, *, n_demos: int = 2, seed: int = 910_000, tasks=None,
                   scenarios=("sim", "com"), faults=("none",),
-                  rgb_only: bool = False) -> tuple[list[dict], list[dict], list[dict]]:
+                  rgb_only: bool = False, masks: str = "classical") -> tuple[list[dict], list[dict], list[dict]]:
     """(summary rows per task, scenario + fault and method; per-object rows; alignment rows per task and
     scenario + fault) of the benchmark (module docstring); ``rgb_only`` compares :data:`RGB_METHODS`
     instead of :data:`METHODS` (and scores no alignment).
@@ -310,7 +314,8 @@ def run_benchmark(n_scenes: int, *, n_demos: int = 2, seed: int = 910_000, tasks
                     prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB, demo.wrench_E)
                     if fault == "grasp":
                         prompts = offset_grasps(prompts, true_demo, rng)
-                    regs, dv = (_register_rgb if rgb_only else _register_scene)(demo, image, prompts, _CachedBackend())
+                    regs, dv = (_register_rgb if rgb_only else _register_scene)(demo, image, prompts,
+                                                                              _CachedBackend(masks))
                     for m, (reg, t) in regs.items():
                         times[m].append(t)
                         for r in score_registration(reg, new, true_demo):
@@ -346,7 +351,8 @@ def _markdown(summaries: list[dict], align: list[dict], machine: str, args) -> s
              + "\n")
     abody = "".join(f"| {a['task']} | {a['scenario']} | {a['points']} | "
                     + " | ".join(f"{a[k]:.3f}" for k in ALIGN_METHODS) + " |\n" for a in align)
-    return (f"# Perception benchmark (classical backend)\n\n{args.scenes} new scenes per task and scenario, "
+    return (f"# Perception benchmark ({getattr(args, 'masks', 'classical')} backend)\n\n"
+            f"{args.scenes} new scenes per task and scenario, "
             f"{args.demos} demonstrations each, seed {args.seed}, faults {args.faults}.\nMachine: {machine}.\n\n"
             "Methods: `plain` (prompts as given), `lapvc` (LAP-VC corrected prompts), `lapvc_undo` (and the "
             "shared shift it found undone in the poses); `depth` / `rgb_only`: the same images with and without "
@@ -356,6 +362,8 @@ def _markdown(summaries: list[dict], align: list[dict], machine: str, args) -> s
 
 
 def main(argv=None) -> int:
+    from tbbf_planner.perception.backends import BACKENDS, DEFAULT_BACKEND
+
     ap = argparse.ArgumentParser(prog="python -m tbbf_planner.perception.benchmark", description=__doc__.split("\n")[0])
     ap.add_argument("--scenes", type=int, default=20, help="new scenes per task and scenario")
     ap.add_argument("--demos", type=int, default=2, help="demonstrations per task and scenario")
@@ -367,6 +375,8 @@ def main(argv=None) -> int:
     ap.add_argument("--calibration-fault", action="store_true", help="the same as --faults calib")
     ap.add_argument("--rgb-only", action="store_true",
                     help="compare each scene registered with depth and without (the RGB-only path)")
+    ap.add_argument("--masks", choices=BACKENDS, default=DEFAULT_BACKEND,
+                    help="mask backend: classical (default) or yolo (the trained segmenter, models/perception/)")
     args = ap.parse_args(argv)
     if args.calibration_fault:
         args.faults = "calib"
@@ -382,7 +392,7 @@ def main(argv=None) -> int:
     tasks = args.tasks.split(",") if args.tasks else None
     summaries, rows, align = run_benchmark(args.scenes, n_demos=args.demos, seed=args.seed, tasks=tasks,
                                            scenarios=tuple(args.scenarios.split(",")), faults=faults,
-                                           rgb_only=args.rgb_only)
+                                           rgb_only=args.rgb_only, masks=args.masks)
     args.out.mkdir(parents=True, exist_ok=True)
     md = _markdown(summaries, align, describe_machine(), args)
     (args.out / "perception_benchmark.md").write_text(md)

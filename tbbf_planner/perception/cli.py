@@ -18,7 +18,11 @@ def cmd_register(args) -> int:
     demo = Demonstration.load(args.demo)
     cam, _ = demo_camera(demo)
     new = SceneImage.load(args.new_image, camera=cam)
-    reg = register_demonstration(demo, new, corrector=None if args.corrector == "none" else args.corrector)
+    from tbbf_planner.perception.backends import make_backend
+
+    backend = None if args.masks == "classical" else make_backend(args.masks)  # None: RGB-only without depth
+    reg = register_demonstration(demo, new, backend=backend,
+                                 corrector=None if args.corrector == "none" else args.corrector)
     paths = write_registration(reg, Path(args.output), args.demo, demo, image_path=args.new_image,
                                corrector=args.corrector)
     console = Console()
@@ -52,6 +56,7 @@ def cmd_render_new_scene(args) -> int:
 def register(sub) -> None:
     """Add ``register`` and ``render-new-scene`` to the ``tbbf`` sub-commands."""
     from tbbf_planner.argtypes import non_negative_int
+    from tbbf_planner.perception.backends import BACKENDS, DEFAULT_BACKEND
 
     p = sub.add_parser("register", help="find the demonstration's task objects in an image of a new scene",
                        description="Register the objects the demonstration's Grasp / Use / Release segments act on "
@@ -66,6 +71,9 @@ def register(sub) -> None:
     p.add_argument("--corrector", choices=("local", "llm", "none"), default="local",
                    help="LAP-VC on the keyframe prompts: local (convex alignment, default), llm (needs a model: "
                         "none offline), none")
+    p.add_argument("--masks", choices=BACKENDS, default=DEFAULT_BACKEND,
+                   help="mask backend: classical (depth and colour, default) or yolo (the trained segmenter, "
+                        "weights in models/perception/)")
     p.set_defaults(func=cmd_register)
 
     r = sub.add_parser("render-new-scene", help="render a generated problem's new scene as an RGB-D image",
