@@ -4,7 +4,8 @@ table and away from the objects, at the knots, and the same rows sampled between
 * ``table_clearance``: m — arm spheres (outside contact segments) and the held object (while
   transported) above the table top by ``clearance``.
 * ``object_clearance``: m — arm and held-object spheres away from every object the segment does not act
-  on (rounded-rectangle prisms of the objects).
+  on (rounded-rectangle prisms of the objects), and the held object's spheres away from the robot's own
+  base column (:data:`BASE_COLUMN`), which the arm spheres do not model.
 
 Both read the sphere centres through one sparse linear map of the knots' chain vectors
 (:class:`CentreMap`); numbers take a numpy path through the same code.
@@ -21,14 +22,24 @@ import numpy as np
 
 from tbbf_planner.transfer.family import INF, Family, NumericCache, Rows, evaluate_numeric, no_rows
 from tbbf_planner.transfer.kinematics import HAND_LINKS, SymbolicPanda
-from tbbf_planner.transfer.retarget import TRANSPORT, Plan
+from tbbf_planner.transfer.retarget import TRANSPORT, Obstacle, Plan
 
-__all__ = ["CentreMap", "ObjectClearance", "TableClearance", "WristGap", "interval_clearance", "sample_clearance",
-           "wrist_gaps"]
+__all__ = ["BASE_COLUMN", "CentreMap", "ObjectClearance", "TableClearance", "WristGap", "interval_clearance",
+           "sample_clearance", "wrist_gaps"]
 
 #: m, beyond the clearance: the sphere-object pairs of the object-clearance family given to the solver are
 #: those this close at the warm start (the rest join the active set where a solve comes near them)
 OBJECT_MARGIN = 0.06
+#: The robot's base column as an obstacle of the held object (in the base frame, W). It holds the collision
+#: geometry of ``panda_link0`` (spheres of 0.09 m at x = -0.06 / -0.09 m, z = 0.06 m), of ``panda_link1``
+#: (a capsule of 0.09 m about the base's z axis up to z = 0.283 m: coaxial with joint 1, so fixed in W) and
+#: the top of ``panda_link2`` (spheres of 0.09 m about the shoulder at z = 0.333 m): x in [-0.18, 0.09] m,
+#: y in [-0.09, 0.09] m, up to z = 0.423 m. The arm's sphere model starts at link 3 (the lower links never
+#: come near an object on the table), but a carried tool does: a 32-cm rolling pin or a brush carried past
+#: the base goes through the column, which the simulation's geometry does not let it.
+BASE_COLUMN = Obstacle("robot_base", np.array([-0.045, 0.0]), np.array([0.135, 0.09]), 0.0, 0.09, 0.423)
+_BASE_ROW = np.array([BASE_COLUMN.xy[0], BASE_COLUMN.xy[1], 1.0, 0.0, BASE_COLUMN.half[0] - BASE_COLUMN.corner,
+                      BASE_COLUMN.half[1] - BASE_COLUMN.corner, BASE_COLUMN.corner, BASE_COLUMN.height])
 
 
 @dataclass(frozen=True)
@@ -239,6 +250,8 @@ class ObjectClearance(Family):
         free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & np.array(
             [plan.held[k].shape[0] == 0 for k in knots], bool))]
         self._knots, self._free = knots, free
+        #: knots holding an object: its spheres keep the clearance from the base column there
+        self._held_knots = np.array([k for k in range(plan.n) if plan.held[k].shape[0]], dtype=int)
         self.contact = np.zeros(plan.n, bool)
         self.contact[np.setdiff1d(knots, free)] = True
         # per knot, its obstacles as rows (x, y, cos yaw, sin yaw, half-side x - corner, half-side y -
@@ -264,23 +277,32 @@ class ObjectClearance(Family):
         restricts the rows computed (a solver's active set)."""
         plan = self.plan
         knots, free = self._knots, self._free
-        if knots.size == 0:
+        if knots.size == 0 and self._held_knots.size == 0:
             return no_rows()
         contact = np.flatnonzero(self.contact)
         key = id(sp)
         if getattr(self, "_map_key", None) != key:
+            held_only = np.zeros(sp.n_spheres, bool)
             groups = [(g_, lb_) for g_, lb_ in (
                 (_centre_map(sp, plan, free, None) if free.size else None, self.clearance),
                 (_centre_map(sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None, self.clearance),
-                (_centre_map(sp, _NoHeld(plan), contact, self.hand) if contact.size else None, 0.0))
+                (_centre_map(sp, _NoHeld(plan), contact, self.hand) if contact.size else None, 0.0),
+                (_centre_map(sp, plan, self._held_knots, held_only) if self._held_knots.size else None,
+                 self.clearance))
                 if g_ is not None]
             cm = CentreMap.concat([g_ for g_, _ in groups])
             lb_c = np.concatenate([np.full(g_.size, lb_) for g_, lb_ in groups])
-            # pairs (centre m, obstacle j of its knot), centre-major
-            counts = self._n_obs[cm.knot]
+            # pairs (centre m, obstacle j of its knot), centre-major; the last group's centres (the held
+            # object's) pair with the base column only
+            on_base = np.arange(cm.size) >= cm.size - (groups[-1][0].size if self._held_knots.size else 0)
+            counts = np.where(on_base, 1, self._n_obs[cm.knot])
             cols = np.repeat(np.arange(cm.size), counts)
             jj = np.arange(cols.size) - np.repeat(np.cumsum(counts) - counts, counts)
-            self._pairs = (cm, lb_c, cols, self._obs[cm.knot[cols], jj], self._names[cm.knot[cols], jj])
+            base = on_base[cols]
+            jj = np.where(base, 0, jj)
+            O = np.where(base[:, None], _BASE_ROW[None, :], self._obs[cm.knot[cols], jj])
+            names = np.where(base, BASE_COLUMN.name, self._names[cm.knot[cols], jj]).astype(object)
+            self._pairs = (cm, lb_c, cols, O, names)
             self._map_key = key
         cm, lb_c, cols, O_all, names_all = self._pairs
         kn, ids, r = cm.knot, cm.item, cm.radius
@@ -444,7 +466,7 @@ def sample_clearance(plan: Plan, sp: SymbolicPanda, Qv: np.ndarray, pos: np.ndar
     from tbbf_planner.transfer.self_clearance import SelfClearance  # (it builds on this module)
 
     fams = [TableClearance(vplan, sp, clearance), SelfClearance(vplan, sp, clearance)]
-    if any(vplan.obstacles):
+    if any(vplan.obstacles) or any(h.shape[0] for h in vplan.held):
         fams.append(ObjectClearance(vplan, sp, clearance))
     cache = NumericCache()
     for fam in fams:

@@ -122,10 +122,11 @@ def test_gripper_events_at_grasp_and_release_ends(plan):
 
 def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     """The vectorised pairs (sphere centre, obstacle of its knot) give, row by row, the distance of a
-    plain loop over the centres and their knots' obstacles (cluttered layout)."""
+    plain loop over the centres and their knots' obstacles (cluttered layout), followed by the held
+    object's spheres against the robot's base column at every knot that holds it."""
     import casadi as ca
 
-    from tbbf_planner.transfer.clearance import ObjectClearance, _centres, _NoHeld
+    from tbbf_planner.transfer.clearance import BASE_COLUMN, ObjectClearance, _centres, _NoHeld
 
     d = _generated("paper_stamping", "com", 0, 0, 30.0)
     o = d.scene_obj().object("stamp")
@@ -146,13 +147,18 @@ def test_object_clearance_rows_equal_a_brute_force_loop(sp):
                                    (_centres(Qd, sp, _NoHeld(plan), contact, ~f.hand) if contact.size else None, 0.01),
                                    (_centres(Qd, sp, _NoHeld(plan), contact, f.hand) if contact.size else None, 0.0))
              if p is not None]
+    held = np.array([k for k in range(plan.n) if plan.held[k].shape[0]], dtype=int)
+    assert held.size
+    base = _centres(Qd, sp, plan, held, np.zeros(sp.n_spheres, bool))
+    parts.append((base, 0.01))
     C = np.hstack([np.asarray(p[0]) for p, _ in parts])
     r = np.concatenate([p[1] for p, _ in parts])
     kn = np.concatenate([p[2] for p, _ in parts])
     lbs = np.concatenate([np.full(p[2].size, lb) for p, lb in parts])
+    on_base = np.arange(kn.size) >= kn.size - base[2].size
     ref, ref_k, ref_lb, ref_o = [], [], [], []
     for m in range(kn.size):
-        for ob in plan.obstacles[kn[m]]:
+        for ob in ((BASE_COLUMN,) if on_base[m] else plan.obstacles[kn[m]]):
             ref.append(float(ob.signed_distance(C[:, m])[0]) - r[m])
             ref_k.append(kn[m])
             ref_lb.append(lbs[m])

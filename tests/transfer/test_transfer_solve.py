@@ -28,10 +28,12 @@ def test_casadi_solves_a_moved_stamp(moved):
     assert {e.family for e in moved.report.entries} >= {"keyframe_position", "torque", "object_clearance"}
     assert moved.report.worst("keyframe_position") <= 1e-5
     # a clearance entry names the object its worst row keeps the arm off; other families name none
+    from tbbf_planner.transfer.clearance import BASE_COLUMN
+
     names = {o.name for o in load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml").scene.objects}
     for e in moved.report.entries:
-        if e.family == "object_clearance":
-            assert e.against in names, e
+        if e.family == "object_clearance":  # a scene object, or the robot's base column (a held object's)
+            assert e.against in names | {BASE_COLUMN.name}, e
         elif e.family == "self_clearance":  # the other link its worst row keeps apart
             assert e.against.startswith("panda_"), e
         else:
