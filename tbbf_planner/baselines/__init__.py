@@ -15,6 +15,9 @@ limit check, the simulation in the new scene with the task's criteria) then judg
   (:mod:`tbbf_planner.baselines.sm`).
 * ``dmp`` — Cartesian DMPs per segment aimed at the retargeted end poses, then IK
   (:mod:`tbbf_planner.baselines.dmp`; needs movement_primitives).
+* ``bc_st1``, ``bc_st100``, ``bc_mt1``, ``bc_mt100`` — behaviour cloning: a shallow CNN policy on the new
+  scene's image and the robot state, trained on 1 / 100 demonstrations of the task (ST) or of each novel
+  task (MT), rolled out closed loop (:mod:`tbbf_planner.baselines.bc`; checkpoints in ``models/baselines/``).
 """
 
 from __future__ import annotations
@@ -23,8 +26,10 @@ from pathlib import Path
 
 from tbbf_planner._lazy import lazy_exports
 
+#: the behaviour-cloning policies (:data:`tbbf_planner.baselines.bc.VARIANTS`)
+POLICIES: tuple[str, ...] = ("bc_st1", "bc_st100", "bc_mt1", "bc_mt100")
 #: the methods :func:`run_method` runs, in table order
-METHODS: tuple[str, ...] = ("tbbf", "bert", "paper", "sm", "dmp")
+METHODS: tuple[str, ...] = ("tbbf", "bert", "paper", "sm", "dmp", *POLICIES)
 #: one line per method
 DESCRIPTIONS: dict[str, str] = {
     "tbbf": "TBBF planner: per-therblig constraints, trajectory optimisation (ours)",
@@ -32,15 +37,20 @@ DESCRIPTIONS: dict[str, str] = {
     "paper": "the paper's planner: demonstrated segments mapped by the object transforms, then IK",
     "sm": "state machine (SM + ST): pick, a fixed Use primitive per task, place back; IK through waypoints",
     "dmp": "DMP transfer: a Cartesian DMP per segment aimed at the retargeted end pose, then IK",
+    "bc_st1": "behaviour cloning (BC + ST), CNN policy on image and state, 1 demonstration of the task",
+    "bc_st100": "behaviour cloning (BC + ST), CNN policy on image and state, 100 demonstrations of the task",
+    "bc_mt1": "behaviour cloning (BC + MT), CNN policy on image and state, 1 demonstration of each novel task",
+    "bc_mt100": "behaviour cloning (BC + MT), CNN policy on image and state, 100 demonstrations of each novel task",
 }
-#: the methods that plan with their own planner (not this one); ``bert`` is this planner on other segments
-BASELINES: tuple[str, ...] = tuple(m for m in METHODS if m not in ("tbbf", "bert"))
+#: the methods that plan with their own planner from the (perceived) object poses; ``bert`` is this planner on
+#: other segments, the :data:`POLICIES` plan from the image (both run by :func:`run_method` all the same)
+BASELINES: tuple[str, ...] = tuple(m for m in METHODS if m not in ("tbbf", "bert", *POLICIES))
 #: the ``bert`` method's segmenter: a Transformer encoder (``TransformerSeg``, model ``Transformer``) trained
 #: here on the shipped MGSF's data (``models/segmentation/README.md``)
 BERT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "segmentation" / "transformer_bert_like.pt"
 
 _EXPORTS = {"run_method": "run", "plan_baseline": "run", "bert_segmenter": "run", "BaselineOutcome": "common"}
 
-__all__ = sorted(["METHODS", "DESCRIPTIONS", "BASELINES", "BERT_CHECKPOINT", *_EXPORTS])
+__all__ = sorted(["METHODS", "DESCRIPTIONS", "BASELINES", "POLICIES", "BERT_CHECKPOINT", *_EXPORTS])
 
 __getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

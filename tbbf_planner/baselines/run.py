@@ -57,6 +57,10 @@ def plan_baseline(method: str, problem: TransferProblem):
         from tbbf_planner.baselines.sm import plan_sm as fn
     elif method == "dmp":
         from tbbf_planner.baselines.dmp import plan_dmp as fn
+    elif method.startswith("bc_"):
+        from tbbf_planner.baselines.bc import plan_bc
+
+        return plan_bc(problem, method)
     else:
         from tbbf_planner.baselines import BASELINES
 

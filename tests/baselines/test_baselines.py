@@ -39,7 +39,7 @@ def runs(problem, tmp_path_factory):
 
 
 def test_methods_are_named_and_described():
-    assert METHODS == ("tbbf", "bert", "paper", "sm", "dmp")
+    assert METHODS == ("tbbf", "bert", "paper", "sm", "dmp", "bc_st1", "bc_st100", "bc_mt1", "bc_mt100")
     assert set(DESCRIPTIONS) == set(METHODS) and all(DESCRIPTIONS[m] for m in METHODS)
     assert BASELINES == ("paper", "sm", "dmp")
 
