@@ -235,6 +235,24 @@ class ForceConfig:
             z, as every contact surface of a scene is the top of an object on the table) the force loop
             alone moves the set-point (hybrid force/position control). Motion along the surface, and
             up, is tracked as planned.
+        along: "normal": the loop regulates the planned force's component along the surface normal (the
+            world's z), measured along it, and moves the set-point along it; "plan": the planned force's
+            magnitude along its own direction, friction included (the direction then turns with the
+            planned friction at each reversal of a stroke, and the set-point with it).
+        friction_ff: "measured": the contact feed-forward's tangential force is the measured one (low-
+            passed, across ``along``'s direction), applied on the planned force's line of action, so that
+            it turns when the tool's friction turns instead of when the plan's does; "plan": the planned
+            wrench alone. Through the arm's compliance a tangential force mismatch at a reversal becomes a
+            swing of the normal force as large as the stroke force.
+        force_gain: the proportional force feedback on the torques, ``-Jᵀ n k (F - n·f)`` with the
+            unfiltered measured force ``f`` (clamped to ``±F``), beside the admittance's integral action on the set-point
+            (0: none). The default 1.5 holds a wiping sponge's force through its strokes' reversals (94 % of
+            its samples in band; 1: 93 / 91 %, 2: 94 / 94 %); 3 destabilises the stiff saw-on-beam contact
+            of crossbeam cutting (0-150 N).
+        slide_min: ``friction_ff`` "measured" and ``force_gain`` act only in a planned contact whose
+            tangential force reaches this share of its normal force (a stroke that slides under friction);
+            a press (no planned friction, or a rolling pin's 0.05) keeps the planned wrench, without the
+            proportional force, which raised the stamp's press peaks by up to 5 N.
     """
 
     admittance: float = 0.002
@@ -249,12 +267,20 @@ class ForceConfig:
     guard: float | None = 15.0
     ff_ramp: float | None = 0.15
     hold_normal: bool = True
+    along: str = "normal"
+    friction_ff: str = "measured"
+    force_gain: float = 1.5
+    slide_min: float = 0.1
 
     def __post_init__(self) -> None:
         _require_positive(self, "force.", ("speed", "offset_max", "threshold", "filter_s", "period"))
         _require_positive_or_none(self, "force.", "guard", "a force > 0 in N, or None")
         _require_positive_or_none(self, "force.", "ff_ramp", "a time > 0 in s, or None")
-        _require_non_negative(self, "force.", ("admittance", "contact_min", "search"))
+        _require_non_negative(self, "force.", ("admittance", "contact_min", "search", "force_gain", "slide_min"))
+        if self.along not in ("plan", "normal"):
+            raise ValidationError(f"{self.along!r}", field="force.along", expected="'plan' or 'normal'")
+        if self.friction_ff not in ("plan", "measured"):
+            raise ValidationError(f"{self.friction_ff!r}", field="force.friction_ff", expected="'plan' or 'measured'")
 
 
 @dataclass(frozen=True)

@@ -20,9 +20,11 @@ path, its gripper events (the end of each Grasp and Release segment, as
   - ``turn``: the held object turns and stays turned (a flip): judged by where it is put down;
   - ``none``: nothing of the above (no tool, or no contact and no turn).
 
-  In contact, it also gives the demonstrated normal contact force ``force`` (N: the wrist force's
-  vertical component less its median over the segment's frames out of contact, i.e. less the payload's
-  weight and the sensor's offset): ``p10``, ``p50``, ``p90`` and ``max`` over the contact frames, and
+  In contact, it also gives the demonstrated contact force ``force`` (N: the magnitude of the wrist
+  force in W less its median over the segment's frames out of contact, i.e. less the payload's weight
+  and the sensor's offset; normal force and friction together, as the judge measures the force between
+  the robot side and O, :class:`~tbbf_planner.sim.criteria.UseBand`): ``p10``, ``p50``, ``p90`` and
+  ``max`` over the contact frames, and
   ``core_p50`` over their span without its first and last :data:`CORE_EDGE` (without the force's
   rise and fall at the touch-down and lift-off).
   A demonstration is "in contact" where the tool's lowest point is within :data:`CONTACT_GAP` of O's
@@ -248,15 +250,17 @@ def object_tracks(demo, segments: Sequence, scene) -> tuple[dict[str, np.ndarray
 
 
 def _contact_force(demo, frames: np.ndarray, contact: np.ndarray, free: np.ndarray) -> dict | None:
-    """The demonstrated normal contact force over ``frames`` where ``contact``: the vertical wrist force in
-    W less its median over the ``free`` frames (the tool's lowest point above the object's top: the
+    """The demonstrated contact force over ``frames`` where ``contact``: the magnitude of the wrist force
+    in W less its median over the ``free`` frames (the tool's lowest point above the object's top: the
     payload's weight and the sensor's offset; a tool whose patch is in part beside its object, such as a
-    saw's blade across a beam, is not free there)."""
+    saw's blade across a beam, is not free there). The magnitude, not the vertical part: the judge's
+    force on an object is the magnitude of the contact force, friction included (a sponge sliding at
+    a friction of 0.6 is 1.17 times its normal force)."""
     if not contact.any() or not free.any():
         return None
     X_WE = tcp_poses(demo)[frames]
     f_W = np.einsum("kij,kj->ki", X_WE[:, :3, :3], np.asarray(demo.wrench_E)[frames, :3])
-    fz = f_W[:, 2] - float(np.median(f_W[free, 2]))
+    fz = np.linalg.norm(f_W - np.median(f_W[free], axis=0), axis=1)
     c = fz[contact]
     idx = np.flatnonzero(contact)
     edge = CORE_EDGE * (idx[-1] - idx[0])

@@ -20,15 +20,45 @@ __all__ = ["ForceLoop"]
 _UP = np.array([0.0, 0.0, 1.0])
 
 
+def _sliding(F_k: np.ndarray, on_k: np.ndarray, ratio: float) -> np.ndarray:
+    """Per sample, whether it lies in a planned contact (a run of ``on_k``) whose planned tangential force
+    reaches ``ratio`` times its normal force (the world's z) somewhere: a stroke, not a press."""
+    out = np.zeros(on_k.size, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.r_[0, on_k.astype(np.int8), 0]))
+    for a, b in zip(edges[::2], edges[1::2]):
+        tang = float(np.linalg.norm(F_k[a:b, :2], axis=1).max())
+        out[a:b] = tang >= ratio * max(float(np.abs(F_k[a:b, 2]).max()), 1e-9)
+    return out
+
+
+def _with_friction(w: np.ndarray, f_t: np.ndarray) -> np.ndarray:
+    """The planned contact wrench ``w`` ``[f; tau]`` at the TCP with its tangential force (across the
+    surface normal, the world's z) replaced by ``f_t``, applied where the planned force's line of action
+    passes nearest the TCP's vertical (a tool's contact lies below the TCP): its moment follows the
+    force."""
+    f, tau = w[:3], w[3:]
+    r = np.cross(f, tau) / max(float(f @ f), 1e-9)  # the line of action's point nearest the TCP
+    f_xy = float(f[:2] @ f[:2])
+    if f_xy > 1e-9:  # along the line, to the point nearest the TCP's vertical
+        r = r - (float(r[:2] @ f[:2]) / f_xy) * f
+    f_new = np.r_[f_t[0], f_t[1], f[2]]
+    return np.r_[f_new, tau + np.cross(r, f_new - f)]
+
+
 class ForceLoop(LeafSystem):
-    """Admittance force loop of a contact phase: it moves the arm's set-point along the planned force
-    direction until the measured contact force is the planned one.
+    """Admittance force loop of a contact phase: it moves the arm's set-point along the surface normal
+    (or the planned force's direction) until the measured contact force is the planned one.
 
     While the plan expects contact (``|f_plan(t)| > threshold``, ``f_plan`` the force part of
     ``TimedTrajectory.wrench_W``: the force of the environment on the hand), it measures the
     (low-passed) contact force ``f`` of the environment on the hand and the held object, and integrates
-    the error of its component along ``n = f_plan / |f_plan|``: ``ż = admittance (|f_plan| - n·f)`` (m/s,
-    clamped to ``±speed``), ``z`` in ``[-offset_max, offset_max]``. The set-point of the joint
+    the error of its component along ``n``: ``ż = admittance (F - n·f)`` (m/s, clamped to ``±speed``),
+    ``z`` in ``[-offset_max, offset_max]``; with ``ForceConfig.along`` "normal" ``n`` is the surface
+    normal (the world's z) and ``F = f_plan·n``, with "plan" ``n = f_plan / |f_plan|`` and
+    ``F = |f_plan|``. Beside this integral action, ``force_gain`` ``k`` adds ``-J(q_plan)ᵀ [k (F - n·f) n; 0]``
+    to the torques (proportional force feedback on the unfiltered measurement, at most ``F`` either way:
+    a spike of a stiff contact does not throw the arm off; only once the feed-forward has ramped in, so
+    that the touch-down of a press is not pushed on twice). The set-point of the joint
     controllers moves by ``Δq = J(q_plan)⁺ [-z n; 0]`` (damped least squares): pushing into the surface
     while the force is short of the plan, backing off while it is over. Without measured contact
     (``n·f < contact_min``) it searches at ``search`` times the top speed. Outside contact ``z`` returns
@@ -40,8 +70,10 @@ class ForceLoop(LeafSystem):
 
     Discrete, every ``max(period, time_step)`` s: deterministic. Inputs: the plant's state (``nx``) and
     its ``ContactResults``. Outputs: ``dx_desired`` ``[Δq; 0]`` (14), added to the desired state
-    ``[q; dq]``, and ``tau_feedforward`` (7), the share of ``tau_ff`` (a trajectory of ``-Jᵀw``) that the
-    measured contact lets in (zeros without ``tau_ff``).
+    ``[q; dq]``, and ``tau_feedforward`` (7), the share of the contact feed-forward ``-J(q_plan)ᵀw`` that
+    the measured contact lets in (zeros without ``tau_ff``): ``w`` the planned wrench (``tau_ff``, its
+    trajectory) or, with ``friction_ff`` "measured", the planned wrench with its tangential force
+    replaced by the measured one on the planned force's line of action, plus the proportional force.
 
     ``held`` (the held object's name) and ``labels`` (:class:`~tbbf_planner.sim.contacts.BodyLabels`)
     are set by the run loop and the diagram builder.
@@ -54,6 +86,7 @@ class ForceLoop(LeafSystem):
         self.t_k = np.asarray(traj.t, dtype=float)
         self.F_k = np.asarray(traj.wrench_W, dtype=float)[:, :3]
         self.on_k = np.linalg.norm(self.F_k, axis=1) > cfg.threshold
+        self.slide_k = _sliding(self.F_k, self.on_k, cfg.slide_min)
         # guarded samples: Grasp, Release and contact-free Use (the hand or a held object meets a
         # surface by plan, without a planned force)
         codes = np.array([traj.segments[int(i)].therblig for i in np.asarray(traj.segment)], dtype=object)
@@ -67,11 +100,13 @@ class ForceLoop(LeafSystem):
         self.DeclareVectorInputPort("state", nx)
         self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
         # [z (m), filtered measured force along n (N), n (3), feed-forward share s (0..1),
-        #  contact latched (0/1), planned TCP position at the contact p0 (3, m)]
-        self.xd = self.DeclareDiscreteState(10)
+        #  contact latched (0/1), planned TCP position at the contact p0 (3, m), filtered measured
+        #  tangential force (3, N), the force loop's proportional force (N, along n)]
+        self.xd = self.DeclareDiscreteState(14)
         self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
         self.DeclareVectorOutputPort("dx_desired", 14, self._out, {self.discrete_state_ticket(self.xd)})
         self.tau_ff = tau_ff
+        self.W_k = np.asarray(traj.wrench_W, dtype=float)
         self.DeclareVectorOutputPort("tau_feedforward", 7, self._out_ff,
                                      {self.discrete_state_ticket(self.xd), self.time_ticket()})
 
@@ -85,7 +120,8 @@ class ForceLoop(LeafSystem):
     def _update(self, context, xd) -> None:
         cfg = self.cfg
         x = np.array(context.get_discrete_state(self.xd).get_value())
-        z, f_f, n, share, latched, p0 = x[0], x[1], x[2:5], x[5], x[6], x[7:10]
+        z, f_f, n, share, latched, p0, f_t = x[0], x[1], x[2:5], x[5], x[6], x[7:10], x[10:13]
+        self._fp = 0.0
         t = context.get_time()
         k = int(np.searchsorted(self.t_k, t))
         if z == 0.0 and share == 0.0 and latched == 0.0 and not np.any(n) and not self.on_k[max(k - 1, 0):k + 1].any() \
@@ -97,20 +133,24 @@ class ForceLoop(LeafSystem):
             # dropped normal motion becomes part of the offset, which then returns to 0 smoothly
             if latched:
                 z -= self._dropped(t, p0) / max(float(n[2]), 0.5)
-            share, latched, p0 = 0.0, 0.0, np.zeros(3)
+            share, latched, p0, f_t = 0.0, 0.0, np.zeros(3), np.zeros(3)
         guard = mag <= cfg.threshold and bool(self.guard_k[min(max(k - 1, 0), self.guard_k.size - 1)])
         if guard and (z == 0.0 or np.allclose(n, _UP)):
             z, f_f, n = self._guard_step(context, z, f_f)
         elif mag > cfg.threshold:
-            z, f_f, n, share, latched, p0 = self._contact_step(context, t, f_plan / mag, mag, z, f_f, n, share,
-                                                               latched, p0)
+            if cfg.along == "normal":  # the surface's normal (the world's z) and the plan's force along it
+                n_new, target = _UP, float(f_plan[2])
+            else:
+                n_new, target = f_plan / mag, mag
+            z, f_f, n, share, latched, p0, f_t = self._contact_step(context, t, n_new, target, z, f_f, n,
+                                                                    share, latched, p0, f_t)
         else:
             dz = cfg.speed * self.dt
             z = float(np.clip(0.0, z - dz, z + dz))
             f_f = 0.0
             if z == 0.0:
                 n = np.zeros(3)
-        xd.get_mutable_vector(self.xd).SetFromVector(np.r_[z, f_f, n, share, latched, p0])
+        xd.get_mutable_vector(self.xd).SetFromVector(np.r_[z, f_f, n, share, latched, p0, f_t, self._fp])
 
     def _guard_step(self, context, z: float, f_f: float) -> tuple[float, float, np.ndarray]:
         """Force guard: the upward support force of the environment on the hand and the held object is
@@ -130,14 +170,18 @@ class ForceLoop(LeafSystem):
         return z, f_f, n
 
     def _contact_step(self, context, t: float, n_new: np.ndarray, mag: float, z: float, f_f: float,
-                      n: np.ndarray, share: float, latched: float, p0: np.ndarray):
+                      n: np.ndarray, share: float, latched: float, p0: np.ndarray, f_t: np.ndarray):
         """Planned contact along ``n_new`` with ``mag`` N: search for the surface until the measured force
         along ``n_new`` reaches ``contact_min``, then ramp the feed-forward in, latch the contact point
-        (``hold_normal``) and move ``z`` by the force error. Returns ``(z, f_f, n, share, latched, p0)``."""
+        (``hold_normal``) and move ``z`` by the force error; low-pass the measured force's tangential
+        part ``f_t`` (across ``n_new``). Returns ``(z, f_f, n, share, latched, p0, f_t)``."""
         cfg, dt = self.cfg, self.dt
         dz = cfg.speed * dt
         a = dt / (cfg.filter_s + dt)
-        fn = float(n_new @ self._measured(context))
+        f_m = self._measured(context)
+        fn = float(n_new @ f_m)
+        k = int(np.searchsorted(self.t_k, t))
+        f_t = f_t + a * ((f_m - fn * n_new) - f_t)
         f_f = fn if not np.any(n) else f_f + a * (fn - f_f)
         if f_f < cfg.contact_min and share == 0.0:  # no contact yet: search towards it
             z = max(z, min(z + cfg.search * dz, cfg.search_depth))
@@ -149,9 +193,11 @@ class ForceLoop(LeafSystem):
             if f_f < cfg.contact_min:  # contact lost: search again
                 z = max(z, min(z + cfg.search * dz, cfg.search_depth))
             else:
+                if share >= 1.0 and self.slide_k[min(max(k - 1, 0), self.slide_k.size - 1)]:
+                    self._fp = float(np.clip(cfg.force_gain * (mag - fn), -mag, mag))
                 step = float(np.clip(cfg.admittance * (mag - f_f) * dt, -dz, dz))
                 z = float(np.clip(z + step, -cfg.offset_max, cfg.offset_max))
-        return z, f_f, n_new, share, latched, p0
+        return z, f_f, n_new, share, latched, p0, f_t
 
     def _p_plan(self, t: float) -> np.ndarray:
         q = self.traj.at(float(np.clip(t, self.t_k[0], self.t_k[-1])))[0]
@@ -162,11 +208,23 @@ class ForceLoop(LeafSystem):
         return max(float(p0[2] - self._p_plan(t)[2]), 0.0)
 
     def _out_ff(self, context, output) -> None:
-        share = float(context.get_discrete_state(self.xd).get_value()[5])
+        x = context.get_discrete_state(self.xd).get_value()
+        share = float(x[5])
         if self.tau_ff is None or share == 0.0:
             output.SetFromVector(np.zeros(7))
             return
-        output.SetFromVector(share * np.asarray(self.tau_ff.value(context.get_time())).ravel())
+        t = context.get_time()
+        fp = float(x[13])
+        if (self.cfg.friction_ff != "measured" and fp == 0.0) or t > self.t_k[-1]:
+            output.SetFromVector(share * np.asarray(self.tau_ff.value(t)).ravel())
+            return
+        w = np.array([np.interp(t, self.t_k, self.W_k[:, c]) for c in range(6)])
+        if self.cfg.friction_ff == "measured" and self.slide_k[min(int(np.searchsorted(self.t_k, t)),
+                                                                    self.slide_k.size - 1)]:
+            w = _with_friction(w, np.asarray(x[10:13]))
+        w[:3] += fp * np.asarray(x[2:5])  # the proportional force along n
+        q = self.traj.at(float(np.clip(t, self.t_k[0], self.t_k[-1])))[0]
+        output.SetFromVector(-share * (self.kin.jacobian(q).T @ w))
 
     def _out(self, context, output) -> None:
         x = context.get_discrete_state(self.xd).get_value()

@@ -8,7 +8,9 @@ the demonstration's effects (:func:`tbbf_planner.sim.effects.demo_effects`).
   the step's nominal normal force ``F`` (``params['force']``; with ``effects`` also a scoop's
   ``params['scoop_force']``, N):
 
-  - ``strokes`` / ``circles`` (sustained contact): ``[F (1 - rel_tol), F (1 + rel_tol)]`` over the
+  - ``strokes`` / ``circles`` (sustained contact): ``[F (1 - rel_tol), F (1 + rel_tol)] sqrt(1 + mu²)``
+    (``mu`` the step's sliding friction, ``params['mu']``: a band is on the contact force's magnitude,
+    the normal force and the friction of a sliding tool together) over the
     interval in which the trajectory plans the contact (its planned contact force, ``wrench_W``, at or
     above ``F / 2``: a Use segment also holds the tool's descent and lift-off, which take a third of
     it or more in a demonstration) without its first and last ``edge_fraction``; if the plan has no
@@ -149,6 +151,8 @@ def _band(step, traj, obj, i, a, b, eff, *, rel_tol, edge_fraction, no_contact_m
         if t1 - t0 < min_contact_share * (b - a):
             t0, t1 = a, b
         edge = edge_fraction * (t1 - t0)
+        slide = math.hypot(1.0, float(P.get("mu", 0.0)))  # the force's magnitude per newton of normal force
+        lo, hi = lo * slide, hi * slide
         if demo_f is not None:
             med = float(demo_f.get("core_p50", demo_f["p50"]))
             lo, hi = max(lo, med * (1 - demo_rel)), min(hi, med * (1 + demo_rel))

@@ -128,7 +128,8 @@ def test_sustained_contact_band_covers_the_planned_contact():
     b1, b2 = criteria_for_task(task, scene, traj).use_bands
     assert b1.t_start == pytest.approx(12.0 + 0.15 * 5.9) and b1.t_stop == pytest.approx(17.9 - 0.15 * 5.9)
     assert b2.t_start == pytest.approx(a2 + 0.15 * (e2 - a2)) and b2.t_stop == pytest.approx(e2 - 0.15 * (e2 - a2))
-    assert (b1.force_lo, b1.force_hi) == (15.0, 45.0)
+    slide = np.hypot(1.0, 0.05)  # the band is on the contact force's magnitude: the pin's friction 0.05
+    assert (b1.force_lo, b1.force_hi) == (pytest.approx(15.0 * slide), pytest.approx(45.0 * slide))
     plain = criteria_for_task(task, scene, dataclasses.replace(traj, wrench_W=None)).use_bands[0]
     assert plain.t_start == pytest.approx(a1 + 0.15 * (e1 - a1)) and plain.t_stop == pytest.approx(e1 - 0.15 * (e1 - a1))
 

@@ -184,21 +184,20 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #: the tasks whose own seed-0 replay (generator v6) fails a criterion today, as measured, with why: a
 #: strict expected failure, so the day one passes the test says so
 #:
-#: * strokes with a sliding friction of 0.3-0.6 (saw, sponge, glue stick) lose their sustained force at the
-#:   strokes' reversals (32-78 % of the band's samples in the band, 90 % needed; 0-105 N): the friction
-#:   turns round when the tool stops, the contact feed-forward's planned friction turns round over the
-#:   trajectory's knot interval, and the arm's compliance turns the difference into a normal-force swing
-#:   (a feed-forward of the planned normal force alone took the sponge's share from 64 to 72 %). The
-#:   rolling pin (friction 0.05) and the circular scrub (its friction turns smoothly) hold their bands.
-#:   Regulating only the planned force's vertical (normal) part left the sponge at 46 / 59 % (48 / 58 %
-#:   beside it); in the sponge's trace the force follows the TCP's height (r = -0.47), which rises about
-#:   2 mm at stroke speed and dips after each reversal (joint tracking error up to 0.01 rad): a tracking
-#:   error of the stroke's dynamics more than the force loop's direction;
+#: * the saw (crossbeam cutting) and the glue stick (bricks gluing) lose their stroke force at the strokes'
+#:   reversals (37 % / 25 % and 60 % of the band's samples in the band, 90 % needed; the saw's force
+#:   0-130 N): the saw meets the beam at the default hydroelastic modulus (5 MPa each, against the
+#:   sponge's 30 kPa), a contact too stiff for the force loop's proportional gain
+#:   (``ForceConfig.force_gain`` 3 took the saw to 12 % / 7 %). The sponge (surface wiping) holds its
+#:   bands (95 % / 93 %) since the loop regulates the
+#:   normal force, its feed-forward's friction is the measured one, and the bands are on the contact
+#:   force's magnitude, friction included, as the judge measures it. The brick's press peaks at 34 N
+#:   (band 10-20 N);
 #: * the spoon comes down onto the sugar within one 10-Hz frame, and the replay's 5-Hz knots cut its slow
 #:   last 3 mm: it strikes the sugar at about 0.25 m/s (28 N peak against 1.9-4.5 N), and its pour point
 #:   ends 3.9 mm outside the mug's opening;
-#: * tissue sweeping: the hand itself meets the 4-mm tissue under the brush's stroke force (3.2 kN peak)
-#:   and drives it through the table.
+#: * tissue sweeping: the brush touches the 10-g, 4-mm tissue in only 10 % of the band's samples, in
+#:   spikes of 8-73 N that lift the tissue up to 1.1 mm off the table (0 % / 2 % in band).
 #:
 #: Paper stamping passes since the table has a hydroelastic margin (``ContactConfig.hydroelastic_margin``,
 #: 1 mm): without it the lifting stamp leaves the 5-g paper tilted, its edge lands 1 mm inside the table
@@ -206,11 +205,10 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #: the paper); with it the paper stays within 0.02 mm of the table (seeds 0 and 1 succeed; seed 2 runs to
 #: the end and fails the second inking's peak force, 13.0 N against a 12-N band).
 KNOWN_REPLAY_FAILURES = {
-    "crossbeam_cutting": "the saw's stroke force is lost at the strokes' reversals (37 %, 32 % in band)",
-    "surface_wiping": "the sponge's stroke force is lost at the strokes' reversals (65 %, 78 % in band)",
-    "bricks_gluing": "the glue stroke's force is lost at its reversals (46 % in band); the brick's press "
+    "crossbeam_cutting": "the saw's stroke force is lost at the strokes' reversals (37 %, 25 % in band)",
+    "bricks_gluing": "the glue stroke's force is lost at its reversals (60 % in band); the brick's press "
                      "peaks at 34 N (band 10-20 N)",
-    "tissue_sweeping": "the hand meets the tissue under the stroke force and drives it through the table",
+    "tissue_sweeping": "the brush bounces on the 10-g tissue: in contact in 10 % of the band, 0 % / 2 % in band",
     "spoon_tilting": "the spoon strikes the sugar (28 N peak, band 1.9-4.5 N); its pour point 3.9 mm outside "
                      "the mug's opening",
 }
@@ -243,3 +241,62 @@ def test_a_replay_20mm_10deg_off_the_use_target_fails_with_the_effect_named(task
     rep, _ = _replay(task, kin, _moved(Scene.from_dict(demo.scene), target))
     failed = [c.name for c in rep.failed()]
     assert any(n.startswith(EFFECT_NAMES) and (target in n or n.startswith("placed")) for n in failed), failed
+
+
+# ------------------------------------------------------------------------------------ the stroke force
+def test_a_strokes_demonstrated_force_is_its_contact_forces_magnitude(kin):
+    """A sponge sliding at a friction of 0.6 presses 10 N: the demonstrated force, like the judge's force
+    on the panel, is the contact force's magnitude (about 1.17 times the normal force), and the band
+    derived from it holds the magnitude of the script's nominal sliding force."""
+    from tbbf_planner.sim import criteria_for_task
+
+    demo = _demo("surface_wiping", kin)
+    eff = demo_effects(demo)
+    step = [s for s in get_task("surface_wiping").steps if s.therblig is Therblig.USE][0]
+    F, mu = step.params["force"], step.params["mu"]
+    assert all(u["force"]["core_p50"] > 1.08 * F for u in eff["uses"])  # the vertical part alone is ~F
+    crit = criteria_for_task("surface_wiping", Scene.from_dict(demo.scene), _demo_traj(demo), effects=eff)
+    assert all(b.force_lo < F * np.hypot(1.0, mu) < b.force_hi for b in crit.use_bands)
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [({"along": "up"}, "force.along"),
+                                              ({"friction_ff": "none"}, "force.friction_ff"),
+                                              ({"force_gain": -1.0}, "force.force_gain")])
+def test_force_config_names_a_bad_contact_control_field(kwargs, field):
+    from tbbf_planner.errors import ValidationError
+    from tbbf_planner.sim import ForceConfig
+
+    with pytest.raises(ValidationError) as e:
+        ForceConfig(**kwargs)
+    assert e.value.field == field
+
+
+def test_the_measured_friction_replaces_the_planned_one_on_its_line_of_action():
+    pytest.importorskip("pydrake")
+    from tbbf_planner.sim.force_loop import _with_friction
+
+    r = np.array([0.0, 0.0, -0.03])  # the contact 3 cm below the TCP
+    f = np.array([-6.0, 0.0, 10.0])  # 10 N up, 6 N of friction against a stroke towards +x
+    w = np.r_[f, np.cross(r, f)]
+    f_t = np.array([4.0, 1.0, 0.0])  # the friction measured as the stroke turns
+    got = _with_friction(w, f_t)
+    want_f = np.array([4.0, 1.0, 10.0])
+    np.testing.assert_allclose(got[:3], want_f)
+    # the moment of the new force about the TCP, from a point on the planned line of action
+    np.testing.assert_allclose(got[3:], np.cross(r, want_f), atol=1e-12)
+    np.testing.assert_allclose(_with_friction(w, f[:3] * [1, 1, 0]), w, atol=1e-12)  # unchanged friction
+
+
+def test_only_a_planned_contact_that_slides_gets_the_stroke_control():
+    """A press (no planned friction) and a rolling pin (friction 0.05) keep the planned wrench; a stroke
+    whose planned friction reaches a tenth of its normal force gets the measured friction and the
+    proportional force, over its whole contact (its reversals, where the planned friction is 0, too)."""
+    pytest.importorskip("pydrake")
+    from tbbf_planner.sim.force_loop import _sliding
+
+    F = np.zeros((12, 3))
+    F[1:4, 2] = 30.0  # a press
+    F[5:8, 2], F[5:8, 0] = 30.0, 1.5  # a rolling pin
+    F[9:12, 2], F[9:12, 0] = 10.0, [6.0, 0.0, -6.0]  # a stroke through its reversal
+    on = np.linalg.norm(F, axis=1) > 1.0
+    assert _sliding(F, on, 0.1).tolist() == [False] * 9 + [True] * 3
