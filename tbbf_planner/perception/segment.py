@@ -121,13 +121,7 @@ class ClassicalBackend:
 
     def segment(self, view: View, *, file: str | None = None) -> Segmentation:
         """Segment ``view`` (module docstring). Raises :class:`ValidationError` for unusable images."""
-        cam = view.camera
-        check_rgb(view.rgb, cam.width_px, cam.height_px, file=file)
-        depth = check_depth(view.depth, cam.width_px, cam.height_px, file=file)
-        view = View(view.rgb, depth, cam, view.X_WB)
-        p_W, valid = view.points_W()
-        plane = self.fit_plane(p_W, valid, file=file)
-        height = np.where(valid, plane.height(p_W), np.nan).astype(np.float32)
+        view, plane, height = self.height_image(view, file=file)
         fg, ab = self._foreground(view.rgb, height)
         labels = self._components(fg, height)
         cands = []
@@ -144,6 +138,18 @@ class ClassicalBackend:
         for i, c in enumerate(cands):
             c.index = i
         return Segmentation(view, plane, height, cands, self.name)
+
+    def height_image(self, view: View, *, file: str | None = None) -> tuple[View, TablePlane, np.ndarray]:
+        """Steps 1-2's geometry: ``(view, plane, height)`` — the view with its depth checked, the table
+        plane fitted to it and every pixel's height above it (m, NaN without depth). Raises
+        :class:`ValidationError` for an unusable colour or depth image."""
+        cam = view.camera
+        check_rgb(view.rgb, cam.width_px, cam.height_px, file=file)
+        depth = check_depth(view.depth, cam.width_px, cam.height_px, file=file)
+        view = View(view.rgb, depth, cam, view.X_WB)
+        p_W, valid = view.points_W()
+        plane = self.fit_plane(p_W, valid, file=file)
+        return view, plane, np.where(valid, plane.height(p_W), np.nan).astype(np.float32)
 
     # ---------------------------------------------------------------------------------------------------
     def fit_plane(self, p_W: np.ndarray, valid: np.ndarray, *, file: str | None = None) -> TablePlane:

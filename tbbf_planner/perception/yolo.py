@@ -40,7 +40,6 @@ import numpy as np
 from tbbf_planner.errors import ModelError
 from tbbf_planner.perception.planar import View
 from tbbf_planner.perception.segment import ClassicalBackend, Segmentation
-from tbbf_planner.perception.sensor import check_depth, check_rgb
 
 __all__ = ["DEFAULT_WEIGHTS", "FILL_COVERED", "GROW_OTHERS", "YoloBackend", "load_model"]
 
@@ -116,13 +115,7 @@ class YoloBackend:
         """Segment ``view`` (module docstring); :class:`~tbbf_planner.errors.ValidationError` for unusable
         images, :class:`~tbbf_planner.errors.ModelError` for missing weights."""
         cl = self.classical
-        cam = view.camera
-        check_rgb(view.rgb, cam.width_px, cam.height_px, file=file)
-        depth = check_depth(view.depth, cam.width_px, cam.height_px, file=file)
-        view = View(view.rgb, depth, cam, view.X_WB)
-        p_W, valid = view.points_W()
-        plane = cl.fit_plane(p_W, valid, file=file)
-        height = np.where(valid, plane.height(p_W), np.nan).astype(np.float32)
+        view, plane, height = cl.height_image(view, file=file)
         masks, conf = self.instance_masks(view.rgb)
         fg, ab = cl._foreground(view.rgb, height)
         labels = self._labels(masks, conf, fg)
