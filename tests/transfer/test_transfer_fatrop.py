@@ -15,20 +15,11 @@ PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
 
 
 @pytest.fixture(scope="module")
-def staged():
-    from tbbf_planner.transfer.active_set import initial_masks
+def staged(nlp_inputs):
     from tbbf_planner.transfer.backends import CasadiBackend
-    from tbbf_planner.transfer.constraints import build_families
     from tbbf_planner.transfer.fatrop_backend import staged_nlp
-    from tbbf_planner.transfer.grasp_search import choose_symmetry
-    from tbbf_planner.transfer.kinematics import symbolic_panda
-    from tbbf_planner.transfer.retarget import build_plan
 
-    prob = load_problem(PROBLEMS / "paper_stamping_sim_coarse.yaml")
-    sp = symbolic_panda()
-    plan, Q0, _ = choose_symmetry(prob, sp.kin, build_plan(prob))
-    fams = build_families(prob, plan, sp)
-    masks = initial_masks(fams, Q0, sp)
+    fams, sp, plan, Q0, masks = nlp_inputs("paper_stamping_sim_coarse.yaml")
     st = staged_nlp(fams, sp, plan, masks)
     lifted = CasadiBackend().build_lifted(fams, sp, plan, masks, custom_derivatives=False)
     return st, lifted, Q0

@@ -12,21 +12,12 @@ PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
 
 
 @pytest.fixture(scope="module")
-def lifted():
+def lifted(nlp_inputs):
     import casadi as ca
 
     from tbbf_planner.transfer.backends import CasadiBackend
-    from tbbf_planner.transfer.constraints import build_families
-    from tbbf_planner.transfer.kinematics import symbolic_panda
-    from tbbf_planner.transfer.active_set import initial_masks
-    from tbbf_planner.transfer.grasp_search import choose_symmetry
-    from tbbf_planner.transfer.retarget import build_plan
 
-    prob = load_problem(PROBLEMS / "paper_stamping_com_moved.yaml")
-    sp = symbolic_panda()
-    plan, Q0, _ = choose_symmetry(prob, sp.kin, build_plan(prob))
-    fams = build_families(prob, plan, sp)
-    masks = initial_masks(fams, Q0, sp)
+    fams, sp, plan, Q0, masks = nlp_inputs("paper_stamping_com_moved.yaml")
     # every row of the dynamics families too, so that every per-knot kernel is exercised
     masks["torque"] = np.ones_like(masks["torque"])
     masks["singularity"] = np.ones_like(masks["singularity"])

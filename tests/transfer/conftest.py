@@ -1,0 +1,30 @@
+"""Shared set-up of the transfer tests that build the solver's NLP themselves."""
+
+from pathlib import Path
+
+import pytest
+
+PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
+
+
+def _nlp_inputs(problem_file: str):
+    """``(families, sp, plan, Q0, masks)`` of a bundled problem as the solve builds them: the grasp
+    symmetry chosen, every family, the active set's initial row masks at the warm start."""
+    from tbbf_planner.transfer import load_problem
+    from tbbf_planner.transfer.active_set import initial_masks
+    from tbbf_planner.transfer.constraints import build_families
+    from tbbf_planner.transfer.grasp_search import choose_symmetry
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.retarget import build_plan
+
+    prob = load_problem(PROBLEMS / problem_file)
+    sp = symbolic_panda()
+    plan, Q0, _ = choose_symmetry(prob, sp.kin, build_plan(prob))
+    fams = build_families(prob, plan, sp)
+    return fams, sp, plan, Q0, initial_masks(fams, Q0, sp)
+
+
+@pytest.fixture(scope="session")
+def nlp_inputs():
+    """:func:`_nlp_inputs`, for the fixtures that build an NLP of a bundled problem."""
+    return _nlp_inputs
