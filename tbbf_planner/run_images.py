@@ -4,8 +4,9 @@ The stages, each with its artefact in ``OUT/``:
 
 1. **segment** the demonstration with the shipped MGSF (``segments.json``; its labels, if it has any,
    are not used);
-2. **bind** each predicted segment to the object it acts on, by the binding rule on the demonstration's
-   scene record (:func:`tbbf_planner.transfer.binding.bind_segments`; ``bindings.json``);
+2. **bind** each predicted segment to the object it acts on, by the binding rule on the objects the
+   demonstration IMAGE shows (:func:`tbbf_planner.perception.demo_scene.bind_on_demo_image`: no scene
+   record needed; where the demonstration has one, it only names the perceived objects; ``bindings.json``);
 3. **register** the bound objects in the new image (:func:`tbbf_planner.perception.api.register_demonstration`,
    prompted by the PREDICTED segments' keyframes; ``registration.json``, ``overlay.png``): an ambiguous or
    incomplete registration stops the run with a named error (field ``registration``);
@@ -36,16 +37,16 @@ def _front(demo, image, checkpoint, out: Path):
     from tbbf_planner.perception.api import (check_registration, perceived_inputs, prompted_by,
                                              register_demonstration, write_registration)
     from tbbf_planner.scene import Scene
+    from tbbf_planner.perception.demo_scene import bind_on_demo_image
     from tbbf_planner.stages import predict_segments
     from tbbf_planner.transfer import make_problem
-    from tbbf_planner.transfer.binding import BindingSource, bind_segments
 
     seg = predict_segments(demo, checkpoint)
     write_json(out / "segments.json", seg.to_dict())
     if seg.status != "ok":
         raise ValidationError(f"the segmenter failed: {seg.message}", file=demo.source, field="segments",
                               expected="a demonstration the shipped segmenter can read")
-    bound = bind_segments(seg.segments, demo, origin=BindingSource.GIVEN, use_rule=True, file=demo.source)
+    bound = bind_on_demo_image(seg.segments, demo, file=demo.source)
     write_json(out / "bindings.json", bound.to_dict())
     segs = list(bound.segments)
     demo_r = prompted_by(demo, segs)  # prompted by the predicted segments' keyframes, objects by their bindings

@@ -21,7 +21,11 @@ the LAP-VC corrector of :func:`new_image_field`) instead of ``new_poses`` / ``ne
 ``overlay.png``), and the problem is built on the perceived scene
 (:func:`tbbf_planner.perception.api.perceived_inputs`: the perceived poses, every other object of the
 image an obstacle). Where the image file carries the scene it was rendered from (a generated one does),
-that is the problem's ``true_scene``, the scene the simulation judges in.
+that is the problem's ``true_scene``, the scene the simulation judges in. With ``segments: predict`` (and
+no ``bindings``) the order is the paper's: segment, bind on the objects the demonstration IMAGE shows
+(:func:`tbbf_planner.perception.demo_scene.bind_on_demo_image`), then register, prompted by those
+segments' keyframes; otherwise the given segments prompt the registration and are bound on the perceived
+task objects.
 
 The segmenter lives here, not in :mod:`tbbf_planner.transfer`, which takes it as an argument
 (:func:`mgsf_segmenter`).
@@ -151,20 +155,40 @@ def prepare_problem(source: str | Path | Mapping[str, Any], out_dir: str | Path 
     spec = read_problem_spec(source)
     demo_spec, demo = problem_demo(spec)
     true_scene, perceived = None, "new_image" in spec.raw
-    if perceived:
+    # predicted segments without the file's bindings: bound on the demonstration image's objects, they prompt
+    predicted_first = (perceived and not spec.raw.get("bindings")
+                       and segments_spec(spec.raw.get("segments"), spec.file, spec.base).kind == "predict")
+    if perceived and not predicted_first:  # the given segments (or the file's bindings) prompt the registration
         spec, demo, true_scene = register_stage(spec, demo, out)
     seg = segment_stage(spec, demo)
     if out is not None:
         write_json(out / "segments.json", seg.to_dict())
     if seg.status != "ok":
         raise _failed(seg, spec.file)
-    bindings = bind_problem_segments(spec, demo, seg.segments, scene=_task_scene(demo) if perceived else None)
-    if out is not None:
-        write_json(out / "bindings.json", bindings.to_dict())
+    if predicted_first:  # bound on the demonstration image's objects, then they prompt the registration
+        bindings = _bind_on_image(spec, demo, seg.segments)
+        if out is not None:
+            write_json(out / "bindings.json", bindings.to_dict())
+        from tbbf_planner.perception.api import prompted_by
+
+        spec, demo, true_scene = register_stage(spec, prompted_by(_demo_with_image(spec, demo), bindings.segments),
+                                                out)
+    else:
+        bindings = bind_problem_segments(spec, demo, seg.segments, scene=_task_scene(demo) if perceived else None)
+        if out is not None:
+            write_json(out / "bindings.json", bindings.to_dict())
     problem = build_problem(spec, demo_spec, demo, bindings.segments)
     if perceived:
         problem = replace(problem, perceived=True, true_scene=true_scene)
     return problem
+
+
+def _bind_on_image(spec: ProblemSpec, demo: Demonstration, segments):
+    """Predicted ``segments`` bound on the objects the demonstration image shows
+    (:func:`~tbbf_planner.perception.demo_scene.bind_on_demo_image`)."""
+    from tbbf_planner.perception.demo_scene import bind_on_demo_image
+
+    return bind_on_demo_image(segments, _demo_with_image(spec, demo), file=spec.file)
 
 
 def register_stage(spec: ProblemSpec, demo: Demonstration, out_dir: Path | None = None):

@@ -277,7 +277,7 @@ def _segments(demo, config: EvaluationConfig, row: dict):
         pred = segments_to_labels(segs, demo.n_frames)
         row["segment_frame_accuracy"] = float(np.mean(pred == np.asarray(demo.labels)))
         row.update(boundary_errors(demo.segments, segs))
-        truth = _true_objects(demo.segments, segs)
+        truth = true_objects(demo.segments, segs)
         row.update(binding_errors(demo, segs, truth))
         if config.bindings == "oracle":
             segs = tuple(dataclasses.replace(s, obj=o) if o is not None else s for s, o in zip(segs, truth))
@@ -285,7 +285,7 @@ def _segments(demo, config: EvaluationConfig, row: dict):
     return segs
 
 
-def _true_objects(truth, predicted) -> list[str | None]:
+def true_objects(truth, predicted) -> list[str | None]:
     """Per predicted segment, the object of the true segment it overlaps most (None where that acts on none)."""
     out = []
     for p in predicted:
@@ -305,6 +305,12 @@ def binding_errors(demo, predicted, truth_objects) -> dict[str, Any]:
     except Exception as exc:  # noqa: BLE001 - evidence only: the trial's own binding reports its failure
         log.warning("binding evidence not computed: %s", exc)
         return {}
+    return wrong_bindings(bound, truth_objects)
+
+
+def wrong_bindings(bound, truth_objects) -> dict[str, Any]:
+    """How many of the ``bound`` segments name another object than ``truth_objects`` (where that is set),
+    and which (``index:therblig:bound->true``)."""
     wrong = [f"{i}:{s.therblig.code}:{s.obj}->{t}" for i, (s, t) in enumerate(zip(bound, truth_objects))
              if t is not None and s.obj != t]
     return {"wrong_bindings": len(wrong), "wrong_binding_list": ";".join(wrong)}

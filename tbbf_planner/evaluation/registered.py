@@ -100,10 +100,10 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     of ``row`` (``reg_geometry``: where the task objects' shapes and demonstration poses came from).
     ``geometry``: :func:`~tbbf_planner.perception.api.perceived_inputs`'s (None: its default). Predicted
     ``segments`` (None: the labels) prompt the registration (their Grasp / Use / Release keyframes,
-    :func:`~tbbf_planner.perception.api.prompted_by`) and come back bound to the demonstration's objects
-    by the binding rule on the demonstration's scene as the planner sees it (``"perceived"``: the task objects fitted in the
-    demonstration image; ``"recorded"``: its record), before the perceived obstacles (which lie where the
-    NEW image shows them, perhaps under a demonstrated keyframe) join it. ``renderer`` renders both images
+    :func:`~tbbf_planner.perception.api.prompted_by`), bound to objects by the binding rule on the
+    demonstration's scene as the planner sees it, before they prompt: ``"perceived"``, the objects the
+    demonstration IMAGE shows (:func:`~tbbf_planner.perception.demo_scene.bind_on_demo_image`; the record only
+    names them), ``"recorded"``, its record. ``bindings.json`` (in ``folder``) keeps the decisions. ``renderer`` renders both images
     (``"drake"``: the demonstration's image rendered again,
     :func:`~tbbf_planner.perception.scene_image.rerender_demo_image`).
 
@@ -126,11 +126,22 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
                                                                                       0xD1A])), renderer)
     image = render_new_scene(true, rng, lighting=trial.lighting(), renderer=renderer)
     prompting = demo
-    if segments is not None:  # prompted by the predicted segments' keyframes (bound by the rule on the record)
-        from tbbf_planner.transfer.binding import BindingSource, bind_segments
+    if segments is not None:  # prompted by the predicted segments' keyframes, bound before they prompt
+        if geometry == "perceived" and all(s.obj is None for s in segments):  # on the objects the image shows
+            from tbbf_planner.perception.demo_scene import bind_on_demo_image
 
-        prompting = prompted_by(demo, bind_segments(segments, demo, origin=BindingSource.GIVEN,
-                                                    use_rule=True).segments)
+            bound = bind_on_demo_image(segments, demo)
+        else:  # on the demonstration's record (and segments given bound: ``--bindings oracle``)
+            from tbbf_planner.transfer.binding import BindingSource, bind_segments
+
+            bound = bind_segments(segments, demo, origin=BindingSource.GIVEN, use_rule=True)
+        write_json(folder / "bindings.json", bound.to_dict())
+        segments = bound.segments
+        if demo.labels is not None:  # the bindings the planner gets against the truth (the record rule's before)
+            from tbbf_planner.evaluation.harness import true_objects, wrong_bindings
+
+            row.update(wrong_bindings(segments, true_objects(demo.segments, segments)))
+        prompting = prompted_by(demo, segments)
     reg = register_demonstration(prompting, image)
     write_registration(reg, folder, None)
     ev = registration_evidence(reg, true, demo, geometry)
@@ -143,13 +154,4 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
                                     f"{'id' if o['identity_ok'] else 'WRONG'}" for o in ev["objects"]))
     check_registration(reg)
     demo_p, new_poses = perceived_inputs(reg, demo, geometry=geometry)
-    if segments is not None:
-        from tbbf_planner.perception.api import OBSTACLE_PREFIX
-        from tbbf_planner.scene import Scene
-        from tbbf_planner.transfer.binding import BindingSource, bind_segments
-
-        record = dict(demo_p.scene)
-        record["objects"] = [o for o in record["objects"] if not o["spec"]["name"].startswith(OBSTACLE_PREFIX)]
-        segments = bind_segments(segments, demo, origin=BindingSource.GIVEN, use_rule=True,
-                                 scene=Scene.from_dict(record) if geometry == "perceived" else None).segments
     return demo_p, new_poses, true, segments
