@@ -9,8 +9,10 @@ from tbbf_planner.segmentation.postprocess import clean_labels
 __all__ = ["evaluate_model"]
 
 
-def evaluate_model(model, items: list[Item], *, postprocess: bool = True) -> Scores:
-    """All metrics of ``model`` on ``items`` (labels after post-processing unless ``postprocess=False``)."""
+def evaluate_model(model, items: list[Item], *, postprocess: bool = True, **decoder) -> Scores:
+    """All metrics of ``model`` on ``items`` (labels after post-processing unless ``postprocess=False``;
+    ``decoder``: keyword arguments of :func:`~tbbf_planner.segmentation.postprocess.clean_labels`, e.g.
+    ``hand=False`` for the grammar-only decoder)."""
     probs = model.predict_proba_batch([it.x for it in items])
-    preds = [clean_labels(p, model.grammar) if postprocess else p.argmax(1) for p in probs]
+    preds = [clean_labels(p, model.grammar, **decoder) if postprocess else p.argmax(1) for p in probs]
     return evaluate([it.y for it in items], probs, preds, [it.task for it in items])

@@ -3,8 +3,9 @@
 When no model is given the shipped default checkpoint ``models/segmentation/mgsf_default.pt`` is used
 (loaded once per process and cached). The frame probabilities ``(n, 7)`` come from the network; the
 segments from :func:`tbbf_planner.segmentation.postprocess.clean_labels` (Viterbi decoding with a
-switching cost, the therblig grammar seen in the model's training labels and a minimum duration), so
-no one-frame flicker reaches the planner.
+switching cost, the therblig grammar seen in the model's training labels, a minimum duration per
+therblig and the hand's state, empty at the first frame), so no one-frame flicker and no sequence the
+hand cannot perform (a Grasp while holding, a Transport Loaded with an empty hand) reaches the planner.
 
 The networks were trained at :data:`tbbf_planner.demo.RATE_HZ`: a demonstration sampled at another rate is
 segmented at that rate (:meth:`~tbbf_planner.demo.Demonstration.resampled`) and the labels are brought

@@ -15,6 +15,11 @@ Conventions:
   segment of the same class with the highest IoU; a match with IoU ≥ τ is a true positive, any other
   predicted segment a false positive, unmatched ground-truth segments false negatives; TP/FP/FN are
   summed over all demonstrations before ``F1 = 2PR/(P+R)``.
+* Boundary error (the end-to-end harness's keyframe measure): for each true boundary between two
+  segments, the frames to the nearest predicted boundary between the same two therbligs, or the
+  demonstration's length where the prediction has none; the mean over all true boundaries.
+* Hand-state violations: the predicted segments the hand's state forbids
+  (:func:`tbbf_planner.segmentation.hand.hand_violations`, the hand empty at the first frame), summed.
 """
 
 from __future__ import annotations
@@ -25,10 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
+from tbbf_planner.segmentation.hand import hand_violations
 from tbbf_planner.therbligs import NUM_THERBLIGS, Therblig
 
 __all__ = ["bce_loss", "confusion_matrix", "precision_recall_f1", "cohen_kappa", "edit_score", "f1_at_k",
-           "segment_runs", "tp_range", "per_class_recall", "evaluate", "plot_confusion"]
+           "segment_runs", "tp_range", "per_class_recall", "boundary_errors", "evaluate", "plot_confusion"]
 
 K = NUM_THERBLIGS
 
@@ -143,6 +149,19 @@ def f1_at_k(y_trues: Sequence[np.ndarray], y_preds: Sequence[np.ndarray], tau: f
     return float(100 * 2 * prec * rec / (prec + rec)) if prec + rec > 0 else 0.0
 
 
+def boundary_errors(y_true: np.ndarray, y_pred: np.ndarray) -> list[float]:
+    """Frames from each true boundary of one sequence to the nearest predicted boundary between the same two
+    therbligs (the sequence's length where there is none), in the order of the true boundaries."""
+    def bounds(lab):
+        runs = segment_runs(lab)
+        return [(a[0], b[0], b[1]) for a, b in zip(runs, runs[1:])]
+
+    pred = bounds(y_pred)
+    n = float(np.asarray(y_true).size)
+    return [min((abs(f - g) for pa, pb, g in pred if (pa, pb) == (ta, tb)), default=n)
+            for ta, tb, f in bounds(y_true)]
+
+
 def tp_range(per_task_recall: dict[str, float]) -> tuple[float, float]:
     """``(min, max)`` of the per-task weighted recalls (%)."""
     v = list(per_task_recall.values())
@@ -170,6 +189,8 @@ class Scores:
     per_task_recall: dict[str, float]
     per_class_recall: list[float]
     confusion: np.ndarray
+    boundary_err: float = float("nan")
+    hand_violations: int = 0
 
     def row(self) -> dict[str, float]:
         """The scalar metrics as a flat dict (for CSV / tables)."""
@@ -192,6 +213,7 @@ def evaluate(y_trues: Sequence[np.ndarray], probs: Sequence[np.ndarray], y_preds
         c[1] += yt.size
     ptr = {t: 100 * a / max(b, 1) for t, (a, b) in sorted(per_task.items())}
     lo, hi = tp_range(ptr)
+    berr = [e for a, b in zip(y_trues, y_preds) for e in boundary_errors(a, b)]
     return Scores(
         bce=bce_loss(np.concatenate(probs), yt_all),
         precision_w=pw[0], recall_w=pw[1], f1_w=pw[2], precision_m=pm[0], recall_m=pm[1], f1_m=pm[2],
@@ -199,7 +221,9 @@ def evaluate(y_trues: Sequence[np.ndarray], probs: Sequence[np.ndarray], y_preds
         edit=float(np.mean([edit_score(a, b) for a, b in zip(y_trues, y_preds)])),
         f1_10=f1_at_k(y_trues, y_preds, 0.10), f1_25=f1_at_k(y_trues, y_preds, 0.25),
         f1_50=f1_at_k(y_trues, y_preds, 0.50),
-        per_task_recall=ptr, per_class_recall=per_class_recall(cm).tolist(), confusion=cm)
+        per_task_recall=ptr, per_class_recall=per_class_recall(cm).tolist(), confusion=cm,
+        boundary_err=float(np.mean(berr)) if berr else float("nan"),
+        hand_violations=sum(len(hand_violations(b)) for b in y_preds))
 
 
 def plot_confusion(cm: np.ndarray, path: str | Path, title: str = "therblig confusion (row-normalised)") -> Path:

@@ -2,7 +2,7 @@
 
 Two documented steps, both deterministic:
 
-1. **Viterbi decoding over the therblig grammar.** The labels maximise
+1. **Viterbi decoding over the therblig grammar and the hand's state.** The labels maximise
    ``Σ_i log p_i(y_i) − Σ_{i : y_i ≠ y_{i−1}} (λ + γ · [y_{i−1} → y_i not in the grammar])`` — an HMM
    whose transitions keep the current therblig with log-odds ``λ = switch_cost`` (default 4 nats ≈
    the evidence of 2–4 confident frames) against a change, and charge ``γ = grammar_cost`` (default
@@ -11,18 +11,40 @@ Two documented steps, both deterministic:
    Use, never by Transport Empty); without one, every change is allowed. The cost is finite, so
    overwhelming evidence can still produce an unseen transition in a new task. A switch must be
    supported by evidence over several frames, so isolated flicker frames disappear.
-   The decoder also carries a minimum duration of ``min_frames`` per segment (default 4 frames =
-   0.4 s at 10 Hz, the shortest therblig the generator's annotator produces): an explicit-duration HMM,
-   so the grammar cannot be dodged through one-frame segments.
-2. **Minimum duration, cut ends.** The first and last segment may be shorter in the decoder (a
-   recording may cut them); any segment still shorter than ``min_frames`` is absorbed into the
-   neighbour whose class has the higher mean probability over it.
+   The decoder also carries a minimum duration per segment: an explicit-duration HMM, so the grammar
+   cannot be dodged through one-frame segments. ``min_frames`` is one number (:data:`MIN_FRAMES`, 4
+   frames = 0.4 s at 10 Hz, the shortest therblig the generator's annotator produces) or one per
+   therblig; :func:`clean_labels` uses :data:`MIN_FRAMES_BY_THERBLIG` (three quarters of the shortest
+   segment of each therblig in the training labels), so a 0.4-s Release or Grasp cannot be slipped in
+   where the network has no evidence of one.
+
+   With ``hand=True`` (the default of :func:`clean_labels`) the decoder's state is the pair
+   (therblig, hand state), the hand empty or holding, and the rules of
+   :mod:`tbbf_planner.segmentation.hand` are hard constraints: a Grasp only with an empty hand
+   (holding after it), a Release only when holding (empty after it), Transport Loaded and Use only
+   when holding, Transport Empty only when empty; Rest and Delay in either state. The hand is empty at
+   the first frame (``initial_hand="empty"``, as in every generated demonstration; None lets the
+   recording start in either state). It is still an exact Viterbi with the same costs and minimum
+   durations; it only removes the label sequences no one-armed demonstration can have, such as a Grasp
+   while the hand holds a tool (a press of the held tool that the network read as a Grasp): the best
+   sequence the hand allows is taken instead. A sequence that obeys the rules always exists (Rest and
+   Delay fit either state). With the hand the first and last segments keep their minimum too (absorbing
+   a short first segment afterwards could start the recording in a hand state it forbids), unless the
+   recording is shorter than any such sequence. ``hand=False`` is the grammar-only decoder, whose
+   first and last segments may be shorter (a recording may cut them).
+2. **Minimum duration, cut ends.** Any segment still shorter than its minimum is absorbed into the
+   neighbour whose class has the higher mean probability over it, provided the absorption does not
+   add a hand-state violation (with ``hand=True``); a short segment no neighbour can absorb so stays.
+
+The decoding is deterministic (ties go to the lower state index, staying before switching).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from tbbf_planner.errors import ValidationError
+from tbbf_planner.segmentation.hand import after, allowed_in, hand_violations, initial_states
 from tbbf_planner.therbligs import NUM_THERBLIGS, Segment, Therblig
 
 __all__ = ["grammar_from_labels", "viterbi_smooth", "enforce_min_duration", "clean_labels", "labels_to_clean_segments"]
@@ -30,6 +52,15 @@ __all__ = ["grammar_from_labels", "viterbi_smooth", "enforce_min_duration", "cle
 SWITCH_COST = 4.0
 GRAMMAR_COST = 20.0
 MIN_FRAMES = 4
+#: Per-therblig minimum durations, frames at 10 Hz (R, TE, D, G, U, TL, RL): three quarters of the shortest
+#: segment of each therblig between the first and the last of the 312 training demonstrations the shipped
+#: checkpoint was trained on (generator version 6: TE 24, D 4, G 14, U 30, TL 13, RL 14 frames; Rest occurs
+#: only at the ends), rounded down and no less than :data:`MIN_FRAMES`: room for a performer a quarter faster
+#: than any training demonstration.
+MIN_FRAMES_BY_THERBLIG = (4, 18, 4, 10, 22, 9, 10)
+#: The decoder's default: the hand's state is part of it (module docstring).
+HAND = True
+INITIAL_HAND = "empty"
 
 
 def grammar_from_labels(label_seqs) -> np.ndarray:
@@ -42,71 +73,142 @@ def grammar_from_labels(label_seqs) -> np.ndarray:
     return allowed
 
 
-def viterbi_smooth(prob: np.ndarray, switch_cost: float = SWITCH_COST, allowed: np.ndarray | None = None,
-                   grammar_cost: float = GRAMMAR_COST, min_frames: int = 1) -> np.ndarray:
-    """Most probable label path ``(n,)`` under the switching cost, the grammar and a minimum duration.
+def _state_space(cost: np.ndarray, hand: bool, initial_hand: str | None):
+    """The decoder's states: ``(therblig of each state (S,), switch cost between states (S, S), whether a
+    state may start the recording (S,))``. Without the hand a state is a therblig; with it, a
+    (therblig, hand state) pair the hand allows, entered only from a state whose segment leaves that
+    hand state."""
+    k = cost.shape[0]
+    if not hand:
+        return np.arange(k), cost, np.ones(k, dtype=bool)
+    states = [(c, h) for c in range(k) for h in (0, 1) if allowed_in(c, h)]
+    first = initial_states(initial_hand)
+    th = np.array([c for c, _ in states])
+    scost = np.full((len(states), len(states)), np.inf)
+    for a, (c, h) in enumerate(states):
+        for b, (c2, h2) in enumerate(states):
+            if c2 != c and h2 == after(c, h):
+                scost[a, b] = cost[c, c2]
+    return th, scost, np.array([h in first for _, h in states])
 
-    The minimum duration is part of the decoder (an explicit-duration HMM: each therblig is a chain of
-    ``min_frames`` sub-states that must be traversed before the therblig can be left), so the decoder
-    cannot satisfy the grammar by passing through one-frame segments. The first and the last segment
-    may be shorter (the recording may cut them).
+
+def viterbi_smooth(prob: np.ndarray, switch_cost: float = SWITCH_COST, allowed: np.ndarray | None = None,
+                   grammar_cost: float = GRAMMAR_COST, min_frames: int = 1, *, hand: bool = False,
+                   initial_hand: str | None = INITIAL_HAND) -> np.ndarray:
+    """Most probable label path ``(n,)`` under the switching cost, the grammar, a minimum duration and
+    (``hand=True``) the hand-state rules, the hand starting in ``initial_hand``.
+
+    The minimum duration (``min_frames``: one number of frames, or one per therblig) is part of the
+    decoder (an explicit-duration HMM: each state is a chain of sub-states that must be traversed before
+    it can be left), so the decoder cannot satisfy the grammar by passing through one-frame segments.
+    Without the hand the first and the last segment may be shorter (the recording may cut them); with it
+    they keep their minimum too unless the recording is too short for that (module docstring).
     """
     logp = np.log(np.clip(np.asarray(prob, dtype=np.float64), 1e-9, 1.0))
     n, k = logp.shape
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    D = max(int(min_frames), 1)
     cost = np.full((k, k), float(switch_cost))
     if allowed is not None:
         cost += np.where(np.asarray(allowed, dtype=bool), 0.0, float(grammar_cost))
     np.fill_diagonal(cost, np.inf)  # re-entering the same therblig is not a switch
-    neg = -cost
+    th, scost, start = _state_space(cost, hand, initial_hand)
+    dur = _durations(min_frames)[th]
+    path = None if not hand else _decode(logp[:, th], -scost, start, dur, cut_ends=False)
+    if path is None:  # grammar only, or a recording too short for whole end segments
+        path = _decode(logp[:, th], -scost, start, dur, cut_ends=True)
+    return th[path]
+
+
+def _durations(min_frames) -> np.ndarray:
+    """Minimum frames per therblig ``(7,)`` int from one number or one per therblig (each at least 1)."""
+    d = np.asarray(min_frames)
+    if d.ndim == 0:
+        d = np.full(NUM_THERBLIGS, d)
+    if d.shape != (NUM_THERBLIGS,) or not np.all(np.isfinite(d.astype(np.float64))):
+        raise ValidationError(f"min_frames has shape {d.shape}", field="min_frames",
+                              expected=f"a number of frames, or one per therblig ({NUM_THERBLIGS})")
+    return np.maximum(np.rint(d).astype(np.int64), 1)
+
+
+def _decode(logp: np.ndarray, neg: np.ndarray, start: np.ndarray, dur: np.ndarray, *,
+            cut_ends: bool = True) -> np.ndarray | None:
+    """Exact explicit-duration Viterbi: state path ``(n,)`` from log-emissions ``(n, S)``, log-transition
+    weights ``neg (S, S)`` (−inf: forbidden; the diagonal is −inf), the states a path may start in ``(S,)``,
+    and each state's minimum number of frames per segment ``dur (S,)``; with ``cut_ends`` not for the first
+    and the last segment, which the recording may cut. None when no path is allowed.
+
+    Each state is a chain of sub-states ``0..M-1`` (``M = max(dur)``); a segment of state c enters its chain
+    at ``M - dur[c]`` and may only be left from ``M - 1``, where it can also stay."""
+    n, k = logp.shape
     ar = np.arange(k)
-    # score[c, d]: best log-weight of a path ending in therblig c after d+1 (capped at D) frames of it
-    score = np.full((k, D), -np.inf)
-    score[:, D - 1] = logp[0]  # the first segment may be cut: no minimum
-    enter = np.empty((n, k), dtype=np.int64)  # best predecessor therblig when entering c at frame i
-    stay = np.empty((n, k), dtype=bool)  # at the last sub-state: came from itself (True) or from D-2
+    M = int(dur.max())
+    first = M - dur  # the sub-state a segment of each state enters at
+    short = first == M - 1  # one-frame minimum: entering competes with staying at the last sub-state
+    # score[c, d]: best log-weight of a path ending in state c at sub-state d
+    score = np.full((k, M), -np.inf)
+    if cut_ends:  # the first segment may be cut: no minimum
+        score[:, M - 1] = np.where(start, logp[0], -np.inf)
+    else:
+        score[ar, first] = np.where(start, logp[0], -np.inf)
+    enter = np.empty((n, k), dtype=np.int64)  # best predecessor state when entering c at frame i
+    came = np.empty((n, k), dtype=np.int8)  # at the last sub-state: 0 stayed, 1 advanced from M-2, 2 entered
+    long_idx = np.flatnonzero(~short)
+    long_first = first[long_idx]
+    none = np.full(k, -np.inf)
     for i in range(1, n):
-        last = score[:, D - 1]
+        last = score[:, M - 1]
         cand = last[:, None] + neg  # (from, to)
         arg = cand.argmax(0)
-        new = np.empty_like(score)
         entry = cand[arg, ar]
-        if D == 1:
-            st = last >= entry
-            new[:, 0] = np.where(st, last, entry)
-            stay[i] = st
+        new = np.empty_like(score)
+        new[:, 0] = -np.inf
+        if M > 1:
+            new[:, 1:M - 1] = score[:, 0:M - 2]
+            new[long_idx, long_first] = entry[long_idx]
+            adv = score[:, M - 2]
         else:
-            new[:, 0] = entry
-            new[:, 1:D - 1] = score[:, 0:D - 2]
-            st = last >= score[:, D - 2]
-            new[:, D - 1] = np.where(st, last, score[:, D - 2])
-            stay[i] = st
+            adv = none
+        ent = np.where(short, entry, -np.inf)
+        best = np.maximum(np.maximum(last, adv), ent)
+        stay, advanced = last >= best, adv >= best
+        came[i] = np.where(stay, 0, np.where(advanced, 1, 2))  # ties: stay, then advance
+        new[:, M - 1] = best
         enter[i] = arg
-        score = new + logp[i][:, None]
-    c, d = np.unravel_index(int(np.argmax(score)), score.shape)  # the last segment may be cut too
+        score = new
+        score += logp[i][:, None]
+    if not cut_ends:  # the last segment must be whole too
+        score[:, :M - 1] = -np.inf
+    if not np.isfinite(score.max()):
+        return None
+    c, d = (int(v) for v in np.unravel_index(int(np.argmax(score)), score.shape))  # the last segment may be cut
     path = np.empty(n, dtype=np.int64)
     path[-1] = c
     for i in range(n - 1, 0, -1):
-        if D == 1:
-            if not stay[i, c]:
+        if d == M - 1:
+            how = came[i, c]
+            if how == 1:
+                d = M - 2
+            elif how == 2:
                 c = int(enter[i, c])
-        elif d == 0:
-            c, d = int(enter[i, c]), D - 1
-        elif d < D - 1:
+        elif d == first[c]:
+            c, d = int(enter[i, c]), M - 1
+        else:
             d -= 1
-        elif not stay[i, c]:
-            d = D - 2
         path[i - 1] = c
     return path
 
 
-def enforce_min_duration(labels: np.ndarray, prob: np.ndarray, min_frames: int = MIN_FRAMES) -> np.ndarray:
-    """Absorb segments shorter than ``min_frames`` into their more probable neighbour."""
+def enforce_min_duration(labels: np.ndarray, prob: np.ndarray, min_frames: int = MIN_FRAMES, *,
+                         hand: bool = False, initial_hand: str | None = INITIAL_HAND) -> np.ndarray:
+    """Absorb segments shorter than ``min_frames`` into their more probable neighbour; with ``hand`` only
+    where that adds no hand-state violation (a short segment that cannot be absorbed stays)."""
     lab = np.asarray(labels, dtype=np.int64).copy()
-    if lab.size == 0 or min_frames <= 1:
+    need = _durations(min_frames)
+    if lab.size == 0 or need.max() <= 1:
         return lab
+    n_bad = len(hand_violations(lab, initial_hand)) if hand else 0
+    kept: set[int] = set()  # starts of short segments no neighbour may absorb
     while True:
         change = np.flatnonzero(np.diff(lab)) + 1
         starts = np.concatenate([[0], change])
@@ -114,7 +216,7 @@ def enforce_min_duration(labels: np.ndarray, prob: np.ndarray, min_frames: int =
         if len(starts) == 1:
             return lab
         lengths = stops - starts
-        short = np.flatnonzero(lengths < min_frames)
+        short = np.flatnonzero((lengths < need[lab[starts]]) & ~np.isin(starts, list(kept)))
         if short.size == 0:
             return lab
         j = int(short[np.argmin(lengths[short])])
@@ -124,14 +226,23 @@ def enforce_min_duration(labels: np.ndarray, prob: np.ndarray, min_frames: int =
             cands.append(lab[s - 1])
         if j < len(starts) - 1:
             cands.append(lab[e])
-        best = max(cands, key=lambda c: float(prob[s:e, c].mean()))
-        lab[s:e] = best
+        for c in sorted(cands, key=lambda c: -float(prob[s:e, c].mean())):  # stable: the left one on a tie
+            trial = lab.copy()
+            trial[s:e] = c
+            if not hand or len(hand_violations(trial, initial_hand)) <= n_bad:
+                lab = trial
+                break
+        else:
+            kept.add(int(s))
 
 
 def clean_labels(prob: np.ndarray, allowed: np.ndarray | None = None, switch_cost: float = SWITCH_COST,
-                 min_frames: int = MIN_FRAMES) -> np.ndarray:
-    """Clean per-frame labels ``(n,)`` from frame probabilities ``(n, 7)`` (``allowed``: the grammar)."""
-    return enforce_min_duration(viterbi_smooth(prob, switch_cost, allowed, min_frames=min_frames), prob, min_frames)
+                 min_frames=MIN_FRAMES_BY_THERBLIG, *, hand: bool = HAND,
+                 initial_hand: str | None = INITIAL_HAND) -> np.ndarray:
+    """Clean per-frame labels ``(n,)`` from frame probabilities ``(n, 7)`` (``allowed``: the grammar;
+    ``hand``: decode with the hand's state, starting in ``initial_hand``; module docstring)."""
+    lab = viterbi_smooth(prob, switch_cost, allowed, min_frames=min_frames, hand=hand, initial_hand=initial_hand)
+    return enforce_min_duration(lab, prob, min_frames, hand=hand, initial_hand=initial_hand)
 
 
 def labels_to_clean_segments(labels: np.ndarray) -> list[Segment]:

@@ -21,7 +21,11 @@ def test_single_frame_flicker_removed():
 
 
 def test_supported_segments_survive():
+    # the grammar-only decoder with one minimum for all: an 8-frame Use between Rest and Transport Empty
     lab = np.array([0] * 15 + [4] * 8 + [1] * 15)
+    np.testing.assert_array_equal(clean_labels(_probs(lab, 0.95), hand=False, min_frames=4), lab)
+    # the default decoder (hand state, minimum per therblig): a 12-frame Grasp the hand allows
+    lab = np.array([0] * 15 + [1] * 20 + [3] * 12 + [5] * 15)
     np.testing.assert_array_equal(clean_labels(_probs(lab, 0.95)), lab)
 
 
