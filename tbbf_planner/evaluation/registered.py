@@ -127,6 +127,7 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     image = render_new_scene(true, rng, lighting=trial.lighting(), renderer=renderer)
     prompting = demo
     if segments is not None:  # prompted by the predicted segments' keyframes, bound before they prompt
+        (folder / "stage").write_text("segmentation")  # a binding refused is the segmentation's (the harness)
         if geometry == "perceived" and all(s.obj is None for s in segments):  # on the objects the image shows
             from tbbf_planner.perception.demo_scene import bind_on_demo_image
 
@@ -137,6 +138,7 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
             bound = bind_segments(segments, demo, origin=BindingSource.GIVEN, use_rule=True)
         write_json(folder / "bindings.json", bound.to_dict())
         segments = bound.segments
+        (folder / "stage").write_text("registration")
         if demo.labels is not None:  # the bindings the planner gets against the truth (the record rule's before)
             from tbbf_planner.evaluation.harness import true_objects, wrong_bindings
 

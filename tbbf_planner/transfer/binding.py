@@ -11,7 +11,11 @@ The rule, on a scene of the demonstration (by default its own: the objects at th
 demonstrated TCP path:
 
 - **Grasp**: the object whose footprint is nearest the TCP (horizontally) at the segment's last frame,
-  where the fingers close. It is held until the next Release.
+  where the fingers close. It is held until the next Release. A Grasp right after a Release (no transport
+  between: the hand has not moved) takes the object just released — a re-grasp in place; the scene's
+  poses are the demonstration's start poses and cannot show where that object now lies. A Grasp while
+  the hand still holds an object is no sequence one hand can perform: a named error that blames the
+  segmentation (field ``segments[i]``).
 - **Use**: the object, other than the held one, whose footprint is nearest the TCP at the segment's
   middle frame (the paper a stamp presses, the plate a brush scrubs, the pad a block is flipped on).
 - **Release**: the object, other than the held one, under the TCP at the segment's first frame (the
@@ -127,9 +131,19 @@ def _rule(segments: Sequence[Segment], demo, scene, under_tol: float
     segs = list(segments)
     out: list[tuple[str | None, dict[str, Any] | None]] = [(s.obj, None) for s in segs]
     held: str | None = None
+    released: tuple[int, str | None] | None = None  # (segment, object) of the last Release
     for i, s in enumerate(segs):
         if s.therblig is Therblig.GRASP:
-            if s.obj is None:
+            if held is not None:
+                raise ValidationError(
+                    f"segment {i}: a Grasp at frames {s.start}-{s.stop} while the hand holds {held!r} (no Release "
+                    "since its Grasp): the segmentation is not a sequence one hand can perform",
+                    field=f"segments[{i}]", therblig=s.therblig.code, frame=int(s.start),
+                    expected="a Release before the next Grasp (check the segmentation)")
+            if s.obj is None and released is not None and released[0] == i - 1 and released[1] is not None:
+                out[i] = (released[1], {"rule": "the object just released, where the hand still is (a re-grasp "
+                                                "in place)", "release_segment": released[0]})
+            elif s.obj is None:
                 obj, ev = _nearest(names, dist, s.stop - 1)
                 out[i] = (obj, {"rule": "the footprint nearest the TCP where the fingers close", **ev})
             held = out[i][0]
@@ -149,7 +163,7 @@ def _rule(segments: Sequence[Segment], demo, scene, under_tol: float
                 else:
                     out[i] = (held, {"rule": "the held object, put back (no support under the TCP)",
                                      "frame": int(s.start), "under_tol": under_tol, "held": held})
-            held = None
+            released, held = (i, held), None
     for i, s in enumerate(segs):
         if s.obj is not None:
             continue

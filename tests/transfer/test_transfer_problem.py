@@ -164,3 +164,27 @@ def test_binding_records_the_rule_and_its_evidence():
     assert kept.decisions[0].source is BindingSource.FILE and kept.segments[0].obj == "paper"
     assert all(d.source is BindingSource.LABELS for d in kept.decisions[1:])
     assert kept.to_dict()["bindings"][1]["source"] == "labels"
+
+
+def test_a_grasp_while_holding_blames_the_segmentation_and_a_regrasp_takes_the_released_object():
+    """Paper stamping's first inking (U on the pad while the stamp is held) read as Release + Grasp: the
+    Grasp right after the Release takes the stamp again; read as a Grasp alone, a named error."""
+    from tbbf_planner.errors import ValidationError
+
+    demo = _generated("paper_stamping", "sim", 0, 0, 60.0)
+    segs = [dataclasses.replace(s, obj=None) for s in demo.segments]
+    i = next(k for k, s in enumerate(demo.segments) if s.therblig is Therblig.USE)
+    assert demo.segments[i].obj == "ink_pad"
+    u = segs[i]
+    mid = (u.start + u.stop) // 2
+    regrasp = [*segs[:i], dataclasses.replace(u, therblig=Therblig.RELEASE, stop=mid),
+               dataclasses.replace(u, therblig=Therblig.GRASP, start=mid), *segs[i + 1:]]
+    b = bind_segments(regrasp, demo, origin=BindingSource.GIVEN, use_rule=True)
+    assert b.segments[i].obj == "ink_pad"  # set down on the pad
+    assert b.segments[i + 1].obj == "stamp" and "re-grasp" in b.decisions[i + 1].evidence["rule"]
+    assert [s.obj for s in b.segments[i + 2:]] == [s.obj for s in demo.segments[i + 1:]]
+    grasp = [*segs[:i], dataclasses.replace(u, therblig=Therblig.GRASP), *segs[i + 1:]]
+    with pytest.raises(ValidationError) as ei:
+        bind_segments(grasp, demo, origin=BindingSource.GIVEN, use_rule=True)
+    assert ei.value.field == f"segments[{i}]" and "'stamp'" in ei.value.message
+    assert "segmentation" in ei.value.message
