@@ -85,6 +85,17 @@ class Segmentation:
     height: np.ndarray
     candidates: list[Candidate] = field(default_factory=list)
     backend: str = ""
+    _hidden: dict = field(default_factory=dict, repr=False)
+
+    def hidden_fraction(self, c: Candidate) -> float:
+        """The share of ``c``'s top-face outline this view does not show (hidden by a nearer, higher
+        surface or cut by the image border: :func:`~tbbf_planner.perception.occlusion.hidden_fraction`),
+        computed once per candidate."""
+        from tbbf_planner.perception.occlusion import hidden_fraction
+
+        if id(c) not in self._hidden:
+            self._hidden[id(c)] = (c, hidden_fraction(c.top_mask, self.height, c.height))
+        return self._hidden[id(c)][1]
 
 
 class MaskBackend(Protocol):
