@@ -298,7 +298,8 @@ class SuccessCriteria:
         targets: final poses of moved objects.
         use_bands: contact-force bands (and optional tool paths) during Use intervals.
         untouchable: names of objects the robot and held objects must not touch.
-        max_tracking_error: rad, the largest allowed ``max_j |q_j - q_des_j|`` at any logged time.
+        max_tracking_error: rad, the largest allowed ``max_j |q_j - q_des_j|`` at any logged time,
+            ``q_des`` the set-point the arm was commanded (the plan plus the force loop's shift).
         torque_ratio_max: the largest allowed ``max_j |tau_j| / tau_max_j`` (1 = the Panda's limits).
         touch_force_min: N, contact forces at or below this do not count as touching.
         effects: what each Use must do to its object (:class:`UseEffect`).

@@ -104,7 +104,10 @@ class ForceLoop(LeafSystem):
         #  tangential force (3, N), the force loop's proportional force (N, along n)]
         self.xd = self.DeclareDiscreteState(14)
         self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
-        self.DeclareVectorOutputPort("dx_desired", 14, self._out, {self.discrete_state_ticket(self.xd)})
+        # dx_desired reads the plan at the context's time (J(q_plan(t)), the dropped normal motion): it
+        # depends on time too, or a value cached at one time would be reused at a later step
+        self.DeclareVectorOutputPort("dx_desired", 14, self._out,
+                                     {self.discrete_state_ticket(self.xd), self.time_ticket()})
         self.tau_ff = tau_ff
         self.W_k = np.asarray(traj.wrench_W, dtype=float)
         self.DeclareVectorOutputPort("tau_feedforward", 7, self._out_ff,

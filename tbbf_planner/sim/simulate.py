@@ -23,7 +23,11 @@ Objects the plan never acts on sleep, held at their scene poses, until something
 The run logs every ``SimConfig.log_dt``: joint tracking error, applied arm torques and the limits they
 are checked against, finger openings, the net contact force on the hand and the held object from the
 environment, contacts of the robot (or the held object) with every other object, and all object
-poses. :func:`simulate` never raises on a simulation failure: it returns a :class:`SimReport` with
+poses. The tracking error is the arm's distance to the set-point it was commanded: the planned
+``q(t)`` plus the force loop's shift (:class:`~tbbf_planner.sim.force_loop.ForceLoop`), which in a
+contact phase moves the set-point to reach the planned force; ``metrics['setpoint_shift']`` reports
+that shift (joints and TCP) and the arm's distance to the plan itself (:func:`shift_metrics`).
+:func:`simulate` never raises on a simulation failure: it returns a :class:`SimReport` with
 status SIM_ERROR and the reason.
 
 Light at load time (numpy); pydrake loads when :func:`simulate` runs.
@@ -205,12 +209,18 @@ class _Grip:
 
 
 class _Recorder:
-    """The logged signals of a run, one row per logged time (see :class:`SimLog`)."""
+    """The logged signals of a run, one row per logged time (see :class:`SimLog`).
 
-    def __init__(self, sim, n: int) -> None:
+    ``q_des`` is logged as the arm's commanded set-point: the planned ``q(t)`` plus the force loop's
+    shift ``Δq`` (:class:`~tbbf_planner.sim.force_loop.ForceLoop`, output ``dx_desired``), the same sum
+    the joint controllers are fed. The shift is kept apart (``shift``) for :func:`shift_metrics`.
+    """
+
+    def __init__(self, sim, n: int, root=None) -> None:
         self.sim = sim
         self.names = list(sim.bodies)
         self.q, self.tau, self.finger = np.zeros((n, 7)), np.zeros((n, 7)), np.zeros((n, 2))
+        self.shift = np.zeros((n, 7))
         self.env, self.p_WE = np.zeros(n), np.zeros((n, 3))
         self.poses = {nm: np.zeros((n, 4, 4)) for nm in self.names}
         self.touches = {nm: np.zeros(n) for nm in self.names}
@@ -218,6 +228,8 @@ class _Recorder:
         self.held = np.full(n, "", dtype=object)
         self.net_u = sim.plant.get_net_actuation_output_port()  # what the actuators apply (controller + PD)
         self.contact_results = sim.plant.get_contact_results_output_port()
+        fl = sim.force_loop
+        self._fl_ctx = fl.GetMyContextFromRoot(root) if fl is not None and root is not None else None
 
     def record(self, i: int, pc, held: str) -> np.ndarray:
         """Log row ``i`` from the plant context ``pc``; returns the plant's positions."""
@@ -226,6 +238,8 @@ class _Recorder:
         self.q[i] = q[panda.arm_q_indices]
         self.finger[i] = q[panda.finger_q_indices]
         self.tau[i] = self.net_u.Eval(pc)[panda.arm_actuator_indices]
+        if self._fl_ctx is not None:  # the force loop's set-point shift, as the controllers see it now
+            self.shift[i] = np.asarray(sim.force_loop.get_output_port(0).Eval(self._fl_ctx))[:7]
         self.p_WE[i] = plant.CalcRelativeTransform(pc, plant.world_frame(), panda.tcp_frame).translation()
         for nm in self.names:
             self.poses[nm][i] = plant.EvalBodyPoseInWorld(pc, sim.bodies[nm]).GetAsMatrix4()
@@ -233,11 +247,39 @@ class _Recorder:
         log_contacts(self.contact_results.Eval(pc), sim.labels, held, i, self.env, self.touches, self.touch_body)
         return q
 
-    def log(self, times: np.ndarray, q_des: np.ndarray) -> SimLog:
-        """The :class:`SimLog`, torques checked against the limits the robot was built with."""
+    def log(self, times: np.ndarray, q_plan: np.ndarray) -> SimLog:
+        """The :class:`SimLog` (``q_des``: ``q_plan`` plus the force loop's shift), torques checked against
+        the limits the robot was built with."""
         tau_max = np.asarray(self.sim.panda.handles.limits.tau_max, dtype=float)
-        return SimLog(times, self.q, q_des, self.tau, tau_max, self.finger, self.env, self.p_WE, self.poses,
-                      self.held, self.touches, self.touch_body)
+        return SimLog(times, self.q, q_plan + self.shift, self.tau, tau_max, self.finger, self.env, self.p_WE,
+                      self.poses, self.held, self.touches, self.touch_body)
+
+
+def shift_metrics(times: np.ndarray, q: np.ndarray, q_plan: np.ndarray, shift: np.ndarray) -> dict:
+    """How far the force loop moved the arm's set-point from the plan (``metrics['setpoint_shift']``):
+    the largest joint shift ``max_rad`` (its 1-based ``joint`` and time ``t``, s), the largest departure
+    of the commanded TCP from the planned one, ``max_tcp_m`` (m, at ``tcp_t``), and the simulated arm's
+    largest departure from the plan itself, ``to_plan_rad`` (at ``to_plan_joint``, ``to_plan_t``; the
+    tracking error is measured to the set-point, plan plus shift). Near a posture that is nearly
+    singular along the contact normal a few millimetres of press depth are a tenth of a radian in the
+    joints: the TCP figure says what the shift does at the tool."""
+    d = np.abs(q - q_plan)
+    kd = int(np.argmax(d.max(axis=1)))
+    out = {"max_rad": 0.0, "joint": None, "t": None, "max_tcp_m": 0.0, "tcp_t": None,
+           "to_plan_rad": float(d[kd].max()), "to_plan_joint": int(np.argmax(d[kd])) + 1, "to_plan_t": float(times[kd])}
+    moved = np.flatnonzero(np.any(shift != 0.0, axis=1))
+    if moved.size == 0:
+        return out
+    from tbbf_planner.robot import PandaKinematics
+
+    a = np.abs(shift)
+    k = int(np.argmax(a.max(axis=1)))
+    kin = PandaKinematics()
+    tcp = np.array([np.linalg.norm(kin.fk(q_plan[i] + shift[i])[:3, 3] - kin.fk(q_plan[i])[:3, 3]) for i in moved])
+    j = int(np.argmax(tcp))
+    out.update(max_rad=float(a[k].max()), joint=int(np.argmax(a[k])) + 1, t=float(times[k]),
+               max_tcp_m=float(tcp[j]), tcp_t=float(times[moved[j]]))
+    return out
 
 
 def _start(sim, scene, traj, cfg: SimConfig):
@@ -305,8 +347,8 @@ def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]
     switches = sorted([(w.t_close, k, True) for k, w in enumerate(sim.welds)]
                       + [(w.t_open, k, False) for k, w in enumerate(sim.welds) if w.t_open is not None])
     grip = _Grip(sim, pc, cfg.grasp, {o.name: o.spec for o in scene.objects})
-    rec = _Recorder(sim, n)
-    q_des = np.array(traj.at(np.clip(times, traj.t[0], traj.t[-1]))[0], dtype=float)
+    rec = _Recorder(sim, n, root)
+    q_plan = np.array(traj.at(np.clip(times, traj.t[0], traj.t[-1]))[0], dtype=float)
     si = 0
     robot_q = np.r_[sim.panda.arm_q_indices, sim.panda.finger_q_indices]
     robot_v = np.r_[sim.panda.arm_v_indices, sim.panda.finger_v_indices]
@@ -338,5 +380,5 @@ def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]
                "cpu_time": cpu, "real_time_factor_cpu": sim_time / max(cpu, 1e-9),
                "time_step": cfg.time_step, "contact_approximation": cfg.contact.approximation,
                "log_dt": cfg.log_dt, "weld_snap": grip.snaps, "woken": dict(sleepers.woken),
-               "asleep_at_end": sorted(sleepers.asleep)}
-    return rec.log(times, q_des), metrics
+               "asleep_at_end": sorted(sleepers.asleep), "setpoint_shift": shift_metrics(times, rec.q, q_plan, rec.shift)}
+    return rec.log(times, q_plan), metrics
