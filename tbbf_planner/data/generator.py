@@ -93,7 +93,16 @@ logger = logging.getLogger(__name__)
 #: hesitation before the grasp drifted it up to 1.5 cm sideways). Every task: the tools' friction (scene
 #: data only) matches the strokes' ``mu`` under Drake's combination (saw 0.31, glue 0.19, brush 0.36,
 #: sponge 0.48).
-GENERATOR_VERSION = 6
+#: 7: spoon tilting only (every other task's demonstrations bit-identical to version 6): the scoop is a
+#: guarded approach - quickly to 12 mm above the sugar, then a slow minimum-jerk descent onto it (it came
+#: down 7 cm within 3 frames, at 0.1-0.3 m/s at the touch, and struck the sugar in its own replay at
+#: 28 N against a 1.9-4.5 N band) - and its force builds over 0.1 of the Use once the spoon rests there,
+#: the spoon sinking 4 mm into the sugar at the full force (``scoop_sink``; the sugar bowl's
+#: ``contact_modulus`` 0.2 MPa, granular content instead of the default 5 MPa solid) with no vertical
+#: tremor through it; the sugar comes into the spoon between the touch and the lift; the pour over the mug
+#: holds the spoon's pour point over the mug's centre (``pour_over``; it was where the spoon's frame at
+#: dx = -3 cm put it, 26-41 mm from the axis of a 40-mm opening).
+GENERATOR_VERSION = 7
 GRAVITY = 9.81
 
 
@@ -292,6 +301,9 @@ def _joint_path(pieces: Sequence[Piece], q_home: np.ndarray, t: np.ndarray, kin:
     tremor_mask = gaussian_filter1d(tremor_mask, 1.5)
     dp = smooth_noise(rng, n, 3, 1.2, cfg.tremor_pos_std) * tremor_mask[:, None]
     dr = smooth_noise(rng, n, 3, 1.2, cfg.tremor_rot_std) * tremor_mask[:, None]
+    if any(p.rests is not None for p in pieces):  # a surface the tool rests on takes the vertical tremor
+        rests = np.concatenate([np.zeros(p.X_WE.shape[0]) if p.rests is None else p.rests for p in pieces])
+        dp[:, 2] *= 1.0 - rests
     X_cmd = X.copy()
     X_cmd[:, :3, 3] += dp
     X_cmd[:, :3, :3] = Rotation.from_rotvec(dr).as_matrix() @ X[:, :3, :3]

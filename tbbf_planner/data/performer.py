@@ -81,23 +81,38 @@ _HAND_OPENING = 0.08
 #: share of a Grasp's descent over which the hand comes over the grasp point; the rest is straight down
 _GRASP_ALIGN = 0.45
 
-#: a scoop's deepest point (normalised time of its Use); its tilt is complete before it comes down
-_SCOOP_TAU = 0.35
-#: m, a scoop comes down quickly to this above the content's surface, then slowly onto it
-_SCOOP_SLOW = 0.003
+#: a scoop's phases (normalised times of its Use): its tilt is all but complete (97 % by 0.20, all by 0.22)
+#: as the quick descent starts; the quick descent ends :data:`_SCOOP_GUARD` above the content's surface, the guarded descent
+#: ends on it; the force builds, is held and is released while the spoon rests there; the spoon then leaves
+_SCOOP_FAST = (0.20, 0.28)
+_SCOOP_TOUCH = 0.40
+_SCOOP_LOAD = (0.40, 0.50, 0.54, 0.60)  # force starts, is full, starts to fall, is gone
+_SCOOP_LIFT = 0.68  # the spoon is back at the Use's height
+#: m, a scoop's guarded approach: the hand comes down quickly to this above the content's surface, then
+#: slowly onto it (a minimum-jerk descent from the end of :data:`_SCOOP_FAST` to :data:`_SCOOP_TOUCH`:
+#: 0.5-0.9 s, 5-9 frames of a 10-Hz recording, 2.5-4 cm/s at its fastest and under 1 cm/s over its last
+#: 0.3 mm), as a careful person (or a robot's guarded move) approaches a surface it is to press on
+_SCOOP_GUARD = 0.012
 
 
-def _scoop_profile(tau: np.ndarray, drop: float = 0.08) -> tuple[np.ndarray, np.ndarray]:
-    """A scoop's descent (0..1 of the way down onto the content) and its force share (0..1) at the Use's
-    normalised times ``tau``: from ``tau`` = 0.20 quickly down to :data:`_SCOOP_SLOW` above the surface
-    (of a ``drop`` m descent) by 0.25, slowly onto it by 0.30; the force builds over 0.30-0.33 (as a
-    stamp's press: the spoon comes to rest on the content first), is held to 0.37 and gone by 0.40; the
-    spoon leaves the same way by 0.50."""
-    u = np.clip((0.15 - np.abs(tau - _SCOOP_TAU)) / 0.1, 0.0, 1.0)
-    slow = min(_SCOOP_SLOW / max(drop, 1e-6), 1.0)
-    down = (1 - slow) * _min_jerk(u / 0.5) + slow * _min_jerk((u - 0.5) / 0.5)
-    load = np.sin(0.5 * np.pi * np.clip((0.05 - np.abs(tau - _SCOOP_TAU)) / 0.03, 0.0, 1.0)) ** 2
-    return down, load
+def _scoop_profile(tau: np.ndarray, drop: float = 0.08) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A scoop's motion at the Use's normalised times ``tau``, for a ``drop`` m descent onto the content:
+    ``(over, down, load)``, each 0..1: ``over`` the share of the horizontal move over the dip's place (made
+    during the quick descent), ``down`` the share of the descent (:data:`_SCOOP_FAST` quickly down to
+    :data:`_SCOOP_GUARD` above the surface, then the guarded descent onto it by :data:`_SCOOP_TOUCH`; back
+    up by :data:`_SCOOP_LIFT`), ``load`` the share of the scoop's force (it builds only once the spoon rests
+    on the content, as a stamp's press, :data:`_SCOOP_LOAD`) and ``rest`` the share of the hand's vertical
+    tremor the content takes while the spoon rests on it (from :data:`_SCOOP_TOUCH` to the lift)."""
+    f0, f1 = _SCOOP_FAST
+    guard = min(_SCOOP_GUARD / max(drop, 1e-6), 1.0)
+    l0, l1, l2, l3 = _SCOOP_LOAD
+    over = _min_jerk((tau - f0) / (f1 - f0))
+    down = (1 - guard) * over + guard * _min_jerk((tau - f1) / (_SCOOP_TOUCH - f1))
+    down = down * (1 - _min_jerk((tau - l3) / (_SCOOP_LIFT - l3)))
+    rise = np.clip((tau - l0) / (l1 - l0), 0.0, 1.0) * np.clip((l3 - tau) / (l3 - l2), 0.0, 1.0)
+    load = np.sin(0.5 * np.pi * rise) ** 2
+    rest = np.clip((tau - _SCOOP_TOUCH) / 0.02 + 1.0, 0.0, 1.0) * np.clip((l3 - tau) / 0.02 + 1.0, 0.0, 1.0)
+    return over, down, load, rest
 
 
 # ----------------------------------------------------------------------------- the performer
@@ -124,6 +139,9 @@ class Piece:
     payload: np.ndarray  # (k,) kg hanging on the hand
     p_com_W: np.ndarray  # (k, 3) payload centre of mass
     tremor: bool
+    #: (k,) 0..1, the share of the hand's vertical tremor taken by a surface the tool rests on (a spoon
+    #: pressed on the sugar does not tremble through it); None for none
+    rests: np.ndarray | None = None
 
 
 class Performer:
@@ -288,6 +306,9 @@ class Performer:
                 if scoop:  # the held object's lowest edge, turned, comes down over the place (dx, dy)
                     X = self._over_place(X, tilted, X_WS, P)
                     tilted = self.turned(step, X, angle)
+                if P.get("pour_over"):  # the turned object's pour point over the place (dx, dy)
+                    X = self._over_place(X, tilted, X_WS, P, point=self._pour_point)
+                    tilted = self.turned(step, X, angle)
                 checks = [X, self.turned(step, X, 0.5 * angle), tilted]
                 if scoop:  # the dip itself: the lowest edge down on the content's surface
                     deep = tilted.copy()
@@ -355,12 +376,21 @@ class Performer:
         C = self._corners_W(X_WE)
         return C[C[:, 2] <= C[:, 2].min() + 1e-3].mean(axis=0)
 
-    def _over_place(self, X: np.ndarray, X_deep: np.ndarray, X_WS: np.ndarray, P: Mapping) -> np.ndarray:
-        """``X`` moved horizontally so that the lowest edge of the held object at the hand pose ``X_deep``
-        (``X`` turned) comes over the place ``(dx, dy)`` of the top-surface frame ``X_WS``."""
+    def _pour_point(self, X_WE: np.ndarray) -> np.ndarray:
+        """(3,) where the held object's content leaves it when the hand is at ``X_WE``: the middle of the two
+        lowest corners of its bounding box's top face (a tilted box's lowest top edge; the judge's
+        :func:`tbbf_planner.sim.effects.pour_point` for a box)."""
+        top = self._corners_W(X_WE)[1::2]  # the corners at the top face (z = height)
+        return top[np.argsort(top[:, 2])[:2]].mean(axis=0)
+
+    def _over_place(self, X: np.ndarray, X_deep: np.ndarray, X_WS: np.ndarray, P: Mapping,
+                    point: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+        """``X`` moved horizontally so that ``point`` of the held object (default its lowest edge,
+        :meth:`_lowest_edge`) at the hand pose ``X_deep`` (``X`` turned) comes over the place ``(dx, dy)`` of
+        the top-surface frame ``X_WS``."""
         goal = X_WS[:3, 3] + X_WS[:3, :3] @ np.array([P.get("dx", 0.0), P.get("dy", 0.0), 0.0])
         X = X.copy()
-        X[:2, 3] += goal[:2] - self._lowest_edge(X_deep)[:2]
+        X[:2, 3] += goal[:2] - (point or self._lowest_edge)(X_deep)[:2]
         return X
 
     def place_pose(self, step: Step) -> np.ndarray:
@@ -490,6 +520,30 @@ class Performer:
         self._released = True
         return out
 
+    def _pour_and_scoop(self, step: Step, tau: np.ndarray, X: np.ndarray, X_base: np.ndarray, angle: float,
+                        ramp: np.ndarray, fvar: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The hand path ``X`` of a turn (``X_base`` turned by ``angle * ramp``) moved, in place, for a pour
+        over a place (``pour_over``: the pour point over ``(dx, dy)`` at the full turn, the hand following
+        the turn) or a scoop (``scoop_force``: the turned object's lowest edge over ``(dx, dy)`` and down
+        onto the content, :func:`_scoop_profile`); ``(normal force (k,), rests (k,) or None)``."""
+        P = step.params
+        Fn, rests = np.zeros(tau.size), None
+        if P.get("pour_over"):
+            X_full = self.turned(step, X_base, angle)
+            shift = self._over_place(X_base, X_full, self.X_WS(step.obj), P, point=self._pour_point)
+            X[:, :2, 3] += ramp[:, None] * (shift[:2, 3] - X_base[:2, 3])[None]
+        if "scoop_force" in P:
+            X_WS = self.X_WS(step.obj)
+            X_deep = self.turned(step, X_base, angle)
+            shift = self._over_place(X_base, X_deep, X_WS, P)[:3, 3] - X_base[:3, 3]
+            shift[2] = X_WS[2, 3] - self._lowest_point(X_deep) - float(P.get("scoop_depth", 0.0))
+            over, dip, load, rests = _scoop_profile(tau, -float(shift[2]))
+            X[:, :2, 3] += over[:, None] * shift[:2]
+            # the content yields under the force: the spoon sinks into it by ``scoop_sink`` at the nominal force
+            X[:, 2, 3] += dip * shift[2] - float(P.get("scoop_sink", 0.0)) * load * fvar
+            Fn = float(P["scoop_force"]) * load * fvar
+        return Fn, rests
+
     def _use(self, step: Step, tau: np.ndarray) -> Piece:
         P = step.params
         rng = self.rng
@@ -563,20 +617,15 @@ class Performer:
             else:
                 for i in range(k):
                     X[i] = self.turned(step, X_base, angle * ramp[i])
-            Fn = np.zeros(k)
-            if scoop:  # the turned object's lowest edge down over its place, onto the content's surface
-                X_WS = self.X_WS(step.obj)
-                X_deep = self.turned(step, X_base, angle)
-                shift = self._over_place(X_base, X_deep, X_WS, P)[:3, 3] - X_base[:3, 3]
-                shift[2] = X_WS[2, 3] - self._lowest_point(X_deep) - float(P.get("scoop_depth", 0.0))
-                dip, load = _scoop_profile(tau, -float(shift[2]))
-                X[:, :3, 3] += dip[:, None] * shift
-                Fn = float(P["scoop_force"]) * load * fvar
+            Fn, rests = self._pour_and_scoop(step, tau, X, X_base, angle, ramp, fvar)
         # payload handed over during the Use (poured out or scooped up)
         m_out = float(P.get("mass_out", 0.0))
         held = self.world.held
         m0 = self.payload_mass()
-        transfer = np.clip((tau - 0.3) / 0.3, 0, 1) * m_out
+        if motion == "tilt" and "scoop_force" in P:  # scooped up in the content, carried out with the spoon
+            transfer = np.clip((tau - _SCOOP_TOUCH) / (_SCOOP_LIFT - _SCOOP_TOUCH), 0, 1) * m_out
+        else:
+            transfer = np.clip((tau - 0.3) / 0.3, 0, 1) * m_out
         p_c = (X @ pose_inv(self.world.X_HE))[:, :3, 3] if held else X[:, :3, 3]
         vel = np.gradient(p_c, axis=0) if k > 1 else np.zeros((k, 3))
         vt = vel - (vel @ R_S[:, 2])[:, None] * R_S[:, 2]
@@ -585,6 +634,8 @@ class Performer:
         mu = float(P.get("mu", 0.0))
         f = Fn[:, None] * R_S[:, 2] - mu * Fn[:, None] * t_dir
         out = self._finish(X, f, p_c, tremor=True, support=0.0)
+        if motion in ("tilt", "flip"):
+            out.rests = rests
         out.payload = np.maximum(m0 - transfer, 0.0)
         if held:
             self.world.content[held] = max(self.world.content.get(held, 0.0) - m_out, 0.0)

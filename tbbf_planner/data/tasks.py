@@ -27,7 +27,13 @@ Motion vocabulary of a step (``Step.motion``):
 ``tilt``       rotate the held object about the hand's x axis above the target and back
                (pouring, spoon tilting); may hand over payload (``mass_out``) or pick some up; with
                ``scoop_force`` it dips the held object into the target's content (its top) until the
-               object's lowest point is ``scoop_depth`` m (default 0) below it, halfway through the tilt.
+               object's lowest point is ``scoop_depth`` m (default 0) below it, over the place
+               ``(dx, dy)``, after the tilt: quickly to 12 mm above the content, then a guarded
+               approach onto it, and the force builds once it rests there, the object sinking
+               ``scoop_sink`` m (default 0) into the content at the nominal force; with ``pour_over`` the hand
+               follows the turn so that the held object's pour point (the lowest edge of its top face)
+               ends over the place ``(dx, dy)`` of the target's top (a spoon poured into a mug's
+               opening) instead of the object's frame being held at ``(dx, dy)``.
 ``flip``       rotate the held object about the hand's y axis (the finger axis) by a large angle and keep
                it (flipping); the following Release places it in its new orientation. The Franka hand's
                body runs along its y axis, so a large turn about x would put the hand's side into the table
@@ -330,14 +336,14 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
     TaskSpec(
         "spoon_tilting", "Spoon tilting", True,
         objects=(_box("spoon", (0.16, 0.035, 0.02), 0.05, (0.75, 0.75, 0.8), "text"),
-                 _cyl("sugar_bowl", 0.055, 0.07, 0.3, (0.3, 0.5, 0.8), "chelsea", "container"),
+                 _cyl("sugar_bowl", 0.055, 0.07, 0.3, (0.3, 0.5, 0.8), "chelsea", "container", contact_modulus=2e5),
                  _cyl("mug", 0.045, 0.09, 0.3, (0.8, 0.5, 0.2), "coins", "container")),
         grasps={"spoon": Grasp(0.017)},
         steps=(*_START, *_pick("spoon"), _s(TL, "sugar_bowl", (2.5, 4.0), "transport"),
                _s(U, "sugar_bowl", (4.0, 6.0), "tilt", angle=0.5, height=0.08, dx=0.0, mass_out=-0.03,
-                  scoop_force=3.0),
+                  scoop_force=3.0, scoop_sink=0.004),
                _s(TL, "mug", (2.5, 4.0), "transport"),
-               _s(U, "mug", (4.0, 6.0), "tilt", angle=-1.2, height=0.12, dx=-0.03, mass_out=0.03),
+               _s(U, "mug", (4.0, 6.0), "tilt", angle=-1.2, height=0.12, dx=0.0, mass_out=0.03, pour_over=True),
                _s(TL, "spoon", (2.5, 4.0), "transport"),
                _s(RL, "spoon", (1.5, 2.5), "release", at_origin=True), *_END),
         description="Scoop sugar with a spoon, tilt it over the mug to pour, put the spoon back."),

@@ -181,7 +181,7 @@ def _replay(task, kin, scene=None, duration=40.0):
 DEFAULT_REPLAYS = ("tool_pick_and_place", "cup_pouring", "plate_scrubbing", "board_rolling", "foam_block_flipping")
 #: the other tasks' replays (minutes in all) run on request
 ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
-#: the tasks whose own seed-0 replay (generator v6) fails a criterion today, as measured, with why: a
+#: the tasks whose own seed-0 replay (generator v7) fails a criterion today, as measured, with why: a
 #: strict expected failure, so the day one passes the test says so
 #:
 #: * the saw (crossbeam cutting) and the glue stick (bricks gluing) lose their stroke force at the strokes'
@@ -193,9 +193,6 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #:   normal force, its feed-forward's friction is the measured one, and the bands are on the contact
 #:   force's magnitude, friction included, as the judge measures it. The brick's press peaks at 34 N
 #:   (band 10-20 N);
-#: * the spoon comes down onto the sugar within one 10-Hz frame, and the replay's 5-Hz knots cut its slow
-#:   last 3 mm: it strikes the sugar at about 0.25 m/s (28 N peak against 1.9-4.5 N), and its pour point
-#:   ends 3.9 mm outside the mug's opening;
 #: * tissue sweeping: the brush touches the 10-g, 4-mm tissue in only 10 % of the band's samples, in
 #:   spikes of 8-73 N that lift the tissue up to 1.1 mm off the table (0 % / 2 % in band).
 #:
@@ -209,8 +206,6 @@ KNOWN_REPLAY_FAILURES = {
     "bricks_gluing": "the glue stroke's force is lost at its reversals (60 % in band); the brick's press "
                      "peaks at 34 N (band 10-20 N)",
     "tissue_sweeping": "the brush bounces on the 10-g tissue: in contact in 10 % of the band, 0 % / 2 % in band",
-    "spoon_tilting": "the spoon strikes the sugar (28 N peak, band 1.9-4.5 N); its pour point 3.9 mm outside "
-                     "the mug's opening",
 }
 
 
