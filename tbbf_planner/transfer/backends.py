@@ -23,6 +23,7 @@ import numpy as np
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.constraints import objective
+from tbbf_planner.transfer.duals import Duals, KeyedDuals, from_solver, to_solver
 from tbbf_planner.transfer.family import INF, Family
 from tbbf_planner.transfer.kinematics import SymbolicPanda
 from tbbf_planner.transfer.retarget import Plan
@@ -53,6 +54,11 @@ class BackendResult:
     build_time: float
     expressed: dict[str, bool] = field(default_factory=dict)
     cost: float = float("nan")
+    #: the multipliers at ``Q`` (IPOPT's; ``None`` from a back-end that does not return them)
+    duals: Duals | None = None
+    #: the same keyed by what each row constrains, for a solve of another plan (set by the active set,
+    #: :func:`~tbbf_planner.transfer.active_set.solve_active_set`, where multipliers are carried)
+    keyed_duals: KeyedDuals | None = None
 
 
 class Backend(Protocol):
@@ -63,6 +69,14 @@ class Backend(Protocol):
     def solve(self, families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
               masks: dict[str, np.ndarray] | None = None, budget: Budget | None = None) -> BackendResult: ...
 
+
+#: IPOPT's options for a start from a previous solve's multipliers (:attr:`BackendResult.duals`): the
+#: primal point, its slacks and the bound multipliers pushed off the bounds by 1e-6 (IPOPT's warm start
+#: reads ``bound_push`` / ``bound_frac`` where these are not set, 1e-8 here), so that the barrier starts
+#: near the complementarity the previous solve ended at
+WARM_DUALS_IPOPT = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6, "warm_start_bound_frac": 1e-6,
+                    "warm_start_slack_bound_push": 1e-6, "warm_start_slack_bound_frac": 1e-6,
+                    "warm_start_mult_bound_push": 1e-6}
 
 #: s, the least wall-clock time a solver is given (a budget spent to the last few milliseconds still gets one
 #: short solve, so that a result exists)
@@ -79,10 +93,13 @@ _IPOPT_OUTCOME = {
 }
 
 
-def family_rows(families: list[Family], Q, sp: SymbolicPanda, masks: dict[str, np.ndarray]):
+def family_rows(families: list[Family], Q, sp: SymbolicPanda, masks: dict[str, np.ndarray],
+                ids: list | None = None):
     """``(lbx, ubx, g list, lbg list, ubg list, expressed, linear list)`` of the families evaluated on
     ``Q`` with the solver's row ``masks``; ``linear[i]``: block ``i`` of rows is linear in ``Q`` (a joint
-    family). ``joint_position`` gives the variable bounds."""
+    family). ``joint_position`` gives the variable bounds. With a list ``ids``, ``(family name, indices
+    of the family's full rows)`` is appended to it per block of rows (which full row each solver row is:
+    the multipliers' map, :mod:`tbbf_planner.transfer.duals`)."""
     n = Q.shape[1]
     lbx, ubx = np.full(7 * n, -INF), np.full(7 * n, INF)
     gs, lbg, ubg, lin = [], [], [], []
@@ -92,13 +109,16 @@ def family_rows(families: list[Family], Q, sp: SymbolicPanda, masks: dict[str, n
         if mask is not None and f.row_mask == "knots":
             per = mask.reshape(f.n, -1)
             rows = f.evaluate(Q, sp, active=per.any(axis=1))
+            full = np.flatnonzero(mask)
             mask = per[per.any(axis=1)].ravel()
         elif mask is not None and f.row_mask == "rows":
             # the family computes its active rows only (its expression graph holds no others)
             rows = f.evaluate(Q, sp, active=mask)
+            full = np.flatnonzero(mask)
             mask = None
         else:
             rows = f.evaluate(Q, sp)
+            full = np.flatnonzero(mask) if mask is not None else None
         expressed[f.name] = True
         if f.name == "joint_position":
             lbx, ubx = rows.lb.copy(), rows.ub.copy()
@@ -113,7 +133,11 @@ def family_rows(families: list[Family], Q, sp: SymbolicPanda, masks: dict[str, n
             lbg.append(rows.lb[idx])
             ubg.append(rows.ub[idx])
             lin.append(bool(f.linear))
+            if ids is not None:
+                ids.append((f.name, full))  # the full rows' mask selected these
             continue
+        if ids is not None:
+            ids.append((f.name, np.arange(rows.lb.size) if full is None else full))
         gs.append(rows.g)
         lbg.append(rows.lb)
         ubg.append(rows.ub)
@@ -178,6 +202,44 @@ class _Lifted:
         return [self.yc, self.yt, self.ym]
 
 
+def _pair_pattern(rr: np.ndarray, cc: np.ndarray, nyc: int):
+    """The entries of the lifted Hessian's ``B = d²L/dY_chain²`` (its triplets ``rr, cc``) outside the
+    (p, R) block and the per-sphere 3 x 3 blocks: rows coupling two sphere centres, or a centre and the
+    hand's pose (the self-clearance's pairs; the held object's spheres move with the hand). ``(pattern
+    (nyc x nyc, one knot's, the union over knots), knots holding such entries, rows of y_chain they
+    read)``, or ``None`` where there are none.
+
+    Raises:
+        RuntimeError: an entry couples two knots (no family's row does; the per-knot assembly assumes it).
+    """
+    if np.any(rr // nyc != cc // nyc):
+        raise RuntimeError("a family's rows are not of the per-knot form the lifted Hessian assumes")
+    rl, cl = rr % nyc, cc % nyc
+    chain = (rl < 12) & (cl < 12)
+    sphere = (rl >= 12) & (cl >= 12) & ((rl - 12) // 3 == (cl - 12) // 3)
+    extra = ~(chain | sphere)
+    if not extra.any():
+        return None
+    used = np.unique(np.r_[rl[extra], cl[extra]])
+    ij = sorted({(int(a), int(b)) for a, b in zip(rl[extra], cl[extra])})
+    pattern = ca.Sparsity.triplet(nyc, nyc, [a for a, _ in ij], [b for _, b in ij])
+    return pattern, np.unique(cc[extra] // nyc), used
+
+
+def _pair_kernel(pattern, used: np.ndarray):
+    """``(J (len(used), 7), B_nz) -> Jᵀ B J (7, 7)``: one knot's pair term of the lifted Hessian, ``B``
+    on ``pattern`` restricted to the rows and columns ``used`` of y_chain, ``J`` their rows of dy/dq."""
+    rows, cols = pattern.get_triplet()
+    loc = {int(r): i for i, r in enumerate(used)}
+    m = len(used)
+    sub = ca.Sparsity.triplet(m, m, [loc[int(r)] for r in rows], [loc[int(c)] for c in cols])
+    Jk = ca.SX.sym("J", m, 7)
+    bnz = ca.SX.sym("B", pattern.nnz())
+    # the nonzeros of pattern and of sub come in the same (column-major) order: sub keeps pattern's order
+    Bk = ca.SX(sub, bnz)
+    return ca.Function("knot_pair_hess", [Jk, bnz], [ca.densify(ca.mtimes([Jk.T, Bk, Jk]))], ["J", "B_nz"], ["H"])
+
+
 class CasadiBackend:
     """IPOPT through CasADi, exact first and second derivatives.
 
@@ -200,10 +262,16 @@ class CasadiBackend:
     name = "casadi"
 
     def solve(self, families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
-              masks: dict[str, np.ndarray] | None = None, budget: Budget | None = None) -> BackendResult:
+              masks: dict[str, np.ndarray] | None = None, budget: Budget | None = None,
+              duals: Duals | None = None) -> BackendResult:
         """Solve; with ``budget`` (the transfer's), IPOPT's ``max_cpu_time`` (and, for a wall-clock budget,
-        ``max_wall_time``) is at most what is left of it."""
+        ``max_wall_time``) is at most what is left of it. With ``duals`` (a previous solve's multipliers
+        over the families' full rows, :mod:`~tbbf_planner.transfer.duals`), IPOPT starts from them as well
+        as from ``Q0``, with the warm start's pushes off the bounds small (:data:`WARM_DUALS_IPOPT`;
+        an ``ipopt`` mapping in ``options`` overrides them). IPOPT's results carry their multipliers
+        (:attr:`BackendResult.duals`); Fatrop's do not, and take no ``duals``."""
         self._budget = budget
+        self._duals = duals
         if options.get("solver", "ipopt") == "fatrop":
             from tbbf_planner.transfer.fatrop_backend import solve_fatrop  # the staged NLP: only for Fatrop
 
@@ -213,10 +281,12 @@ class CasadiBackend:
         return self._solve_lifted(families, sp, plan, Q0, options, masks)
 
     _budget: Budget | None = None
+    _duals: Duals | None = None
 
     def _ipopt_opts(self, options) -> dict:
         extra = {f"ipopt.{k}": v for k, v in dict(options.get("ipopt", {}) or {}).items()}
-        out = {**self._ipopt_base(options), **extra}
+        warm = {f"ipopt.{k}": v for k, v in WARM_DUALS_IPOPT.items()} if self._duals is not None else {}
+        out = {**self._ipopt_base(options), **warm, **extra}
         if self._budget is not None:
             left = max(self._budget.left(), MIN_SOLVER_TIME_S)
             out["ipopt.max_cpu_time"] = min(float(out["ipopt.max_cpu_time"]), left)
@@ -236,7 +306,8 @@ class CasadiBackend:
                 "ipopt.bound_push": 1e-8, "ipopt.bound_frac": 1e-8}
 
     def build_lifted(self, families: list[Family], sp: SymbolicPanda, plan: Plan,
-                     masks: dict[str, np.ndarray] | None = None, custom_derivatives: bool = True):
+                     masks: dict[str, np.ndarray] | None = None, custom_derivatives: bool = True,
+                     ids: list | None = None):
         """The NLP in lifted form, for :meth:`_solve_lifted` and the tests.
 
         Every nonlinear family reads the kinematics only through :class:`KnotView`, and each of its rows
@@ -250,13 +321,18 @@ class CasadiBackend:
         ``Y``) and the second-order kernels of :class:`SymbolicPanda` mapped over knots; ``H_QQ`` holds
         the terms in ``Q`` itself (the joint families are linear, the smoothness / posture costs
         quadratic). Assumed, and checked by the tests against CasADi's own AD of the NLP: no row mixes
-        ``Q`` and ``Y`` nonlinearly, the rows are linear in ``Y_torque`` / ``Y_manip``; ``B`` outside its
-        per-knot pattern raises. The cost's gradient is assembled the same way (``grad_f``). With
+        ``Q`` and ``Y`` nonlinearly, the rows are linear in ``Y_torque`` / ``Y_manip``; ``B`` is block
+        diagonal by knots (an entry coupling two knots raises). Its entries outside the (p, R) block and
+        the per-sphere blocks (rows coupling two spheres, the self-clearance's) are assembled as
+        ``J_kᵀ B_pair,k J_k`` on the rows of y_chain they read (:func:`_pair_pattern`). The cost's gradient is assembled the same way (``grad_f``). With
         ``custom_derivatives`` the NLP's values read the compiled chain (``knot_chain_value``; only its
         first reverse derivative is compiled with it, so IPOPT is to be given ``jac_g``, ``grad_f`` and
         ``hess_lag``); without, the interpreted ``knot_chain`` (CasADi's own derivatives, the tests' reference).
-        Returns ``(nlp, hess_lag, jac_g, grad_f, lbx, ubx, lbg, ubg, expressed)``."""
-        L, lbx, ubx, lbg, ubg, expressed = self._lifted_rows(families, sp, plan, masks or {}, custom_derivatives)
+        With a list ``ids``, which full row of which family each row of ``g`` is
+        (:func:`family_rows`) is appended to it. Returns ``(nlp, hess_lag, jac_g, grad_f, lbx, ubx, lbg,
+        ubg, expressed)``."""
+        L, lbx, ubx, lbg, ubg, expressed = self._lifted_rows(families, sp, plan, masks or {}, custom_derivatives,
+                                                             ids=ids)
         G = ca.Function("transfer_fg", [L.X, L.yc, L.yt, L.ym], [L.J, L.g])
         f_x, g_x = G(L.X, *L.Y)
         nlp = {"x": L.X, "f": f_x, "g": g_x}
@@ -266,10 +342,11 @@ class CasadiBackend:
 
     @staticmethod
     def _lifted_rows(families, sp: SymbolicPanda, plan: Plan, masks: dict, custom_derivatives: bool,
-                     w_smooth: float = 1.0):
+                     w_smooth: float = 1.0, ids: list | None = None):
         """The families' rows and the cost (its smoothness term weighted by ``w_smooth``, see
         :func:`~tbbf_planner.transfer.constraints.objective`) on the lifted symbols: ``(_Lifted, lbx, ubx,
-        lbg list, ubg list, expressed)``."""
+        lbg list, ubg list, expressed)``; with a list ``ids``, the blocks' ``(family, full rows)`` in the
+        NLP's row order are appended to it (:func:`family_rows`)."""
         n = plan.n
         nyc, nyt = sp.ny_chain, sp.ny_torque
         kt = _dyn_knots(families, n, masks, "torque")
@@ -281,7 +358,8 @@ class CasadiBackend:
         ym = ca.MX.sym("y_manip", km.size)
         sp.bind(Q, ca.reshape(yc, nyc, n), ca.reshape(yt, nyt, kt.size), kt, ca.reshape(ym, 1, km.size), km)
         try:
-            lbx, ubx, gs, lbg, ubg, expressed, lin = family_rows(families, Q, sp, masks)
+            blocks: list = []
+            lbx, ubx, gs, lbg, ubg, expressed, lin = family_rows(families, Q, sp, masks, blocks)
             J = objective(Q, sp, plan, w_smooth=w_smooth)
         finally:
             sp.unbind()
@@ -290,6 +368,8 @@ class CasadiBackend:
         # NLP's own: lbg / ubg follow it and only x leaves the solver)
         order = [i for i in range(len(gs)) if lin[i]] + [i for i in range(len(gs)) if not lin[i]]
         gs, lbg, ubg = [gs[i] for i in order], [lbg[i] for i in order], [ubg[i] for i in order]
+        if ids is not None:
+            ids.extend(blocks[i] for i in order)
         n_lin = int(sum(int(gs[i].shape[0]) for i in range(len(gs)) if lin[order[i]]))
         g = ca.vertcat(*gs) if gs else ca.MX(0, 1)
         g_nl = ca.vertcat(*[gs[i] for i in range(len(gs)) if not lin[order[i]]]) if gs else ca.MX(0, 1)
@@ -358,11 +438,10 @@ class CasadiBackend:
         B, dL_dyc = ca.hessian(Lag, yc)
         Bc_sp = ca.diagcat(*([sp.chain_B_sparsity] * n))
         Bs_sp = ca.diagcat(*([sp.sphere_B_sparsity] * n))
-        if not B.sparsity().is_subset(Bc_sp + Bs_sp):
-            raise RuntimeError("a family's rows are not of the per-knot form the lifted Hessian assumes")
-        # knots with sphere-distance rows: a nonzero in their sphere blocks
         rr, cc = B.sparsity().get_triplet()
         rr, cc = np.asarray(rr, int), np.asarray(cc, int)
+        pair = _pair_pattern(rr, cc, nyc)  # rows coupling two spheres (or a sphere and the hand's pose)
+        # knots with sphere-distance rows: a nonzero in their sphere blocks
         sph = (rr % nyc) >= 12
         ks = np.unique(cc[sph] // nyc)
         parts = [H_QQ, ca.reshape(dL_dyc, nyc, n),
@@ -371,6 +450,9 @@ class CasadiBackend:
             nzs = sp.sphere_B_sparsity.nnz()
             Bs = ca.reshape(ca.project(B, Bs_sp).nz[:], nzs, n)
             parts.append(Bs[:, list(ks)])
+        if pair is not None:
+            Bp = ca.reshape(ca.project(B, ca.diagcat(*([pair[0]] * n))).nz[:], pair[0].nnz(), n)
+            parts.append(Bp[:, list(pair[1])])
         if kt.size:
             parts.append(ca.reshape(ca.gradient(Lag, yt), nyt, kt.size))
         if km.size:
@@ -382,6 +464,10 @@ class CasadiBackend:
         H = H + _block_diag(n, range(n), sp.mapped("knot_chain_hess", n)(Q, mu_c, Bc))
         if ks.size:
             H = H + _block_diag(n, ks, sp.mapped("knot_sphere_hess", int(ks.size))(Q[:, list(ks)], out.pop(0)))
+        if pair is not None:  # (dy/dq)ᵀ B_pair (dy/dq), on the rows of y the pairs read
+            pat, kp, used = pair
+            Jy = sp.mapped("knot_chain_jac", int(kp.size))(Q[:, list(kp)])[list(used), :]
+            H = H + _block_diag(n, kp, _pair_kernel(pat, used).map(int(kp.size))(Jy, out.pop(0)))
         if kt.size:
             H = H + _block_diag(n, kt, sp.mapped("knot_torque_hess", int(kt.size))(Q[:, list(kt)], out.pop(0)))
         if km.size:
@@ -395,20 +481,23 @@ class CasadiBackend:
         n = plan.n
         opts = self._ipopt_opts(options)
         custom = bool(options.get("custom_jacobian", True)) and opts["ipopt.hessian_approximation"] == "exact"
+        ids: list = []
         nlp, hess, jac_g, grad_f, lbx, ubx, lbg, ubg, expressed = self.build_lifted(
-            families, sp, plan, masks, custom_derivatives=custom)
+            families, sp, plan, masks, custom_derivatives=custom, ids=ids)
         if options.get("custom_jacobian", True):
             opts["jac_g"] = jac_g
             opts["grad_f"] = grad_f
         if custom:
-            # the bound multipliers are not used (and their gradient function would not be built)
+            # the parameters' multipliers are not used (and their gradient function would not be built);
+            # IPOPT returns the bounds' own
             opts["calc_lam_p"] = False
             opts["calc_lam_x"] = False
         if opts["ipopt.hessian_approximation"] == "exact":
             opts["hess_lag"] = hess
         solver = ca.nlpsol("transfer", "ipopt", nlp, opts)
         x0 = np.clip(Q0.reshape(-1), lbx, ubx)
-        return self._run_ipopt(solver, x0, lbx, ubx, lbg, ubg, n, time.perf_counter() - t0, expressed)
+        return self._run_ipopt(solver, x0, lbx, ubx, lbg, ubg, n, time.perf_counter() - t0, expressed,
+                               self._duals, ids)
 
     def _solve_plain(self, families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
                      masks: dict[str, np.ndarray] | None = None) -> BackendResult:
@@ -418,7 +507,8 @@ class CasadiBackend:
         sym = ca.SX if options.get("symbolic", "MX") == "SX" else ca.MX
         X = sym.sym("q", 7 * n)
         Q = ca.reshape(X, 7, n)
-        lbx, ubx, gs, lbg, ubg, expressed, _ = family_rows(families, Q, sp, masks)
+        ids: list = []
+        lbx, ubx, gs, lbg, ubg, expressed, _ = family_rows(families, Q, sp, masks, ids)
         J = objective(Q, sp, plan)
         nlp = {"x": X, "f": J, "g": ca.vertcat(*gs) if gs else sym(0, 1)}
         # expand: faster iterations, slower build
@@ -426,20 +516,30 @@ class CasadiBackend:
         solver = ca.nlpsol("transfer", "ipopt", nlp, opts)
         x0 = np.clip(Q0.reshape(-1), lbx, ubx)  # (N, 7) row-major == vec of Q (7, N)
         return self._run_ipopt(solver, x0, lbx, ubx, np.concatenate(lbg) if lbg else np.zeros(0),
-                               np.concatenate(ubg) if ubg else np.zeros(0), n, time.perf_counter() - t0, expressed)
+                               np.concatenate(ubg) if ubg else np.zeros(0), n, time.perf_counter() - t0, expressed,
+                               self._duals, ids)
 
     @staticmethod
-    def _run_ipopt(solver, x0, lbx, ubx, lbg, ubg, n: int, build: float, expressed) -> BackendResult:
-        """Solve with a built IPOPT ``solver`` from ``x0``; the result with its outcome and timings."""
+    def _run_ipopt(solver, x0, lbx, ubx, lbg, ubg, n: int, build: float, expressed,
+                   duals: Duals | None = None, ids: list | None = None) -> BackendResult:
+        """Solve with a built IPOPT ``solver`` from ``x0`` (and the multipliers ``duals``, their rows
+        ``ids`` as :func:`family_rows` gives them); the result with its outcome, timings and multipliers."""
         t1 = time.perf_counter()
-        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        warm = {}
+        if duals is not None and ids is not None:
+            warm["lam_g0"] = to_solver(duals, ids)
+            if duals.lam_x is not None:
+                warm["lam_x0"] = np.asarray(duals.lam_x, float).reshape(-1)
+        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **warm)
         dt = time.perf_counter() - t1
         st = solver.stats()
         log.debug("ipopt timings: %s", {k: v for k, v in st.items() if k.startswith("t_wall")})
         raw = str(st.get("return_status", "unknown"))
         Qs = np.asarray(sol["x"], dtype=float).reshape(n, 7)
+        out = from_solver(np.asarray(sol["lam_g"], float), ids, np.asarray(sol["lam_x"], float), n) \
+            if ids is not None else None
         return BackendResult(Qs, _IPOPT_OUTCOME.get(raw, BackendOutcome.NUMERICAL_FAILURE), raw, int(st.get("iter_count", 0)),
-                             dt, build, expressed, float(sol["f"]))
+                             dt, build, expressed, float(sol["f"]), out)
 
 
 def get_backend(name: str) -> Backend:

@@ -2,11 +2,13 @@
 seed and a layout drawn from the same seed without the planner's reachability filter (the objects on the
 table, apart, each reachable from above by the hand: the layout sampler's own check), solved once each.
 
-``python -m tbbf_planner.transfer.fresh_bench --seeds 101 102 ... [--time-limit S] [--out DIR]`` prints
-one line per problem (status, CPU and wall-clock seconds of the ``solve`` call, attempts, the presolve's
-verdict) and the CPU-time median / 95th percentile / maximum, and writes ``fresh_bench.json`` and
-``fresh_bench.md`` (machine noted). Seeds are used in turn over (task, scenario): with ten seeds each of
-the ten problems has its own. The layout is drawn as the regression suite draws one
+``python -m tbbf_planner.transfer.fresh_bench --seeds 101 102 ... [--durations 30 60 120] [--all-seeds]
+[--time-limit S] [--out DIR]`` prints one line per problem (status, CPU and wall-clock seconds of the
+``solve`` call, attempts, the presolve's verdict), then the CPU-time median / 95th percentile / maximum
+per demonstration length and task (:func:`group_summary`) and over all, and writes ``fresh_bench.json``
+and ``fresh_bench.md`` (machine noted). Seeds are used in turn over (task, scenario): with ten seeds each
+of the ten problems has its own; with ``--all-seeds`` every problem is drawn with every seed. A seed whose
+demonstration the generator cannot make at a length is listed as ``generation_failed`` and not timed. The layout is drawn as the regression suite draws one
 (``tbbf_planner.evaluation.suite.new_layout_poses(..., check_transfer=False)``: the same random stream),
 so a problem here is the suite's unfiltered layout of that seed.
 """
@@ -21,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["fresh_problem", "main", "summary"]
+__all__ = ["fresh_problem", "group_summary", "main", "summary"]
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +59,22 @@ def summary(rows: list[dict]) -> dict:
     return out
 
 
+def group_summary(rows: list[dict]) -> list[str]:
+    """One line per (demonstration length, task) and per length over all tasks: the problems, the
+    statuses and the CPU seconds' median / 95th percentile / maximum (rows without ``cpu_s`` left out)."""
+    timed = [r for r in rows if "cpu_s" in r]
+    out = []
+    for dur in sorted({r["duration_s"] for r in timed}):
+        at = [r for r in timed if r["duration_s"] == dur]
+        for task in sorted({r["task"] for r in at}) + ["all"]:
+            sel = at if task == "all" else [r for r in at if r["task"] == task]
+            s = summary(sel)
+            st = ", ".join(f"{k} {v}" for k, v in sorted(s["statuses"].items()))
+            out.append(f"{dur:g}-s {task:<20} n {s['n']:3d}  CPU s median {s['cpu_s']['median']:6.2f}  p95 "
+                       f"{s['cpu_s']['p95']:6.2f}  max {s['cpu_s']['max']:6.2f}  ({st})")
+    return out
+
+
 def main(argv=None) -> int:
     from tbbf_planner.data.tasks import NOVEL_TASKS
     from tbbf_planner.machine import describe_machine
@@ -64,41 +82,65 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m tbbf_planner.transfer.fresh_bench")
     ap.add_argument("--seeds", type=int, nargs="+", required=True)
-    ap.add_argument("--duration", type=float, default=60.0, help="demonstration length, s")
+    ap.add_argument("--durations", "--duration", type=float, nargs="+", default=[60.0],
+                    help="demonstration lengths, s (each problem drawn at each)")
+    ap.add_argument("--all-seeds", action="store_true", help="every problem with every seed")
     ap.add_argument("--time-limit", type=float, default=None, help="the transfer's budget, s (default: solve's)")
     ap.add_argument("--out", type=Path, default=Path("out/fresh_bench"))
     a = ap.parse_args(argv)
     opts = {} if a.time_limit is None else {"time_limit": a.time_limit}
     rows = []
-    i = 0
-    for task in NOVEL_TASKS:
-        for sc in ("sim", "com"):
-            seed = a.seeds[i % len(a.seeds)]
-            i += 1
-            prob = fresh_problem(task, sc, seed, a.duration)
-            t0, c0 = time.perf_counter(), time.process_time()
-            r = solve(prob, **opts)
-            pre = r.stats.get("presolve") or {}
-            row = {"task": task, "scenario": sc, "seed": seed, "status": r.status.value,
-                   "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0,
-                   "attempts": r.stats.get("attempts"), "presolve": "infeasible" if pre.get("infeasible") else "-",
-                   "message": r.message[:300]}
+    for dur in a.durations:
+        for task, sc, seed in _draws(NOVEL_TASKS, a.seeds, a.all_seeds):
+            row = _solve_one(task, sc, seed, dur, opts, solve)
             rows.append(row)
-            print(f"{task:<20} {sc:<3} seed {seed:<5} {row['status']:<16} cpu {row['cpu_s']:6.2f} s  wall "
+            if "cpu_s" not in row:
+                print(f"{dur:g}-s {task:<20} {sc:<3} seed {seed:<5} {row['status']}: {row['message'][:120]}", flush=True)
+                continue
+            print(f"{dur:g}-s {task:<20} {sc:<3} seed {seed:<5} {row['status']:<16} cpu {row['cpu_s']:6.2f} s  wall "
                   f"{row['wall_s']:6.2f} s  attempts {row['attempts']}  presolve {row['presolve']}", flush=True)
-    s = summary(rows)
+    groups = group_summary(rows)
+    print("\n".join(groups))
+    rows_t = [r for r in rows if "cpu_s" in r]
+    s = summary(rows_t)
     machine = describe_machine()
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "fresh_bench.json").write_text(json.dumps({"machine": machine, "rows": rows, "summary": s}, indent=1))
-    md = [f"# Fresh transfer problems\n\nMachine: {machine}\n", "| task | scenario | seed | status | cpu s | wall s |",
-          "|---|---|---|---|---|---|"]
-    md += [f"| {r['task']} | {r['scenario']} | {r['seed']} | {r['status']} | {r['cpu_s']:.2f} | {r['wall_s']:.2f} |"
-           for r in rows]
+    md = [f"# Fresh transfer problems\n\nMachine: {machine}\n",
+          "| length s | task | scenario | seed | status | cpu s | wall s |", "|---|---|---|---|---|---|---|"]
+    md += [f"| {r['duration_s']:g} | {r['task']} | {r['scenario']} | {r['seed']} | {r['status']} | "
+           f"{r.get('cpu_s', float('nan')):.2f} | {r.get('wall_s', float('nan')):.2f} |" for r in rows]
+    md += ["", "```", *groups, "```"]
     md += ["", f"statuses: {s['statuses']}; CPU s median {s['cpu_s']['median']:.2f}, p95 {s['cpu_s']['p95']:.2f}, "
            f"max {s['cpu_s']['max']:.2f}"]
     (a.out / "fresh_bench.md").write_text("\n".join(md) + "\n")
     print(md[-1])
     return 0
+
+
+def _draws(tasks, seeds: list[int], all_seeds: bool) -> list[tuple[str, str, int]]:
+    """``(task, scenario, seed)`` of each problem: seeds in turn over (task, scenario), or every seed for each."""
+    pairs = [(t, sc) for t in tasks for sc in ("sim", "com")]
+    if all_seeds:
+        return [(t, sc, s) for s in seeds for t, sc in pairs]
+    return [(t, sc, seeds[i % len(seeds)]) for i, (t, sc) in enumerate(pairs)]
+
+
+def _solve_one(task: str, scenario: str, seed: int, duration: float, opts: dict, solve) -> dict:
+    """The row of one fresh problem (``generation_failed``, untimed, where its demonstration cannot be made)."""
+    from tbbf_planner.errors import TbbfError
+
+    row = {"task": task, "scenario": scenario, "seed": seed, "duration_s": float(duration)}
+    try:
+        prob = fresh_problem(task, scenario, seed, duration)
+    except TbbfError as exc:
+        return dict(row, status="generation_failed", message=str(exc)[:300])
+    t0, c0 = time.perf_counter(), time.process_time()
+    r = solve(prob, **opts)
+    pre = r.stats.get("presolve") or {}
+    return dict(row, status=r.status.value, cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - t0,
+                attempts=r.stats.get("attempts"), presolve="infeasible" if pre.get("infeasible") else "-",
+                message=r.message[:300])
 
 
 if __name__ == "__main__":

@@ -214,7 +214,14 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
         trial = dict(turns, **fixed)
         p = build_plan(problem, trial)
         sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
-        best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
+        # the per-object checks' turns, unless the whole plan's warm start is worse under them and the
+        # hand is not blocked under the default (the per-object track can lose a path the whole plan's
+        # multi-branch warm start follows: a flip pad "untrackable" at its heading, every knot reached)
+        if sc < best - 1e-9 or (blocked > HAND_BLOCK_TOL and bl < blocked):
+            best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
+        else:
+            log.info("symmetry turns %s of the per-object checks kept off: warm-start score %.3g against %.3g",
+                     {k: round(v, 3) for k, v in fixed.items()}, sc, best)
     # the few discrete equivalents (boxes) before the many headings of continuous ones (cylinders)
     order.sort(key=lambda k: yaw_symmetry(specs[k]) == 0.0 if k in specs else True)
     for name in order:

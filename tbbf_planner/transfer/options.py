@@ -225,6 +225,8 @@ BACKEND_OPTIONS: Mapping[str, Mapping[str, OptionSpec]] = {
         "expand": OptionSpec("bool", "expand the MX graph to SX: the plain formulation's, or Fatrop's staged "
                                      "NLP (false)"),
         "custom_jacobian": OptionSpec("bool", "the lifted formulation's assembled Jacobian (true)"),
+        "warm_duals": OptionSpec("bool", "a solve that continues another (the active set's next round, a "
+                                         "refined plan) starts from its multipliers too (true)"),
         "ipopt": OptionSpec("map", "further IPOPT options, passed on verbatim", table=IPOPT_OPTIONS),
         "time_limit": _pos(_TIME_LIMIT, _DAY_S),
         "time_clock": _choice(_TIME_CLOCK, "cpu", "wall"),

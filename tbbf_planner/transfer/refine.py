@@ -54,7 +54,9 @@ def refine_knots(problem: TransferProblem, plan: Plan, families: list[Family], s
     where the distance falls below half the clearance, the demonstration frame midway between the two
     knots becomes a knot tied to their chord (the ``refined_knot`` family: a free knot there would only
     let the path jump past the object next to it), the plan is rebuilt with the same symmetry turns, and
-    the solver restarts from the solution interpolated onto the new knots. The refined problem's result is
+    the solver restarts from the solution interpolated onto the new knots (and, with the option
+``warm_duals``, from its multipliers, row by row where a row constrains the same frame:
+:mod:`~tbbf_planner.transfer.duals`). The refined problem's result is
     kept whatever it is (a path through an object is not a solution: the report's
     ``between_knot_clearance`` entries (:func:`~tbbf_planner.transfer.report.with_between_knot_clearance`)
     fail where a chord still enters an object or the table). No round starts once ``budget`` is spent."""
@@ -78,7 +80,7 @@ def refine_knots(problem: TransferProblem, plan: Plan, families: list[Family], s
         Q0 = np.stack([np.interp(plan_r.frames, plan.frames, res.Q[:, j]) for j in range(7)], axis=1)
         families = build_families(problem, plan_r, sp)
         plan = plan_r
-        res, report = solve_active_set(problem, plan, families, sp, Q0, name, opts, budget)
+        res, report = solve_active_set(problem, plan, families, sp, Q0, name, opts, budget, res.keyed_duals)
         gaps = interval_clearance(plan, sp, res.Q, clearance, max_step=clearance)
     finite = gaps[np.isfinite(gaps)]
     if finite.size and finite.min() < 0.5 * clearance:

@@ -17,9 +17,10 @@ checks the pairs that CAN meet:
 Links 0-2 carry no collision spheres in the planner's model (they stay at the base, out of the
 workspace the layouts use). Each row is a centre distance less both radii, ``>= clearance`` (m); a
 solver receives only the pairs within :data:`SELF_MARGIN` of the clearance at its warm start (the active
-set adds any that come closer). A distance between two moving centres couples two spheres, which the
-lifted Hessian's per-sphere blocks do not hold: a solve with active rows of this family takes CasADi's
-own derivatives (``SelfClearance.lifted = False``; the back-end's choice).
+set adds any that come closer). A distance between two moving centres couples two spheres (or a sphere
+and the hand's pose, for the held object): the lifted Hessian assembles those pairs' terms per knot beside
+its per-sphere blocks (:func:`~tbbf_planner.transfer.backends._pair_pattern`), so a solve with active
+rows of this family stays lifted.
 """
 
 from __future__ import annotations
@@ -70,8 +71,6 @@ class SelfClearance(Family):
     row_mask = "rows"
     diagnosis_group = "self_clearance"
     prune = {"casadi": ("distance", SELF_MARGIN), "drake": ("distance", SELF_MARGIN)}
-    #: its rows couple two spheres: not of the lifted Hessian's per-sphere form (module docstring)
-    lifted = False
     formulation = {
         "casadi": "shared family rows (CasADi sphere model, sphere pairs of far-apart links), active set",
         "drake": ("NOT Drake's self-collision query: the shared sphere-pair rows evaluated by CasADi, one Drake "

@@ -27,6 +27,7 @@ from tbbf_planner.transfer.backends import BackendOutcome, BackendResult
 from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.constraints import build_families
 from tbbf_planner.transfer.diagnose import diagnose_families, unreachable_keyframes
+from tbbf_planner.transfer.duals import KeyedDuals
 from tbbf_planner.transfer.evaluator import plan_meta
 from tbbf_planner.transfer.family import Family
 from tbbf_planner.transfer.grasp_search import (alternative_plans, blocked_objects, choose_symmetry, free_grasps,
@@ -164,11 +165,12 @@ class _Setup:
         return float("inf") if self.budget is None else self.budget.left()
 
 
-def _attempt(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray) -> Attempt:
-    """Solve ``plan`` from ``Q0`` (active set, then knot refinement)."""
+def _attempt(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, duals: KeyedDuals | None = None) -> Attempt:
+    """Solve ``plan`` from ``Q0`` (and, with the option ``warm_duals``, the multipliers ``duals`` of the
+    solve ``Q0`` came from; active set, then knot refinement)."""
     n0 = plan.n
     families = build_families(su.problem, plan, su.sp)
-    res, report = solve_active_set(su.problem, plan, families, su.sp, Q0, su.backend, su.options, su.budget)
+    res, report = solve_active_set(su.problem, plan, families, su.sp, Q0, su.backend, su.options, su.budget, duals)
     frames0 = plan.frames
     r = refine_knots(su.problem, plan, families, su.sp, res, report, Q0, su.backend, su.options, su.budget)
     if r.plan.n != frames0.size:  # refined: the added knots are Transport knots, not IK keyframes
@@ -195,7 +197,7 @@ def _clearance_continuation(su: _Setup, att: Attempt) -> Attempt:
     """The continuation on the clearance after an iteration limit: the plan solved with the clearance
     scaled by :data:`CONTINUATION_SCALE` from the stopped attempt's last iterate (a wider corridor
     through the clutter, which IPOPT crosses in fewer iterations), then at the full clearance from that
-    solution. The relaxed stage's knots (its refinement's too) are kept; returns the full-clearance
+    solution (and its multipliers, with the option ``warm_duals``). The relaxed stage's knots (its refinement's too) are kept; returns the full-clearance
     attempt (or the relaxed one's failure, if that stage did not solve)."""
     lim = su.problem.limits
     relaxed = dataclasses.replace(su, problem=dataclasses.replace(
@@ -204,7 +206,8 @@ def _clearance_continuation(su: _Setup, att: Attempt) -> Attempt:
     if not first.satisfied or su.left() <= MIN_RETRY_S:
         log.info("clearance continuation: the relaxed stage did not solve (%s)", first.result.raw_status)
         return att
-    return dataclasses.replace(_attempt(su, first.plan, first.result.Q, first.ik_ok), n_knots0=att.n_knots0)
+    return dataclasses.replace(_attempt(su, first.plan, first.result.Q, first.ik_ok, first.result.keyed_duals),
+                               n_knots0=att.n_knots0)
 
 
 def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries: int

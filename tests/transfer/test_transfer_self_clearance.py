@@ -63,22 +63,39 @@ def test_the_solver_rows_are_the_report_rows(setup):
     assert np.allclose(np.asarray(f(Q.T)).ravel(), g[active], atol=1e-9)
 
 
-def test_rows_of_this_family_send_the_solve_to_the_plain_nlp(setup):
-    from tbbf_planner.transfer.active_set import couples_spheres as _couples_spheres
-
+def test_the_lifted_hessian_with_these_rows_equals_automatic_differentiation(setup):
+    """Rows coupling two spheres (and the held pin's spheres, which move with the hand, against the
+    elbow) at a folded knot: the lifted NLP's assembled Hessian of the Lagrangian is CasADi's own AD of it."""
     import casadi as ca
 
-    sp, _, fam = setup
-    n = fam.evaluate(ca.DM(fam.plan.q_demo.T), sp).lb.size
-    assert not _couples_spheres([fam], {fam.name: np.zeros(n, bool)})
-    assert _couples_spheres([fam], {fam.name: np.eye(1, n, 5, dtype=bool).ravel()})
-    assert _couples_spheres([fam], None)
+    from tbbf_planner.robot.limits import PandaLimits
+    from tbbf_planner.transfer.backends import CasadiBackend
+    from tbbf_planner.transfer.constraints import JointPosition
+
+    sp, plan, fam = setup
+    lim = PandaLimits.load()
+    fams = [JointPosition(plan, lim.q_min, lim.q_max, 0.0), fam]
+    Q0 = plan.q_demo.copy()
+    Q0[plan.n // 2] = FOLDED
+    g0, rows = evaluate_numeric(fam, Q0, sp)
+    masks = {fam.name: g0 < fam.clearance + 0.06}
+    assert np.any(rows.item[masks[fam.name]] >= sp.n_spheres)  # held-object rows among them
+    nlp, hess, *_ = CasadiBackend().build_lifted(fams, sp, plan, masks, custom_derivatives=False)
+    X, f, g = nlp["x"], nlp["f"], nlp["g"]
+    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", int(g.shape[0]))
+    H_ref = ca.Function("h", [X, lf, lg], [ca.triu(ca.hessian(lf * f + ca.dot(lg, g), X)[0])])
+    rng = np.random.default_rng(3)
+    x = Q0.reshape(-1) + 0.01 * rng.standard_normal(Q0.size)
+    lam = rng.standard_normal(int(g.shape[0]))
+    H, Hr = hess(x, [], 0.5, lam).full(), H_ref(x, 0.5, lam).full()
+    assert np.abs(Hr).max() > 1.0
+    np.testing.assert_allclose(H, Hr, atol=1e-9 * np.abs(Hr).max(), rtol=0)
 
 
 def test_a_solve_from_a_folded_warm_start_unfolds_the_arm(setup):
-    """IPOPT on the plain NLP, this family and the joint limits only: the folded knot is pulled apart."""
+    """IPOPT on the lifted NLP (the default) and on the plain one, this family and the joint limits only:
+    the folded knot is pulled apart, to the same solution."""
     from tbbf_planner.robot.limits import PandaLimits
-    from tbbf_planner.transfer.active_set import couples_spheres as _couples_spheres
     from tbbf_planner.transfer.backends import BackendOutcome, get_backend
     from tbbf_planner.transfer.constraints import JointPosition
 
@@ -90,9 +107,14 @@ def test_a_solve_from_a_folded_warm_start_unfolds_the_arm(setup):
     Q0[k] = FOLDED
     g0, _ = evaluate_numeric(fam, Q0, sp)
     masks = {fam.name: g0 < fam.clearance + 0.06}
-    assert _couples_spheres(fams, masks)  # the active set sends such a solve to the plain NLP
-    res = get_backend("casadi").solve(fams, sp, plan, Q0, {"max_iter": 200, "print_level": 0,
-                                                           "formulation": "plain"}, masks)
-    assert res.outcome is BackendOutcome.SOLVED, res
-    g, _ = evaluate_numeric(fam, res.Q, sp)
-    assert g[masks[fam.name]].min() >= fam.clearance - 1e-6
+    assert g0[masks[fam.name]].min() < 0.0
+    sols = []
+    for form in ("lifted", "plain"):
+        res = get_backend("casadi").solve(fams, sp, plan, Q0, {"max_iter": 200, "print_level": 0,
+                                                               "formulation": form}, masks)
+        assert res.outcome is BackendOutcome.SOLVED, res
+        g, _ = evaluate_numeric(fam, res.Q, sp)
+        assert g[masks[fam.name]].min() >= fam.clearance - 1e-6
+        sols.append(res)
+    assert sols[0].iterations == sols[1].iterations
+    np.testing.assert_allclose(sols[0].Q, sols[1].Q, atol=1e-6, rtol=0)
