@@ -19,14 +19,7 @@ SUITE = Path(__file__).resolve().parents[1] / "problems" / "novel"
 
 #: problem -> why it fails today (under the task-effect judge: what the run did to its object, compared with
 #: what the demonstration did)
-KNOWN_FAILURES: dict[str, str] = {
-    # generator v7 (a guarded scoop) keeps the spoon's force in its band (2.96 N against 1.76-4.39 N) and
-    # its pour point over the mug (0.8 mm from its axis): what fails is the dip's spot, the mean of the
-    # spoon's hull corners within 3 mm of its lowest. The spoon's 16-cm lower edge lies across the 11-cm
-    # bowl, and a pitch of that edge over 1.1 deg puts this "contact patch" at the edge's end, 78.6 mm from
-    # the axis of the 55-mm bowl, beside it, while the edge presses the sugar (the com problem passes)
-    "spoon_tilting_sim": "the dip's contact patch is measured at the end of the spoon's edge, outside the bowl",
-}
+KNOWN_FAILURES: dict[str, str] = {}
 
 #: problem -> (object whose grasp is blocked, the object the hand would be in)
 BLOCKED: dict[str, tuple[str, str]] = {

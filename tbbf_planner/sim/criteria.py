@@ -187,14 +187,17 @@ class UseEffect:
         kind: ``press`` (the press's spot within ``spot_tol`` of the demonstrated one), ``cover`` (at least
             ``min_cover`` of the demonstrated raster covered in contact), ``tilt`` (the tool tilts to the
             demonstrated angle less ``tilt_tol_deg``, its pour point over ``obj``'s opening and within
-            ``spot_tol`` of the demonstrated one) or ``dip`` (the tool touches ``obj``'s top, the centre
-            of its contact patch inside the opening and within ``spot_tol`` of the demonstrated one).
+            ``spot_tol`` of the demonstrated one) or ``dip`` (the tool touches ``obj``'s top; at the
+            strongest contact, the demonstration's scoop point ``demo["point_T"]``, fixed in the tool's
+            frame, inside the opening and within ``spot_tol`` of where the demonstration had it).
         tool_points, target_points: ``(N, 3)`` hull points of the tool and of ``obj`` in their frames.
         opening: m, the radius of ``obj``'s opening (a container's rim, less ``rim_margin``), for tilt/dip.
         contact_min: N, the contact force on ``obj`` from which the tool counts as touching it.
         target_symmetry: rad, the yaw symmetry of ``obj``'s shape about its own z axis (``0`` continuous, as
             a round plate; ``pi`` a box; ``2 pi`` none): the effect is compared in the best of O's equivalent
             frames, since a shape that looks the same turned has no observable heading.
+        tool_symmetry: rad, the same of ``tool``: a dip's scoop point is taken in the best of the tool's
+            equivalent frames (a box spoon held turned half a turn is the same spoon).
     """
 
     kind: str
@@ -212,6 +215,7 @@ class UseEffect:
     opening: float | None = None
     contact_min: float = 1.0
     target_symmetry: float = 2 * math.pi
+    tool_symmetry: float = 2 * math.pi
 
     def __post_init__(self) -> None:
         if self.kind not in EFFECT_KINDS:
@@ -219,12 +223,18 @@ class UseEffect:
         if not (math.isfinite(self.t_start) and math.isfinite(self.t_stop) and self.t_stop > self.t_start):
             raise ValidationError(f"[{self.t_start}, {self.t_stop})", field="effects.t_start/t_stop",
                                   expected="finite t_start < t_stop in s")
-        need = {"press": ("spot_O",), "cover": ("raster",), "tilt": ("spot_O", "tilt_deg"), "dip": ("spot_O",)}
+        need = {"press": ("spot_O",), "cover": ("raster",), "tilt": ("spot_O", "tilt_deg"),
+                "dip": ("spot_O", "point_T")}
         for k in need[self.kind]:
             if k not in self.demo:
                 raise ValidationError(f"the demonstrated {self.kind} has no {k!r}", field=f"effects.demo.{k}")
         if self.kind in ("tilt", "dip") and self.opening is None:
             raise ValidationError(f"a {self.kind} needs the opening's radius", field="effects.opening")
+        if self.kind == "dip":
+            p_T = np.asarray(self.demo["point_T"], dtype=float)
+            if p_T.shape != (3,) or not np.isfinite(p_T).all():
+                raise ValidationError(f"point_T {self.demo['point_T']!r}", field="effects.demo.point_T",
+                                      expected="the scoop point in the tool's frame, 3 finite numbers (m)")
         object.__setattr__(self, "tool_points", _points(self.tool_points, "effects.tool_points"))
         object.__setattr__(self, "target_points", _points(self.target_points, "effects.target_points"))
         for f in ("spot_tol", "min_cover", "tilt_tol_deg", "contact_min"):
@@ -235,7 +245,8 @@ class UseEffect:
                 "t_stop": self.t_stop, "demo": dict(self.demo), "tool_points": self.tool_points.tolist(),
                 "target_points": self.target_points.tolist(), "segment": self.segment, "spot_tol": self.spot_tol,
                 "min_cover": self.min_cover, "tilt_tol_deg": self.tilt_tol_deg, "opening": self.opening,
-                "contact_min": self.contact_min, "target_symmetry": self.target_symmetry}
+                "contact_min": self.contact_min, "target_symmetry": self.target_symmetry,
+                "tool_symmetry": self.tool_symmetry}
 
     @classmethod
     def from_dict(cls, d: Mapping) -> UseEffect:
@@ -243,7 +254,7 @@ class UseEffect:
                    dict(d["demo"]), d["tool_points"], d["target_points"], d.get("segment"),
                    float(d.get("spot_tol", 0.01)), float(d.get("min_cover", 0.9)),
                    float(d.get("tilt_tol_deg", 10.0)), d.get("opening"), float(d.get("contact_min", 1.0)),
-                   float(d.get("target_symmetry", 2 * math.pi)))
+                   float(d.get("target_symmetry", 2 * math.pi)), float(d.get("tool_symmetry", 2 * math.pi)))
 
 
 @dataclass(frozen=True, eq=False)

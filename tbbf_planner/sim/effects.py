@@ -15,8 +15,10 @@ path, its gripper events (the end of each Grasp and Release segment, as
   - ``tilt``: the held object turns above O without touching it and turns back (pouring); ``tilt_deg``
     is the largest angle of its axis from the vertical, ``spot_O`` where its pour point (the lowest
     point of its top face) is at that instant;
-  - ``dip``: the held object turns and touches O's top (a spoon scooping from a container);
-    ``spot_O`` the contact patch's centre at the deepest dip, ``tilt_deg`` the tilt there;
+  - ``dip``: the held object turns and touches O's top (a spoon scooping from a container); at the
+    deepest dip, ``point_T`` (m, in the held object's own frame) is its scoop point (:func:`scoop_point`:
+    the point of its lowest edge nearest O's axis, where it goes into the content), ``spot_O`` that
+    point in O and ``tilt_deg`` the tilt there;
   - ``turn``: the held object turns and stays turned (a flip): judged by where it is put down;
   - ``none``: nothing of the above (no tool, or no contact and no turn).
 
@@ -38,7 +40,9 @@ path, its gripper events (the end of each Grasp and Release segment, as
 
 The same measurements (:func:`patch_centre`, :func:`tilt_of`, :func:`pour_point`, :class:`Raster`) are
 made on a simulated run by :func:`effect_results`, from the logged object poses and the contact force
-between the robot side (the hand and the object it holds) and O. Only numpy is imported at load time.
+between the robot side (the hand and the object it holds) and O; a dip's spot is where the run's tool
+pose at its strongest contact puts the demonstrated ``point_T`` (in the best of the tool's equivalent
+frames: a box held half a turn round is the same box). Only numpy is imported at load time.
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ import numpy as np
 
 from tbbf_planner.geometry import pose_inv
 
-__all__ = ["demo_effects", "effect_results", "Raster", "patch_centre", "tilt_of", "pour_point",
+__all__ = ["demo_effects", "effect_results", "Raster", "patch_centre", "scoop_point", "tilt_of", "pour_point",
            "EFFECTS_FORMAT", "CELL", "PATCH_TOL", "CONTACT_GAP"]
 
 EFFECTS_FORMAT = "tbbf.demo_effects"
@@ -83,6 +87,27 @@ def patch_centre(P_O: np.ndarray, X_WT: np.ndarray, tol: float = PATCH_TOL) -> t
     P = _apply(X_WT, P_O)
     pts = P[P[:, 2] <= P[:, 2].min() + tol]
     return pts.mean(axis=0), pts
+
+
+def scoop_point(P_O: np.ndarray, X_WT: np.ndarray, X_WO: np.ndarray) -> np.ndarray:
+    """(3,) in the tool's own frame, the scoop point of a tool with hull points ``P_O (N, 3)`` at ``X_WT``
+    dipping into an object whose frame is ``X_WO``: the point of the tool's lowest edge nearest the
+    object's z axis in xy. The lowest edge joins the tool's lowest hull point to the lowest of the hull
+    points that differ from it in one coordinate only (a box's corners along its edges): a spoon rolled
+    onto the long edge of its lower face, lying across a bowl, scoops where that edge crosses the bowl's
+    middle, wherever a slight pitch puts its lowest corner. A tool without such an edge scoops at its
+    lowest hull point. Found once, on the demonstration, the point is then fixed to the tool: a run is
+    judged by where its pose puts that same point (:func:`effect_results`)."""
+    P_O = np.asarray(P_O, dtype=float)
+    P = _apply(X_WT, P_O)
+    i = int(np.argmin(P[:, 2]))
+    one = np.count_nonzero(np.abs(P_O - P_O[i]) > 1e-9, axis=1) == 1
+    if not one.any():
+        return P_O[i].copy()
+    j = int(np.flatnonzero(one)[np.argmin(P[one, 2])])
+    a, ab = P[i, :2], P[j, :2] - P[i, :2]
+    s = float(np.clip((np.asarray(X_WO, float)[:2, 3] - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0))
+    return P_O[i] + s * (P_O[j] - P_O[i])
 
 
 def tilt_of(X_WT: np.ndarray) -> float:
@@ -302,7 +327,9 @@ def _use_effect(demo, seg, tracks, held, scene) -> dict:
         eff.update(kind="turn", tilt_deg=float(tilts[k_tilt]))
     elif turned and contact.any():
         k = int(np.flatnonzero(contact)[np.argmin(cen[contact, 2])])
-        eff.update(kind="dip", spot_O=cen_O[k, :2].tolist(), tilt_deg=float(tilts[k]),
+        p_T = scoop_point(tP, X_T[k], X_O[0])
+        spot = _in_frame(X_O[0], _apply(X_T[k], p_T[None])[0])
+        eff.update(kind="dip", spot_O=spot[:2].tolist(), point_T=p_T.tolist(), tilt_deg=float(tilts[k]),
                    depth=float(top - cen[k, 2]), t=float(demo.t[frames[k]]))
     elif turned:
         pp = _in_frame(X_O[0], pour_point(tP, X_T[k_tilt]))
@@ -452,6 +479,20 @@ def _best_spot(p: np.ndarray, spot: np.ndarray, sigma: float) -> float:
     return min(float(np.linalg.norm(p - _turned_xy(spot, a))) for a in symmetry_turns(sigma))
 
 
+def _scoop_spot(e, X_WT: np.ndarray, X_WO: np.ndarray, spot: np.ndarray) -> tuple[np.ndarray, float]:
+    """xy in O of the demonstrated scoop point ``e.demo["point_T"]`` (in the tool's frame) at the tool pose
+    ``X_WT``, in the best of the tool's equivalent frames (its ``tool_symmetry``: the one nearest the
+    demonstrated ``spot``), and that frame's turn (rad)."""
+    p_T = np.r_[np.asarray(e.demo["point_T"], dtype=float), 1.0]
+    best = None
+    for a in symmetry_turns(e.tool_symmetry):
+        p = _in_frame(X_WO, (X_WT @ _rz(float(a)) @ p_T)[:3])[:2]
+        dist = _best_spot(p, spot, e.target_symmetry)
+        if best is None or dist < best[0] - 1e-12:
+            best = (dist, p, float(a))
+    return best[1], best[2]
+
+
 def _use_effect_results(i: int, e, log) -> list:
     """The criteria of one :class:`~tbbf_planner.sim.criteria.UseEffect` on ``log`` (module docstring)."""
     k = _window(log, e)
@@ -486,8 +527,13 @@ def _use_effect_results(i: int, e, log) -> list:
         j = int(np.argmax(f))
         out = [_result(f"{e.kind}_contact[{i}:{e.obj}]", f[j], e.contact_min, True, "N", ">=", seg,
                        f"peak contact force on {e.obj} {f[j]:.2f} N at t = {log.t[k[j]]:.2f} s")]
-        p = _in_frame(X_O[j], patch_centre(e.tool_points, X_T[j])[0])[:2]
-        what = "contact patch centre"
+        if e.kind == "dip":  # the demonstration's scoop point, fixed to the tool, where the run's pose puts it
+            p, turn = _scoop_spot(e, X_T[j], X_O[j], spot)
+            what = "scoop point" + (f" (in its frame turned {math.degrees(turn):.0f} deg, its symmetry)"
+                                    if turn else "")
+        else:
+            p = _in_frame(X_O[j], patch_centre(e.tool_points, X_T[j])[0])[:2]
+            what = "contact patch centre"
     dist = _best_spot(p, spot, e.target_symmetry)
     out.append(_result(f"{e.kind}_spot[{i}:{e.obj}]", dist, e.spot_tol, dist <= e.spot_tol, "m", "<=", seg,
                        f"{e.tool}'s {what} at {np.round(p, 4).tolist()} m in {e.obj}, demonstrated "

@@ -38,8 +38,9 @@ with what the demonstration did, in the frame of the object acted on:
 * each Use gets its task effect (:class:`~tbbf_planner.sim.criteria.UseEffect`): a press's spot within
   ``spot_tol`` of the demonstrated spot, a stroke's area covered to ``min_cover`` of the demonstrated
   raster, a tilt to the demonstrated angle less ``tilt_tol_deg`` with its pour point over the opening
-  and within ``spot_tol`` of the demonstrated one, a dip that touches the container's content inside its
-  opening within ``spot_tol`` of the demonstrated spot;
+  and within ``spot_tol`` of the demonstrated one, a dip that touches the container's content with the
+  demonstration's scoop point (fixed in the tool's frame) inside its opening, within ``spot_tol`` of the
+  demonstrated spot;
 * every released object must end at the demonstration's final pose relative to its support
   (:class:`~tbbf_planner.sim.criteria.PlacedPose`, ``place_tol`` m, ``place_angle_deg``) instead of the
   plan's own final pose.
@@ -171,9 +172,10 @@ def _effect(scene, eff: Mapping, i: int, a: float, b: float, **tol) -> UseEffect
     if eff["kind"] in ("tilt", "dip"):
         half = tgt.size[0] if tgt.shape == "cylinder" else 0.5 * min(np.ptp(tgt.hull_points_O()[:, :2], axis=0))
         opening = float(half) - RIM_MARGIN
-    return UseEffect(eff["kind"], eff["object"], eff["tool"], a, b, dict(eff),
-                     scene.object(eff["tool"]).spec.hull_points_O(), tgt.hull_points_O(), i, opening=opening,
-                     target_symmetry=yaw_symmetry(tgt), **tol)
+    tool = scene.object(eff["tool"]).spec
+    return UseEffect(eff["kind"], eff["object"], eff["tool"], a, b, dict(eff), tool.hull_points_O(),
+                     tgt.hull_points_O(), i, opening=opening, target_symmetry=yaw_symmetry(tgt),
+                     tool_symmetry=yaw_symmetry(tool), **tol)
 
 
 def _placements(scene, effects: Mapping, tol: float, angle: float) -> tuple[PlacedPose, ...]:

@@ -295,3 +295,17 @@ def test_only_a_planned_contact_that_slides_gets_the_stroke_control():
     F[9:12, 2], F[9:12, 0] = 10.0, [6.0, 0.0, -6.0]  # a stroke through its reversal
     on = np.linalg.norm(F, axis=1) > 1.0
     assert _sliding(F, on, 0.1).tolist() == [False] * 9 + [True] * 3
+
+
+def test_a_dip_20mm_10deg_off_moves_the_scoop_point_by_its_tolerance(kin):
+    """The dip is judged by the demonstration's scoop point, fixed to the spoon: acting where the
+    demonstration did with the sugar bowl 20 mm and 10 deg off moves that point, in the bowl's frame, by
+    more than ``spot_tol`` (the dip's spot fails by distance, not by a lost contact)."""
+    demo = _demo("spoon_tilting", kin)
+    target = OFF_TARGET["spoon_tilting"]
+    own = _effect_verdicts("spoon_tilting", demo, Scene.from_dict(demo.scene))
+    off = _effect_verdicts("spoon_tilting", demo, _moved(Scene.from_dict(demo.scene), target), moved=target)
+    name = f"dip_spot[0:{target}]"
+    assert own[name].passed and own[f"dip_over_opening[0:{target}]"].passed, own[name].detail
+    assert off[f"dip_contact[0:{target}]"].passed and not off[name].passed, off[name].detail
+    assert off[name].value >= off[name].threshold
