@@ -253,6 +253,14 @@ class ForceConfig:
             tangential force reaches this share of its normal force (a stroke that slides under friction);
             a press (no planned friction, or a rolling pin's 0.05) keeps the planned wrench, without the
             proportional force, which raised the stamp's press peaks by up to 5 N.
+        lead_s: s, in a press (a planned contact that does not slide, ``slide_min``; a stroke keeps the
+            plain integral beside its proportional force) the admittance integrates the force error
+            predicted this far ahead, ``e + lead_s·ė`` with ``ė`` the planned force's rate less the
+            (low-passed) measured force's rate: a feed-forward of the plan's rate and a damping of the
+            measured force's. Without it
+            (0) the offset winds up while the force lags on a short press's ramp (the feed-forward
+            ramping in, the arm following its set-point) and the force overshoots the plan's peak where
+            the ramp flattens.
     """
 
     admittance: float = 0.002
@@ -271,12 +279,14 @@ class ForceConfig:
     friction_ff: str = "measured"
     force_gain: float = 1.5
     slide_min: float = 0.1
+    lead_s: float = 0.1
 
     def __post_init__(self) -> None:
         _require_positive(self, "force.", ("speed", "offset_max", "threshold", "filter_s", "period"))
         _require_positive_or_none(self, "force.", "guard", "a force > 0 in N, or None")
         _require_positive_or_none(self, "force.", "ff_ramp", "a time > 0 in s, or None")
-        _require_non_negative(self, "force.", ("admittance", "contact_min", "search", "force_gain", "slide_min"))
+        _require_non_negative(self, "force.", ("admittance", "contact_min", "search", "force_gain", "slide_min",
+                                              "lead_s"))
         if self.along not in ("plan", "normal"):
             raise ValidationError(f"{self.along!r}", field="force.along", expected="'plan' or 'normal'")
         if self.friction_ff not in ("plan", "measured"):

@@ -52,7 +52,9 @@ class ForceLoop(LeafSystem):
     While the plan expects contact (``|f_plan(t)| > threshold``, ``f_plan`` the force part of
     ``TimedTrajectory.wrench_W``: the force of the environment on the hand), it measures the
     (low-passed) contact force ``f`` of the environment on the hand and the held object, and integrates
-    the error of its component along ``n``: ``ż = admittance (F - n·f)`` (m/s, clamped to ``±speed``),
+    the error of its component along ``n``: ``ż = admittance (e + lead_s ė)`` (m/s, clamped to
+    ``±speed``), ``e = F - n·f`` and, in a press (a contact that does not slide, ``slide_min``), ``ė`` its
+    rate (the plan's less the filtered force's; 0 in a stroke),
     ``z`` in ``[-offset_max, offset_max]``; with ``ForceConfig.along`` "normal" ``n`` is the surface
     normal (the world's z) and ``F = f_plan·n``, with "plan" ``n = f_plan / |f_plan|`` and
     ``F = |f_plan|``. Beside this integral action, ``force_gain`` ``k`` adds ``-J(q_plan)ᵀ [k (F - n·f) n; 0]``
@@ -185,6 +187,7 @@ class ForceLoop(LeafSystem):
         fn = float(n_new @ f_m)
         k = int(np.searchsorted(self.t_k, t))
         f_t = f_t + a * ((f_m - fn * n_new) - f_t)
+        f_f_old = f_f
         f_f = fn if not np.any(n) else f_f + a * (fn - f_f)
         if f_f < cfg.contact_min and share == 0.0:  # no contact yet: search towards it
             z = max(z, min(z + cfg.search * dz, cfg.search_depth))
@@ -196,11 +199,20 @@ class ForceLoop(LeafSystem):
             if f_f < cfg.contact_min:  # contact lost: search again
                 z = max(z, min(z + cfg.search * dz, cfg.search_depth))
             else:
-                if share >= 1.0 and self.slide_k[min(max(k - 1, 0), self.slide_k.size - 1)]:
+                slide = bool(self.slide_k[min(max(k - 1, 0), self.slide_k.size - 1)])
+                if share >= 1.0 and slide:
                     self._fp = float(np.clip(cfg.force_gain * (mag - fn), -mag, mag))
-                step = float(np.clip(cfg.admittance * (mag - f_f) * dt, -dz, dz))
+                err = mag - f_f
+                if cfg.lead_s > 0.0 and not slide:  # a press: the error predicted lead_s ahead
+                    err += cfg.lead_s * ((mag - self._target(t - dt, n_new)) - (f_f - f_f_old)) / dt
+                step = float(np.clip(cfg.admittance * err * dt, -dz, dz))
                 z = float(np.clip(z + step, -cfg.offset_max, cfg.offset_max))
         return z, f_f, n_new, share, latched, p0, f_t
+
+    def _target(self, t: float, n: np.ndarray) -> float:
+        """N, the planned force the loop regulates at ``t`` along ``n`` (``ForceConfig.along``)."""
+        f_plan, mag = self._plan(t)
+        return float(f_plan @ n) if self.cfg.along == "normal" else mag
 
     def _p_plan(self, t: float) -> np.ndarray:
         q = self.traj.at(float(np.clip(t, self.t_k[0], self.t_k[-1])))[0]

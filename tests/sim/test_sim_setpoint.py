@@ -1,6 +1,6 @@
 """The tracking error under force control is measured to the set-point the arm was commanded.
 
-A held block pressed with a planned 30 N onto the table, where the block is soft (0.3 MPa) and the press
+A held block pressed with a planned 30 N onto the table, where the block is soft (0.15 MPa) and the press
 posture, near the robot's base with the elbow folded, is nearly singular along the contact normal (the
 regime of the Use strokes of board rolling and plate scrubbing that failed ``tracking_error`` with 0.06-0.09
 rad on joint 5): the force loop moves the set-point a few millimetres down to reach the force, which is
@@ -24,7 +24,7 @@ from tbbf_planner.sim import (ArmControlConfig, SimConfig, UseBand, default_crit
                               pick_place_example, simulate)
 
 F = 30.0  # N, the planned press force
-MODULUS = 3e5  # Pa, the block's hydroelastic modulus: about 4 mm of press depth at F
+MODULUS = 1.5e5  # Pa, the block's hydroelastic modulus: about 4-5 mm of press depth at F
 PLACE = (0.27, -0.08)  # m, the press spot: the posture is nearly singular along z there
 
 

@@ -1,0 +1,109 @@
+"""The force loop's response to a planned force ramp, without a Drake simulation.
+
+The real :class:`~tbbf_planner.sim.force_loop.ForceLoop` is stepped at its own period against a
+one-dimensional contact along the world's z: the hand, a mass on the arm's spring and damper about the
+set-point (the plan at the surface plus the loop's offset ``z``), presses a surface of stiffness ``K_C``
+that lies 0.3 mm below the plan; the contact feed-forward pushes with the loop's share of the planned
+force. The arm is heavily damped, so that it follows its set-point slowly (as the simulated Panda does
+under contact): an integral loop alone winds its offset up while the force lags on a short press's
+ramp, and the force then overshoots the plan's peak where the ramp flattens (a stamp's inking, 12 N,
+peaked 6-9 % over the plan in the simulation). A few seconds in all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pydrake")
+pytest.importorskip("pinocchio")
+
+from tbbf_planner.sim.config import ForceConfig  # noqa: E402
+from tbbf_planner.therbligs import Segment, Therblig  # noqa: E402
+from tbbf_planner.trajectory import TimedTrajectory  # noqa: E402
+
+K_C = 4000.0  # N/m, the surface: 3 mm deep at 12 N, as the stamp's ink pad
+K_ARM, MASS, ZETA = 5000.0, 2.0, 4.0  # N/m, kg, damping ratio of the hand on its set-point
+GAP = 0.0003  # m, the surface below the planned contact
+H = 0.0005  # s, the plant's integration step
+Q = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8)  # rad, a press posture (the plan holds it)
+
+
+def _press(peak: float, rise: float, hold: float, fall: float = 0.6, t_on: float = 0.5) -> TimedTrajectory:
+    """A Use whose planned force ``peak`` N (the environment on the hand, up) ramps in over ``rise`` s
+    (raised cosine), holds ``hold`` s and ramps out over ``fall`` s."""
+    t = np.arange(0.0, t_on + rise + hold + fall + 0.5, 0.01)
+    up = 0.5 - 0.5 * np.cos(np.pi * np.clip((t - t_on) / rise, 0.0, 1.0))
+    down = 0.5 + 0.5 * np.cos(np.pi * np.clip((t - t_on - rise - hold) / fall, 0.0, 1.0))
+    W = np.zeros((t.size, 6))
+    W[:, 2] = peak * up * down
+    q = np.tile(Q, (t.size, 1))
+    zero = np.zeros_like(q)
+    return TimedTrajectory(t, q, zero, zero, np.zeros(t.size, dtype=np.int64), (Segment(Therblig.USE, 0, t.size),),
+                           wrench_W=W)
+
+
+def _run(cfg: ForceConfig, traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, planned force, contact force)`` (s, N, N) of the press under the loop ``cfg``."""
+    from tbbf_planner.sim.force_loop import ForceLoop
+
+    loop = ForceLoop(traj, cfg, 0.004, 14)
+    ctx = loop.CreateDefaultContext()
+    xd = loop.AllocateDiscreteVariables()
+    c = 2.0 * ZETA * np.sqrt(K_ARM * MASS)
+    depth, speed = -GAP, 0.0  # m, m/s: the hand's depth below the surface
+    loop._measured = lambda context: np.array([0.0, 0.0, K_C * max(depth, 0.0)])
+    T, Fp, Fc = [], [], []
+    t = 0.0
+    while t < traj.t[-1]:
+        ctx.SetTime(t)
+        loop._update(ctx, xd)
+        x = xd.get_vector(0).value().copy()
+        ctx.SetDiscreteState(x)
+        z, share = float(x[0]), float(x[5])
+        f_plan = float(np.interp(t, traj.t, traj.wrench_W[:, 2]))
+        for _ in range(int(round(loop.dt / H))):
+            f_c = K_C * max(depth, 0.0)
+            acc = (share * f_plan + K_ARM * (z - GAP - depth) - c * speed - f_c) / MASS
+            speed += acc * H
+            depth += speed * H
+            T.append(t)
+            Fp.append(f_plan)
+            Fc.append(f_c)
+            t += H
+    return np.array(T), np.array(Fp), np.array(Fc)
+
+
+def test_a_short_press_does_not_overshoot_the_planned_peak():
+    """A 12-N press without a plateau: the contact force peaks within 2 % of the plan's peak, and
+    reaches 80 % of it (a loop that never pushes fails too)."""
+    _, Fp, Fc = _run(ForceConfig(), _press(12.0, 0.45, 0.0))
+    assert Fc.max() <= 1.02 * Fp.max(), Fc.max() / Fp.max()
+    assert Fc.max() >= 0.8 * Fp.max(), Fc.max() / Fp.max()
+
+
+def test_a_held_press_settles_on_the_planned_force():
+    """The same ramp held 1 s: the integral action brings the force to the plan (within 3 % over the
+    last 0.3 s of the hold), without overshooting it by more than 2 %."""
+    rise, hold, t_on = 0.45, 1.0, 0.5
+    T, Fp, Fc = _run(ForceConfig(), _press(12.0, rise, hold, t_on=t_on))
+    end = t_on + rise + hold
+    late = (T > end - 0.3) & (T < end)
+    assert np.abs(Fc[late] - 12.0).max() <= 0.03 * 12.0, (Fc[late].min(), Fc[late].max())
+    assert Fc.max() <= 1.02 * 12.0, Fc.max()
+
+
+def test_the_integral_loop_alone_overshoots_the_press():
+    """The regime the test's plant stands for: without the lead (``lead_s`` 0) the held press peaks
+    more than 4 % over the plan."""
+    _, Fp, Fc = _run(dataclasses.replace(ForceConfig(), lead_s=0.0), _press(12.0, 0.45, 1.0))
+    assert Fc.max() > 1.04 * Fp.max(), Fc.max() / Fp.max()
+
+
+def test_a_negative_lead_is_a_named_error():
+    from tbbf_planner.errors import ValidationError
+
+    with pytest.raises(ValidationError, match="force.lead_s"):
+        ForceConfig(lead_s=-0.1)
