@@ -199,8 +199,9 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #: Paper stamping passes since the table has a hydroelastic margin (``ContactConfig.hydroelastic_margin``,
 #: 1 mm): without it the lifting stamp leaves the 5-g paper tilted, its edge lands 1 mm inside the table
 #: within one 4-ms step and it is thrown off at 4 m/s, spinning up until the state diverges (at 14.15 s: 1.5e3 rad/s, a simulation error naming
-#: the paper); with it the paper stays within 0.02 mm of the table (seeds 0 and 1 succeed; seed 2 runs to
-#: the end and fails the second inking's peak force, 13.0 N against a 12-N band).
+#: the paper); with it the paper stays within 0.02 mm of the table (seeds 0, 1 and 2 succeed; seed 2's
+#: second inking peaked at 13.0 N against a 12-N band until the press loop's lead term, ``ForceConfig.lead_s``,
+#: and now at 11.8 N).
 KNOWN_REPLAY_FAILURES = {
     "crossbeam_cutting": "the saw's stroke force is lost at the strokes' reversals (37 %, 25 % in band)",
     "bricks_gluing": "the glue stroke's force is lost at its reversals (60 % in band); the brick's press "
