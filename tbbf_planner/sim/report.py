@@ -33,7 +33,7 @@ class SimStatus(enum.StrEnum):
 @dataclass(frozen=True)
 class CriterionResult:
     """One checked criterion: ``passed`` iff ``value`` satisfies ``threshold`` in the sense of ``sense``
-    (``"<="`` or ``">="``). ``segment`` is the trajectory segment it refers to (None for the whole run)."""
+    (``"<="``, ``">="`` or ``"=="``). ``segment`` is the trajectory segment it refers to (None for the whole run)."""
 
     name: str
     value: float
@@ -243,6 +243,7 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: SegTimes, metric
         return s, next(th for i, th, *_ in seg_times if i == s)
 
     results = _final_pose_results(criteria, log)
+    results += use_step_results(criteria)
     results += _use_band_results(criteria, log, seg_times)
     results += effect_results(criteria, log)
     contacts, untouched = _untouched_results(criteria, log, seg_info)
@@ -267,6 +268,21 @@ def _final_pose_results(criteria: SuccessCriteria, log: SimLog) -> list[Criterio
         results.append(CriterionResult(f"final_orientation[{tp.obj}]", da, tp.angle_tol_deg,
                                         da <= tp.angle_tol_deg, "deg"))
     return results
+
+
+def use_step_results(criteria: SuccessCriteria) -> list[CriterionResult]:
+    """``use_steps``: the trajectory has as many Use segments as the task's script has Use steps (the
+    criteria's ``meta``, :func:`~tbbf_planner.sim.task_criteria.criteria_for_task`); otherwise its force
+    bands could not be matched to the steps, and the run cannot be judged a success. None where the
+    criteria do not come from a task's script."""
+    m = criteria.meta or {}
+    if "use_steps" not in m or "use_segments" not in m:
+        return []
+    n_steps, n_segs = int(m["use_steps"]), int(m["use_segments"])
+    ok = n_steps == n_segs
+    detail = ("" if ok else f"the trajectory has {n_segs} Use segments, the task {n_steps} Use steps: the force "
+                            "bands cannot be matched to the steps (a Use split or merged by the segmentation?)")
+    return [CriterionResult("use_steps", float(n_segs), float(n_steps), ok, "segments", "==", detail=detail)]
 
 
 def _use_band_results(criteria: SuccessCriteria, log: SimLog, seg_times: SegTimes) -> list[CriterionResult]:

@@ -5,6 +5,10 @@ the demonstration's effects (:func:`tbbf_planner.sim.effects.demo_effects`).
 
 * no object outside the task's own objects (distractors, clutter) is touched;
 * each Use segment of the trajectory, matched in order to the script's Use steps, gets a force band from
+  the step's nominal force (below); a trajectory with another number of Use segments than the script has
+  Use steps (a predicted segmentation that split or merged a Use) cannot be matched, and the report fails
+  its ``use_steps`` criterion instead of judging without force bands;
+* the band of a Use step comes from
   the step's nominal normal force ``F`` (``params['force']``; with ``effects`` also a scoop's
   ``params['scoop_force']``, N):
 
@@ -114,9 +118,9 @@ def criteria_for_task(task, scene, traj, *, effects: Mapping[str, Any] | None = 
                     "and the plan's own final poses only (a weaker check: no press spot, covered area, tilt or "
                     "placement)", spec.name)
     bands, effs = [], []
-    if len(steps) != len(segs):
-        log.warning("task %s has %d Use steps but the trajectory %d Use segments: no force bands",
-                    spec.name, len(steps), len(segs))
+    if len(steps) != len(segs):  # the report fails ``use_steps``: the bands cannot be checked
+        log.warning("task %s has %d Use steps but the trajectory %d Use segments: no force bands (use_steps "
+                    "fails)", spec.name, len(steps), len(segs))
     else:
         for k, (step, (i, _code, obj, a, b)) in enumerate(zip(steps, segs)):
             eff = uses[k] if uses is not None else None
@@ -133,7 +137,7 @@ def criteria_for_task(task, scene, traj, *, effects: Mapping[str, Any] | None = 
     placed = {p.obj for p in placements}
     targets = tuple(t for t in base.targets if t.obj not in placed)
     meta = {"task": spec.name, "rel_tol": rel_tol, "edge_fraction": edge_fraction,
-            "effects": effects is not None}
+            "effects": effects is not None, "use_steps": len(steps), "use_segments": len(segs)}
     return SuccessCriteria(targets=targets, use_bands=tuple(bands), untouchable=untouchable, meta=meta,
                            effects=tuple(effs), placements=placements, **kw)
 
