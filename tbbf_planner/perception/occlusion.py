@@ -82,15 +82,8 @@ def rim_centre(seg, c, radius: float, *, min_points: int = 12) -> tuple[float, f
     the face's height; None when fewer than ``min_points`` are seen or the fit lands further than
     ``radius`` from the visible face's centroid or its seen rim points lie further than
     max(:data:`RIM_TOL`, radius / 10) from the circle (median): the seen rim is not that disc's."""
-    from tbbf_planner.perception.planar import ray_points
-
-    outline, hidden = hidden_outline(c.top_mask, seg.height, c.height)
-    vs, us = np.nonzero(outline & ~hidden)
-    if len(us) < min_points:
-        return None
-    p = ray_points(seg.view, seg.plane, np.stack([us, vs], axis=1).astype(np.float64), c.height)
-    xy = p[np.isfinite(p).all(axis=1), :2]
-    if len(xy) < min_points:
+    xy = _seen_outline_xy(seg, c, min_points)
+    if xy is None:
         return None
     start = np.array([c.footprint.x, c.footprint.y])
     centre = fit_circle_radius(xy, radius, start)
@@ -107,9 +100,9 @@ def rim_centre(seg, c, radius: float, *, min_points: int = 12) -> tuple[float, f
     return float(centre[0]), float(centre[1])
 
 
-def _seen_rim(seg, c, min_points: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """(seen outline points, all top-face points) of candidate ``c`` on the plane at its height (x, y in
-    W, m; the face subsampled every other pixel), or None when fewer than ``min_points`` are seen."""
+def _seen_outline_xy(seg, c, min_points: int) -> np.ndarray | None:
+    """The outline pixels of candidate ``c``'s top face that the view shows (:func:`hidden_outline`) on the
+    plane at the face's height (x, y in W, m), or None when fewer than ``min_points`` are seen."""
     from tbbf_planner.perception.planar import ray_points
 
     outline, hidden = hidden_outline(c.top_mask, seg.height, c.height)
@@ -118,10 +111,21 @@ def _seen_rim(seg, c, min_points: int) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     p = ray_points(seg.view, seg.plane, np.stack([us, vs], axis=1).astype(np.float64), c.height)
     xy = p[np.isfinite(p).all(axis=1), :2]
+    return xy if len(xy) >= min_points else None
+
+
+def _seen_rim(seg, c, min_points: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(seen outline points, all top-face points) of candidate ``c`` on the plane at its height (x, y in
+    W, m; the face subsampled every other pixel), or None when fewer than ``min_points`` are seen."""
+    from tbbf_planner.perception.planar import ray_points
+
+    xy = _seen_outline_xy(seg, c, min_points)
+    if xy is None:
+        return None
     tv, tu = np.nonzero(c.top_mask[::2, ::2])
     q = ray_points(seg.view, seg.plane, np.stack([tu * 2, tv * 2], axis=1).astype(np.float64), c.height)
     face = q[np.isfinite(q).all(axis=1), :2]
-    return (xy, face) if len(xy) >= min_points else None
+    return xy, face
 
 
 def _rect_residuals(params: np.ndarray, xy: np.ndarray, face: np.ndarray, half: tuple[float, float]) -> np.ndarray:
