@@ -143,6 +143,29 @@ def _held_per_segment(path: JointPath) -> tuple[str | None, ...]:
     return tuple(out)
 
 
+#: where the judge's demonstrated effects come from: the demonstration's own bound labels, or (a
+#: demonstration without them) the segments the planner was given
+JUDGE_SEGMENTS = ("labels", "planned")
+
+
+def judge_segments(problem: TransferProblem) -> tuple[list, str]:
+    """The segments the judge measures the demonstration's effects on, and where they come from (an item
+    of :data:`JUDGE_SEGMENTS`).
+
+    The demonstration's own labels, where every Grasp, Use and Release among them names its object (a
+    generated demonstration's ground truth, or a user's labelled recording): a predicted segmentation
+    that split, merged, shortened or mis-bound a Use then plans a run that is judged against what the
+    demonstration really did. Otherwise the problem's segments (given or predicted), logged."""
+    from tbbf_planner.therbligs import Therblig
+
+    acts = (Therblig.GRASP, Therblig.USE, Therblig.RELEASE)
+    own = problem.demo.segments
+    if own and all(s.obj for s in own if s.therblig in acts):
+        return list(own), "labels"
+    log.info("the demonstration has no bound labels: its effects are measured on the planner's segments")
+    return list(problem.segments), "planned"
+
+
 def make_handoff(problem: TransferProblem, path: JointPath, scene: Scene | None = None, *,
                  true_scene: Scene | None = None) -> Handoff:
     """The record the stages after the transfer rebuild their inputs from (see :mod:`tbbf_planner.handoff`).
@@ -151,14 +174,17 @@ def make_handoff(problem: TransferProblem, path: JointPath, scene: Scene | None 
     problem's ``true_scene``) the one the simulation judges in, where it differs.
 
     The demonstration's effects on its objects (what the judge compares the run with) are measured in the
-    demonstration's own scene; a demonstration without one gives none (weaker criteria, logged)."""
+    demonstration's own scene, on its own labelled segments where it has them (:func:`judge_segments`):
+    the judge does not inherit the planner's segmentation; a demonstration without a scene gives none
+    (weaker criteria, logged)."""
     from tbbf_planner.sim.effects import demo_effects
 
     scene = new_scene_of(problem) if scene is None else scene
     true_scene = problem.true_scene if true_scene is None else true_scene
     effects = None
     if problem.demo.scene is not None and problem.demo.meta.get("task"):
-        effects = demo_effects(problem.demo, problem.segments)
+        segs, origin = judge_segments(problem)
+        effects = {**demo_effects(problem.demo, segs), "segments_from": origin}
     src = Path(problem.source).resolve() if problem.source else None
     lim_file = problem.limits.file
     task = problem.demo.meta.get("task")

@@ -271,17 +271,19 @@ def _final_pose_results(criteria: SuccessCriteria, log: SimLog) -> list[Criterio
 
 
 def use_step_results(criteria: SuccessCriteria) -> list[CriterionResult]:
-    """``use_steps``: the trajectory has as many Use segments as the task's script has Use steps (the
-    criteria's ``meta``, :func:`~tbbf_planner.sim.task_criteria.criteria_for_task`); otherwise its force
+    """``use_steps``: the trajectory has as many Use segments as the task's script has Use steps and the
+    demonstration's effects have Uses, where it has them (the criteria's ``meta``, :func:`~tbbf_planner.sim.task_criteria.criteria_for_task`); otherwise its force
     bands could not be matched to the steps, and the run cannot be judged a success. None where the
     criteria do not come from a task's script."""
     m = criteria.meta or {}
     if "use_steps" not in m or "use_segments" not in m:
         return []
     n_steps, n_segs = int(m["use_steps"]), int(m["use_segments"])
-    ok = n_steps == n_segs
-    detail = ("" if ok else f"the trajectory has {n_segs} Use segments, the task {n_steps} Use steps: the force "
-                            "bands cannot be matched to the steps (a Use split or merged by the segmentation?)")
+    n_demo = int(m.get("demo_uses", n_steps))
+    ok = n_steps == n_segs == n_demo
+    detail = ("" if ok else f"the trajectory has {n_segs} Use segments, the task {n_steps} Use steps and its "
+                            f"demonstration {n_demo} Uses: the force bands and effects cannot be matched to the "
+                            "steps (a Use split or merged by the segmentation?)")
     return [CriterionResult("use_steps", float(n_segs), float(n_steps), ok, "segments", "==", detail=detail)]
 
 

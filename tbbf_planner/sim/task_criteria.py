@@ -6,8 +6,9 @@ the demonstration's effects (:func:`tbbf_planner.sim.effects.demo_effects`).
 * no object outside the task's own objects (distractors, clutter) is touched;
 * each Use segment of the trajectory, matched in order to the script's Use steps, gets a force band from
   the step's nominal force (below); a trajectory with another number of Use segments than the script has
-  Use steps (a predicted segmentation that split or merged a Use) cannot be matched, and the report fails
-  its ``use_steps`` criterion instead of judging without force bands;
+  Use steps, or than the demonstration's effects have Uses (a predicted segmentation that split or
+  merged a Use), cannot be matched, and the report fails its ``use_steps`` criterion instead of judging
+  without force bands and effects;
 * the band of a Use step comes from
   the step's nominal normal force ``F`` (``params['force']``; with ``effects`` also a scoop's
   ``params['scoop_force']``, N):
@@ -59,7 +60,6 @@ from typing import Any
 
 import numpy as np
 
-from tbbf_planner.errors import ValidationError
 from tbbf_planner.sim.criteria import EFFECT_KINDS, PlacedPose, SuccessCriteria, UseBand, UseEffect
 from tbbf_planner.transfer.symmetry import yaw_symmetry
 
@@ -93,9 +93,6 @@ def criteria_for_task(task, scene, traj, *, effects: Mapping[str, Any] | None = 
         spot_tol: m; min_cover: share of the demonstrated raster; tilt_tol_deg: deg; place_tol: m;
             place_angle_deg: deg — the task-effect thresholds.
         kw: passed on to :class:`SuccessCriteria` (``max_tracking_error``, ...).
-
-    Raises:
-        ValidationError: ``effects`` has another number of Use segments than ``traj``.
     """
     from tbbf_planner.data.tasks import get_task
     from tbbf_planner.sim.simulate import _seg_times, default_criteria
@@ -110,25 +107,26 @@ def criteria_for_task(task, scene, traj, *, effects: Mapping[str, Any] | None = 
     uses = None
     if effects is not None:
         uses = list(effects.get("uses", []))
-        if len(uses) != len(segs):
-            raise ValidationError(f"the demonstration's effects have {len(uses)} Use segments, the trajectory "
-                                  f"{len(segs)}", field="effects.uses", expected="one effect per Use segment")
     else:
         log.warning("criteria for %s without the demonstration's effects: force bands on the whole environment "
                     "and the plan's own final poses only (a weaker check: no press spot, covered area, tilt or "
                     "placement)", spec.name)
     bands, effs = [], []
-    if len(steps) != len(segs):  # the report fails ``use_steps``: the bands cannot be checked
-        log.warning("task %s has %d Use steps but the trajectory %d Use segments: no force bands (use_steps "
-                    "fails)", spec.name, len(steps), len(segs))
+    matched = len(steps) == len(segs) and (uses is None or len(uses) == len(segs))
+    if not matched:  # the report fails ``use_steps``: neither bands nor effects can be matched to the Uses
+        log.warning("task %s has %d Use steps%s but the trajectory %d Use segments: no force bands or effects "
+                    "(use_steps fails)", spec.name, len(steps),
+                    "" if uses is None else f" and its demonstration {len(uses)} Uses", len(segs))
     else:
         for k, (step, (i, _code, obj, a, b)) in enumerate(zip(steps, segs)):
             eff = uses[k] if uses is not None else None
+            if eff is not None and eff.get("object"):  # the object the demonstration acted on, not a binding
+                obj = eff["object"]
             bands.append(_band(step, traj, obj, i, a, b, eff, rel_tol=rel_tol, edge_fraction=edge_fraction,
                                no_contact_max=no_contact_max, min_fraction=min_fraction,
                                min_contact_share=min_contact_share, demo_rel=demo_rel, peak_lo=peak_lo,
                                peak_hi=peak_hi))
-    if uses is not None:
+    if uses is not None and matched:
         for (i, _code, _obj, a, b), eff in zip(segs, uses):
             if eff.get("kind") in EFFECT_KINDS:
                 effs.append(_effect(scene, eff, i, a, b, spot_tol=spot_tol, min_cover=min_cover,
@@ -138,6 +136,8 @@ def criteria_for_task(task, scene, traj, *, effects: Mapping[str, Any] | None = 
     targets = tuple(t for t in base.targets if t.obj not in placed)
     meta = {"task": spec.name, "rel_tol": rel_tol, "edge_fraction": edge_fraction,
             "effects": effects is not None, "use_steps": len(steps), "use_segments": len(segs)}
+    if uses is not None:
+        meta["demo_uses"] = len(uses)
     return SuccessCriteria(targets=targets, use_bands=tuple(bands), untouchable=untouchable, meta=meta,
                            effects=tuple(effs), placements=placements, **kw)
 
