@@ -137,18 +137,40 @@ def _faulty_views(demo, new, fault: str, rng: np.random.Generator):
     return demo, dataclasses.replace(img, camera=new.camera), shot
 
 
+def _demos(task: str, scenario: str, n_demos: int, seed: int, max_skips: int = 20) -> list:
+    """``n_demos`` demonstrations of ``task`` from the seeds ``seed, seed + 1, ...``: a seed whose
+    demonstration the generator cannot perform (no feasible layout) is logged and skipped for the next.
+
+    Raises:
+        GenerationError: more than ``max_skips`` seeds in a row could not be performed."""
+    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.data.performer import GenerationError
+
+    demos, j, skipped = [], 0, 0
+    while len(demos) < n_demos:
+        try:
+            demos.append(generate_demonstration(task, scenario, seed + j, index=0))
+            skipped = 0
+        except GenerationError as exc:
+            skipped += 1
+            logger.warning("%s %s: no demonstration from seed %d, skipped (%s)", task, scenario, seed + j, exc)
+            if skipped > max_skips:
+                raise
+        j += 1
+    return demos
+
+
 def _scenes(task: str, scenario: str, n: int, n_demos: int, seed: int, fault: str = "none"):
     """(demo, true new scene, new-scene image, demo shot, rng) for scene 0..n-1 of a task and scenario under
     ``fault`` (:data:`~tbbf_planner.perception.faults.FAULTS`); the demo shot (masks of the demonstration
     image) is rendered only for the calibration faults (else None)."""
-    from tbbf_planner.data.generator import generate_demonstration
     from tbbf_planner.data.layouts import sample_layout
     from tbbf_planner.data.tasks import TASKS, get_task, task_objects
     from tbbf_planner.perception.scene_image import render_new_scene
     from tbbf_planner.scene import Scene
 
     spec = get_task(task)
-    demos = [generate_demonstration(task, scenario, seed + j, index=0) for j in range(n_demos)]
+    demos = _demos(task, scenario, n_demos, seed)
     task_id = list(TASKS).index(task)
     fault_id = ("none", "calib", "calib_large", "grasp").index(fault)
     for i in range(n):

@@ -60,3 +60,26 @@ def test_benchmark_runs_every_method_and_scores_alignment():
     # the spoon (3.5 cm wide) grasped 1-3 cm off its axis: part of the 12 mm fingertip disc about the given
     # point is off the spoon whatever the draw; the corrected point loses nothing
     assert a["given"] < 1.0 and a["lapvc"] >= a["given"]
+
+
+def test_the_benchmark_skips_a_seed_the_generator_cannot_perform(monkeypatch):
+    """A seed without a feasible demonstration is skipped for the next one, not the end of the benchmark;
+    a generator that can perform none is still an error."""
+    import tbbf_planner.data.generator as generator
+    from tbbf_planner.data.performer import GenerationError
+    from tbbf_planner.perception.benchmark import _demos
+
+    def fake(task, scenario, seed, index=0):
+        if seed == 11:
+            raise GenerationError("no feasible demonstration", field=f"task {task}")
+        return seed
+
+    monkeypatch.setattr(generator, "generate_demonstration", fake)
+    assert _demos("plate_scrubbing", "sim", 3, 10) == [10, 12, 13]
+
+    def never(task, scenario, seed, index=0):
+        raise GenerationError("no feasible demonstration", field=f"task {task}")
+
+    monkeypatch.setattr(generator, "generate_demonstration", never)
+    with pytest.raises(GenerationError):
+        _demos("plate_scrubbing", "sim", 1, 10, max_skips=3)
