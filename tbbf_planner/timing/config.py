@@ -45,6 +45,11 @@ class TimingConfig:
     path_parameter: str = "blend"
     # TOPPRA's grid also holds every knot and interval midpoint (see ToppraRetimer.grid)
     grid_at_knots: bool = True
+    # m: where the chord between two knots of a TOPPRA piece brings the TCP below ``dip_height`` (base
+    # frame z, the table top at 0), the cubic may take the TCP at most ``dip_tolerance`` lower than the
+    # chord's lowest point (ToppraRetimer.within_limits): lower, a held object is pressed into the table
+    dip_tolerance: float = 0.001
+    dip_height: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("velocity_fraction", "acceleration_fraction", "jerk_fraction", "torque_fraction",
@@ -58,6 +63,9 @@ class TimingConfig:
         if not self.slowdown_warning >= 1.0:
             raise ValidationError(f"slowdown_warning = {self.slowdown_warning}", field="slowdown_warning",
                                   expected=">= 1 (a slow-down factor)")
+        if not (self.dip_tolerance > 0.0 and self.dip_height == self.dip_height):
+            raise ValidationError(f"dip_tolerance = {self.dip_tolerance}, dip_height = {self.dip_height}",
+                                  field="dip_tolerance", expected="dip_tolerance > 0 (m), dip_height a number (m)")
         if self.path_parameter not in ("demo_time", "chord", "blend"):
             raise ValidationError(f"path_parameter = {self.path_parameter!r}", field="path_parameter",
                                   expected="'demo_time', 'chord' or 'blend'")

@@ -34,10 +34,14 @@ def rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
     Labelled boundaries come from an annotator or a segmenter and may sit a few frames into a
     motion; a rest-to-rest piece planned from there would have to stop the arm abruptly.
 
-    A boundary at a gripper event (the knot of a close or open event, or the one after it) may move
-    back but not past the event's knot: the event is timed at its piece's end, and moved later it
-    would close or open the fingers after the hand has left the object. Every piece keeps at least one
-    knot interval.
+    A boundary at a gripper event (the knot of a close or open event, or the one after it) may not move
+    past the event's knot: the event is timed at its piece's end, and moved later it would close or
+    open the fingers after the hand has left the object. A boundary at a close does not move back
+    either: the fingers close at the event's knot, where the transfer closes them. Closed earlier, the
+    hand would carry the object over the rest of its approach, which the transfer planned with the
+    fingers open and without the object (a grasp's last millimetres of descent then press the held
+    object into the table). An open may move back (the fingers open over a placed object). Every piece
+    keeps at least one knot interval.
 
     Returns:
         ``{labelled boundary knot: moved knot}`` for the boundaries between segments that have room.
@@ -51,11 +55,12 @@ def rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
     out: dict[int, int] = {}
     starts = [s.start for s in path.segments] + [n]
     pinned = {int(round(e.at)) + d: int(round(e.at)) for e in path.events for d in (0, 1)}
+    closes = {int(round(e.at)) + d: int(round(e.at)) for e in path.events if e.action == "close" for d in (0, 1)}
     prev = starts[0]
     for j in range(1, len(starts) - 1):
         b = starts[j]
         # never reach the previous (moved) boundary
-        lo = max(prev + 1, starts[j - 1] + 1, b - window)
+        lo = max(prev + 1, starts[j - 1] + 1, b - window, closes.get(b, 0))
         hi = min(starts[j + 1] - 1, b + window, pinned.get(b, n))
         if lo > hi:
             continue

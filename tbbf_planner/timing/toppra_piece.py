@@ -3,8 +3,9 @@ under joint velocity, acceleration and torque limits, and Drake's ``Toppra`` on 
 cross-check.
 
 The geometric path is a not-a-knot cubic spline through the knots over a path parameter ``s`` from 0 to
-1 (:meth:`ToppraRetimer.path_knots`), with midpoints added where the cubic would leave the joint limits
-or come closer to an object than the joint-space chords (:meth:`ToppraRetimer.within_limits`).
+1 (:meth:`ToppraRetimer.path_knots`), with midpoints added where the cubic would leave the joint limits,
+come closer to an object than the joint-space chords, or take the TCP near the table below them
+(:meth:`ToppraRetimer.within_limits`).
 TOPPRA's piecewise-constant-acceleration profile is re-fitted as a quintic ``s(t)`` with zero end
 velocity and acceleration, so the joint acceleration is continuous and the jerk finite.
 """
@@ -171,10 +172,11 @@ class ToppraRetimer:
 
         A cubic through large joint steps overshoots between knots, past a joint limit the knots keep
         or into an object the chords clear. In every knot interval where the cubic leaves the limits, or
-        comes too close to an object (the check's margin negative) and closer than the chord does, the
-        joint-space midpoint of the interval (inside the limits, as both its knots are) becomes a knot;
-        repeated until the cubic keeps both or ``rounds`` run out (the 1 kHz verification then reports
-        the limits)."""
+        comes too close to an object (the check's margin negative) and closer than the chord does, or
+        dips (:meth:`_dips`: near the table, the TCP more than ``TimingConfig.dip_tolerance`` below
+        the chord's lowest point), the joint-space midpoint of the interval (inside the limits, as both
+        its knots are) becomes a knot; repeated until the cubic keeps all three or ``rounds`` run out
+        (the 1 kHz verification then reports the limits)."""
         lo, hi = np.asarray(self.lim.q_min), np.asarray(self.lim.q_max)
         check = self.path_check if idx is not None else None
         for _ in range(rounds):
@@ -185,13 +187,13 @@ class ToppraRetimer:
             ss = (s[:-1, None] + np.diff(s)[:, None] * u[None, :]).ravel()
             x = sp(ss).reshape(s.size - 1, u.size, 7)
             bad = ((x < lo - 1e-6) | (x > hi + 1e-6)).any(axis=(1, 2))
-            near = np.zeros_like(bad)
+            chord = q[:-1, None, :] + u[None, :, None] * (q[1:] - q[:-1])[:, None, :]
+            near = self._dips(x, chord, q)
             if check is not None:
                 k = np.repeat(np.floor(idx[:-1] + 1e-9).astype(int), u.size)
-                chord = q[:-1, None, :] + u[None, :, None] * (q[1:] - q[:-1])[:, None, :]
                 m_c = np.asarray(check(x.reshape(-1, 7), k), float).reshape(bad.size, u.size).min(axis=1)
                 m_l = np.asarray(check(chord.reshape(-1, 7), k), float).reshape(bad.size, u.size).min(axis=1)
-                near = (m_c < 0.0) & (m_c < m_l - 1e-3)
+                near |= (m_c < 0.0) & (m_c < m_l - 1e-3)
             if not (bad | near).any():
                 break
             iv = np.flatnonzero(bad | near)
@@ -200,8 +202,26 @@ class ToppraRetimer:
             if idx is not None:
                 idx = np.insert(idx, iv + 1, 0.5 * (idx[iv] + idx[iv + 1]))
             logger.info("retiming: %d knot interval(s) left the joint limits, %d came closer to an object "
-                        "than their chord; midpoints added", int(bad.sum()), int((near & ~bad).sum()))
+                        "or the table than their chord; midpoints added", int(bad.sum()), int((near & ~bad).sum()))
         return q, s
+
+    def _dips(self, x: np.ndarray, chord: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """``(I,)`` bool, per knot interval: the cubic's samples ``x (I, U, 7)`` take the TCP more than
+        ``TimingConfig.dip_tolerance`` below the lowest point of the interval (its joint-space chord
+        ``chord (I, U, 7)`` and its knots ``q (I + 1, 7)``), where that point is below
+        ``TimingConfig.dip_height``.
+
+        The transfer checks the chords; a held object is not checked against the table at a transport's
+        first and last knot intervals (it rests on or touches a surface there), so a cubic that swings
+        below the chord right after a grasp presses the object into the table, and the contact's
+        reaction loads the arm's joints far beyond what the timing's inverse dynamics (payload weight
+        only) counts."""
+        n, m = x.shape[0], x.shape[1]
+        z_c = self.kin.fk_batch(x.reshape(-1, 7))[:, 2, 3].reshape(n, m)
+        z_l = self.kin.fk_batch(chord.reshape(-1, 7))[:, 2, 3].reshape(n, m)
+        z_k = self.kin.fk_batch(q)[:, 2, 3]
+        low = np.minimum(z_l.min(axis=1), np.minimum(z_k[:-1], z_k[1:]))
+        return (low < self.cfg.dip_height) & (z_c.min(axis=1) < low - self.cfg.dip_tolerance)
 
     def grid(self, s: np.ndarray) -> np.ndarray:
         """TOPPRA's grid over the path parameter: ``gridpoints`` uniform points and, with
