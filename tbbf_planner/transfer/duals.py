@@ -15,6 +15,7 @@ Signs are CasADi's: ``lam_g`` is positive where a row presses on its upper bound
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -95,18 +96,36 @@ def from_solver(lam_g: np.ndarray, ids: list[tuple[str, np.ndarray]], lam_x: np.
 def _row_keys(family: Family, plan: Plan, Q: np.ndarray, sp: SymbolicPanda,
               cache: NumericCache | None) -> list[tuple]:
     """One key per full row of ``family`` at ``Q``: (frame of its knot, item, the object it clears, rank
-    among the rows with the same three)."""
+    among the rows with the same three). Built array-wise (a clearance family has tens of thousands of
+    rows, and the keys are made for every solve that carries multipliers)."""
     _, rows = evaluate_numeric(family, Q, sp, cache)
-    frames = np.asarray(plan.frames, int)
-    other = rows.other if rows.other is not None else [None] * rows.lb.size
-    seen: dict[tuple, int] = {}
-    keys = []
-    for k, it, o in zip(np.asarray(rows.knot, int), np.asarray(rows.item, int), other):
-        base = (int(frames[k]), int(it), None if o is None else str(o))
-        r = seen.get(base, 0)
-        seen[base] = r + 1
-        keys.append(base + (r,))
-    return keys
+    n = int(rows.lb.size)
+    if n == 0:
+        return []
+    fr = np.asarray(plan.frames, int)[np.asarray(rows.knot, int)]
+    it = np.asarray(rows.item, int)
+    if rows.other is None:
+        other: list = [None] * n
+        code = np.zeros(n, int)
+    else:
+        other = [None if o is None else str(o) for o in rows.other]
+        names: dict = {}
+        code = np.fromiter((names.setdefault(o, len(names)) for o in other), int, n)
+    return list(zip(fr.tolist(), it.tolist(), other, _ranks(fr, it, code).tolist()))
+
+
+def _ranks(*cols: np.ndarray) -> np.ndarray:
+    """Per row, how many earlier rows have the same values in every one of ``cols`` (equal-length int
+    arrays): 0 for the first of its kind, 1 for the second, ..."""
+    n = cols[0].size
+    pos = np.arange(n)
+    order = np.lexsort((pos,) + tuple(reversed(cols)))  # by the columns, then by row: stable within a kind
+    s = np.stack([c[order] for c in cols], axis=1)
+    new = np.r_[True, (np.diff(s, axis=0) != 0).any(axis=1)]
+    start = np.maximum.accumulate(np.where(new, pos, 0))
+    out = np.empty(n, int)
+    out[order] = pos - start
+    return out
 
 
 def keyed(duals: Duals, families: list[Family], plan: Plan, Q: np.ndarray, sp: SymbolicPanda,
@@ -120,7 +139,9 @@ def keyed(duals: Duals, families: list[Family], plan: Plan, Q: np.ndarray, sp: S
         if f is None or not np.any(vals):
             continue
         keys = _row_keys(f, plan, Q, sp, cache)
-        out.lam_g[name] = {keys[i]: float(v) for i, v in zip(idx, vals) if v != 0.0 and i < len(keys)}
+        idx, vals = np.asarray(idx, int), np.asarray(vals, float)
+        sel = np.flatnonzero((vals != 0.0) & (idx < len(keys)))
+        out.lam_g[name] = {keys[i]: v for i, v in zip(idx[sel].tolist(), vals[sel].tolist())}
     if duals.lam_x is not None:
         frames = np.asarray(plan.frames, int)
         for k, j in zip(*np.nonzero(duals.lam_x)):
@@ -141,7 +162,7 @@ def unkeyed(kd: KeyedDuals | None, families: list[Family], plan: Plan, Q: np.nda
         if not have:
             continue
         keys = _row_keys(f, plan, Q, sp, cache)
-        vals = np.array([have.get(key, 0.0) for key in keys])
+        vals = np.fromiter(map(have.get, keys, itertools.repeat(0.0)), float, len(keys))
         out.lam_g[f.name] = (np.arange(vals.size), vals)
     frames = np.asarray(plan.frames, int)
     for (fr, j), v in kd.lam_x.items():

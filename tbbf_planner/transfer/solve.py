@@ -39,7 +39,7 @@ from tbbf_planner.transfer.problem import TransferProblem, load_problem
 from tbbf_planner.transfer.refine import refine_knots
 from tbbf_planner.transfer.report import ConstraintReport
 from tbbf_planner.transfer.retarget import Plan, build_plan
-from tbbf_planner.transfer.warm_start import warm_start_score
+from tbbf_planner.transfer.warm_start import IKMemo, warm_start_score
 
 __all__ = ["Attempt", "MIN_RETRY_S", "TIME_LIMIT_S", "TransferResult", "TransferStatus", "solve"]
 
@@ -151,7 +151,8 @@ class Attempt:
 @dataclass(frozen=True)
 class _Setup:
     """What every attempt of one :func:`solve` shares; ``budget``: the attempts' share of the time budget,
-    ``whole``: all of it (the diagnosis's)."""
+    ``whole``: all of it (the diagnosis's); ``kin``: the kinematics the grasp search's inverse kinematics
+    runs on (the solve's :class:`~tbbf_planner.transfer.warm_start.IKMemo`; default ``sp.kin``)."""
 
     problem: TransferProblem
     sp: SymbolicPanda
@@ -159,6 +160,7 @@ class _Setup:
     options: dict
     budget: Budget | None = None
     whole: Budget | None = None
+    kin: Any = None
 
     def left(self) -> float:
         """s left for the attempts."""
@@ -225,6 +227,7 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
 
     Long: one sequence of guarded retries, each a few lines; split, the order would be harder to read."""
     problem, sp = su.problem, su.sp
+    kin = su.kin if su.kin is not None else sp.kin
     attempts, blocked, memo = 1, [], {}
     short = False
 
@@ -238,11 +241,11 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
 
     out = _attempt(su, plan, Q0, ik_ok)
     if not out.satisfied and any(plan.obstacles):
-        blocked = blocked_objects(problem, sp.kin, sp, memo, plan.grasp_roll)
+        blocked = blocked_objects(problem, kin, sp, memo, plan.grasp_roll)
     if blocked and retries > 0 and time_for("other grasps"):
         # the hand blocked under the grasps chosen (no solver can move it: the keyframes fix it relative to
         # the object): the other grasps the blocked objects allow, before anything else is retried
-        alt, blocked = free_grasps(problem, sp.kin, sp, plan, blocked, su.budget)
+        alt, blocked = free_grasps(problem, kin, sp, plan, blocked, su.budget)
         if alt is not None and time_for("the freed grasps"):
             attempts += 1
             again = _attempt(su, *alt)
@@ -271,7 +274,7 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
     if not out.satisfied and retry:
         # another grasp: the next-best symmetry turns of the objects acted on, each solved in turn
         # (none can help where the layout blocks an object whichever way round)
-        for alt in alternative_plans(problem, sp.kin, sp, plan, limit=retries, memo=memo, budget=su.budget):
+        for alt in alternative_plans(problem, kin, sp, plan, limit=retries, memo=memo, budget=su.budget):
             if not time_for("another symmetry turn"):
                 break
             attempts += 1
@@ -282,9 +285,9 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
                 break
     if not out.satisfied and retry and not plan.grasp_roll and time_for("the turned grasps"):
         # then the grasps turned about the fingers' axis, where that gives a better warm start
-        sc, _, _, short_ = warm_start_score(plan, sp.kin, problem.panda_limits(), problem.limits.joint_margin,
+        sc, _, _, short_ = warm_start_score(plan, kin, problem.panda_limits(), problem.limits.joint_margin,
                                             problem, sp)
-        alt = roll_grasps(problem, sp.kin, sp, plan, Q0, ik_ok, sc, short_, su.budget)
+        alt = roll_grasps(problem, kin, sp, plan, Q0, ik_ok, sc, short_, su.budget)
         if alt[0] is not plan and time_for("the turned grasps"):
             attempts += 1
             again = _attempt(su, *alt)
@@ -358,9 +361,10 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
     if pre.infeasible:
         return _presolved(problem, name, pre, t_plan, budget)
     t1 = time.perf_counter()
-    plan, Q0, ik_ok = choose_symmetry(problem, sp.kin, plan, sp, whole.until(SEARCH_SHARE))
+    kin = IKMemo(sp.kin)  # the grasp search's candidates repeat most of one another's IK calls
+    plan, Q0, ik_ok = choose_symmetry(problem, kin, plan, sp, whole.until(SEARCH_SHARE))
     t_ws = time.perf_counter() - t1
-    su = _Setup(problem, sp, name, opts, whole.until(ATTEMPT_SHARE if diagnose else 1.0), whole)
+    su = _Setup(problem, sp, name, opts, whole.until(ATTEMPT_SHARE if diagnose else 1.0), whole, kin)
     try:
         att, attempts, blocked, short = _attempts(su, plan, Q0, ik_ok, retries)
     except TbbfError as exc:

@@ -4,8 +4,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -19,9 +20,50 @@ if TYPE_CHECKING:
     from tbbf_planner.robot import PandaKinematics, PandaLimits
     from tbbf_planner.transfer.problem import TransferProblem
 
-__all__ = ["contact_chains", "object_clearance_rows", "track_segment", "warm_start", "warm_start_score"]
+__all__ = ["IKMemo", "contact_chains", "object_clearance_rows", "track_segment", "warm_start", "warm_start_score"]
 
 log = logging.getLogger(__name__)
+
+
+class IKMemo:
+    """A :class:`~tbbf_planner.robot.PandaKinematics` whose :meth:`ik` answers a call it has seen before
+    (the same target pose, start and options, bit for bit) from memory; every other attribute is the
+    wrapped model's.
+
+    :meth:`PandaKinematics.ik` is a function of its arguments alone (its random restarts come from a
+    generator seeded with 0 unless one is passed), so a remembered answer is the answer. The grasp search
+    scores many plans that differ only in the knots acting on one object (a symmetry turn, a grasp turned
+    about the fingers' axis): the branch warm starts of the other knots repeat the same IK calls, about
+    two in three on a foam-block flip. One memo serves one :func:`~tbbf_planner.transfer.solve.solve`;
+    it keeps at most :attr:`MAX_ENTRIES` answers (then it stops adding). Calls with a generator as
+    ``rng`` (its state would change the answer) are not remembered."""
+
+    MAX_ENTRIES = 200_000
+
+    def __init__(self, kin: PandaKinematics) -> None:
+        self.kin = kin
+        self._memo: dict[tuple, Any] = {}
+        self.hits = 0
+        self.misses = 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.kin, name)
+
+    def ik(self, X_WE_target, q_init=None, **kw):
+        """:meth:`PandaKinematics.ik`, remembered (each answer's ``q`` a fresh copy)."""
+        if isinstance(kw.get("rng"), np.random.Generator):
+            return self.kin.ik(X_WE_target, q_init, **kw)
+        q0 = None if q_init is None else np.ascontiguousarray(q_init, dtype=float).tobytes()
+        key = (np.ascontiguousarray(X_WE_target, dtype=float).tobytes(), q0, tuple(sorted(kw.items())))
+        r = self._memo.get(key)
+        if r is None:
+            self.misses += 1
+            r = self.kin.ik(X_WE_target, q_init, **kw)
+            if len(self._memo) < self.MAX_ENTRIES:
+                self._memo[key] = r
+        else:
+            self.hits += 1
+        return dataclasses.replace(r, q=r.q.copy())
 
 
 def warm_start(plan: Plan, kin: PandaKinematics, lim: PandaLimits | None = None,

@@ -111,3 +111,29 @@ def test_the_option_is_checked():
     assert warm_duals_on("casadi", {"warm_duals": True})
     assert not warm_duals_on("casadi", {"warm_duals": True, "solver": "fatrop"})
     assert not warm_duals_on("drake", {"warm_duals": True})
+
+
+def test_row_keys_are_frame_item_object_and_rank_row_by_row(stamping):
+    """The array-wise keys equal the definition row by row: (frame of the knot, item, the object cleared or
+    None, how many earlier rows share those three), as Python ints and strings."""
+    from tbbf_planner.transfer.duals import _ranks, _row_keys
+    from tbbf_planner.transfer.family import evaluate_numeric
+
+    fams, sp, plan, Q0, _ = stamping
+    checked = 0
+    for f in fams:
+        _, rows = evaluate_numeric(f, Q0, sp)
+        other = rows.other if rows.other is not None else [None] * rows.lb.size
+        seen, want = {}, []
+        for k, it, o in zip(rows.knot, rows.item, other):
+            base = (int(plan.frames[int(k)]), int(it), None if o is None else str(o))
+            want.append(base + (seen.get(base, 0),))
+            seen[base] = seen.get(base, 0) + 1
+        got = _row_keys(f, plan, Q0, sp, None)
+        assert got == want, f.name
+        assert all(type(a) is type(b) for g, w in zip(got, want) for a, b in zip(g, w))
+        checked += any(w[3] > 0 for w in want)
+    assert checked  # some family has rows sharing frame, item and object (ranks above 0 were checked)
+    # ranks on their own: repeated, interleaved kinds
+    a, b = np.array([3, 1, 3, 3, 1, 0]), np.array([0, 2, 0, 1, 2, 0])
+    np.testing.assert_array_equal(_ranks(a, b), [0, 0, 1, 0, 1, 0])
