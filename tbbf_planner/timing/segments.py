@@ -27,7 +27,12 @@ def events_by_segment(path: JointPath) -> dict[int, GripperEvent]:
     return out
 
 
-def rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
+#: m, how much shallower along the hand's approach than at a close's knot a knot before it may be and
+#: still take the close (:func:`rest_boundaries`)
+CLOSE_DEPTH_TOL = 2e-4
+
+
+def rest_boundaries(path: JointPath, window: int, kin=None) -> dict[int, int]:
     """Move each segment boundary to the slowest knot (in demonstration timing) within ``window``
     knots, so that every piece starts and ends where the demonstrated arm was (nearly) at rest.
 
@@ -36,12 +41,15 @@ def rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
 
     A boundary at a gripper event (the knot of a close or open event, or the one after it) may not move
     past the event's knot: the event is timed at its piece's end, and moved later it would close or
-    open the fingers after the hand has left the object. A boundary at a close does not move back
-    either: the fingers close at the event's knot, where the transfer closes them. Closed earlier, the
-    hand would carry the object over the rest of its approach, which the transfer planned with the
-    fingers open and without the object (a grasp's last millimetres of descent then press the held
-    object into the table). An open may move back (the fingers open over a placed object). Every piece
-    keeps at least one knot interval.
+    open the fingers after the hand has left the object. A boundary at a close moves back only to a knot
+    where the hand is at least as deep along its approach (the TCP frame's z axis at the close's knot,
+    with ``kin``: a :class:`~tbbf_planner.robot.PandaKinematics`; within :data:`CLOSE_DEPTH_TOL`) as
+    at the close's knot; without ``kin`` it does not move back. Closed at a shallower knot, the hand
+    would carry the object over the rest of its approach, which the transfer planned with the fingers
+    open and without the object (a grasp's last millimetre of descent then presses the held object
+    into the table); a labelled close a few frames into the lift that follows a grasp (a demonstration
+    replayed) moves back to where the hand was down on the object. An open may move back (the fingers
+    open over a placed object). Every piece keeps at least one knot interval.
 
     Returns:
         ``{labelled boundary knot: moved knot}`` for the boundaries between segments that have room.
@@ -60,14 +68,32 @@ def rest_boundaries(path: JointPath, window: int) -> dict[int, int]:
     for j in range(1, len(starts) - 1):
         b = starts[j]
         # never reach the previous (moved) boundary
-        lo = max(prev + 1, starts[j - 1] + 1, b - window, closes.get(b, 0))
+        lo = max(prev + 1, starts[j - 1] + 1, b - window)
         hi = min(starts[j + 1] - 1, b + window, pinned.get(b, n))
         if lo > hi:
             continue
         cand = np.arange(lo, hi + 1)
+        if b in closes:
+            cand = cand[_close_knots_ok(q, cand, closes[b], kin)]
+            if cand.size == 0:
+                continue
         out[b] = int(cand[np.argmin(speed[cand])])
         prev = out[b]
     return out
+
+
+def _close_knots_ok(q: np.ndarray, cand: np.ndarray, e: int, kin) -> np.ndarray:
+    """``(len(cand),)`` bool: the knots ``cand`` a close at knot ``e`` may be moved to (:func:`rest_boundaries`):
+    ``e`` and the knots after it, and the knots before it at which the TCP is at least as deep along the
+    approach (the TCP frame's z axis at ``e``) as at ``e``, less :data:`CLOSE_DEPTH_TOL` (none without
+    ``kin``)."""
+    ok = cand >= e
+    early = cand[~ok]
+    if kin is not None and early.size:
+        X = kin.fk_batch(q[np.r_[early, e]])
+        depth = (X[:-1, :3, 3] - X[-1, :3, 3]) @ X[-1, :3, 2]
+        ok[~ok] = depth >= -CLOSE_DEPTH_TOL
+    return ok
 
 
 def knot_range(path: JointPath, bounds: dict[int, int], i: int) -> tuple[int, int]:

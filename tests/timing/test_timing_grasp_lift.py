@@ -55,6 +55,21 @@ def test_the_fingers_close_at_the_transfers_close_knot():
     assert rest_boundaries(path, 3)[CLOSE + 1] == CLOSE
 
 
+def test_a_close_moves_back_only_to_where_the_hand_is_as_deep(kin):
+    """With the kinematics, the transfer's close stays (every knot before it is shallower along the
+    approach); a close labelled after the hand has lifted 3 cm (a demonstration's label a few frames into
+    the lift) moves back to where the hand was down, and only with the kinematics to tell which is deeper."""
+    assert rest_boundaries(_path(), 3, kin)[CLOSE + 1] == CLOSE
+    late = CLOSE + 2
+    segs = (Segment(Therblig.GRASP, 0, late + 1, "stamp"), Segment(Therblig.TRANSPORT_LOADED, late + 1, len(Q), "ink_pad"))
+    seg = np.r_[np.zeros(late + 1, int), np.ones(len(Q) - late - 1, int)]
+    path = JointPath(q=Q, t_demo=T_DEMO, segment=seg, segments=segs, events=(GripperEvent(late, "close", "stamp"),))
+    moved = rest_boundaries(path, 3, kin)[late + 1]
+    X = kin.fk_batch(Q[[moved, late]])
+    assert moved < late and (X[0, :3, 3] - X[1, :3, 3]) @ X[1, :3, 2] > 0.02
+    assert rest_boundaries(path, 3)[late + 1] == late
+
+
 def test_the_closed_hand_goes_no_lower_than_the_knots(kin):
     """After the close, the timed TCP stays within the dip tolerance of the lowest knot that follows it."""
     cfg = TimingConfig(cross_check_drake=False)
