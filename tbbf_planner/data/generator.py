@@ -102,7 +102,18 @@ logger = logging.getLogger(__name__)
 #: tremor through it; the sugar comes into the spoon between the touch and the lift; the pour over the mug
 #: holds the spoon's pour point over the mug's centre (``pour_over``; it was where the spoon's frame at
 #: dx = -3 cm put it, 26-41 mm from the axis of a 40-mm opening).
-GENERATOR_VERSION = 7
+#: 8: spoon tilting only (every other task's demonstrations bit-identical to version 7, and the spoon's
+#: demonstrations whose lowest edge was not level too): a spoon whose lowest edge lies level (its two end
+#: corners within 1 mm) scoops with the end farther from the robot's base, not the edge's middle (which
+#: put the hand holding the spoon's middle 2-3 cm above the 5.5-cm sugar bowl: the fingers went into it,
+#: 34 N in simulation).
+#: 9: crossbeam cutting, bricks gluing and tissue sweeping only (every other task's demonstrations
+#: bit-identical to version 8): their strokes press the tool on a surface that takes the hand's vertical
+#: tremor (``rests``; the glue stick, pressed 0.8 mm into its soft glue, trembled 0.8 mm up off the brick
+#: in its replay); tissue sweeping's lifted-return strokes record their force only while the brush is down
+#: (it built from the touch-down and was let off before the lift, instead of full force up to 3 mm above
+#: the target); the saw, the glue stick, brick A and the brush have their own ``contact_modulus``.
+GENERATOR_VERSION = 9
 GRAVITY = 9.81
 
 

@@ -81,17 +81,17 @@ _HAND_OPENING = 0.08
 #: share of a Grasp's descent over which the hand comes over the grasp point; the rest is straight down
 _GRASP_ALIGN = 0.45
 
-#: a scoop's phases (normalised times of its Use): its tilt is all but complete (97 % by 0.20, all by 0.22)
-#: as the quick descent starts; the quick descent ends :data:`_SCOOP_GUARD` above the content's surface, the guarded descent
-#: ends on it; the force builds, is held and is released while the spoon rests there; the spoon then leaves
+#: a scoop's phases (normalised times of its Use): its tilt all but complete (97 % by 0.20) as the quick descent
+#: starts, which ends :data:`_SCOOP_GUARD` above the content, the guarded one on it; the force builds, holds, ends
 _SCOOP_FAST = (0.20, 0.28)
 _SCOOP_TOUCH = 0.40
 _SCOOP_LOAD = (0.40, 0.50, 0.54, 0.60)  # force starts, is full, starts to fall, is gone
-_SCOOP_LIFT = 0.68  # the spoon is back at the Use's height
-#: m, a scoop's guarded approach: the hand comes down quickly to this above the content's surface, then
-#: slowly onto it (a minimum-jerk descent from the end of :data:`_SCOOP_FAST` to :data:`_SCOOP_TOUCH`:
-#: 0.5-0.9 s, 5-9 frames of a 10-Hz recording, 2.5-4 cm/s at its fastest and under 1 cm/s over its last
-#: 0.3 mm), as a careful person (or a robot's guarded move) approaches a surface it is to press on
+#: the spoon leaves slowly, :data:`_SCOOP_GUARD` up by the first, back at the Use's height by the second (7 cm
+#: in 3 frames after the press made the retimed path ring 2-3 mm back into the sugar: 7-8 N, ceiling 4.5)
+_SCOOP_LIFT = (0.68, 0.76)
+#: m, a scoop's guarded approach: quickly to this above the content, then slowly onto it (minimum jerk from the
+#: end of :data:`_SCOOP_FAST` to :data:`_SCOOP_TOUCH`: 0.5-0.9 s, 5-9 frames at 10 Hz, 2.5-4 cm/s at its fastest,
+#: under 1 cm/s over its last 0.3 mm), as a careful person (or a robot's guarded move) nears a surface to press
 _SCOOP_GUARD = 0.012
 
 
@@ -100,7 +100,7 @@ def _scoop_profile(tau: np.ndarray, drop: float = 0.08) -> tuple[np.ndarray, np.
     ``(over, down, load)``, each 0..1: ``over`` the share of the horizontal move over the dip's place (made
     during the quick descent), ``down`` the share of the descent (:data:`_SCOOP_FAST` quickly down to
     :data:`_SCOOP_GUARD` above the surface, then the guarded descent onto it by :data:`_SCOOP_TOUCH`; back
-    up by :data:`_SCOOP_LIFT`), ``load`` the share of the scoop's force (it builds only once the spoon rests
+    up the same way, :data:`_SCOOP_LIFT`), ``load`` the share of the scoop's force (it builds only once the spoon rests
     on the content, as a stamp's press, :data:`_SCOOP_LOAD`) and ``rest`` the share of the hand's vertical
     tremor the content takes while the spoon rests on it (from :data:`_SCOOP_TOUCH` to the lift)."""
     f0, f1 = _SCOOP_FAST
@@ -108,7 +108,8 @@ def _scoop_profile(tau: np.ndarray, drop: float = 0.08) -> tuple[np.ndarray, np.
     l0, l1, l2, l3 = _SCOOP_LOAD
     over = _min_jerk((tau - f0) / (f1 - f0))
     down = (1 - guard) * over + guard * _min_jerk((tau - f1) / (_SCOOP_TOUCH - f1))
-    down = down * (1 - _min_jerk((tau - l3) / (_SCOOP_LIFT - l3)))
+    u0, u1 = _SCOOP_LIFT
+    down = down * (1 - guard * _min_jerk((tau - l3) / (u0 - l3)) - (1 - guard) * _min_jerk((tau - u0) / (u1 - u0)))
     rise = np.clip((tau - l0) / (l1 - l0), 0.0, 1.0) * np.clip((l3 - tau) / (l3 - l2), 0.0, 1.0)
     load = np.sin(0.5 * np.pi * rise) ** 2
     rest = np.clip((tau - _SCOOP_TOUCH) / 0.02 + 1.0, 0.0, 1.0) * np.clip((l3 - tau) / 0.02 + 1.0, 0.0, 1.0)
@@ -158,10 +159,10 @@ class Performer:
         self.grasp_log: dict[str, dict] = {}
         self.world = _World(X_WE=home.copy(), held=None, X_HE=None, poses=poses,
                             origin={k: v.copy() for k, v in poses.items()}, content={})
-        # whether the held object still rests on a surface (it does from the Grasp until a loaded lift)
-        self._resting = False
+        self._resting = False  # the held object still rests on a surface (from the Grasp to a loaded lift)
         self._pending_for: Step | None = None  # the step a Transport aimed at (its start pose is prepared)
         self._turn_joints: tuple[np.ndarray, np.ndarray] | None = None  # a flip's joints at both ends
+        self._scoop_corner = 0  # the held object's corner a scoop goes into the content with
         self._released = False  # the hand has just opened around an object it put down
         for name in task.object_names:
             self.world.content[name] = 0.0
@@ -303,8 +304,9 @@ class Performer:
                     X[:2, 3] += goal[:2] - centre[:2]
                     tilted = self.turned(step, X, angle)
                 scoop = "scoop_force" in P
-                if scoop:  # the held object's lowest edge, turned, comes down over the place (dx, dy)
-                    X = self._over_place(X, tilted, X_WS, P)
+                if scoop:  # the held object's scoop corner, turned, comes down over the place (dx, dy)
+                    self._scoop_corner = self._scoop_corner_at(tilted)
+                    X = self._over_place(X, tilted, X_WS, P, point=self._scoop_point)
                     tilted = self.turned(step, X, angle)
                 if P.get("pour_over"):  # the turned object's pour point over the place (dx, dy)
                     X = self._over_place(X, tilted, X_WS, P, point=self._pour_point)
@@ -370,11 +372,17 @@ class Performer:
         """World height of the held object's lowest corner when the hand is at ``X_WE``."""
         return float(self._corners_W(X_WE)[:, 2].min())
 
-    def _lowest_edge(self, X_WE: np.ndarray) -> np.ndarray:
-        """(3,) the middle of the held object's lowest corners (within 1 mm of the lowest: a tilted box's
-        lowest edge) when the hand is at ``X_WE``."""
+    def _scoop_corner_at(self, X_WE: np.ndarray) -> int:
+        """The corner (index in :meth:`_corners_W`) a held spoon scoops with, the hand at ``X_WE``: its lowest; of
+        a level lowest edge (within 1 mm) the one farthest from the robot's base: an end goes into the content,
+        the hand at the spoon's middle stays beside the container (over it, the fingers went into the bowl)."""
         C = self._corners_W(X_WE)
-        return C[C[:, 2] <= C[:, 2].min() + 1e-3].mean(axis=0)
+        low = np.flatnonzero(C[:, 2] <= C[:, 2].min() + 1e-3)
+        return int(low[np.argmax(np.linalg.norm(C[low, :2], axis=1))] if low.size > 1 else low[0])
+
+    def _scoop_point(self, X_WE: np.ndarray) -> np.ndarray:
+        """(3,) the scoop corner (:meth:`_scoop_corner_at`, chosen with the scoop's start pose) at ``X_WE``."""
+        return self._corners_W(X_WE)[self._scoop_corner]
 
     def _pour_point(self, X_WE: np.ndarray) -> np.ndarray:
         """(3,) where the held object's content leaves it when the hand is at ``X_WE``: the middle of the two
@@ -384,13 +392,12 @@ class Performer:
         return top[np.argsort(top[:, 2])[:2]].mean(axis=0)
 
     def _over_place(self, X: np.ndarray, X_deep: np.ndarray, X_WS: np.ndarray, P: Mapping,
-                    point: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
-        """``X`` moved horizontally so that ``point`` of the held object (default its lowest edge,
-        :meth:`_lowest_edge`) at the hand pose ``X_deep`` (``X`` turned) comes over the place ``(dx, dy)`` of
-        the top-surface frame ``X_WS``."""
+                    point: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """``X`` moved horizontally so that ``point`` (:meth:`_scoop_point`, :meth:`_pour_point`) of the held
+        object at the hand pose ``X_deep`` (``X`` turned) comes over the place ``(dx, dy)`` of the top ``X_WS``."""
         goal = X_WS[:3, 3] + X_WS[:3, :3] @ np.array([P.get("dx", 0.0), P.get("dy", 0.0), 0.0])
         X = X.copy()
-        X[:2, 3] += goal[:2] - (point or self._lowest_edge)(X_deep)[:2]
+        X[:2, 3] += goal[:2] - point(X_deep)[:2]
         return X
 
     def place_pose(self, step: Step) -> np.ndarray:
@@ -524,7 +531,7 @@ class Performer:
                         ramp: np.ndarray, fvar: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The hand path ``X`` of a turn (``X_base`` turned by ``angle * ramp``) moved, in place, for a pour
         over a place (``pour_over``: the pour point over ``(dx, dy)`` at the full turn, the hand following
-        the turn) or a scoop (``scoop_force``: the turned object's lowest edge over ``(dx, dy)`` and down
+        the turn) or a scoop (``scoop_force``: the turned object's scoop corner over ``(dx, dy)`` and down
         onto the content, :func:`_scoop_profile`); ``(normal force (k,), rests (k,) or None)``."""
         P = step.params
         Fn, rests = np.zeros(tau.size), None
@@ -535,7 +542,7 @@ class Performer:
         if "scoop_force" in P:
             X_WS = self.X_WS(step.obj)
             X_deep = self.turned(step, X_base, angle)
-            shift = self._over_place(X_base, X_deep, X_WS, P)[:3, 3] - X_base[:3, 3]
+            shift = self._over_place(X_base, X_deep, X_WS, P, point=self._scoop_point)[:3, 3] - X_base[:3, 3]
             shift[2] = X_WS[2, 3] - self._lowest_point(X_deep) - float(P.get("scoop_depth", 0.0))
             over, dip, load, rests = _scoop_profile(tau, -float(shift[2]))
             X[:, :2, 3] += over[:, None] * shift[:2]
@@ -574,7 +581,7 @@ class Performer:
             if P.get("lift_return"):
                 du = np.gradient(u) if k > 1 else np.zeros(k)
                 lift = 0.015 * np.clip(-du / (np.abs(du).max() + 1e-12) * 3, 0, 1)
-                env = env * (lift < 0.003)
+                env = env * np.clip(du / (np.abs(du).max() + 1e-12) * 3, 0, 1)  # on from touch-down to lift
             depth = float(P.get("depth", 0.0)) * phase
             X[:, :3, 3] += u[:, None] * d_along + v[:, None] * d_side
             X[:, 2, 3] += approach + lift - depth
@@ -623,7 +630,7 @@ class Performer:
         held = self.world.held
         m0 = self.payload_mass()
         if motion == "tilt" and "scoop_force" in P:  # scooped up in the content, carried out with the spoon
-            transfer = np.clip((tau - _SCOOP_TOUCH) / (_SCOOP_LIFT - _SCOOP_TOUCH), 0, 1) * m_out
+            transfer = np.clip((tau - _SCOOP_TOUCH) / (_SCOOP_LIFT[0] - _SCOOP_TOUCH), 0, 1) * m_out
         else:
             transfer = np.clip((tau - 0.3) / 0.3, 0, 1) * m_out
         p_c = (X @ pose_inv(self.world.X_HE))[:, :3, 3] if held else X[:, :3, 3]
@@ -634,8 +641,8 @@ class Performer:
         mu = float(P.get("mu", 0.0))
         f = Fn[:, None] * R_S[:, 2] - mu * Fn[:, None] * t_dir
         out = self._finish(X, f, p_c, tremor=True, support=0.0)
-        if motion in ("tilt", "flip"):
-            out.rests = rests
+        if motion in ("tilt", "flip") or P.get("rests"):  # a stroke with ``rests``: its surface takes the tremor
+            out.rests = rests if motion in ("tilt", "flip") else env  # (vertical) where the tool presses on it
         out.payload = np.maximum(m0 - transfer, 0.0)
         if held:
             self.world.content[held] = max(self.world.content.get(held, 0.0) - m_out, 0.0)

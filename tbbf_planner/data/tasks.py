@@ -18,7 +18,8 @@ Motion vocabulary of a step (``Step.motion``):
 ``strokes``    back-and-forth tool strokes on the target's top surface under a normal force
                (wiping, sweeping, sawing, rolling) along ``angle`` in the target's frame; the tool is
                turned by ``tool_yaw`` (rad, default 0) from the stroke direction (a rolling pin lies
-               across its strokes).
+               across its strokes); with ``rests`` the surface takes the hand's vertical tremor where
+               the tool presses on it (a pressed tool cannot tremble into and out of its surface).
 ``circles``    small circles with a normal force while advancing (scrubbing).
 ``press``      vertical presses of the held object onto the target (stamping, gluing): by default
                a compliant press whose force builds over the last 2 cm (a brick into mortar); with
@@ -179,6 +180,22 @@ def _pick(obj, *, delay=0.5, te=(2.5, 4.0), g=(1.5, 2.5)):
 # target's (the simulator's default 0.8) as 2 mu1 mu2 / (mu1 + mu2), which then equals the ``mu`` of its
 # strokes in the demonstration's wrench (saw 0.31 -> 0.45, glue 0.19 -> 0.3, brush 0.36 -> 0.5, sponge
 # 0.48 -> 0.6, scrub brush 0.3 -> 0.44); at the default 0.8 a pressed stroke stick-slips in the simulator.
+#
+# A tool that presses or slides on its target has its own ``contact_modulus`` where the real tool gives way
+# under its working force. A compliant box or cylinder of modulus E meets a flat surface over an area A
+# with a stiffness of about E A / (d / 2), d its smallest dimension (Drake's hydroelastic pressure grows
+# from 0 at the surface to E at the depth d / 2). At the simulator's default 5 MPa every one of these
+# contacts is 1e5-1e6 N/m, stiffer than the arm holding the tool (a few kN/m at the TCP): the saw, the
+# glue stick and the brush chattered on and off their targets and the brick's press overshot.
+# - the brush (1e4 Pa, about 3-5 kN/m): bristles bend 1-2 mm under the sweep's 5 N;
+# - the glue stick (5e4 Pa, about 4 kN/m over its 5-cm face): the stick's soft glue squashes about 0.8 mm
+#   under the stroke's 3 N;
+# - brick A (1e5 Pa, about 28 kN/m over its 12 x 6 cm face): the glue film spread on brick B, squeezed
+#   between the bricks by the press (0.6 mm at 16 N); it is given to brick A, whose only other contact is
+#   the table it is picked from (0.12 mm under its own 3.4 N), so that brick B stays stiff on the table;
+# - the saw (3e4 Pa, about 6 kN/m over the 5 x 6 cm of blade on the beam): 2 mm at the stroke's 12 N, the
+#   saw's blade flexing and its handle yielding in a two-finger grip; 1e5 Pa (20 kN/m) left the beam
+#   rocking on the table at the strokes' top speed (87 % / 86 % of the band's samples in band).
 TASKS_LIST: tuple[TaskSpec, ...] = (
     # ------------------------------------------------------------------ training tasks
     TaskSpec(
@@ -197,29 +214,31 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         description="Pick a screwdriver and pliers from the table and put both into the tool tray."),
     TaskSpec(
         "crossbeam_cutting", "Crossbeam cutting", False,
-        objects=(_box("saw", (0.22, 0.05, 0.03), 0.35, (0.7, 0.7, 0.75), "camera", friction=0.31),
+        objects=(_box("saw", (0.22, 0.05, 0.03), 0.35, (0.7, 0.7, 0.75), "camera", friction=0.31,
+                      contact_modulus=3e4),
                  _box("crossbeam", (0.34, 0.06, 0.05), 0.5, (0.8, 0.6, 0.4), "wood_dark", "workpiece"),
                  _box("tool_mat", (0.24, 0.14, 0.01), 0.1, (0.2, 0.5, 0.2), "grass", "surface")),
         grasps={"saw": Grasp(0.02)},
         steps=(*_START, *_pick("saw"), _s(TL, "crossbeam", (2.5, 4.0), "transport"),
                _s(U, "crossbeam", (8.0, 12.0), "strokes", amp=0.10, cycles=6, angle=PI / 2, cx=-0.06,
-                  force=12.0, mu=0.45, depth=0.01),
+                  force=12.0, mu=0.45, depth=0.01, rests=True),
                _s(TL, "crossbeam", (1.5, 2.5), "transport"),
                _s(U, "crossbeam", (8.0, 12.0), "strokes", amp=0.10, cycles=6, angle=PI / 2, cx=0.06,
-                  force=12.0, mu=0.45, depth=0.01),
+                  force=12.0, mu=0.45, depth=0.01, rests=True),
                _s(TL, "tool_mat", (2.5, 4.0), "transport"),
                _s(RL, "tool_mat", (1.5, 2.5), "release", dx=0.0, dy=0.0, dyaw=0.0), *_END),
         yaw_range={"crossbeam": (-0.5, 0.5)},
         description="Saw two cuts across a crossbeam, then lay the saw on its mat."),
     TaskSpec(
         "bricks_gluing", "Bricks gluing", False,
-        objects=(_cyl("glue", 0.025, 0.12, 0.15, (0.9, 0.8, 0.2), "text", friction=0.19),
-                 _box("brick_a", (0.12, 0.06, 0.05), 0.35, (0.7, 0.3, 0.2), "retina", "workpiece"),
+        objects=(_cyl("glue", 0.025, 0.12, 0.15, (0.9, 0.8, 0.2), "text", friction=0.19, contact_modulus=5e4),
+                 _box("brick_a", (0.12, 0.06, 0.05), 0.35, (0.7, 0.3, 0.2), "retina", "workpiece",
+                      contact_modulus=1e5),
                  _box("brick_b", (0.12, 0.06, 0.05), 0.35, (0.7, 0.35, 0.25), "gravel", "workpiece")),
         grasps={"glue": Grasp(0.105, symmetry=0.01), "brick_a": Grasp(0.035)},
         steps=(*_START, *_pick("glue"), _s(TL, "brick_b", (2.5, 4.0), "transport"),
                _s(U, "brick_b", (4.0, 6.0), "strokes", amp=0.08, cycles=2, angle=0.0, force=3.0, mu=0.3,
-                  tool_len=0.12),
+                  tool_len=0.12, rests=True),
                _s(TL, "glue", (2.5, 4.0), "transport"),
                _s(RL, "glue", (1.5, 2.5), "release", at_origin=True),
                *_pick("brick_a", delay=0.4), _s(TL, "brick_b", (3.0, 4.5), "transport"),
@@ -229,16 +248,17 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
         description="Spread glue on brick B with the glue stick, put the stick back, press brick A onto brick B."),
     TaskSpec(
         "tissue_sweeping", "Tissue sweeping", False,
-        objects=(_box("brush", (0.18, 0.05, 0.04), 0.15, (0.3, 0.2, 0.1), "chelsea", friction=0.36),
+        objects=(_box("brush", (0.18, 0.05, 0.04), 0.15, (0.3, 0.2, 0.1), "chelsea", friction=0.36,
+                      contact_modulus=1e4),
                  _box("tissue", (0.12, 0.12, 0.004), 0.01, (0.95, 0.95, 0.95), "paper", "surface"),
                  _box("dustpan", (0.20, 0.18, 0.015), 0.2, (0.1, 0.4, 0.7), "coffee", "container")),
         grasps={"brush": Grasp(0.025)},
         steps=(*_START, *_pick("brush"), _s(TL, "tissue", (2.5, 4.0), "transport"),
                _s(U, "tissue", (6.0, 9.0), "strokes", amp=0.12, cycles=4, angle=0.0, force=5.0, mu=0.5,
-                  lift_return=True),
+                  lift_return=True, rests=True),
                _s(TL, "dustpan", (1.5, 3.0), "transport"),
                _s(U, "dustpan", (4.0, 6.0), "strokes", amp=0.10, cycles=3, angle=0.0, force=4.0, mu=0.5,
-                  lift_return=True),
+                  lift_return=True, rests=True),
                _s(TL, "brush", (2.5, 4.0), "transport"),
                _s(RL, "brush", (1.5, 2.5), "release", at_origin=True), *_END),
         description="Sweep a tissue with a brush, then sweep into the dustpan, and put the brush back."),

@@ -247,8 +247,8 @@ class ForceConfig:
         force_gain: the proportional force feedback on the torques, ``-Jᵀ n k (F - n·f)`` with the
             unfiltered measured force ``f`` (clamped to ``±F``), beside the admittance's integral action on the set-point
             (0: none). The default 1.5 holds a wiping sponge's force through its strokes' reversals (94 % of
-            its samples in band; 1: 93 / 91 %, 2: 94 / 94 %); 3 destabilises the stiff saw-on-beam contact
-            of crossbeam cutting (0-150 N).
+            its samples in band; 1: 93 / 91 %, 2: 94 / 94 %); 3 destabilised the saw-on-beam contact of
+            crossbeam cutting while the saw had the default 5-MPa modulus (0-150 N).
         slide_min: ``friction_ff`` "measured" and ``force_gain`` act only in a planned contact whose
             tangential force reaches this share of its normal force (a stroke that slides under friction);
             a press (no planned friction, or a rolling pin's 0.05) keeps the planned wrench, without the

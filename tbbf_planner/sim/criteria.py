@@ -189,7 +189,8 @@ class UseEffect:
             demonstrated angle less ``tilt_tol_deg``, its pour point over ``obj``'s opening and within
             ``spot_tol`` of the demonstrated one) or ``dip`` (the tool touches ``obj``'s top; at the
             strongest contact, the demonstration's scoop point ``demo["point_T"]``, fixed in the tool's
-            frame, inside the opening and within ``spot_tol`` of where the demonstration had it).
+            frame, inside the opening and within ``spot_tol`` of where the demonstration had it; no robot
+            body but the tool touches ``obj`` with ``contact_min`` or more).
         tool_points, target_points: ``(N, 3)`` hull points of the tool and of ``obj`` in their frames.
         opening: m, the radius of ``obj``'s opening (a container's rim, less ``rim_margin``), for tilt/dip.
         contact_min: N, the contact force on ``obj`` from which the tool counts as touching it.

@@ -42,7 +42,9 @@ The same measurements (:func:`patch_centre`, :func:`tilt_of`, :func:`pour_point`
 made on a simulated run by :func:`effect_results`, from the logged object poses and the contact force
 between the robot side (the hand and the object it holds) and O; a dip's spot is where the run's tool
 pose at its strongest contact puts the demonstrated ``point_T`` (in the best of the tool's equivalent
-frames: a box held half a turn round is the same box). Only numpy is imported at load time.
+frames: a box held half a turn round is the same box). A dip's contact is the tool's own (the log's
+``touch_body``): a finger or the hand touching the container fails ``dip_hand_apart``. Only numpy is
+imported at load time.
 """
 
 from __future__ import annotations
@@ -493,6 +495,32 @@ def _scoop_spot(e, X_WT: np.ndarray, X_WO: np.ndarray, spot: np.ndarray) -> tupl
     return best[1], best[2]
 
 
+def _hand_apart(i: int, e, log, k: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, Any]:
+    """A dip's contact force on ``e.obj`` over the samples ``k`` split by the body that made it (the log's
+    ``touch_body``, the robot-side body of each sample's strongest pair with the object): ``(the tool's
+    force (the samples where another body made the contact set to 0), the criterion
+    ``dip_hand_apart[i:obj]``)``, which fails where a body of the robot other than the tool (a finger, the
+    hand) touched the object with at least ``contact_min``. A sample whose body is not named ("") counts as
+    the tool's."""
+    names = log.touch_body.get(e.obj) if log.touch_body else None
+    body = np.array([str(b) for b in names[k]], dtype=object) if names is not None and k.size else \
+        np.full(k.size, "", dtype=object)
+    hand = (body != "") & (body != e.tool)
+    f_hand = np.where(hand, f, 0.0)
+    name = f"dip_hand_apart[{i}:{e.obj}]"
+    if k.size and float(f_hand.max()) >= e.contact_min:
+        j = int(np.argmax(f_hand))
+        res = _result(name, f_hand[j], e.contact_min, False, "N", "<", e.segment,
+                      f"{body[j]} (not the held {e.tool}) touched {e.obj} with {f_hand[j]:.2f} N at "
+                      f"t = {log.t[k[j]]:.2f} s (the hand must stay out of what the tool dips into)")
+    else:
+        fh = float(f_hand.max(initial=0.0))
+        res = _result(name, fh, e.contact_min, True, "N", "<", e.segment,
+                      f"only {e.tool} touched {e.obj} (the hand's largest contact {fh:.2f} N; "
+                      f"margin {e.contact_min - fh:+.2f} N)")
+    return np.where(hand, 0.0, f), res
+
+
 def _use_effect_results(i: int, e, log) -> list:
     """The criteria of one :class:`~tbbf_planner.sim.criteria.UseEffect` on ``log`` (module docstring)."""
     k = _window(log, e)
@@ -521,12 +549,21 @@ def _use_effect_results(i: int, e, log) -> list:
         p = _in_frame(X_O[j], pour_point(e.tool_points, X_T[j]))[:2] if k.size else np.full(2, np.inf)
         what = "pour point"
     else:  # press / dip: at the strongest contact with the object
+        out, hidden = [], ""
+        if e.kind == "dip":  # the tool dips, the hand holding it stays out of the container
+            f_all = f
+            f, hand_result = _hand_apart(i, e, log, k, f)
+            touched = f >= e.contact_min
+            out.append(hand_result)
+            n_hid = int(np.count_nonzero((f_all >= e.contact_min) & ~touched))
+            hidden = f" (another body's stronger contact hid its own in {n_hid} samples)" if n_hid else ""
         if not touched.any():
-            return [_result(f"{e.kind}_contact[{i}:{e.obj}]", float(f.max(initial=0.0)), e.contact_min, False, "N",
-                            ">=", seg, f"{e.tool} never touched {e.obj} (>= {e.contact_min:g} N) in the interval")]
+            return out + [_result(f"{e.kind}_contact[{i}:{e.obj}]", float(f.max(initial=0.0)), e.contact_min, False,
+                                  "N", ">=", seg,
+                                  f"{e.tool} never touched {e.obj} (>= {e.contact_min:g} N) in the interval{hidden}")]
         j = int(np.argmax(f))
-        out = [_result(f"{e.kind}_contact[{i}:{e.obj}]", f[j], e.contact_min, True, "N", ">=", seg,
-                       f"peak contact force on {e.obj} {f[j]:.2f} N at t = {log.t[k[j]]:.2f} s")]
+        out.append(_result(f"{e.kind}_contact[{i}:{e.obj}]", f[j], e.contact_min, True, "N", ">=", seg,
+                           f"peak contact force of {e.tool} on {e.obj} {f[j]:.2f} N at t = {log.t[k[j]]:.2f} s"))
         if e.kind == "dip":  # the demonstration's scoop point, fixed to the tool, where the run's pose puts it
             p, turn = _scoop_spot(e, X_T[j], X_O[j], spot)
             what = "scoop point" + (f" (in its frame turned {math.degrees(turn):.0f} deg, its symmetry)"

@@ -76,3 +76,39 @@ def test_the_pour_point_is_over_the_mugs_opening(seed, kin):
     radius = scene.object("mug").spec.size[0]
     # within a centimetre of the mug's axis, a 4.5-cm rim (generator v6: 26-41 mm from it)
     assert float(np.hypot(p[0], p[1])) <= 0.01 < radius, p
+
+
+#: m, how far beside the sugar bowl's rim the hand (the TCP, between the fingers) stays at the deepest dip
+HAND_BESIDE_RIM = 0.015
+
+
+@pytest.mark.parametrize("scenario,seed", [("sim", 0), ("com", 1), ("sim", 2718281)])
+def test_the_hand_stays_beside_the_sugar_bowl_while_the_spoon_dips(scenario, seed, kin):
+    """The spoon is held at its middle and dips with an end: the hand stays beside the bowl. (Generator v7
+    put the middle of a level lowest edge over the bowl's centre - com seed 1 and sim seed 2718281 here -
+    with the hand 2-3 cm above the bowl's top: in simulation the fingers pressed into the bowl at 34 N.)"""
+    demo = generate_demonstration("spoon_tilting", scenario, seed, kin=kin, config=GeneratorConfig(render_image=False))
+    scene = Scene.from_dict(demo.scene)
+    tracks, _, _ = object_tracks(demo, demo.segments, scene)
+    dip = [s for s in demo.segments if s.therblig is Therblig.USE][0]
+    frames = np.arange(dip.start, dip.stop)
+    k = int(frames[np.argmin(_lowest(scene, tracks, frames))])
+    p_E = _in_frame(tracks["sugar_bowl"][k], np.asarray(demo.p_WE)[k])
+    radius = scene.object("sugar_bowl").spec.size[0]
+    assert float(np.hypot(p_E[0], p_E[1])) >= radius + HAND_BESIDE_RIM, p_E
+    eff = demo_effects(demo)["uses"][0]  # and the spoon still dips into the bowl, near its middle
+    assert eff["kind"] == "dip" and float(np.hypot(*eff["spot_O"])) <= 0.01, eff
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_spoon_leaves_the_sugar_slowly(seed, kin):
+    """After the press the spoon first rises slowly, over several frames, through the first centimetre
+    above the sugar (generator v7: one frame there, then 4-7 cm a frame; a path interpolated through such
+    knots swings 2-3 mm back into the sugar just as the press ends)."""
+    demo, scene, tracks, uses = _spoon(seed, kin)
+    frames = np.arange(uses[0].start, uses[0].stop)
+    z = _lowest(scene, tracks, frames) - demo_effects(demo)["uses"][0]["top_z"]
+    after = z[int(np.argmin(z)):]
+    rise = after[int(np.flatnonzero(after <= 0.001)[-1]) + 1:]  # from the last frame on the sugar
+    near = int(np.count_nonzero(rise[:np.flatnonzero(rise > 0.011)[0]] > 0.001))
+    assert near >= 2, np.round(rise[:6] * 1e3, 1)

@@ -80,3 +80,39 @@ def test_a_box_spoon_held_half_a_turn_round_scoops_with_its_other_end(tool_symme
     p, turn = _scoop_spot(e, turned, X_WO, spot)
     assert bool(np.linalg.norm(p - spot) < 1e-9) is passes
     assert turn == pytest.approx(math.pi if passes else 0.0)
+
+
+def _dip_log(body: str, force: float = 5.0):
+    """A 1-s log of the spoon dipping at its demonstrated spot, ``body`` making the strongest contact with
+    the sugar bowl (``force`` N) over its middle 0.4 s."""
+    from tbbf_planner.sim.report import SimLog
+
+    t = np.arange(0.0, 1.0, 0.01)
+    n = t.size
+    X_WT = _rolled(-27.0, 2.0, xyz=(-0.08, 0.0, 0.08))
+    f = np.where((t > 0.3) & (t < 0.7), force, 0.0)
+    z = np.zeros((n, 7))
+    poses = {"spoon": np.repeat(X_WT[None], n, axis=0), "sugar_bowl": np.repeat(np.eye(4)[None], n, axis=0)}
+    return SimLog(t, z, z, z, np.ones(7), np.zeros((n, 2)), f, np.zeros((n, 3)), poses,
+                  np.full(n, "spoon", dtype=object), {"sugar_bowl": f, "spoon": np.zeros(n)},
+                  {"sugar_bowl": np.where(f > 0, body, ""), "spoon": np.full(n, "", dtype=object)}), X_WT
+
+
+@pytest.mark.parametrize("body, passes", [("spoon", True), ("", True), ("panda_leftfinger", False)])
+def test_a_dip_fails_where_the_hand_not_the_spoon_touches_the_bowl(body, passes):
+    """The dip's contact is the spoon's: a finger pressing on the bowl (a hand held over it) fails
+    ``dip_hand_apart`` and gives the spoon no contact; the spoon's own contact (or one whose body the log
+    does not name) passes."""
+    from tbbf_planner.sim.effects import _use_effect_results
+
+    log, X_WT = _dip_log(body)
+    p_T = scoop_point(SPOON, X_WT, np.eye(4))
+    spot = (X_WT[:3, :3] @ p_T + X_WT[:3, 3])[:2]
+    res = {r.name: r for r in _use_effect_results(0, _dip({"spot_O": spot.tolist(), "point_T": p_T.tolist()}), log)}
+    hand = res["dip_hand_apart[0:sugar_bowl]"]
+    assert hand.passed is passes and res["dip_contact[0:sugar_bowl]"].passed is passes
+    assert hand.value == pytest.approx(0.0 if passes else 5.0)
+    if passes:
+        assert res["dip_spot[0:sugar_bowl]"].passed and res["dip_over_opening[0:sugar_bowl]"].passed
+    else:
+        assert "panda_leftfinger" in hand.detail and "dip_spot[0:sugar_bowl]" not in res

@@ -181,20 +181,28 @@ def _replay(task, kin, scene=None, duration=40.0):
 DEFAULT_REPLAYS = ("tool_pick_and_place", "cup_pouring", "plate_scrubbing", "board_rolling", "foam_block_flipping")
 #: the other tasks' replays (minutes in all) run on request
 ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
-#: the tasks whose own seed-0 replay (generator v7) fails a criterion today, as measured, with why: a
+#: the tasks whose own seed-0 replay (generator v9) fails a criterion today, as measured, with why: a
 #: strict expected failure, so the day one passes the test says so
 #:
-#: * the saw (crossbeam cutting) and the glue stick (bricks gluing) lose their stroke force at the strokes'
-#:   reversals (37 % / 25 % and 60 % of the band's samples in the band, 90 % needed; the saw's force
-#:   0-130 N): the saw meets the beam at the default hydroelastic modulus (5 MPa each, against the
-#:   sponge's 30 kPa), a contact too stiff for the force loop's proportional gain
-#:   (``ForceConfig.force_gain`` 3 took the saw to 12 % / 7 %). The sponge (surface wiping) holds its
-#:   bands (95 % / 93 %) since the loop regulates the
-#:   normal force, its feed-forward's friction is the measured one, and the bands are on the contact
-#:   force's magnitude, friction included, as the judge measures it. The brick's press peaks at 34 N
-#:   (band 10-20 N);
-#: * tissue sweeping: the brush touches the 10-g, 4-mm tissue in only 10 % of the band's samples, in
-#:   spikes of 8-73 N that lift the tissue up to 1.1 mm off the table (0 % / 2 % in band).
+#: * tissue sweeping: the band's interval (from the first to the last planned contact of the Use, less
+#:   its ends) holds the return strokes, on which the brush is lifted 15 mm and the plan's force is 0 N:
+#:   the plan's own force lies in the band in only 52 % / 32 % of the band's samples (seed 3: 45 % / 43 %),
+#:   so no replay reaches 90 %. The brush itself (its bristles' ``contact_modulus``, 10 kPa) no longer
+#:   bounces (at the default 5 MPa: spikes of 8-73 N that lifted the tissue 1.1 mm): the force stays
+#:   below 8.5 N and the tissue within 0.12 mm of the table (19 % / 12 % of the band's samples in band,
+#:   35 % / 20 % of those with planned contact).
+#:
+#: The saw (crossbeam cutting), the glue stick and brick A (bricks gluing) have their own compliant
+#: ``contact_modulus`` and their strokes take no vertical tremor where pressed (``rests``,
+#: :mod:`tbbf_planner.data.tasks`): at the default 5 MPa the saw's stroke force was 0-130 N (37 % / 25 %
+#: in band), the glue stroke's 60 % in band and the brick's press peaked at 34 N (band 10-20 N). Now
+#: crossbeam cutting passes on seeds 0-3 (seed 0: 99 % / 100 %) and bricks gluing on seeds 0-2 (seed 0:
+#: the glue 100 %, the press 15.7 N); on seed 3 the glue stroke fails (78 %): the band's top (3.08 N) is
+#: the demonstration's own 90th percentile, and the plan's force is in band in 81 % of the samples.
+#: The sponge (surface wiping) holds its
+#: bands (95 % / 93 %) since the loop regulates the
+#: normal force, its feed-forward's friction is the measured one, and the bands are on the contact
+#: force's magnitude, friction included, as the judge measures it.
 #:
 #: Paper stamping passes since the table has a hydroelastic margin (``ContactConfig.hydroelastic_margin``,
 #: 1 mm): without it the lifting stamp leaves the 5-g paper tilted, its edge lands 1 mm inside the table
@@ -203,10 +211,8 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #: second inking peaked at 13.0 N against a 12-N band until the press loop's lead term, ``ForceConfig.lead_s``,
 #: and now at 11.8 N).
 KNOWN_REPLAY_FAILURES = {
-    "crossbeam_cutting": "the saw's stroke force is lost at the strokes' reversals (37 %, 25 % in band)",
-    "bricks_gluing": "the glue stroke's force is lost at its reversals (60 % in band); the brick's press "
-                     "peaks at 34 N (band 10-20 N)",
-    "tissue_sweeping": "the brush bounces on the 10-g tissue: in contact in 10 % of the band, 0 % / 2 % in band",
+    "tissue_sweeping": "the band holds the lifted return strokes (0 N planned): the plan's own force is in "
+                       "band in 52 % / 32 % of its samples",
 }
 
 
@@ -237,6 +243,26 @@ def test_a_replay_20mm_10deg_off_the_use_target_fails_with_the_effect_named(task
     rep, _ = _replay(task, kin, _moved(Scene.from_dict(demo.scene), target))
     failed = [c.name for c in rep.failed()]
     assert any(n.startswith(EFFECT_NAMES) and (target in n or n.startswith("placed")) for n in failed), failed
+
+
+@REPLAYS
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [4])
+def test_the_spoons_replay_of_another_seed_meets_every_criterion(seed, kin):
+    """Spoon tilting's seed-4 demonstration (40 s) replayed: its scoop's force stays in its band (generator
+    v7: 7.0-7.15 N against a 4.5-N ceiling, the retimed path swinging back into the sugar before its quick
+    lift)."""
+    pytest.importorskip("pydrake")
+    from tbbf_planner.sim import criteria_for_task, simulate
+    from tbbf_planner.timing import retime
+    from tbbf_planner.trajectory import JointPath
+
+    demo = generate_demonstration("spoon_tilting", "sim", seed, kin=kin,
+                                  config=GeneratorConfig(render_image=False, duration=40.0))
+    traj = retime(JointPath.from_demonstration(demo, stride=2), kin=kin).trajectory
+    scene = Scene.from_dict(demo.scene)
+    rep = simulate(scene, traj, criteria=criteria_for_task("spoon_tilting", scene, traj, effects=demo_effects(demo)))
+    assert rep.ok, rep.diagnosis
 
 
 # ------------------------------------------------------------------------------------ the stroke force
