@@ -24,8 +24,8 @@ from tbbf_planner.transfer.family import INF, Family, NumericCache, Rows, evalua
 from tbbf_planner.transfer.kinematics import HAND_LINKS, SymbolicPanda
 from tbbf_planner.transfer.retarget import TRANSPORT, Obstacle, Plan
 
-__all__ = ["BASE_COLUMN", "CentreMap", "ObjectClearance", "TableClearance", "WristGap", "interval_clearance",
-           "sample_clearance", "wrist_gaps"]
+__all__ = ["BASE_COLUMN", "TABLE", "CentreMap", "ObjectClearance", "TableClearance", "WristGap", "chord_shortfalls",
+           "interval_clearance", "sample_clearance", "wrist_gaps"]
 
 #: m, beyond the clearance: the sphere-object pairs of the object-clearance family given to the solver are
 #: those this close at the warm start (the rest join the active set where a solve comes near them)
@@ -197,7 +197,8 @@ class TableClearance(Family):
         if not maps:
             return CentreMap(np.zeros(0), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 4), int),
                              np.zeros((0, 3, 4))), np.zeros(0)
-        return CentreMap.concat(maps), np.concatenate(lb)
+        cm = CentreMap.concat(maps)
+        return cm, _lifted(plan, np.concatenate(lb), cm.knot, cm.item, np.full(cm.size, TABLE, dtype=object))
 
     def evaluate(self, Q, sp: SymbolicPanda, active: np.ndarray | None = None) -> Rows:
         """Sphere heights over the table less their radii; ``active`` (a mask over every row) optionally
@@ -211,6 +212,23 @@ class TableClearance(Family):
         z = cm.centres(sp.view(Q), sel, coords=(2,))
         g = z[0] - cm.radius[sel] if isinstance(z, np.ndarray) else (z - ca.DM(cm.radius[sel]).T).T
         return Rows(g, lb[sel], np.full(sel.size, INF), cm.knot[sel], cm.item[sel])
+
+
+#: the name :attr:`Plan.lifts` gives the table
+TABLE = "table"
+
+
+def _lifted(plan, lb: np.ndarray, knot: np.ndarray, item: np.ndarray, against: np.ndarray) -> np.ndarray:
+    """``lb`` with the rows that :attr:`Plan.lifts` names (knot's frame, sphere, object) raised by their lift
+    (a plan without lifts, or the sample configurations of :func:`interval_clearance`, keep ``lb``)."""
+    lifts = getattr(plan, "lifts", None)
+    if not lifts or lb.size == 0:
+        return lb
+    lb = lb.copy()
+    frame = np.asarray(plan.frames)[knot]
+    for (f, i, o), v in lifts.items():
+        lb[(frame == f) & (item == i) & (against == o)] += float(v)
+    return lb
 
 
 class _NoHeld:
@@ -302,9 +320,9 @@ class ObjectClearance(Family):
             jj = np.where(base, 0, jj)
             O = np.where(base[:, None], _BASE_ROW[None, :], self._obs[cm.knot[cols], jj])
             names = np.where(base, BASE_COLUMN.name, self._names[cm.knot[cols], jj]).astype(object)
-            self._pairs = (cm, lb_c, cols, O, names)
+            self._pairs = (cm, _lifted(plan, lb_c[cols], cm.knot[cols], cm.item[cols], names), cols, O, names)
             self._map_key = key
-        cm, lb_c, cols, O_all, names_all = self._pairs
+        cm, lb_p, cols, O_all, names_all = self._pairs
         kn, ids, r = cm.knot, cm.item, cm.radius
         sel = np.arange(cols.size) if active is None else np.flatnonzero(active)
         cols_a, O, names = cols[sel], O_all[sel], names_all[sel]
@@ -319,7 +337,7 @@ class ObjectClearance(Family):
             d = _prism_gap((ca.sqrt, ca.fmax, ca.fmin), Cs[0, :], Cs[1, :], Cs[2, :], rows_O,
                            ca.DM(r[cols_a]).T).T
         m = sel.size
-        return Rows(d, lb_c[cols_a], np.full(m, INF), kn[cols_a], ids[cols_a], names)
+        return Rows(d, lb_p[sel], np.full(m, INF), kn[cols_a], ids[cols_a], names)
 
     def keyframe_fixed(self, rows: Rows) -> np.ndarray:
         """Which of ``rows`` (this family's) belong to spheres the contact keyframes fix: the hand's, the
@@ -474,4 +492,39 @@ def sample_clearance(plan: Plan, sp: SymbolicPanda, Qv: np.ndarray, pos: np.ndar
         if rows.knot.size == 0:
             continue
         np.minimum.at(out, rows.knot, np.asarray(g, float).ravel() - rows.lb + clearance)
+    return out
+
+
+def chord_shortfalls(plan: Plan, sp: SymbolicPanda, Q: np.ndarray, k: int, clearance: float, target: float
+                     ) -> dict[tuple[int, str], float]:
+    """m, per ``(sphere, against)`` (an object's name, :data:`TABLE`, or ``"self"`` for the arm's own links)
+    whose rows come below ``target`` on the joint-space chord of the knot interval ``(k, k + 1)``: by how
+    much at most (``target`` less the distance counted as :func:`sample_clearance` counts it). The chord is
+    sampled as :func:`interval_clearance` samples it with ``max_step = clearance``."""
+    Q = np.asarray(Q, dtype=float)
+    ks = np.array([k], int)
+    m = max(3, int(np.ceil(_sphere_travel(plan, sp, Q, ks)[0] / clearance)) - 1)
+    s = np.arange(1, m + 1) / (m + 1.0)
+    Qv = (1.0 - s)[:, None] * Q[k] + s[:, None] * Q[k + 1]
+    pos = np.full(m, k)
+    vplan = _IntervalPlan(tuple(plan.obstacles[k] for _ in pos), tuple(plan.held[k] for _ in pos),
+                          np.full(m, bool(plan.held_vs_table[k] and plan.held_vs_table[k + 1])),
+                          np.full(m, bool(plan.hand_vs_table[k] and plan.hand_vs_table[k + 1])))
+    from tbbf_planner.transfer.self_clearance import SelfClearance  # (it builds on this module)
+
+    fams = [TableClearance(vplan, sp, clearance), SelfClearance(vplan, sp, clearance)]
+    if plan.obstacles[k] or plan.held[k].shape[0]:
+        fams.append(ObjectClearance(vplan, sp, clearance))
+    cache = NumericCache()
+    out: dict[tuple[int, str], float] = {}
+    for fam in fams:
+        g, rows = evaluate_numeric(fam, Qv, sp, cache)
+        if rows.knot.size == 0:
+            continue
+        short = target - (np.asarray(g, float).ravel() - rows.lb + clearance)
+        for j in np.flatnonzero(short > 0.0):
+            against = (TABLE if fam.name == "table_clearance" else "self" if fam.name == "self_clearance"
+                       else str(rows.other[j]))
+            key = (int(rows.item[j]), against)
+            out[key] = max(out.get(key, 0.0), float(short[j]))
     return out

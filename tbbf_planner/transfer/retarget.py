@@ -139,6 +139,11 @@ class Plan:
     #: at the contact path knots, where it is the demonstration low-passed within its segment
     #: (:data:`PATH_SMOOTHING_S`) then retargeted (``None``: ``X_ref``'s positions)
     p_track: np.ndarray | None = None
+    #: ``(frame, sphere, against) -> m``: clearance rows whose lower bound the knot refinement raised at the
+    #: knot of that demonstration frame (``against``: an obstacle's name, or ``"table"``), where the chord
+    #: between two adjacent-frame knots comes closer to it than the knots do and no knot fits between
+    #: them (:func:`~tbbf_planner.transfer.refine.refine_knots`)
+    lifts: dict = field(default_factory=dict)
 
     @property
     def n(self) -> int:

@@ -36,7 +36,7 @@ from tbbf_planner.transfer.kinematics import SymbolicPanda, symbolic_panda
 from tbbf_planner.transfer.options import check_options
 from tbbf_planner.transfer.presolve import PRESOLVE_TIME_S, Presolve, presolve
 from tbbf_planner.transfer.problem import TransferProblem, load_problem
-from tbbf_planner.transfer.refine import refine_knots
+from tbbf_planner.transfer.refine import refine_knots, unrefinable_chord
 from tbbf_planner.transfer.report import ConstraintReport
 from tbbf_planner.transfer.retarget import Plan, build_plan
 from tbbf_planner.transfer.warm_start import IKMemo, warm_start_score
@@ -256,7 +256,8 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
             out, (plan, Q0, ik_ok), memo = again, alt, {}
     retry = retries > 0 and not blocked
 
-    limit = out.result.outcome is BackendOutcome.ITERATION_LIMIT
+    # a chord no knot fits into and no lift clears repeats itself on a continuation of the same plan
+    limit = out.result.outcome is BackendOutcome.ITERATION_LIMIT and not unrefinable_chord(out.report)
     if not out.satisfied and retry and limit and time_for("continuing the first attempt"):
         # IPOPT ran out of iterations: continued once from its last iterate (a fresh barrier from a
         # point near feasibility)
@@ -392,7 +393,7 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
     blocking: dict[str, list] = {}
     if status is not TransferStatus.SOLVED:
         blocking = _blocking(su, att, blocked, diagnose)
-        message += _blocking_message(blocking)
+        message += _blocking_message(blocking) + "".join(f"; {c}" for c in [unrefinable_chord(att.report)] if c)
     stats["total_time_s"] = time.perf_counter() - t0
     path = _joint_path(problem, plan, res.Q, name, res.expressed)
     return TransferResult(status, path, att.report, stats, message, blocking)
