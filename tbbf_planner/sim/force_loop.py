@@ -112,12 +112,39 @@ class ForceLoop(LeafSystem):
                                      {self.discrete_state_ticket(self.xd), self.time_ticket()})
         self.tau_ff = tau_ff
         self.W_k = np.asarray(traj.wrench_W, dtype=float)
+        # per knot interval, the planned wrench's slope: _wrench interpolates all six components at once
+        self._slope_k = np.diff(self.W_k, axis=0) / np.diff(self.t_k)[:, None]
+        self._memo_t: float | None = None  # the time of the plan sample _at holds
+        self._memo: list = [None, None, None]  # q_plan, J(q_plan), fk(q_plan) at _memo_t (lazily)
         self.DeclareVectorOutputPort("tau_feedforward", 7, self._out_ff,
                                      {self.discrete_state_ticket(self.xd), self.time_ticket()})
 
+    def _wrench(self, t: float) -> np.ndarray:
+        """The planned wrench (6) at ``t``, linear between the knots and held beyond them: the same
+        arithmetic as ``np.interp`` per component (bit for bit), with one search for all six."""
+        j = int(np.searchsorted(self.t_k, t, side="right")) - 1
+        if j < 0:
+            return self.W_k[0].copy()
+        if j >= self.t_k.size - 1 or self.t_k[j] == t:
+            return self.W_k[j].copy()
+        return self._slope_k[j] * (t - self.t_k[j]) + self.W_k[j]
+
     def _plan(self, t: float) -> tuple[np.ndarray, float]:
-        f = np.array([np.interp(t, self.t_k, self.F_k[:, c]) for c in range(3)])
+        f = self._wrench(t)[:3]
         return f, float(np.linalg.norm(f))
+
+    def _at(self, t: float, what: int) -> np.ndarray:
+        """The planned joint positions (``what`` 0), their Jacobian (1) or TCP pose (2, 4x4) at ``t``
+        clamped to the plan. The outputs and the update ask for them at the same times (each step's, each
+        logged sample's), so the last time's values are kept: a pure function of ``t``, computed once."""
+        t = float(np.clip(t, self.t_k[0], self.t_k[-1]))
+        memo = self._memo
+        if t != self._memo_t:
+            memo[0], memo[1], memo[2] = self.traj.at(t)[0], None, None
+            self._memo_t = t
+        if memo[what] is None:
+            memo[what] = self.kin.jacobian(memo[0]) if what == 1 else self.kin.fk(memo[0])
+        return memo[what]
 
     def _measured(self, context) -> np.ndarray:
         return env_force_on_robot(self.get_input_port(1).Eval(context), self.labels, self.held)
@@ -155,7 +182,10 @@ class ForceLoop(LeafSystem):
             f_f = 0.0
             if z == 0.0:
                 n = np.zeros(3)
-        xd.get_mutable_vector(self.xd).SetFromVector(np.r_[z, f_f, n, share, latched, p0, f_t, self._fp])
+        x_new = np.empty(14)
+        x_new[0], x_new[1], x_new[2:5], x_new[5], x_new[6] = z, f_f, n, share, latched
+        x_new[7:10], x_new[10:13], x_new[13] = p0, f_t, self._fp
+        xd.get_mutable_vector(self.xd).SetFromVector(x_new)
 
     def _guard_step(self, context, z: float, f_f: float) -> tuple[float, float, np.ndarray]:
         """Force guard: the upward support force of the environment on the hand and the held object is
@@ -215,8 +245,7 @@ class ForceLoop(LeafSystem):
         return float(f_plan @ n) if self.cfg.along == "normal" else mag
 
     def _p_plan(self, t: float) -> np.ndarray:
-        q = self.traj.at(float(np.clip(t, self.t_k[0], self.t_k[-1])))[0]
-        return self.kin.fk(q)[:3, 3].copy()
+        return self._at(t, 2)[:3, 3].copy()
 
     def _dropped(self, t: float, p0: np.ndarray) -> float:
         """m, how far the plan has moved down into the surface since the contact at ``p0``."""
@@ -233,25 +262,26 @@ class ForceLoop(LeafSystem):
         if (self.cfg.friction_ff != "measured" and fp == 0.0) or t > self.t_k[-1]:
             output.SetFromVector(share * np.asarray(self.tau_ff.value(t)).ravel())
             return
-        w = np.array([np.interp(t, self.t_k, self.W_k[:, c]) for c in range(6)])
+        w = self._wrench(t)
         if self.cfg.friction_ff == "measured" and self.slide_k[min(int(np.searchsorted(self.t_k, t)),
                                                                     self.slide_k.size - 1)]:
             w = _with_friction(w, np.asarray(x[10:13]))
         w[:3] += fp * np.asarray(x[2:5])  # the proportional force along n
-        q = self.traj.at(float(np.clip(t, self.t_k[0], self.t_k[-1])))[0]
-        output.SetFromVector(-share * (self.kin.jacobian(q).T @ w))
+        output.SetFromVector(-share * (self._at(t, 1).T @ w))
 
     def _out(self, context, output) -> None:
         x = context.get_discrete_state(self.xd).get_value()
         if (x[0] == 0.0 and x[6] == 0.0) or not np.any(x[2:5]):
             output.SetFromVector(np.zeros(14))
             return
-        t = float(np.clip(context.get_time(), self.t_k[0], self.t_k[-1]))
-        q = self.traj.at(t)[0]
-        J = self.kin.jacobian(q)
+        t = context.get_time()
+        J = self._at(t, 1)
         n = np.asarray(x[2:5])
-        dx = np.r_[-float(x[0]) * n, 0.0, 0.0, 0.0]
+        dx = np.zeros(6)
+        dx[:3] = -float(x[0]) * n
         if x[6] > 0.0:  # contact latched: drop the plan's motion down into the surface since the contact
-            dx[2] += max(float(x[9]) - float(self.kin.fk(q)[2, 3]), 0.0)
+            dx[2] += max(float(x[9]) - float(self._at(t, 2)[2, 3]), 0.0)
         dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), dx)
-        output.SetFromVector(np.r_[dq, np.zeros(7)])
+        out = np.zeros(14)
+        out[:7] = dq
+        output.SetFromVector(out)

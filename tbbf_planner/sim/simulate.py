@@ -333,7 +333,7 @@ def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]
             non-finite or beyond ``max_object_speed`` / ``max_object_spin``, named), or the run passed
             ``max_wall_time``.
     """
-    from tbbf_planner.sim.divergence import find_divergence
+    from tbbf_planner.sim.divergence import find_divergence, state_indices
     from tbbf_planner.sim.sleep import Sleepers
 
     simulator, root, pc = _start(sim, scene, traj, cfg)
@@ -352,6 +352,7 @@ def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]
     si = 0
     robot_q = np.r_[sim.panda.arm_q_indices, sim.panda.finger_q_indices]
     robot_v = np.r_[sim.panda.arm_v_indices, sim.panda.finger_v_indices]
+    object_v = state_indices(sim.bodies)
     t0 = time.perf_counter()
     c0 = time.process_time()
     for i, tl in enumerate(times):
@@ -362,7 +363,7 @@ def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]
             si += 1
         _advance(simulator, float(tl))
         runaway = find_divergence(sim.plant, pc, sim.bodies, robot_v, robot_q, cfg.max_object_speed,
-                                  cfg.max_object_spin)
+                                  cfg.max_object_spin, object_v)
         if runaway is not None:  # before anything evaluates the state (Drake may abort on a non-finite one)
             raise RuntimeError(f"the simulation diverged at t = {float(root.get_time()):.3f} s: {runaway}")
         sleepers.update(root)  # wake the resting objects something has come near

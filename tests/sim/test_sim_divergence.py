@@ -10,7 +10,7 @@ pytest.importorskip("pinocchio")
 
 from tbbf_planner.errors import ValidationError  # noqa: E402
 from tbbf_planner.sim import ContactConfig, SimConfig, SimStatus, pick_place_example, simulate  # noqa: E402
-from tbbf_planner.sim.divergence import find_divergence  # noqa: E402
+from tbbf_planner.sim.divergence import find_divergence, state_indices  # noqa: E402
 
 
 def _free_box_plant():
@@ -36,6 +36,26 @@ def test_find_divergence_names_a_non_finite_or_runaway_object():
     x[-1] = np.nan  # through the context: the plant's own setters refuse a non-finite state
     ctx.SetContinuousState(x)
     assert "'paper': non-finite" in find_divergence(plant, ctx, {"paper": body}, none, none, 100.0, 1000.0)
+
+
+def test_the_indexed_check_gives_the_same_diagnosis():
+    """With the precomputed index the quiet case is one vectorised test; every other state falls through
+    to the per-object diagnosis: the same answer as without the index, at rest, spinning, fast, non-finite."""
+    plant, body, ctx = _free_box_plant()
+    none = np.zeros(0, dtype=int)
+    bodies = {"paper": body}
+    index = state_indices(bodies)
+    assert index.shape == (1, 6) and index[0, 0] == body.floating_velocities_start_in_v()
+    for v in ([0.0] * 6, [999.0, 0, 0, 0, 0, 0], [1500.0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 99.0, 0],
+              [0, 0, 0, 60.0, 0, 80.0 + 1e-9], [0, 0, 0, 0, 0, 101.0]):
+        plant.SetVelocities(ctx, np.asarray(v, dtype=float))
+        plain = find_divergence(plant, ctx, bodies, none, none, 100.0, 1000.0)
+        assert find_divergence(plant, ctx, bodies, none, none, 100.0, 1000.0, index) == plain
+        assert (plain is None) == (max(np.linalg.norm(v[:3]), np.linalg.norm(v[3:]) / 0.1) <= 1000.0)
+    x = np.r_[plant.GetPositions(ctx), np.zeros(6)]
+    x[0] = np.nan
+    ctx.SetContinuousState(x)
+    assert "non-finite" in find_divergence(plant, ctx, bodies, none, none, 100.0, 1000.0, index)
 
 
 def test_a_failed_drake_assertion_in_the_step_is_a_runtime_error_with_the_time():

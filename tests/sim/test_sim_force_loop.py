@@ -107,3 +107,29 @@ def test_a_negative_lead_is_a_named_error():
 
     with pytest.raises(ValidationError, match="force.lead_s"):
         ForceConfig(lead_s=-0.1)
+
+
+def test_the_plan_samples_are_those_of_the_trajectory_bit_for_bit():
+    """The loop's one-search wrench interpolation is ``np.interp`` per component, and its kept plan
+    sample is the trajectory's and the kinematics' own, at knots, between them, beyond both ends and when
+    asked again after another time (no stale value)."""
+    from tbbf_planner.robot import PandaKinematics
+    from tbbf_planner.sim.force_loop import ForceLoop
+
+    rng = np.random.default_rng(7)
+    traj = _press(12.0, 0.45, 0.3)
+    t_k = np.asarray(traj.t)
+    q = np.asarray(Q) + 0.05 * np.sin(np.outer(t_k, np.arange(1, 8)))  # a moving plan
+    traj = TimedTrajectory(t_k, q, np.gradient(q, t_k, axis=0), np.zeros_like(q), traj.segment, traj.segments,
+                           wrench_W=traj.wrench_W + rng.normal(0.0, 1.0, traj.wrench_W.shape))
+    loop = ForceLoop(traj, ForceConfig(), 0.004, 14)
+    kin = PandaKinematics()
+    times = np.r_[t_k, rng.uniform(t_k[0] - 0.5, t_k[-1] + 0.5, 400), t_k[-1] + 1.0, t_k[0] - 1.0]
+    for t in np.r_[times, times[::-1]]:
+        ref = np.array([np.interp(t, t_k, traj.wrench_W[:, c]) for c in range(6)])
+        assert np.array_equal(loop._wrench(float(t)), ref), t
+        tc = float(np.clip(t, t_k[0], t_k[-1]))
+        q_ref = traj.at(tc)[0]
+        assert np.array_equal(loop._at(float(t), 1), kin.jacobian(q_ref)), t
+        assert np.array_equal(loop._at(float(t), 2), kin.fk(q_ref)), t
+        assert np.array_equal(loop._at(float(t), 0), q_ref), t
