@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
 
@@ -271,6 +271,13 @@ def _hand_table_shortfall(problem: TransferProblem, plan: Plan, sp: SymbolicPand
     return float(np.maximum(rows.lb[sel] - g[sel], 0.0).max(initial=0.0))
 
 
+def _contact_unreached(plan: Plan, ok: np.ndarray) -> bool:
+    """Whether the warm start (``ok``, per knot) leaves a knot of a Grasp / Use / Release run unreached
+    (:func:`contact_chains`)."""
+    ok = np.asarray(ok, bool)
+    return any(not ok[ch.start:ch.stop].all() for ch in contact_chains(plan))
+
+
 def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, Q0: np.ndarray,
                 ok: np.ndarray, score: float, blocked: float, budget: Budget | None = None) -> PlanStart:
     """Where the layout blocks the hand at the demonstrated grasps whichever way round the objects are
@@ -284,7 +291,9 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     object's best is kept before the next is tried, and the search stops once nothing blocks. A candidate
     must leave the hand clear of the other objects and out of the table at its contact knots
     (:func:`_hand_table_shortfall`); the best by (blocked, warm-start score) wins over ``plan`` only if it
-    is better. With ``budget``, no further candidate is scored once it is spent. Returns ``(plan, Q0, ok)``."""
+    is better. A candidate (or ``plan``) whose warm start leaves a Grasp / Use / Release knot unreached
+    counts as blocked: its hand clearance there is measured on a posture off the keyframes. With
+    ``budget``, no further candidate is scored once it is spent. Returns ``(plan, Q0, ok)``."""
     lim, margin = problem.panda_limits(), problem.limits.joint_margin
     specs = {o.name: o.spec for o in problem.scene.objects}
     grasped: list[str] = []
@@ -293,7 +302,7 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
             grasped.append(s.obj)
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}
     rolls: dict[str, float] = {}
-    best = (blocked > HAND_BLOCK_TOL, score, plan, Q0, ok, blocked)
+    best = (blocked > HAND_BLOCK_TOL or _contact_unreached(plan, ok), score, plan, Q0, ok, blocked)
     for name in grasped:
         sym = yaw_symmetry(specs[name]) if name in specs else 0.0
         alts = [turns.get(name, 0.0)]
@@ -308,7 +317,7 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
                 p = build_plan(problem, t_, rolls=r_)
                 sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
                 bl = max(bl, _hand_table_shortfall(problem, p, sp, Q))
-                key = (bl > HAND_BLOCK_TOL, sc)
+                key = (bl > HAND_BLOCK_TOL or _contact_unreached(p, o), sc)
                 if key < best[:2]:
                     best, choice = (*key, p, Q, o, bl), (t_, r_)
         if choice is not None:
@@ -378,6 +387,59 @@ def _clear(c: TurnCheck) -> bool:
     return c.trackable and c.hand_margin >= -HAND_BLOCK_TOL
 
 
+def _margin(c: TurnCheck) -> float:
+    """The hand margin of a :class:`TurnCheck` (m), ``-inf`` where its contact runs are lost."""
+    return c.hand_margin if c.trackable else -math.inf
+
+
+#: the most rolls :func:`free_grasps` checks between two neighbouring rolls of its grid (per pair): a
+#: bisection of the 0.15-rad step down to about 5 mrad
+ROLL_BISECTIONS = 5
+
+
+def _roll_between(own: Callable[[float], float], others: Callable[[float], float], grid: dict[float, float],
+                  budget: Budget | None) -> tuple[float | None, bool]:
+    """A roll between two neighbouring rolls of the grid where the hand clears both the blocked object's
+    contact runs (``own``: roll -> hand margin, m; ``grid``: its values at the grid's rolls) and those of
+    the other objects the same grasp places it on (``others``: their smallest margin). Searched where the
+    margins trade places between the neighbours (``own - others`` changes sign) and each neighbour clears
+    one of the two, or the margins interpolated linearly clear both where they cross: a bisection on the
+    sign of ``own - others``, which narrows onto the roll where the worse of the two is best when each
+    changes monotonically, at most :data:`ROLL_BISECTIONS` rolls per pair. Returns ``(roll, complete)``:
+    the roll (None where none was found) and whether the budget let every pair be searched."""
+    rs = sorted(grid)
+    for lo, hi in zip(rs, rs[1:]):
+        a1, a2 = grid[lo], grid[hi]
+        if not (math.isfinite(a1) and math.isfinite(a2)) or max(a1, a2) < -HAND_BLOCK_TOL:
+            continue
+        if budget is not None and budget.spent():
+            return None, False
+        b1, b2 = others(lo), others(hi)
+        if not (math.isfinite(b1) and math.isfinite(b2)):
+            continue
+        d1, d2 = a1 - b1, a2 - b2
+        if d1 * d2 >= 0.0:
+            continue
+        each = min(max(a1, b1), max(a2, b2)) >= -HAND_BLOCK_TOL
+        if not each and a1 + d1 / (d1 - d2) * (a2 - a1) < -HAND_BLOCK_TOL:
+            continue
+        for _ in range(ROLL_BISECTIONS):
+            if budget is not None and budget.spent():
+                return None, False
+            mid = 0.5 * (lo + hi)
+            am = own(mid)
+            bm = others(mid) if math.isfinite(am) else -math.inf
+            if min(am, bm) >= -HAND_BLOCK_TOL:
+                return mid, True
+            if not (math.isfinite(am) and math.isfinite(bm)):
+                break
+            if (am - bm) * d1 > 0.0:
+                lo, d1 = mid, am - bm
+            else:
+                hi = mid
+    return None, True
+
+
 def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, blocked: list[dict],
                 budget: Budget | None = None) -> tuple[PlanStart | None, list[dict]]:
     """Other grasps for the objects the layout blocks under ``plan``'s grasps (``blocked``: entries of
@@ -388,14 +450,17 @@ def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     (:func:`_holder`) about the fingers' axis, none and :data:`GRASP_ROLLS` (the smallest first). They are
     checked in that order (:func:`turn_check`) until one keeps the hand clear at the object's contact runs,
     and, where it turns a grasp, also at those of the other objects acted on with the same grasp (each at
-    its turn in ``plan``). With ``budget``, no grasp is checked once it is spent.
+    its turn in ``plan``). Where no grasp of the grid does, the rolls between two neighbouring rolls of
+    the grid at which the object and those others trade places (one clear, the other blocked) are
+    searched (:func:`_roll_between`): a grasp that leans just enough away from the obstacle at the pick
+    and not yet into it at the placement. With ``budget``, no grasp is checked once it is spent.
 
     Returns ``(start, still)``: ``start``, the plan with the freed objects' grasps and its warm start
     (``(plan, Q0, ok)``, :func:`warm_start_score`), or None where no object was freed; ``still``, the
     entries of ``blocked`` that no grasp freed, each with ``grasps`` (``turn_rad``, ``roll_rad``,
-    ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``, and ``blocks``, the other
-    object whose contact runs a grasp that clears this one leaves blocked: every grasp checked) and
-    ``complete`` (whether every grasp was checked before the budget ran out)."""
+    ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``, ``between`` (a roll off
+    the grid), and ``blocks``, the other object whose contact runs a grasp that clears this one leaves
+    blocked) and ``complete`` (whether every grasp was checked before the budget ran out)."""
     specs = {o.name: o.spec for o in problem.scene.objects}
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}  # a plan keeps only turns other than 0
     rolls = dict(plan.grasp_roll)
@@ -405,28 +470,59 @@ def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
         name = b["object"]
         holder = _holder(problem, name)
         cands = symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])
-        tried, found, complete = [], None, True
+        others = [o for o in contact if o != name and _holder(problem, o) == holder] if holder is not None else []
+        tried: list[dict] = []
+        memo: dict[float, tuple[float, str | None]] = {}
+
+        def turned(r):
+            return {k: v for k, v in dict(rolls, **({holder: r} if holder else {})).items() if v}
+
+        def others_at(r):
+            """The smallest hand margin of ``others`` under the holder's roll ``r``, and the first blocked."""
+            if r not in memo:
+                ms = [(_margin(turn_check(problem, kin, o, turns.get(o, 0.0), sp, turned(r))), o) for o in others]
+                memo[r] = (min((m for m, _ in ms), default=math.inf),
+                           next((o for m, o in ms if m < -HAND_BLOCK_TOL), None))
+            return memo[r]
+
+        def check(a, r, between=False):
+            c = turn_check(problem, kin, name, a, sp, turned(r))
+            tried.append({"turn_rad": float(a), "roll_rad": float(r), "trackable": c.trackable,
+                          "hand_margin_m": c.hand_margin if c.trackable else None, "against": c.against})
+            if between:
+                tried[-1]["between"] = True
+            return c
+
+        found, complete, grid = None, True, {a: {} for a in cands}
         for r in ((0.0,) + GRASP_ROLLS) if holder is not None else (0.0,):
-            rl = {k: v for k, v in dict(rolls, **({holder: r} if holder else {})).items() if v}
             for a in cands:
                 if budget is not None and budget.spent():
                     complete = False
                     break
-                c = turn_check(problem, kin, name, a, sp, rl)
-                tried.append({"turn_rad": float(a), "roll_rad": float(r), "trackable": c.trackable,
-                              "hand_margin_m": c.hand_margin if c.trackable else None, "against": c.against})
+                c = check(a, r)
+                grid[a][r] = _margin(c)
                 if not _clear(c):
                     continue
-                if rl != {k: v for k, v in rolls.items() if v}:  # a turned grasp: the others it places stay clear
-                    others = [o for o in contact if o != name and _holder(problem, o) == holder]
-                    bad = next((o for o in others
-                                if not _clear(turn_check(problem, kin, o, turns.get(o, 0.0), sp, rl))), None)
+                if turned(r) != {k: v for k, v in rolls.items() if v}:  # a turned grasp: the others it places clear
+                    bad = others_at(r)[1]
                     if bad is not None:
                         tried[-1]["blocks"] = bad
                         continue
-                found = (a, rl)
+                found = (a, turned(r))
                 break
             if found is not None or not complete:
+                break
+        for a in cands if found is None and complete and others else ():
+            def own(r, a=a):
+                c = check(a, r, between=True)
+                if _clear(c) and others_at(r)[1] is not None:
+                    tried[-1]["blocks"] = others_at(r)[1]
+                return _margin(c)
+
+            r, complete = _roll_between(own, lambda r: others_at(r)[0], grid[a], budget)
+            if r is not None:
+                found = (a, turned(r))
+            if r is not None or not complete:
                 break
         if found is None:
             still.append(dict(b, grasps=tried, complete=complete))
