@@ -6,13 +6,16 @@ draws ``--n`` new demonstrations per task and scenario from the generator (``see
 ``index`` 0..n-1; the image is not rendered, it does not change the states or the labels), runs the network
 once per demonstration and decodes its frame probabilities with each decoder of :data:`DECODERS`:
 ``grammar`` (the grammar-constrained Viterbi without the hand, one minimum of 4 frames), ``+hand`` (with
-the hand's state), ``+dur`` (with the minimum per therblig) and ``grammar+hand+dur`` (both: the default of
-:func:`~tbbf_planner.segmentation.postprocess.clean_labels`). Per task and decoder
+the hand's state), ``+dur`` (with the minimum per therblig), ``grammar+hand+dur`` (both) and
+``grammar+hand+dur+contact`` (also charging every state but Use on the frames where the wrist force
+shows a press: what :func:`~tbbf_planner.segmentation.inference.segment` decodes with). Per task and decoder
 it reports frame accuracy (= weighted recall, the paper's "recall"), the segmental edit score and F1@50,
 the boundary error (frames, :func:`~tbbf_planner.segmentation.metrics.boundary_errors`: the mean over all
 true boundaries, a missed one counting as the demonstration's length; the mean over the boundaries found;
 the number missed) and the hand-state violations (:mod:`tbbf_planner.segmentation.hand`): the number of forbidden segments and of
-demonstrations with at least one. Writes ``OUT/decoders.csv`` (one row per task × decoder, plus the
+demonstrations with at least one; and the Use steps (:func:`use_errors`): a true Use overlapped by two or
+more predicted Uses (split), a predicted Use overlapping two or more true Uses (merged), and the
+demonstrations whose number of predicted Uses differs from the truth's. Writes ``OUT/decoders.csv`` (one row per task × decoder, plus the
 rows ``training``, ``novel`` and ``all``) and ``OUT/decoders.md``.
 """
 
@@ -35,9 +38,10 @@ DECODERS: dict[str, dict] = {
     "grammar+hand": {"hand": True, "min_frames": MIN_FRAMES},
     "grammar+dur": {"hand": False, "min_frames": MIN_FRAMES_BY_THERBLIG},
     "grammar+hand+dur": {"hand": True, "min_frames": MIN_FRAMES_BY_THERBLIG},
+    "grammar+hand+dur+contact": {"hand": True, "min_frames": MIN_FRAMES_BY_THERBLIG, "contact": True},
 }
 COLUMNS = ("frame_acc", "recall_w", "edit", "f1_50", "boundary_err", "boundary_err_found", "boundary_missed",
-           "hand_violations", "hand_demos")
+           "hand_violations", "hand_demos", "use_split", "use_merged", "use_count_wrong")
 
 
 def draw(tasks, scenarios, seed: int, n: int) -> list[tuple[str, str, int, object]]:
@@ -60,6 +64,30 @@ def draw(tasks, scenarios, seed: int, n: int) -> list[tuple[str, str, int, objec
     return out
 
 
+#: Frames of overlap for a predicted Use to count as covering a true one (:func:`use_errors`).
+USE_OVERLAP = 4
+
+
+def use_errors(truth, pred, overlap: int = USE_OVERLAP) -> tuple[int, int, bool]:
+    """``(split, merged, count_wrong)`` of the Use steps of ``pred`` against ``truth`` (labels ``(n,)``): the
+    true Uses that two or more predicted Uses overlap by ``overlap`` frames or more, the predicted Uses that
+    overlap two or more true Uses so, and whether the numbers of Uses differ."""
+    from tbbf_planner.segmentation.postprocess import labels_to_clean_segments
+    from tbbf_planner.therbligs import Therblig
+
+    def uses(lab):
+        return [(s.start, s.stop) for s in labels_to_clean_segments(lab) if s.therblig is Therblig.USE]
+
+    tu, pu = uses(truth), uses(pred)
+
+    def over(a, b):
+        return min(a[1], b[1]) - max(a[0], b[0]) >= overlap
+
+    split = sum(sum(over(t, p) for p in pu) >= 2 for t in tu)
+    merged = sum(sum(over(t, p) for t in tu) >= 2 for p in pu)
+    return split, merged, len(tu) != len(pu)
+
+
 def _scores(ys, probs, preds, tasks) -> dict[str, float]:
     from tbbf_planner.segmentation.hand import hand_violations
     from tbbf_planner.segmentation.metrics import boundary_errors, evaluate
@@ -68,15 +96,18 @@ def _scores(ys, probs, preds, tasks) -> dict[str, float]:
     acc = 100 * float(np.mean(np.concatenate([a == b for a, b in zip(ys, preds)])))
     errs = [(e, e >= y.size) for y, p in zip(ys, preds) for e in boundary_errors(y, p)]
     found = [e for e, miss in errs if not miss]
+    uses = np.array([use_errors(y, p) for y, p in zip(ys, preds)], dtype=np.int64).reshape(-1, 3)
     return {"frame_acc": acc, "recall_w": s.recall_w, "edit": s.edit, "f1_50": s.f1_50,
             "boundary_err": s.boundary_err, "boundary_err_found": float(np.mean(found)) if found else float("nan"),
             "boundary_missed": sum(miss for _, miss in errs), "hand_violations": s.hand_violations,
-            "hand_demos": sum(bool(hand_violations(p)) for p in preds), "n_demos": len(ys)}
+            "hand_demos": sum(bool(hand_violations(p)) for p in preds), "use_split": int(uses[:, 0].sum()),
+            "use_merged": int(uses[:, 1].sum()), "use_count_wrong": int(uses[:, 2].sum()), "n_demos": len(ys)}
 
 
 def compare(demos, model=None) -> list[dict]:
     """One row per (task or group, decoder) for ``demos`` from :func:`draw` (``model``: the default)."""
     from tbbf_planner.data.tasks import NOVEL_TASKS
+    from tbbf_planner.demo import FORCE_E
     from tbbf_planner.segmentation.data import item_from_demo
     from tbbf_planner.segmentation.inference import load_default_model
     from tbbf_planner.segmentation.postprocess import clean_labels
@@ -91,7 +122,10 @@ def compare(demos, model=None) -> list[dict]:
     rows = []
     for name, kw in DECODERS.items():
         t0 = time.perf_counter()
-        preds = [clean_labels(p, model.grammar, **kw) for p in probs]
+        kw = dict(kw)
+        contact = kw.pop("contact", False)
+        preds = [clean_labels(p, model.grammar, **kw, force=d.states[:, FORCE_E] if contact else None)
+                 for p, (*_, d) in zip(probs, demos)]
         ms = 1e3 * (time.perf_counter() - t0) / max(len(preds), 1)
         for g, idx in groups.items():
             if idx:
@@ -156,7 +190,9 @@ def main(argv=None) -> int:
               f"{' / '.join(DECODERS)}. frame_acc = recall_w (%, equal by definition); edit, f1_50 (%); boundary_err "
               f"(frames, mean, a missed boundary counts 600), boundary_err_found (frames, mean over the found ones), "
               f"boundary_missed (count); "
-              f"hand_violations (forbidden segments); hand_demos (demonstrations with one or more).\n\n"
+              f"hand_violations (forbidden segments); hand_demos (demonstrations with one or more); "
+              f"use_split, use_merged (true Uses split by / predicted Uses merging two or more), use_count_wrong "
+              f"(demonstrations with a wrong number of Uses).\n\n"
               f"Machine: {describe_machine(f'torch {torch.__version__}, {args.threads} thread')}.")
     md = write(rows, out, header)
     logger.info("wrote %s", md)

@@ -25,6 +25,20 @@ state forbids (a Grasp while holding, a Transport Loaded with an empty hand, ...
 segment the replay goes on as if it had happened (a Grasp leaves the hand holding, a Release empty, a
 Transport Loaded holding), so one mistake is counted once. The decoder (:mod:`tbbf_planner.segmentation.postprocess`) uses the same
 table to exclude such sequences.
+
+**A press is a Use.** Transport Empty and Transport Loaded move the hand (and what it holds) through
+free space, Rest and Delay wait, and a Grasp or a Release touches only for the moment the fingers
+close or open; a contact force held at the wrist is a Use pressing its object. :func:`contact_frames`
+finds the frames whose wrist force stands out from the force's free-motion level: that level is a
+running median of the force (:data:`CONTACT_HALF_WINDOW` frames either side, wide enough that a press
+of up to that many frames does not move it, and a median keeps the step of a payload's weight taken up
+at a Grasp or put down at a Release where it is), so the held payload's weight and the sensor's slow
+drift drop out; a frame is in contact when its deviation from that level exceeds
+:data:`CONTACT_SIGMAS` times the demonstration's own force noise (a robust standard deviation, 1.4826 x
+the median absolute deviation over all frames and axes). No threshold is per task.
+:func:`press_frames` keeps the contact episodes longer than :data:`PRESS_MIN_FRAMES` (a touch that
+outlasts the shortest therblig is a step of its own, not the end of a Grasp or Release); the decoder
+charges every state but Use on them (:data:`~tbbf_planner.segmentation.postprocess.CONTACT_COST`).
 """
 
 from __future__ import annotations
@@ -37,7 +51,7 @@ from tbbf_planner.errors import ValidationError
 from tbbf_planner.therbligs import NUM_THERBLIGS, Therblig
 
 __all__ = ["EMPTY", "HOLDING", "HAND_STATES", "REQUIRES", "EFFECT", "allowed_in", "after", "initial_states",
-           "HandViolation", "hand_violations"]
+           "HandViolation", "hand_violations", "contact_frames", "press_frames"]
 
 EMPTY, HOLDING = 0, 1
 #: The hand states' names, indexed by :data:`EMPTY` / :data:`HOLDING`.
@@ -53,6 +67,18 @@ REQUIRES: dict[Therblig, int] = {
 }
 #: The hand state a therblig leaves (absent: unchanged).
 EFFECT: dict[Therblig, int] = {Therblig.GRASP: HOLDING, Therblig.RELEASE: EMPTY}
+#: A contact episode of more than this many frames is a press (4 frames: the shortest therblig the
+#: generator's annotator produces, ``postprocess.MIN_FRAMES``).
+PRESS_MIN_FRAMES = 4
+#: Half-width (frames) of the running median giving the wrist force's free-motion level: 1 s at 10 Hz,
+#: longer than a press the generator's tasks hold (under 1 s), shorter than the sensor's drift.
+CONTACT_HALF_WINDOW = 10
+#: A frame is in contact when its force deviates from the free-motion level by more than this many times
+#: the demonstration's force noise (per axis; the deviation's norm of pure noise exceeds 5 sigma on about
+#: one frame in 60 000).
+CONTACT_SIGMAS = 5.0
+#: Floor of the noise estimate, N: a noiseless force (a synthetic test signal) still has a threshold.
+CONTACT_NOISE_FLOOR = 1e-3
 
 
 def allowed_in(therblig: int, hand: int) -> bool:
@@ -115,3 +141,32 @@ def hand_violations(labels, initial_hand: str | None = "empty") -> list[HandViol
         if best is None or len(found) < len(best):
             best = found
     return best
+
+
+def contact_frames(force, half_window: int = CONTACT_HALF_WINDOW, sigmas: float = CONTACT_SIGMAS) -> np.ndarray:
+    """``(n,)`` bool: the frames where the wrist ``force`` ``(n, 3)`` (N) deviates from its free-motion
+    level by more than ``sigmas`` times its noise (module docstring)."""
+    from scipy.ndimage import median_filter
+
+    f = np.asarray(force, dtype=np.float64)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValidationError(f"force has shape {f.shape}", field="force", expected="a (n, 3) wrist force, N")
+    if not np.all(np.isfinite(f)):
+        raise ValidationError("the wrist force is not finite", field="force",
+                              frame=int(np.flatnonzero(~np.isfinite(f).all(axis=1))[0]), expected="finite values, N")
+    if f.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    d = f - median_filter(f, size=(2 * int(half_window) + 1, 1), mode="nearest")
+    noise = max(1.4826 * float(np.median(np.abs(d))), CONTACT_NOISE_FLOOR)
+    return np.linalg.norm(d, axis=1) > float(sigmas) * noise
+
+
+def press_frames(force, min_frames: int = PRESS_MIN_FRAMES) -> np.ndarray:
+    """``(n,)`` bool: the frames of the contact episodes (:func:`contact_frames`) longer than ``min_frames``."""
+    c = contact_frames(force)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], c.astype(np.int8), [0]])))
+    out = np.zeros_like(c)
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b - a > int(min_frames):
+            out[a:b] = True
+    return out

@@ -32,6 +32,14 @@ Two documented steps, both deterministic:
    a short first segment afterwards could start the recording in a hand state it forbids), unless the
    recording is shorter than any such sequence. ``hand=False`` is the grammar-only decoder, whose
    first and last segments may be shorter (a recording may cut them).
+   With the wrist force (``force=``, the demonstration's ``(n, 3)`` force in the TCP frame) the
+   emissions carry one more piece of evidence: on each frame of a press, a contact episode longer than
+   4 frames where the force stands out from its free-motion level
+   (:func:`~tbbf_planner.segmentation.hand.press_frames`: a running median, and a threshold of 5 times
+   the demonstration's own force noise), every state but Use is charged ``contact_cost`` nats
+   (:data:`CONTACT_COST`): a transport presses on nothing, and a Grasp or a Release touches only while
+   the fingers close or open. The charge is finite, so the network's evidence over the neighbouring
+   frames still counts.
 2. **Minimum duration, cut ends.** Any segment still shorter than its minimum is absorbed into the
    neighbour whose class has the higher mean probability over it, provided the absorption does not
    add a hand-state violation (with ``hand=True``); a short segment no neighbour can absorb so stays.
@@ -44,10 +52,11 @@ from __future__ import annotations
 import numpy as np
 
 from tbbf_planner.errors import ValidationError
-from tbbf_planner.segmentation.hand import after, allowed_in, hand_violations, initial_states
+from tbbf_planner.segmentation.hand import after, allowed_in, hand_violations, initial_states, press_frames
 from tbbf_planner.therbligs import NUM_THERBLIGS, Segment, Therblig
 
-__all__ = ["grammar_from_labels", "viterbi_smooth", "enforce_min_duration", "clean_labels", "labels_to_clean_segments"]
+__all__ = ["grammar_from_labels", "viterbi_smooth", "enforce_min_duration", "contact_weighted", "clean_labels",
+           "labels_to_clean_segments"]
 
 SWITCH_COST = 4.0
 GRAMMAR_COST = 20.0
@@ -61,6 +70,8 @@ MIN_FRAMES_BY_THERBLIG = (4, 18, 4, 10, 22, 9, 10)
 #: The decoder's default: the hand's state is part of it (module docstring).
 HAND = True
 INITIAL_HAND = "empty"
+#: Nats charged to every state but Use on a frame of a press (module docstring).
+CONTACT_COST = 8.0
 
 
 def grammar_from_labels(label_seqs) -> np.ndarray:
@@ -236,11 +247,29 @@ def enforce_min_duration(labels: np.ndarray, prob: np.ndarray, min_frames: int =
             kept.add(int(s))
 
 
+def contact_weighted(prob: np.ndarray, force, contact_cost: float = CONTACT_COST) -> np.ndarray:
+    """``prob`` ``(n, 7)`` with every state's probability but Use's scaled by ``exp(-contact_cost)`` on the
+    frames where the wrist ``force`` ``(n, 3)`` shows a press (module docstring); rows are not renormalised
+    (the decoder compares states within a frame)."""
+    p = np.asarray(prob, dtype=np.float64)
+    contact = press_frames(force)
+    if contact.shape[0] != p.shape[0]:
+        raise ValidationError(f"force has {contact.shape[0]} frames, the probabilities {p.shape[0]}", field="force",
+                              expected="one wrist force per frame")
+    out = p.copy()
+    out[np.ix_(contact, [int(t) for t in Therblig if t is not Therblig.USE])] *= np.exp(-float(contact_cost))
+    return out
+
+
 def clean_labels(prob: np.ndarray, allowed: np.ndarray | None = None, switch_cost: float = SWITCH_COST,
                  min_frames=MIN_FRAMES_BY_THERBLIG, *, hand: bool = HAND,
-                 initial_hand: str | None = INITIAL_HAND) -> np.ndarray:
+                 initial_hand: str | None = INITIAL_HAND, force=None,
+                 contact_cost: float = CONTACT_COST) -> np.ndarray:
     """Clean per-frame labels ``(n,)`` from frame probabilities ``(n, 7)`` (``allowed``: the grammar;
-    ``hand``: decode with the hand's state, starting in ``initial_hand``; module docstring)."""
+    ``hand``: decode with the hand's state, starting in ``initial_hand``; ``force``: the wrist force
+    ``(n, 3)``, whose press frames charge every state but Use ``contact_cost`` nats; module docstring)."""
+    if force is not None:
+        prob = contact_weighted(prob, force, contact_cost)
     lab = viterbi_smooth(prob, switch_cost, allowed, min_frames=min_frames, hand=hand, initial_hand=initial_hand)
     return enforce_min_duration(lab, prob, min_frames, hand=hand, initial_hand=initial_hand)
 
