@@ -21,7 +21,7 @@ from tbbf_planner.transfer.retarget import Plan, build_plan
 if TYPE_CHECKING:
     from tbbf_planner.transfer.problem import TransferProblem
 
-__all__ = ["LIFT_MARGIN", "MAX_LIFT", "REFINE_ROUNDS", "Refinement", "refine_knots", "unrefinable_chord"]
+__all__ = ["LIFT_MARGIN", "LIFT_PROGRESS", "MAX_LIFT", "REFINE_ROUNDS", "Refinement", "refine_knots", "unrefinable_chord"]
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +34,10 @@ LIFT_MARGIN = 0.25
 #: share of the clearance that the lifts of one row may add up to; a chord still short after that is
 #: left as it is (:func:`unrefinable_chord`)
 MAX_LIFT = 2.0
+#: m, how much a lift round must raise the worst stuck chord's clearance for another lift round to be
+#: tried (a lift of rows the plan does not constrain there, e.g. a held object at a transport's end knot,
+#: moves nothing, and each round is a solve)
+LIFT_PROGRESS = 1e-3
 
 
 class Refinement(NamedTuple):
@@ -81,6 +85,7 @@ def refine_knots(problem: TransferProblem, plan: Plan, families: list[Family], s
     triplets: list[tuple[int, int, int]] = [tuple(int(plan.frames[k]) for k in t) for t in plan.ties]
     lifts = dict(plan.lifts)
     gaps = interval_clearance(plan, sp, res.Q, clearance, max_step=clearance)
+    lifted_at = None  # the worst stuck chord's clearance when the last lift round started
     for round_ in range(REFINE_ROUNDS):
         if not report.satisfied or (budget is not None and budget.spent()):
             break
@@ -89,9 +94,15 @@ def refine_knots(problem: TransferProblem, plan: Plan, families: list[Family], s
         new = [(int(f[k]), int(f[k] + f[k + 1]) // 2, int(f[k + 1])) for k in bad if f[k + 1] - f[k] >= 2]
         # lifts only once no knot is left to add (a path the knots alone clear stays as it was)
         stuck = [int(k) for k in bad if f[k + 1] - f[k] < 2 and gaps[k] < 0.0]
+        worst = float(min(gaps[k] for k in stuck)) if stuck else None
+        if not new and lifted_at is not None and worst is not None and worst < lifted_at + LIFT_PROGRESS:
+            log.info("knot refinement: the last lift raised the worst chord by under %.1f mm; no more lifts",
+                     LIFT_PROGRESS * 1e3)
+            break
         lifted = 0 if new else _lift_chords(plan, sp, res.Q, stuck, clearance, lifts)
         if not new and not lifted:
             break
+        lifted_at = worst if lifted else None
         log.info("knot refinement %d: %d interval(s) closer than %.3f m to an object (worst %.3f m); %d knot(s) "
                  "added, %d row(s) lifted", round_ + 1, bad.size, 0.5 * clearance, float(gaps.min()), len(new),
                  lifted)
