@@ -28,3 +28,33 @@ def _nlp_inputs(problem_file: str):
 def nlp_inputs():
     """:func:`_nlp_inputs`, for the fixtures that build an NLP of a bundled problem."""
     return _nlp_inputs
+
+
+def _captured_problem(case: Path):
+    """The transfer problem captured from an end-to-end trial in ``case`` (JSON): the generated
+    demonstration (regenerated from its generator spec), the predicted segments, the registered poses and
+    the perceived scene (its obstacle boxes)."""
+    import dataclasses
+    import json
+
+    import numpy as np
+
+    from tbbf_planner.scene import Scene
+    from tbbf_planner.therbligs import Segment
+    from tbbf_planner.transfer.problem import DemoSpec, _generated, make_problem
+
+    c = json.loads(case.read_text())
+    g = c["demo_generate"]
+    demo = _generated(g["task"], g["scenario"], g["seed"], g["index"], g["duration"])
+    segs = [Segment.from_dict(s) for s in c["segments"]]
+    base = make_problem(demo, {}, segments=segs)
+    return dataclasses.replace(
+        base, demo_spec=DemoSpec(file=None, generate=g), scene=Scene.from_json(json.dumps(c["scene"])),
+        X_WO_demo={k: np.array(v) for k, v in c["X_WO_demo"].items()},
+        X_WO_new={k: np.array(v) for k, v in c["X_WO_new"].items()}, perceived=True)
+
+
+@pytest.fixture(scope="session")
+def captured_problem():
+    """:func:`_captured_problem`, for the tests built on a problem captured from a trial."""
+    return _captured_problem

@@ -8,7 +8,6 @@ the hand sphere 2.9 mm into a perceived obstacle, and the solve used to spend it
 refinement and end as an iteration limit. The solve takes about 15-25 s of CPU."""
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -30,22 +29,9 @@ def sp():
 
 
 @pytest.fixture(scope="module")
-def problem():
-    """The captured problem: the generated demonstration, the predicted segments, the registered poses and
-    the perceived scene (its obstacle boxes)."""
-    from tbbf_planner.scene import Scene
-    from tbbf_planner.therbligs import Segment
-    from tbbf_planner.transfer.problem import DemoSpec, _generated, make_problem
-
-    c = json.loads(CASE.read_text())
-    g = c["demo_generate"]
-    demo = _generated(g["task"], g["scenario"], g["seed"], g["index"], g["duration"])
-    segs = [Segment.from_dict(s) for s in c["segments"]]
-    base = make_problem(demo, {}, segments=segs)
-    return dataclasses.replace(
-        base, demo_spec=DemoSpec(file=None, generate=g), scene=Scene.from_json(json.dumps(c["scene"])),
-        X_WO_demo={k: np.array(v) for k, v in c["X_WO_demo"].items()},
-        X_WO_new={k: np.array(v) for k, v in c["X_WO_new"].items()}, perceived=True)
+def problem(captured_problem):
+    """The captured problem (``conftest._captured_problem``)."""
+    return captured_problem(CASE)
 
 
 def test_lifts_raise_exactly_the_named_rows(problem, sp):

@@ -9,8 +9,6 @@ Taken from its other side, foam_block_a's grasp clears the pick at roll 0 but pu
 at the flip pad; at -0.15 rad it clears the flip pad but not the pick; near -0.11 rad it clears both.
 The file's tests take about 10-20 s of CPU."""
 
-import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -36,22 +34,9 @@ def sp():
 
 
 @pytest.fixture(scope="module")
-def problem():
-    """The captured problem: the generated demonstration, the predicted segments, the registered poses and
-    the perceived scene (its obstacle boxes)."""
-    from tbbf_planner.scene import Scene
-    from tbbf_planner.therbligs import Segment
-    from tbbf_planner.transfer.problem import DemoSpec, _generated, make_problem
-
-    c = json.loads(CASE.read_text())
-    g = c["demo_generate"]
-    demo = _generated(g["task"], g["scenario"], g["seed"], g["index"], g["duration"])
-    segs = [Segment.from_dict(s) for s in c["segments"]]
-    base = make_problem(demo, {}, segments=segs)
-    return dataclasses.replace(
-        base, demo_spec=DemoSpec(file=None, generate=g), scene=Scene.from_json(json.dumps(c["scene"])),
-        X_WO_demo={k: np.array(v) for k, v in c["X_WO_demo"].items()},
-        X_WO_new={k: np.array(v) for k, v in c["X_WO_new"].items()}, perceived=True)
+def problem(captured_problem):
+    """The captured problem (``conftest._captured_problem``)."""
+    return captured_problem(CASE)
 
 
 def _both(problem, sp, roll):
