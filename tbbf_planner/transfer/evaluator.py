@@ -3,7 +3,8 @@
 A :class:`~tbbf_planner.trajectory.JointPath` written by :func:`tbbf_planner.transfer.solve` records, in
 ``meta["plan"]``, what the solve chose beyond the problem file: the symmetry turn of every object, the
 grasps turned about the fingers' axis, the knots that knot refinement added (as demonstration-frame
-triplets) and which families the back-end optimised. :meth:`PlanEvaluator.from_path` rebuilds the plan
+triplets), the clearance rows it lifted (:attr:`~tbbf_planner.transfer.retarget.Plan.lifts`) and which
+families the back-end optimised. :meth:`PlanEvaluator.from_path` rebuilds the plan
 and its families from exactly those, so a later stage — the retiming's clearance check, the constraint
 report on the timed trajectory — evaluates the same constraints from the saved files alone, with no
 object of the solve's process crossing the stage boundary.
@@ -11,6 +12,7 @@ object of the solve's process crossing the stage boundary.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -40,13 +42,28 @@ def plan_meta(problem: TransferProblem, plan: Plan, expressed: dict[str, bool], 
             "symmetry_turns": {k: float(plan.symmetry_turn.get(k, 0.0)) for k in problem.X_WO_demo},
             "grasp_rolls": {k: float(v) for k, v in plan.grasp_roll.items()},
             "refine": [[int(plan.frames[k]) for k in tie] for tie in plan.ties],
+            "lifts": [[int(f), int(i), str(o), float(v)] for (f, i, o), v in sorted(plan.lifts.items())],
             "expressed": {k: bool(v) for k, v in expressed.items()}}
 
 
 def build_plan_from_meta(problem: TransferProblem, meta: dict[str, Any]) -> Plan:
-    """The plan a :func:`plan_meta` record describes."""
-    return build_plan(problem, dict(meta["symmetry_turns"]), [tuple(t) for t in meta["refine"]],
+    """The plan a :func:`plan_meta` record describes (a record without ``lifts``, written before they were
+    recorded, rebuilds a plan without lifts).
+
+    Raises:
+        ValidationError: a ``lifts`` entry is not ``[frame, sphere, object, m]``.
+    """
+    plan = build_plan(problem, dict(meta["symmetry_turns"]), [tuple(t) for t in meta["refine"]],
                       rolls=dict(meta["grasp_rolls"]))
+    lifts = {}
+    for j, row in enumerate(meta.get("lifts", [])):
+        try:
+            f, i, o, v = row
+            lifts[(int(f), int(i), str(o))] = float(v)
+        except (TypeError, ValueError) as e:
+            raise ValidationError(f"lifts[{j}] is {row!r}", field=f"meta.plan.lifts[{j}]",
+                                  expected="[demonstration frame, sphere index, object name, lift in m]") from e
+    return dataclasses.replace(plan, lifts=lifts) if lifts else plan
 
 
 @dataclass(frozen=True, eq=False)

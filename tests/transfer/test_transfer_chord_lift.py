@@ -8,13 +8,15 @@ the hand sphere 2.9 mm into a perceived obstacle, and the solve used to spend it
 refinement and end as an iteration limit. The solve takes about 15-25 s of CPU."""
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tbbf_planner.transfer.clearance import TABLE, ObjectClearance, TableClearance, chord_shortfalls, sample_clearance
-from tbbf_planner.transfer.evaluator import build_plan_from_meta
+from tbbf_planner.errors import ValidationError
+from tbbf_planner.transfer.evaluator import build_plan_from_meta, plan_meta
 from tbbf_planner.transfer.family import evaluate_numeric
 from tbbf_planner.transfer.kinematics import symbolic_panda
 from tbbf_planner.transfer.refine import unrefinable_chord
@@ -56,6 +58,20 @@ def test_lifts_raise_exactly_the_named_rows(problem, sp):
         np.testing.assert_array_equal(r1.lb[~hit], r0.lb[~hit])
 
 
+def test_the_plan_record_keeps_the_lifts(problem, sp):
+    """A plan's lifts survive its record (:func:`plan_meta` -> :func:`build_plan_from_meta`), so a later
+    stage checks the same, lifted, bounds; a record without lifts rebuilds none; a malformed entry is named."""
+    plan = build_plan(problem)
+    hand = [i for i, s in enumerate(sp.sphere_list) if s.link == "panda_hand"][0]
+    lifts = {(int(plan.frames[3]), hand, TABLE): 0.002, (int(plan.frames[4]), hand, "obstacle_1"): 0.001}
+    meta = plan_meta(problem, dataclasses.replace(plan, lifts=lifts), {}, "casadi")
+    meta = json.loads(json.dumps(meta))
+    assert build_plan_from_meta(problem, meta).lifts == lifts
+    assert build_plan_from_meta(problem, {k: v for k, v in meta.items() if k != "lifts"}).lifts == {}
+    with pytest.raises(ValidationError, match=r"lifts\[0\]"):
+        build_plan_from_meta(problem, dict(meta, lifts=[[3, hand, "table"]]))
+
+
 def test_a_chord_between_adjacent_frames_is_lifted_out_of_the_obstacle(problem, sp):
     """The captured problem solves, and its final path clears every object and the table along every
     Transport chord, sampled every 2 % of the chord (the refinement's own check samples by sphere travel);
@@ -81,6 +97,8 @@ def test_a_chord_between_adjacent_frames_is_lifted_out_of_the_obstacle(problem, 
     k = int(np.searchsorted(plan.frames, 350))
     assert plan.frames[k] == 350 and plan.frames[k + 1] == 351
     assert not chord_shortfalls(plan, sp, Q, k, problem.limits.clearance, 0.0)
+    # the rebuilt plan is the one solved: it carries the lifts of those two knots
+    assert {f for (f, _, _) in plan.lifts} >= {350, 351}, plan.lifts
 
 
 def test_a_chord_that_cannot_be_lifted_is_named_in_the_verdict(problem, monkeypatch):
