@@ -67,8 +67,9 @@ def register_demonstration(demo, new: SceneImage, *, backend: MaskBackend | None
     """Register ``demo``'s Grasp / Use / Release objects in ``new`` (:func:`register_views`).
 
     ``corrector``: LAP-VC, the correction of the keyframe prompts before they select objects
-    (:mod:`~tbbf_planner.perception.correct`): ``"local"`` (default, the convex alignment), ``"llm"`` (the
-    vision-LLM interface: a named error, no model offline), a :class:`~tbbf_planner.perception.correct.Corrector`,
+    (:mod:`~tbbf_planner.perception.correct`): ``"local"`` (default, the convex alignment), ``"llm"`` (a
+    vision LLM behind an OpenAI-compatible endpoint, configured by ``TBBF_LLM_*`` environment variables:
+    :mod:`~tbbf_planner.perception.llm_corrector`; none is reachable offline), a :class:`~tbbf_planner.perception.correct.Corrector`,
     or None (the prompts as projected). The Use keyframes' wrist forces go with the prompts, so a contact
     shows an object's height where the view has no depth.
 

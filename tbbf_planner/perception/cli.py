@@ -69,8 +69,9 @@ def register(sub) -> None:
     p.add_argument("new_image", metavar="NEW_IMAGE", help="a new-scene image .npz (or an RGB PNG with _depth.png)")
     p.add_argument("-o", "--output", required=True, metavar="OUT/")
     p.add_argument("--corrector", choices=("local", "llm", "none"), default="local",
-                   help="LAP-VC on the keyframe prompts: local (convex alignment, default), llm (needs a model: "
-                        "none offline), none")
+                   help="LAP-VC on the keyframe prompts: local (convex alignment, default), llm (a vision LLM behind "
+                        "an OpenAI-compatible endpoint: TBBF_LLM_ENDPOINT, TBBF_LLM_MODEL, optional "
+                        "TBBF_LLM_PROMPT_FILE; none is reachable offline), none")
     p.add_argument("--masks", choices=BACKENDS, default=DEFAULT_BACKEND,
                    help="mask backend: classical (depth and colour, default) or yolo (the trained segmenter, "
                         "weights in models/perception/)")

@@ -32,8 +32,9 @@ Use and Release keyframes carry no axis term (a tool's tip, not the hand, is on 
 ``ALIGN_RADIUS``, 12 mm, on the plane of the object's top face) around the point whose pixels fall on the
 object's top-face mask. 1.0: the whole disc lies on the object's top face; 0: it misses the object.
 
-:class:`LLMCorrector` is the interface of a vision-LLM backend (an OpenAI-compatible endpoint, a model and
-a prompt file); no model can be reached offline, so it raises a named error and never answers.
+:class:`~tbbf_planner.perception.llm_corrector.LLMCorrector` is the optional vision-LLM backend (an
+OpenAI-compatible endpoint, a model and a prompt file from the configuration); none is reachable from this
+project's machines, so it is never the default.
 """
 
 from __future__ import annotations
@@ -47,14 +48,12 @@ from typing import Protocol
 import numpy as np
 
 from tbbf_planner.camera import project_points
-from tbbf_planner.errors import ModelError
 from tbbf_planner.perception.prompts import Prompt
 from tbbf_planner.therbligs import Therblig
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["ALIGN_RADIUS", "Correction", "Corrector", "LocalCorrector", "LLMCorrector", "alignment_score",
-           "make_corrector"]
+__all__ = ["ALIGN_RADIUS", "Correction", "Corrector", "LocalCorrector", "alignment_score", "make_corrector"]
 
 #: m: radius of the fingertip disc of the alignment score
 ALIGN_RADIUS = 0.012
@@ -295,32 +294,17 @@ class LocalCorrector:
                           (float(qc[0]), float(qc[1])), len(support), status, self.name, seconds, obj)
 
 
-@dataclass
-class LLMCorrector:
-    """A vision-LLM corrector (the paper's GPT-4 LAP-VC): an OpenAI-compatible ``endpoint``, a ``model``
-    and a ``prompt_file`` that tells it to return corrected points for the predicted ones and the image.
-
-    No such model can be reached from this project's machines and none ships with it, so :meth:`correct`
-    raises :class:`~tbbf_planner.errors.ModelError`; it never returns points it did not get from a model."""
-
-    endpoint: str | None = None
-    model: str | None = None
-    prompt_file: str | None = None
-    name: str = "llm"
-
-    def correct(self, prompts: list[Prompt], seg) -> Correction:
-        raise ModelError("no vision-LLM is available offline for LAP-VC (backend 'llm')", field="corrector",
-                         expected="an OpenAI-compatible endpoint, a vision model and a prompt file in the "
-                                  "configuration, reachable from this machine; or backend 'local'")
-
-
 def make_corrector(backend: str = "local", **kw) -> Corrector:
-    """``"local"``: :class:`LocalCorrector`; ``"llm"``: raises :class:`~tbbf_planner.errors.ModelError`
-    (:class:`LLMCorrector`: no model offline)."""
+    """``"local"``: :class:`LocalCorrector`; ``"llm"``: the vision-LLM backend
+    (:class:`~tbbf_planner.perception.llm_corrector.LLMCorrector`), configured by ``kw`` and the
+    environment (:func:`~tbbf_planner.perception.llm_corrector.llm_corrector_from_env`; a
+    :class:`~tbbf_planner.errors.ModelError` names what is missing)."""
     if backend == "local":
         return LocalCorrector(**kw)
-    if backend == "llm":  # the interface exists; a model does not
-        return LLMCorrector(**kw).correct([], None)
+    if backend == "llm":
+        from tbbf_planner.perception.llm_corrector import llm_corrector_from_env
+
+        return llm_corrector_from_env(**kw)
     from tbbf_planner.errors import ValidationError
 
     raise ValidationError(f"unknown corrector backend {backend!r}", field="corrector", expected="'local' or 'llm'")

@@ -1,13 +1,13 @@
 """LAP-VC: the convex prompt corrector on a rendered scene with known answers, its record in the
-registration, the shift it undoes, the alignment score and the LLM interface that cannot answer offline."""
+registration, the shift it undoes, and the alignment score (the vision-LLM backend: test_perc_llm_corrector.py)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from tbbf_planner.errors import ModelError, ValidationError
-from tbbf_planner.perception.correct import LLMCorrector, LocalCorrector, alignment_score, make_corrector
+from tbbf_planner.errors import ValidationError
+from tbbf_planner.perception.correct import LocalCorrector, alignment_score, make_corrector
 from tbbf_planner.perception.prompts import Prompt
 from tbbf_planner.perception.register import register_views
 from tbbf_planner.perception.segment import ClassicalBackend
@@ -111,12 +111,7 @@ def test_registration_records_the_correction_and_can_undo_the_shift(demo_scene, 
         assert math.hypot(u.demo_pose.x - (o.demo_pose.x - t[0]), u.demo_pose.y - (o.demo_pose.y - t[1])) < 0.002
 
 
-def test_llm_backend_is_an_interface_only(demo_seg, demo_scene):
-    with pytest.raises(ModelError) as ei:
-        make_corrector("llm")
-    assert "offline" in ei.value.message and "endpoint" in ei.value.expected
-    with pytest.raises(ModelError):
-        LLMCorrector(endpoint="http://localhost:1", model="m").correct(_prompts(demo_scene), demo_seg)
+def test_make_corrector_names_an_unknown_backend():
     with pytest.raises(ValidationError) as ei:
         make_corrector("gpt")
     assert ei.value.field == "corrector"
