@@ -76,8 +76,33 @@ def _rigid(X: np.ndarray):
     return RigidTransform(RotationMatrix(np.asarray(X[:3, :3], float)), np.asarray(X[:3, 3], float))
 
 
+_TRITON_CHECKED = False
+
+
+def _load_triton_first() -> None:
+    """Import Triton, if it is installed, before VTK's OpenGL is loaded.
+
+    Triton (installed with the CUDA builds of torch) carries its own LLVM; imported after VTK has loaded
+    the OpenGL driver (Mesa's llvmpipe, which loads the system's LLVM), it crashes the process with a
+    segmentation fault, and torch imports it lazily (``torch._dynamo``, on a first optimiser) long after
+    a render. Imported first, both work."""
+    global _TRITON_CHECKED
+    if _TRITON_CHECKED:
+        return
+    _TRITON_CHECKED = True
+    import importlib.util
+
+    if importlib.util.find_spec("triton") is None:
+        return
+    try:
+        import triton  # noqa: F401 - loaded for its side effect (its LLVM first)
+    except Exception as exc:  # noqa: BLE001 - a Triton that cannot load is not this renderer's concern
+        logger.debug("triton could not be imported before the renderer (%s)", exc)
+
+
 def _build(scene: Scene, light: Lighting, only: int | None = None):
     """``(diagram, scene_graph, camera cores)`` of ``scene`` (only object ``only``, 1-based, if given)."""
+    _load_triton_first()
     from pydrake.geometry import (Box, Cylinder, GeometryInstance, LightParameter, MakePhongIllustrationProperties,
                                   MakeRenderEngineVtk, PerceptionProperties, RenderEngineVtkParams, RenderLabel, Rgba,
                                   SceneGraph)

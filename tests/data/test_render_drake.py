@@ -59,3 +59,20 @@ def test_a_new_scene_image_by_either_renderer(shots):
     with pytest.raises(ValidationError) as ei:
         render_with("blender", scene)
     assert ei.value.field == "renderer"
+
+
+def test_torch_compiles_after_a_render():
+    """A render, then torch's first optimiser (which imports torch._dynamo and with it Triton, where the
+    CUDA build of torch installed it), in one process: no crash (Triton's LLVM loaded after Mesa's crashed
+    the process). Run in a subprocess so a crash fails this test, not the session."""
+    import subprocess
+    import sys
+
+    code = ("from tbbf_planner.data.generator import generate_demonstration\n"
+            "from tbbf_planner.data.render_drake import render_drake\n"
+            "render_drake(generate_demonstration('paper_stamping', 'sim', 0).scene_obj())\n"
+            "import torch\n"
+            "torch.optim.Adam(torch.nn.Linear(2, 1).parameters())\n"
+            "print('ok')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), (r.returncode, r.stderr[-2000:])
