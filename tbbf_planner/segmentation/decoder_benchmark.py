@@ -8,7 +8,9 @@ once per demonstration and decodes its frame probabilities with each decoder of 
 ``grammar`` (the grammar-constrained Viterbi without the hand, one minimum of 4 frames), ``+hand`` (with
 the hand's state), ``+dur`` (with the minimum per therblig), ``grammar+hand+dur`` (both) and
 ``grammar+hand+dur+contact`` (also charging every state but Use on the frames where the wrist force
-shows a press: what :func:`~tbbf_planner.segmentation.inference.segment` decodes with). Per task and decoder
+shows a press) and ``grammar+hand+dur+contact+place`` (also a Transport Loaded between two Uses at one
+place made part of the Use, :func:`~tbbf_planner.segmentation.postprocess.merge_in_place_uses`: what
+:func:`~tbbf_planner.segmentation.inference.segment` decodes with). Per task and decoder
 it reports frame accuracy (= weighted recall, the paper's "recall"), the segmental edit score and F1@50,
 the boundary error (frames, :func:`~tbbf_planner.segmentation.metrics.boundary_errors`: the mean over all
 true boundaries, a missed one counting as the demonstration's length; the mean over the boundaries found;
@@ -39,6 +41,8 @@ DECODERS: dict[str, dict] = {
     "grammar+dur": {"hand": False, "min_frames": MIN_FRAMES_BY_THERBLIG},
     "grammar+hand+dur": {"hand": True, "min_frames": MIN_FRAMES_BY_THERBLIG},
     "grammar+hand+dur+contact": {"hand": True, "min_frames": MIN_FRAMES_BY_THERBLIG, "contact": True},
+    "grammar+hand+dur+contact+place": {"hand": True, "min_frames": MIN_FRAMES_BY_THERBLIG, "contact": True,
+                                       "place": True},
 }
 COLUMNS = ("frame_acc", "recall_w", "edit", "f1_50", "boundary_err", "boundary_err_found", "boundary_missed",
            "hand_violations", "hand_demos", "use_split", "use_merged", "use_count_wrong")
@@ -107,7 +111,7 @@ def _scores(ys, probs, preds, tasks) -> dict[str, float]:
 def compare(demos, model=None) -> list[dict]:
     """One row per (task or group, decoder) for ``demos`` from :func:`draw` (``model``: the default)."""
     from tbbf_planner.data.tasks import NOVEL_TASKS
-    from tbbf_planner.demo import FORCE_E
+    from tbbf_planner.demo import FORCE_E, P_WE
     from tbbf_planner.segmentation.data import item_from_demo
     from tbbf_planner.segmentation.inference import load_default_model
     from tbbf_planner.segmentation.postprocess import clean_labels
@@ -123,8 +127,9 @@ def compare(demos, model=None) -> list[dict]:
     for name, kw in DECODERS.items():
         t0 = time.perf_counter()
         kw = dict(kw)
-        contact = kw.pop("contact", False)
-        preds = [clean_labels(p, model.grammar, **kw, force=d.states[:, FORCE_E] if contact else None)
+        contact, place = kw.pop("contact", False), kw.pop("place", False)
+        preds = [clean_labels(p, model.grammar, **kw, force=d.states[:, FORCE_E] if contact else None,
+                              p_WE=d.states[:, P_WE] if place else None)
                  for p, (*_, d) in zip(probs, demos)]
         ms = 1e3 * (time.perf_counter() - t0) / max(len(preds), 1)
         for g, idx in groups.items():

@@ -5,7 +5,8 @@ When no model is given the shipped default checkpoint ``models/segmentation/mgsf
 segments from :func:`tbbf_planner.segmentation.postprocess.clean_labels` (Viterbi decoding with a
 switching cost, the therblig grammar seen in the model's training labels, a minimum duration per
 therblig and the hand's state, empty at the first frame; every state but Use is charged on the frames
-where the wrist force shows a press), so no one-frame flicker and no sequence the hand cannot perform (a Grasp
+where the wrist force shows a press; a Transport Loaded between two Uses at one place, by the TCP's
+positions, is part of the Use), so no one-frame flicker and no sequence the hand cannot perform (a Grasp
 while holding, a Transport Loaded with an empty hand) reaches the planner.
 
 The networks were trained at :data:`tbbf_planner.demo.RATE_HZ`: a demonstration sampled at another rate is
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tbbf_planner.demo import FORCE_E, RATE_HZ, Demonstration
+from tbbf_planner.demo import FORCE_E, P_WE, RATE_HZ, Demonstration
 from tbbf_planner.errors import ModelError, TbbfError, ValidationError
 from tbbf_planner.therbligs import Segment, Therblig
 
@@ -143,7 +144,7 @@ def segment(demo: Demonstration, model=None, *, threads: int | None = INFERENCE_
                            RATE_HZ, demo.rate_hz)
         with _torch_threads(threads):
             prob = _probabilities(work, model)
-        labels = clean_labels(prob, model.grammar, force=work.states[:, FORCE_E])
+        labels = clean_labels(prob, model.grammar, force=work.states[:, FORCE_E], p_WE=work.states[:, P_WE])
         if work is not demo:  # back to the demonstration's frames: the nearest segmented frame
             k = np.clip(np.rint((demo.t - work.t[0]) * RATE_HZ).astype(np.int64), 0, work.n_frames - 1)
             prob, labels = prob[k], labels[k]

@@ -1,6 +1,6 @@
 """Frame probabilities -> clean therblig segments.
 
-Two documented steps, both deterministic:
+Three documented steps, all deterministic:
 
 1. **Viterbi decoding over the therblig grammar and the hand's state.** The labels maximise
    ``Σ_i log p_i(y_i) − Σ_{i : y_i ≠ y_{i−1}} (λ + γ · [y_{i−1} → y_i not in the grammar])`` — an HMM
@@ -43,6 +43,29 @@ Two documented steps, both deterministic:
 2. **Minimum duration, cut ends.** Any segment still shorter than its minimum is absorbed into the
    neighbour whose class has the higher mean probability over it, provided the absorption does not
    add a hand-state violation (with ``hand=True``); a short segment no neighbour can absorb so stays.
+3. **A transport goes somewhere** (``p_WE=``, the TCP's positions ``(n, 3)``). Transport Loaded is the
+   therblig that carries the object from one place to another; where the object is worked on at one place
+   (several presses, strokes or circles, a tilt then a dip into a container) the generator's script has one
+   Use step (``presses``, ``cycles``, ``scoop_force``): two Uses are separate steps only when they act at
+   different places (another target, or another offset on the same one). So a Transport Loaded between two
+   Uses whose places, the median horizontal TCP position over each Use, lie less than
+   :data:`PLACE_CHANGE_MIN` apart is no transport: the three segments are one Use
+   (:func:`merge_in_place_uses`; the network reads a Use's own descent or lift, e.g. into and out of a
+   sugar bowl, as a transport). The threshold: the nearest places of two consecutive Uses in the task
+   library are 8 cm apart (the two areas of a scrubbed plate; 6.7 cm or more between the Uses' median
+   hand positions over 40 fresh demonstrations, and 9.7 cm or more in every training task), while the
+   hand wanders horizontally by at most 0.5 cm over a Use that stays at one place (a tilt, dip, press or
+   flip); 2 cm is four times that wander and under a third of the nearest change of place.
+   With the wrist force too, a Release followed (through Transport Empty, Delay or Rest only) by a Grasp
+   at the same place (closer than :data:`PLACE_CHANGE_MIN`) with a press between them (or ending on the
+   frame before the Release, where the press charge has drawn it into the Use before) is no regrasp
+   (:func:`merge_in_place_regrasps`): objects lie apart on the table, so a Grasp where the hand has just
+   released takes back the same object, a release and re-grasp in place that no task script has (between
+   a Release and the next Grasp the hand moved 12 cm or more in 40 fresh demonstrations of each task that
+   has one), and a press is a Use (:func:`~tbbf_planner.segmentation.hand.press_frames` flags no frame
+   outside a true Use), which needs a held object. The span from the Release to the Grasp becomes Use: the hand held the object throughout,
+   pressing it where it was (the network reads a scoop's press as Release and its lift as Transport Empty).
+   The rules only merge, so where they do not apply the labels are the decoder's.
 
 The decoding is deterministic (ties go to the lower state index, staying before switching).
 """
@@ -55,8 +78,8 @@ from tbbf_planner.errors import ValidationError
 from tbbf_planner.segmentation.hand import after, allowed_in, hand_violations, initial_states, press_frames
 from tbbf_planner.therbligs import NUM_THERBLIGS, Segment, Therblig
 
-__all__ = ["grammar_from_labels", "viterbi_smooth", "enforce_min_duration", "contact_weighted", "clean_labels",
-           "labels_to_clean_segments"]
+__all__ = ["grammar_from_labels", "viterbi_smooth", "enforce_min_duration", "contact_weighted", "merge_in_place_uses",
+           "merge_in_place_regrasps", "clean_labels", "labels_to_clean_segments"]
 
 SWITCH_COST = 4.0
 GRAMMAR_COST = 20.0
@@ -72,6 +95,9 @@ HAND = True
 INITIAL_HAND = "empty"
 #: Nats charged to every state but Use on a frame of a press (module docstring).
 CONTACT_COST = 8.0
+#: Metres: two Uses joined by a Transport Loaded whose places lie closer than this are one Use (module
+#: docstring).
+PLACE_CHANGE_MIN = 0.02
 
 
 def grammar_from_labels(label_seqs) -> np.ndarray:
@@ -261,17 +287,91 @@ def contact_weighted(prob: np.ndarray, force, contact_cost: float = CONTACT_COST
     return out
 
 
+def merge_in_place_uses(labels: np.ndarray, p_WE, min_move: float = PLACE_CHANGE_MIN) -> np.ndarray:
+    """``labels`` ``(n,)`` with every Transport Loaded between two Uses whose places (median horizontal TCP
+    position over each Use, from ``p_WE`` ``(n, 3)``) lie less than ``min_move`` m apart relabelled Use, left
+    to right, a merged Use's place taken over its new extent (module docstring)."""
+    lab = np.asarray(labels, dtype=np.int64).copy()
+    p = _positions(p_WE, lab.shape[0])
+    use, tl = int(Therblig.USE), int(Therblig.TRANSPORT_LOADED)
+    k = 1
+    while True:
+        segs = labels_to_clean_segments(lab)
+        if k >= len(segs) - 1:
+            return lab
+        a, b, c = segs[k - 1], segs[k], segs[k + 1]
+        if int(a.therblig) == use and int(b.therblig) == tl and int(c.therblig) == use:
+            place_a = np.median(p[a.start:a.stop, :2], axis=0)
+            place_c = np.median(p[c.start:c.stop, :2], axis=0)
+            if float(np.linalg.norm(place_a - place_c)) < float(min_move):
+                lab[b.start:b.stop] = use
+                continue  # the merged Use against the next segments, from the same index
+        k += 1
+
+
+def merge_in_place_regrasps(labels: np.ndarray, p_WE, force, min_move: float = PLACE_CHANGE_MIN) -> np.ndarray:
+    """``labels`` ``(n,)`` with every Release followed (through Transport Empty, Delay or Rest) by a Grasp at
+    the same place (median horizontal TCP positions, from ``p_WE`` ``(n, 3)``, closer than ``min_move`` m)
+    with a press of the wrist ``force`` ``(n, 3)`` between them (or ending on the frame before the Release)
+    relabelled Use, from the Release's first frame to the Grasp's last (module docstring)."""
+    lab = np.asarray(labels, dtype=np.int64).copy()
+    p = _positions(p_WE, lab.shape[0])
+    press = press_frames(force)
+    if press.shape[0] != lab.shape[0]:
+        raise ValidationError(f"force has {press.shape[0]} frames, the labels {lab.shape[0]}", field="force",
+                              expected="one wrist force per frame")
+    between = {int(Therblig.TRANSPORT_EMPTY), int(Therblig.DELAY), int(Therblig.REST)}
+    segs = labels_to_clean_segments(lab)
+    for k, a in enumerate(segs):
+        if a.therblig is not Therblig.RELEASE:
+            continue
+        j = k + 1
+        while j < len(segs) and int(segs[j].therblig) in between:
+            j += 1
+        if j == len(segs) or segs[j].therblig is not Therblig.GRASP:
+            continue
+        b = segs[j]
+        d = np.median(p[a.start:a.stop, :2], axis=0) - np.median(p[b.start:b.stop, :2], axis=0)
+        # the press between them, or ending on the frame before the Release (the decoder's charge can have
+        # taken it into the Use before)
+        if float(np.linalg.norm(d)) < float(min_move) and press[max(a.start - 1, 0):b.stop].any():
+            lab[a.start:b.stop] = int(Therblig.USE)
+    return lab
+
+
+def _positions(p_WE, n: int) -> np.ndarray:
+    """``p_WE`` as a finite ``(n, 3)`` float array, or a ValidationError naming the field and frame."""
+    p = np.asarray(p_WE, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] != n:
+        raise ValidationError(f"p_WE has shape {p.shape} for {n} labels", field="p_WE",
+                              expected="one TCP position (x, y, z) per frame")
+    bad = ~np.isfinite(p).all(axis=1)
+    if bad.any():
+        raise ValidationError("a TCP position is not finite", field="p_WE", frame=int(np.flatnonzero(bad)[0]),
+                              expected="finite positions, m")
+    return p
+
+
 def clean_labels(prob: np.ndarray, allowed: np.ndarray | None = None, switch_cost: float = SWITCH_COST,
                  min_frames=MIN_FRAMES_BY_THERBLIG, *, hand: bool = HAND,
                  initial_hand: str | None = INITIAL_HAND, force=None,
-                 contact_cost: float = CONTACT_COST) -> np.ndarray:
+                 contact_cost: float = CONTACT_COST, p_WE=None,
+                 place_change_min: float = PLACE_CHANGE_MIN) -> np.ndarray:
     """Clean per-frame labels ``(n,)`` from frame probabilities ``(n, 7)`` (``allowed``: the grammar;
     ``hand``: decode with the hand's state, starting in ``initial_hand``; ``force``: the wrist force
-    ``(n, 3)``, whose press frames charge every state but Use ``contact_cost`` nats; module docstring)."""
+    ``(n, 3)``, whose press frames charge every state but Use ``contact_cost`` nats; ``p_WE``: the TCP's
+    positions ``(n, 3)``, with which a Transport Loaded between two Uses at one place (closer than
+    ``place_change_min`` m) becomes part of the Use, and with the force too a Release and a Grasp at one
+    place around a press; module docstring)."""
     if force is not None:
         prob = contact_weighted(prob, force, contact_cost)
     lab = viterbi_smooth(prob, switch_cost, allowed, min_frames=min_frames, hand=hand, initial_hand=initial_hand)
-    return enforce_min_duration(lab, prob, min_frames, hand=hand, initial_hand=initial_hand)
+    lab = enforce_min_duration(lab, prob, min_frames, hand=hand, initial_hand=initial_hand)
+    if p_WE is None:
+        return lab
+    if force is not None:
+        lab = merge_in_place_regrasps(lab, p_WE, force, place_change_min)
+    return merge_in_place_uses(lab, p_WE, place_change_min)
 
 
 def labels_to_clean_segments(labels: np.ndarray) -> list[Segment]:
