@@ -113,7 +113,12 @@ logger = logging.getLogger(__name__)
 #: in its replay); tissue sweeping's lifted-return strokes record their force only while the brush is down
 #: (it built from the touch-down and was let off before the lift, instead of full force up to 3 mm above
 #: the target); the saw, the glue stick, brick A and the brush have their own ``contact_modulus``.
-GENERATOR_VERSION = 9
+#: 10: tissue sweeping only (every other task's demonstrations bit-identical to version 9): the brush's
+#: return strokes lift it in an arch level at its ends (it jumped 15 mm within 0.07 s, between two
+#: 10-Hz frames), its force builds and is let off over a quarter of each forward stroke with the hand
+#: lowering by the bristles' give (``sink``), and its strokes are slower (3 and 2 cycles instead of 4
+#: and 3): a plan sampled every 0.2 s could not follow a stroke's touch-down, press and lift.
+GENERATOR_VERSION = 10
 GRAVITY = 9.81
 
 

@@ -578,11 +578,11 @@ class Performer:
                 u = r * np.cos(2 * np.pi * n * phase) - r + float(P.get("advance", 0.0)) * (phase - 0.5)
                 v = r * np.sin(2 * np.pi * n * phase)
             lift = np.zeros(k)
-            if P.get("lift_return"):
-                du = np.gradient(u) if k > 1 else np.zeros(k)
-                lift = 0.015 * np.clip(-du / (np.abs(du).max() + 1e-12) * 3, 0, 1)
-                env = env * np.clip(du / (np.abs(du).max() + 1e-12) * 3, 0, 1)  # on from touch-down to lift
-            depth = float(P.get("depth", 0.0)) * phase
+            if P.get("lift_return"):  # each return an arch 15 mm high, level at its ends; the force builds
+                c = np.cos(2 * np.pi * n * phase)  # and is let off with the brush down, over a quarter of the
+                lift = 0.015 * np.clip(-c, 0, 1) ** 2  # forward stroke each (no jump between 10-Hz frames)
+                env = env * np.sin(0.5 * np.pi * np.clip(c / math.cos(0.25 * np.pi), 0, 1)) ** 2
+            depth = float(P.get("depth", 0.0)) * phase + float(P.get("sink", 0.0)) * env * fvar  # the tool's give
             X[:, :3, 3] += u[:, None] * d_along + v[:, None] * d_side
             X[:, 2, 3] += approach + lift - depth
             Fn = float(P["force"]) * env * fvar

@@ -19,7 +19,12 @@ Motion vocabulary of a step (``Step.motion``):
                (wiping, sweeping, sawing, rolling) along ``angle`` in the target's frame; the tool is
                turned by ``tool_yaw`` (rad, default 0) from the stroke direction (a rolling pin lies
                across its strokes); with ``rests`` the surface takes the hand's vertical tremor where
-               the tool presses on it (a pressed tool cannot tremble into and out of its surface).
+               the tool presses on it (a pressed tool cannot tremble into and out of its surface);
+               with ``lift_return`` the tool is lifted on each return stroke, in an arch 15 mm high that
+               is level where it leaves and meets the surface, and the force builds after the
+               touch-down and is let off before the lift, each over a quarter of the forward stroke
+               (sweeping); with ``sink`` (m) the hand lowers by that much at the nominal force (the
+               tool's own give: a brush's bristles bend).
 ``circles``    small circles with a normal force while advancing (scrubbing).
 ``press``      vertical presses of the held object onto the target (stamping, gluing): by default
                a compliant press whose force builds over the last 2 cm (a brick into mortar); with
@@ -187,7 +192,9 @@ def _pick(obj, *, delay=0.5, te=(2.5, 4.0), g=(1.5, 2.5)):
 # from 0 at the surface to E at the depth d / 2). At the simulator's default 5 MPa every one of these
 # contacts is 1e5-1e6 N/m, stiffer than the arm holding the tool (a few kN/m at the TCP): the saw, the
 # glue stick and the brush chattered on and off their targets and the brick's press overshot.
-# - the brush (1e4 Pa, about 3-5 kN/m): bristles bend 1-2 mm under the sweep's 5 N;
+# - the brush (1e4 Pa, about 3-5 kN/m): bristles bend 1-2 mm under the sweep's 5 N (its strokes'
+#   ``sink``: 1.5 mm at 5 N, 1.2 mm at 4 N, about 3.3 kN/m; without it the hand of a 10-Hz demonstration
+#   sampled every 0.2 s stayed up to 0.6 mm above the dustpan while its planned force rose);
 # - the glue stick (5e4 Pa, about 4 kN/m over its 5-cm face): the stick's soft glue squashes about 0.8 mm
 #   under the stroke's 3 N;
 # - brick A (1e5 Pa, about 28 kN/m over its 12 x 6 cm face): the glue film spread on brick B, squeezed
@@ -254,11 +261,11 @@ TASKS_LIST: tuple[TaskSpec, ...] = (
                  _box("dustpan", (0.20, 0.18, 0.015), 0.2, (0.1, 0.4, 0.7), "coffee", "container")),
         grasps={"brush": Grasp(0.025)},
         steps=(*_START, *_pick("brush"), _s(TL, "tissue", (2.5, 4.0), "transport"),
-               _s(U, "tissue", (6.0, 9.0), "strokes", amp=0.12, cycles=4, angle=0.0, force=5.0, mu=0.5,
-                  lift_return=True, rests=True),
+               _s(U, "tissue", (6.0, 9.0), "strokes", amp=0.12, cycles=3, angle=0.0, force=5.0, mu=0.5,
+                  lift_return=True, rests=True, sink=0.0015),
                _s(TL, "dustpan", (1.5, 3.0), "transport"),
-               _s(U, "dustpan", (4.0, 6.0), "strokes", amp=0.10, cycles=3, angle=0.0, force=4.0, mu=0.5,
-                  lift_return=True, rests=True),
+               _s(U, "dustpan", (4.0, 6.0), "strokes", amp=0.10, cycles=2, angle=0.0, force=4.0, mu=0.5,
+                  lift_return=True, rests=True, sink=0.0012),
                _s(TL, "brush", (2.5, 4.0), "transport"),
                _s(RL, "brush", (1.5, 2.5), "release", at_origin=True), *_END),
         description="Sweep a tissue with a brush, then sweep into the dustpan, and put the brush back."),

@@ -6,8 +6,9 @@ A :class:`SuccessCriteria` is written down per task/problem and saved as JSON ne
   ``angle_tol_deg``.
 * :class:`UseBand` — during a Use interval ``[t_start, t_stop)`` s the contact force between the hand (or
   the object it holds) and the environment stays in ``[force_lo, force_hi]`` N for at least
-  ``min_fraction`` of the interval; optionally the TCP follows an object-relative path ``p_OE(t)``
-  within ``path_tol`` m.
+  ``min_fraction`` of the interval's samples (of those where the plan presses, where the band names
+  them, ``pressed``, with the share it may leave out bounded by ``max_skip``); optionally the TCP follows
+  an object-relative path ``p_OE(t)`` within ``path_tol`` m.
 * :class:`UseEffect` — what a Use must do to the object it acts on, compared with what the demonstration
   did (:mod:`.effects`): a press's spot, a stroke's covered area, a tilt over an opening, a dip.
 * :class:`PlacedPose` — a released object must end at the demonstration's final pose relative to its
@@ -105,6 +106,20 @@ class UseBand:
         on_object: check the contact force between the robot side and ``obj`` (``SimLog.touches``)
             instead of the net force of the whole environment: a tool pressing the table beside its
             object has 0 N on the object.
+        pressed: ``((t_a, t_b), ...)`` s, the half-open spans of the interval in which the PLAN presses
+            (its planned contact force at or above ``force_lo``); None: every sample is judged. With
+            spans, of the ``N`` logged samples of the interval the ``N_p`` inside a span are judged, and
+            at most ``max_skip`` of the ``N`` may be left out: the fraction in band is (judged samples
+            in band) / ``max(N_p, ceil((1 - max_skip) N))``, so every sample the plan leaves out beyond
+            ``max_skip`` counts as out of band (a plan that plans no contact where it should press is
+            not exempt from its band). Not used with ``peak``.
+        max_skip: in [0, 1], the largest share of the interval's samples the ``pressed`` spans may
+            leave out (:func:`~tbbf_planner.sim.task_criteria.criteria_for_task`: the demonstration's
+            own share of not pressing in that Use).
+        stroke_edge: in [0, 0.5), the share of a ``pressed`` span left out of the judged samples at each
+            of its ends that lies inside the interval: a stroke's touch-down and lift-off, where the
+            force rises and falls (a brush lifted on its return strokes). Such samples count as pressed
+            for ``max_skip`` but are not judged.
     """
 
     t_start: float
@@ -119,6 +134,9 @@ class UseBand:
     path_tol: float = 0.01
     peak: bool = False
     on_object: bool = False
+    pressed: tuple[tuple[float, float], ...] | None = None
+    max_skip: float = 0.0
+    stroke_edge: float = 0.0
 
     def __post_init__(self) -> None:
         if self.on_object and self.obj is None:
@@ -147,12 +165,48 @@ class UseBand:
         object.__setattr__(self, "force_lo", lo)
         object.__setattr__(self, "force_hi", hi)
         object.__setattr__(self, "path_tol", _positive(self.path_tol, "use_bands.path_tol"))
+        if not 0.0 <= float(self.max_skip) <= 1.0:
+            raise ValidationError(f"{self.max_skip}", field="use_bands.max_skip", expected="in [0, 1]")
+        object.__setattr__(self, "max_skip", float(self.max_skip))
+        if not 0.0 <= float(self.stroke_edge) < 0.5:
+            raise ValidationError(f"{self.stroke_edge}", field="use_bands.stroke_edge", expected="in [0, 0.5)")
+        object.__setattr__(self, "stroke_edge", float(self.stroke_edge))
+        if self.pressed is not None:
+            spans = []
+            for sp in self.pressed:
+                try:
+                    ta, tb = (float(v) for v in sp)
+                except (TypeError, ValueError):
+                    raise ValidationError(f"{sp!r}", field="use_bands.pressed",
+                                          expected="(t_a, t_b) pairs of numbers in s") from None
+                if not (math.isfinite(ta) and math.isfinite(tb) and tb > ta):
+                    raise ValidationError(f"span [{ta}, {tb})", field="use_bands.pressed",
+                                          expected="finite t_a < t_b in s")
+                spans.append((ta, tb))
+            object.__setattr__(self, "pressed", tuple(spans))
+
+    def pressed_mask(self, t: np.ndarray, *, judged: bool = False) -> np.ndarray:
+        """``(K,)`` bool, which times ``t`` (s) lie in a ``pressed`` span (all of them without spans); with
+        ``judged`` only in a span's judged part (without its ends inside the interval, ``stroke_edge``)."""
+        t = np.asarray(t, dtype=float)
+        if self.pressed is None:
+            return np.ones(t.shape, dtype=bool)
+        m = np.zeros(t.shape, dtype=bool)
+        eps = 1e-9
+        for ta, tb in self.pressed:
+            cut = self.stroke_edge * (tb - ta) if judged else 0.0
+            a = ta + (cut if ta > self.t_start + eps else 0.0)
+            b = tb - (cut if tb < self.t_stop - eps else 0.0)
+            m |= (t >= a) & (t < b)
+        return m
 
     def to_dict(self) -> dict:
         d: dict[str, Any] = {"t_start": self.t_start, "t_stop": self.t_stop, "force_lo": self.force_lo,
                              "force_hi": self.force_hi, "min_fraction": self.min_fraction, "object": self.obj,
                              "segment": self.segment, "path_tol": self.path_tol, "peak": bool(self.peak),
-                             "on_object": bool(self.on_object)}
+                             "on_object": bool(self.on_object), "max_skip": self.max_skip,
+                             "stroke_edge": self.stroke_edge,
+                             "pressed": None if self.pressed is None else [list(sp) for sp in self.pressed]}
         if self.path_t is not None:
             d["path_t"] = np.asarray(self.path_t).tolist()
             d["path_p_OE"] = np.asarray(self.path_p_OE).tolist()
@@ -164,7 +218,9 @@ class UseBand:
                    float(d.get("min_fraction", 0.9)), d.get("object"), d.get("segment"),
                    None if d.get("path_t") is None else np.asarray(d["path_t"], dtype=float),
                    None if d.get("path_p_OE") is None else np.asarray(d["path_p_OE"], dtype=float),
-                   float(d.get("path_tol", 0.01)), bool(d.get("peak", False)), bool(d.get("on_object", False)))
+                   float(d.get("path_tol", 0.01)), bool(d.get("peak", False)), bool(d.get("on_object", False)),
+                   None if d.get("pressed") is None else tuple(tuple(sp) for sp in d["pressed"]),
+                   float(d.get("max_skip", 0.0)), float(d.get("stroke_edge", 0.0)))
 
 
 EFFECT_KINDS = ("press", "cover", "tilt", "dip")

@@ -28,7 +28,10 @@ path, its gripper events (the end of each Grasp and Release segment, as
   the robot side and O, :class:`~tbbf_planner.sim.criteria.UseBand`): ``p10``, ``p50``, ``p90`` and
   ``max`` over the contact frames, and
   ``core_p50`` over their span without its first and last :data:`CORE_EDGE` (without the force's
-  rise and fall at the touch-down and lift-off).
+  rise and fall at the touch-down and lift-off), and ``series``, the force of every frame of the Use
+  in order (0 N where the tool is not in contact: a brush lifted on its return strokes), from which
+  the judge takes the demonstration's pressed force and its share of not pressing
+  (:mod:`~tbbf_planner.sim.task_criteria`).
   A demonstration is "in contact" where the tool's lowest point is within :data:`CONTACT_GAP` of O's
   top and its contact patch is over O's top (a point of it, or a raster cell under it) (a saw's blade across a beam narrower
   than its stroke is in contact where its middle is over the beam); the weight is measured where the
@@ -294,7 +297,8 @@ def _contact_force(demo, frames: np.ndarray, contact: np.ndarray, free: np.ndarr
     core = fz[idx[(idx >= idx[0] + edge) & (idx <= idx[-1] - edge)]]
     return {"p10": float(np.percentile(c, 10)), "p50": float(np.percentile(c, 50)),
             "p90": float(np.percentile(c, 90)), "max": float(c.max()), "frames": int(contact.sum()),
-            "core_p50": float(np.median(core))}
+            "core_p50": float(np.median(core)),
+            "series": [round(float(v), 4) for v in np.where(contact, fz, 0.0)]}
 
 
 def _use_effect(demo, seg, tracks, held, scene) -> dict:

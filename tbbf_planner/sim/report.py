@@ -309,11 +309,7 @@ def _use_band_results(criteria: SuccessCriteria, log: SimLog, seg_times: SegTime
             results.append(CriterionResult(f"use_force_max[{i}]", fp, b.force_hi, fp <= b.force_hi, "N", "<=", seg,
                                            "U", f"peak force vs band [{b.force_lo:g}, {b.force_hi:g}] N {span}"))
         else:
-            frac = float(np.mean((f >= b.force_lo) & (f <= b.force_hi)))
-            results.append(CriterionResult(
-                f"use_force[{i}]", frac, b.min_fraction, frac >= b.min_fraction, "fraction", ">=", seg, "U",
-                f"band [{b.force_lo:g}, {b.force_hi:g}] N over [{b.t_start:.2f}, {b.t_stop:.2f}) s; force{on} mean "
-                f"{f.mean():.2f} N, min {f.min():.2f} N, max {f.max():.2f} N"))
+            results.append(_band_fraction(i, b, t[m], f, seg, on))
         if b.path_t is not None:
             X_WO = log.object_poses[b.obj][m]
             p_WE = log.p_WE[m]
@@ -323,6 +319,30 @@ def _use_band_results(criteria: SuccessCriteria, log: SimLog, seg_times: SegTime
             results.append(CriterionResult(f"tool_path[{i}]", dev, b.path_tol, dev <= b.path_tol, "m", "<=", seg, "U",
                                            f"TCP relative to {b.obj}"))
     return results
+
+
+def _band_fraction(i: int, b, t: np.ndarray, f: np.ndarray, seg: int | None, on: str) -> CriterionResult:
+    """``use_force[i]`` of a sustained band on its interval's samples (times ``t``, forces ``f``): the share
+    in band of the samples judged where the plan presses (``UseBand.pressed`` less each stroke's ends; all
+    samples without spans), the samples by which the pressed share falls short of ``1 - max_skip`` of the
+    interval counting as out of band (:class:`~tbbf_planner.sim.criteria.UseBand`)."""
+    inb = (f >= b.force_lo) & (f <= b.force_hi)
+    band = f"band [{b.force_lo:g}, {b.force_hi:g}] N over [{b.t_start:.2f}, {b.t_stop:.2f}) s"
+    if b.pressed is None:
+        frac = float(np.mean(inb))
+        detail = f"{band}; force{on} mean {f.mean():.2f} N, min {f.min():.2f} N, max {f.max():.2f} N"
+    else:
+        n, n_p = int(t.size), int(b.pressed_mask(t).sum())
+        j = b.pressed_mask(t, judged=True)
+        short = max(math.ceil((1.0 - b.max_skip) * n - 1e-9) - n_p, 0)
+        frac = float(np.count_nonzero(inb & j)) / max(int(j.sum()) + short, 1)
+        fj = f[j] if j.any() else np.zeros(1)
+        detail = (f"{band}, where the plan presses: {n_p} of {n} samples (left out {1 - n_p / n:.1%}, at most "
+                  f"{b.max_skip:.1%}{f'; {short} more count as out of band' if short else ''}), {int(j.sum())} "
+                  f"judged without the strokes' ends; force{on} there mean {fj.mean():.2f} N, min {fj.min():.2f} "
+                  f"N, max {fj.max():.2f} N")
+    return CriterionResult(f"use_force[{i}]", frac, b.min_fraction, frac >= b.min_fraction, "fraction", ">=", seg,
+                           "U", f"{detail}; margin {frac - b.min_fraction:+.3f}")
 
 
 def _untouched_results(criteria: SuccessCriteria, log: SimLog, seg_info

@@ -36,10 +36,33 @@ with what the demonstration did, in the frame of the object acted on:
 * the force bands are on the contact force between the robot side and the Use's object
   (``UseBand.on_object``: pressing the table beside the paper is 0 N on the paper), narrowed to the
   demonstration: a sustained band is the nominal band intersected with ``[1 - demo_rel, 1 + demo_rel]``
-  times the demonstrated median contact force away from the touch-down and lift-off (``core_p50``,
-  the band's own interval leaves out the same ends); a peak band the nominal band intersected with
-  ``[peak_lo, peak_hi]`` times the demonstrated peak (a 10-Hz recording samples a 0.2-s press's peak
-  low; the simulated force loop overshoots it);
+  times the demonstrated median contact force away from the touch-down and lift-off, widened to hold
+  the central ``min_fraction`` of the demonstrated force (a band its own demonstration does not meet
+  is no band); a peak band the nominal band intersected with ``[peak_lo, peak_hi]`` times the
+  demonstrated peak (a 10-Hz recording samples a 0.2-s press's peak low; the simulated force loop
+  overshoots it);
+* a sustained band is judged where the plan presses, with the share it may leave out bounded by the
+  demonstration's. Precisely, with ``f`` the demonstration's per-frame force on the object
+  (``effects``' ``force["series"]``, 0 N where its tool is not in contact) and the plan's planned
+  contact force ``|wrench_W[:3]|``:
+
+  - the demonstration's window is its span from the first to the last frame with ``f >= F / 2``, less
+    ``edge_fraction`` at each end (the same rule that gives the band's interval on the plan); its
+    pressed frames are the window's frames with ``f`` at least :data:`PRESS_LEVEL` of the window's 90th
+    percentile; the band is ``[max(lo, min(m (1 - demo_rel), q_lo)), min(hi, max(m (1 + demo_rel),
+    q_hi))]``, ``[lo, hi]`` the nominal band, ``m`` the pressed frames' median, ``q_lo``/``q_hi`` their
+    quantiles at ``(1 -/+ min_fraction) / 2``;
+  - the plan presses where its planned force is at least the band's floor (``UseBand.pressed``); it may
+    leave out at most ``max_skip`` of the interval: the share of the demonstration's window frames below
+    the floor, plus one frame per change between pressing and not in the window (half a frame for the
+    10-Hz sampling, half for the plan's 0.05-s low-pass of its contact force);
+  - judged are the samples where the plan presses, less the first and last ``edge_fraction`` of each of
+    its pressed spans that begin or end inside the interval (a stroke's touch-down and lift-off, where
+    the force rises and falls, as the interval leaves out the Use's); every sample by which the plan's
+    pressed share falls short of ``1 - max_skip`` counts as out of band. The fraction in band of the
+    judged samples must reach ``min_fraction``: a plan that plans no contact, or plans it and gets 0 N,
+    fails; a brush lifted on its return strokes (0 N planned and demonstrated) is judged on its strokes
+    (without ``effects``, or without the series, every sample of the interval is judged);
 * each Use gets its task effect (:class:`~tbbf_planner.sim.criteria.UseEffect`): a press's spot within
   ``spot_tol`` of the demonstrated spot, a stroke's area covered to ``min_cover`` of the demonstrated
   raster, a tilt to the demonstrated angle less ``tilt_tol_deg`` with its pour point over the opening
@@ -69,6 +92,8 @@ log = logging.getLogger(__name__)
 
 #: m, a container's opening is its rim's radius less this (the wall).
 RIM_MARGIN = 0.005
+#: a demonstration's frame presses where its force is at least this share of its window's 90th percentile.
+PRESS_LEVEL = 0.5
 
 
 def criteria_for_task(task, scene, traj, *, effects: Mapping[str, Any] | None = None, rel_tol: float = 0.5,
@@ -158,15 +183,60 @@ def _band(step, traj, obj, i, a, b, eff, *, rel_tol, edge_fraction, no_contact_m
         edge = edge_fraction * (t1 - t0)
         slide = math.hypot(1.0, float(P.get("mu", 0.0)))  # the force's magnitude per newton of normal force
         lo, hi = lo * slide, hi * slide
+        pressed, max_skip = None, 0.0
         if demo_f is not None:
-            med = float(demo_f.get("core_p50", demo_f["p50"]))
-            lo, hi = max(lo, med * (1 - demo_rel)), min(hi, med * (1 + demo_rel))
-        return UseBand(t0 + edge, t1 - edge, lo, max(hi, lo), min_fraction, obj, i, on_object=on_obj)
+            med, q_lo, q_hi, window = _demo_pressed(demo_f, 0.5 * force, edge_fraction, min_fraction)
+            lo = max(lo, min(med * (1 - demo_rel), q_lo))
+            hi = max(min(hi, max(med * (1 + demo_rel), q_hi)), lo)
+            if window.size:
+                below = window < lo
+                # a frame's slack per change between pressing and not: its 10-Hz sampling (half a frame) and
+                # the plan's low-pass of its contact force (``TimingConfig.contact_filter_s``, 0.05 s)
+                max_skip = min(1.0, float(below.mean()) + np.count_nonzero(np.diff(below)) / window.size)
+                pressed = _planned_spans(traj, t0 + edge, t1 - edge, lo)
+        return UseBand(t0 + edge, t1 - edge, lo, max(hi, lo), min_fraction, obj, i, on_object=on_obj,
+                       pressed=pressed, max_skip=max_skip, stroke_edge=edge_fraction if pressed else 0.0)
     if force > 0 and (step.motion == "press" or scoop):
         if demo_f is not None:
             lo, hi = max(lo, demo_f["max"] * peak_lo), min(hi, demo_f["max"] * peak_hi)
         return UseBand(a, b, lo, max(hi, lo), min_fraction, obj, i, peak=True, on_object=on_obj)
     return UseBand(a, b, 0.0, no_contact_max, min_fraction, obj, i)
+
+
+def _demo_pressed(demo_f: Mapping, f_on: float, edge_fraction: float,
+                  min_fraction: float) -> tuple[float, float, float, np.ndarray]:
+    """The demonstrated force where the demonstration presses, from its per-frame force ``demo_f["series"]``
+    (:func:`~tbbf_planner.sim.effects.demo_effects`) on the window a band's interval takes on a plan: from
+    its first to its last frame at or above ``f_on`` N, less ``edge_fraction`` of that span at each end.
+    Returns ``(median, q_lo, q_hi, window)``: the median force over the window's frames whose force is at
+    least :data:`PRESS_LEVEL` of the window's 90th percentile, its quantiles at ``(1 -/+ min_fraction) / 2``
+    (the central ``min_fraction`` of what the demonstration pressed with) and the window's forces; without
+    a series (or a frame at ``f_on``), ``core_p50`` three times and an empty window."""
+    series = np.asarray(demo_f.get("series") or [], dtype=float)
+    idx = np.flatnonzero(series >= f_on)
+    if idx.size < 2:
+        med = float(demo_f.get("core_p50", demo_f["p50"]))
+        return med, med, med, np.zeros(0)
+    edge = edge_fraction * (idx[-1] - idx[0])
+    window = series[int(math.ceil(idx[0] + edge)):int(math.floor(idx[-1] - edge)) + 1]
+    on = window[window >= PRESS_LEVEL * np.percentile(window, 90)]
+    q_lo, q_hi = np.percentile(on, [50.0 * (1 - min_fraction), 50.0 * (1 + min_fraction)])
+    return float(np.median(on)), float(q_lo), float(q_hi), window
+
+
+def _planned_spans(traj, t0: float, t1: float, f_min: float) -> tuple[tuple[float, float], ...] | None:
+    """The half-open spans (s) of ``[t0, t1)`` in which the planned contact force ``|wrench_W[:3]|`` is at
+    least ``f_min`` N, each trajectory sample standing for the half sample interval either side of it;
+    None if the trajectory plans no wrench."""
+    W = getattr(traj, "wrench_W", None)
+    if W is None:
+        return None
+    t = np.asarray(traj.t, dtype=float)
+    on = np.linalg.norm(np.asarray(W)[:, :3], axis=1) >= f_min  # the runs, then cut to [t0, t1)
+    mid = np.r_[t[0], 0.5 * (t[1:] + t[:-1]), t[-1]]  # sample k stands for [mid[k], mid[k + 1])
+    edges = np.flatnonzero(np.diff(np.r_[0, on.astype(np.int8), 0]))
+    return tuple((max(float(mid[a]), t0), min(float(mid[b]), t1)) for a, b in zip(edges[::2], edges[1::2])
+                 if min(float(mid[b]), t1) > max(float(mid[a]), t0))
 
 
 def _effect(scene, eff: Mapping, i: int, a: float, b: float, **tol) -> UseEffect:

@@ -181,24 +181,23 @@ def _replay(task, kin, scene=None, duration=40.0):
 DEFAULT_REPLAYS = ("tool_pick_and_place", "cup_pouring", "plate_scrubbing", "board_rolling", "foam_block_flipping")
 #: the other tasks' replays (minutes in all) run on request
 ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
-#: the tasks whose own seed-0 replay (generator v9) fails a criterion today, as measured, with why: a
-#: strict expected failure, so the day one passes the test says so
+#: the tasks whose own seed-0 replay fails a criterion today, as measured, with why: a strict expected
+#: failure, so the day one passes the test says so. None today (generator v10).
 #:
-#: * tissue sweeping: the band's interval (from the first to the last planned contact of the Use, less
-#:   its ends) holds the return strokes, on which the brush is lifted 15 mm and the plan's force is 0 N:
-#:   the plan's own force lies in the band in only 52 % / 32 % of the band's samples (seed 3: 45 % / 43 %),
-#:   so no replay reaches 90 %. The brush itself (its bristles' ``contact_modulus``, 10 kPa) no longer
-#:   bounces (at the default 5 MPa: spikes of 8-73 N that lifted the tissue 1.1 mm): the force stays
-#:   below 8.5 N and the tissue within 0.12 mm of the table (19 % / 12 % of the band's samples in band,
-#:   35 % / 20 % of those with planned contact).
+#: Tissue sweeping passes since its bands are judged where the plan presses (``UseBand.pressed``; the
+#: brush is lifted on its return strokes, 0 N planned and demonstrated, which took half the band's
+#: samples) and its demonstration lifts the brush in an arch level at its ends and builds the force over a
+#: quarter of each, slower, forward stroke with the hand lowering by the bristles' give (generator v10; a
+#: plan sampled every 0.2 s had the brush 0.5-3 mm above the tissue while its planned force rose): seeds 0,
+#: 11, 12 and 13 succeed (seed 0: 100 % / 96 % of the judged samples in band).
 #:
 #: The saw (crossbeam cutting), the glue stick and brick A (bricks gluing) have their own compliant
 #: ``contact_modulus`` and their strokes take no vertical tremor where pressed (``rests``,
 #: :mod:`tbbf_planner.data.tasks`): at the default 5 MPa the saw's stroke force was 0-130 N (37 % / 25 %
-#: in band), the glue stroke's 60 % in band and the brick's press peaked at 34 N (band 10-20 N). Now
-#: crossbeam cutting passes on seeds 0-3 (seed 0: 99 % / 100 %) and bricks gluing on seeds 0-2 (seed 0:
-#: the glue 100 %, the press 15.7 N); on seed 3 the glue stroke fails (78 %): the band's top (3.08 N) is
-#: the demonstration's own 90th percentile, and the plan's force is in band in 81 % of the samples.
+#: in band), the glue stroke's 60 % in band and the brick's press peaked at 34 N (band 10-20 N). Bricks
+#: gluing's seed 3 failed its glue stroke (78-89 % in band) while its band (+-35 % of the demonstrated
+#: median, top 3.08 N) held only 80 % of its own demonstration's force (1.7-3.4 N about 2.3 N): a band
+#: now holds the central ``min_fraction`` of the demonstrated force, and it passes (92.9 %).
 #: The sponge (surface wiping) holds its
 #: bands (95 % / 93 %) since the loop regulates the
 #: normal force, its feed-forward's friction is the measured one, and the bands are on the contact
@@ -210,10 +209,7 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #: the paper); with it the paper stays within 0.02 mm of the table (seeds 0, 1 and 2 succeed; seed 2's
 #: second inking peaked at 13.0 N against a 12-N band until the press loop's lead term, ``ForceConfig.lead_s``,
 #: and now at 11.8 N).
-KNOWN_REPLAY_FAILURES = {
-    "tissue_sweeping": "the band holds the lifted return strokes (0 N planned): the plan's own force is in "
-                       "band in 52 % / 32 % of its samples",
-}
+KNOWN_REPLAY_FAILURES: dict[str, str] = {}
 
 
 def _replay_param(task):
