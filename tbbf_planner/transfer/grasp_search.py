@@ -48,11 +48,12 @@ def same_turn(a: float, b: float) -> bool:
 class TurnCheck(NamedTuple):
     """An object's symmetry turn checked by :func:`turn_check`: IK follows its contact runs
     (``trackable``); the smallest clearance margin there (m, negative: short of the clearance) of the
-    spheres the keyframes fix, and the object it is against."""
+    spheres the keyframes fix, the object it is against and the knot where it is (-1: none)."""
 
     trackable: bool
     hand_margin: float
     against: str | None = None
+    knot: int = -1
 
 
 def turn_check(problem: TransferProblem, kin: PandaKinematics, name: str, turn: float,
@@ -90,7 +91,7 @@ def turn_check(problem: TransferProblem, kin: PandaKinematics, name: str, turn: 
         return TurnCheck(True, math.inf)
     m = g[sel] - rows.lb[sel]
     j = int(np.argmin(m))
-    return TurnCheck(True, float(m[j]), str(rows.other[sel[j]]))
+    return TurnCheck(True, float(m[j]), str(rows.other[sel[j]]), int(rows.knot[sel[j]]))
 
 
 def _contact_objects(problem: TransferProblem) -> list[str]:
@@ -206,8 +207,8 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
         r, need_clear = preferred(name)
         if not r or any(same_turn(a, b) for b in r):
             return True
-        t, c, _ = check(name, a)  # a heading off the grid (a cylinder turned as another object)
-        return t and (c >= -HAND_BLOCK_TOL or not need_clear)
+        c = check(name, a)  # a heading off the grid (a cylinder turned as another object)
+        return c.trackable and (c.hand_margin >= -HAND_BLOCK_TOL or not need_clear)
 
     fixed = {k: preferred(k)[0][0] for k in order if preferred(k)[0] and not allowed(k, turns[k])}
     if fixed:  # an object unreachable, or its hand blocked, at its default heading, not at another
@@ -216,8 +217,13 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
         sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
         # the per-object checks' turns, unless the whole plan's warm start is worse under them and the
         # hand is not blocked under the default (the per-object track can lose a path the whole plan's
-        # multi-branch warm start follows: a flip pad "untrackable" at its heading, every knot reached)
-        if sc < best - 1e-9 or (blocked > HAND_BLOCK_TOL and bl < blocked):
+        # multi-branch warm start follows: a flip pad "untrackable" at its heading, every knot reached);
+        # where it is blocked: if they lower its worst shortfall, or free the hand where the grasps of the
+        # objects turned place it without blocking it more elsewhere (another object's blocked grasp,
+        # which no turn frees, does not keep them off)
+        if sc < best - 1e-9 or (blocked > HAND_BLOCK_TOL and (bl < blocked or (bl <= blocked and sum(
+                _own_bad(problem, sp, p, Q, o, k) for k in fixed) < sum(
+                _own_bad(problem, sp, plan, Q0, ok, k) for k in fixed)))):
             best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
         else:
             log.info("symmetry turns %s of the per-object checks kept off: warm-start score %.3g against %.3g",
@@ -290,9 +296,12 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     :data:`GRASP_ROLLS` at each of its discrete symmetry turns, is scored like a symmetry turn; the first
     object's best is kept before the next is tried, and the search stops once nothing blocks. A candidate
     must leave the hand clear of the other objects and out of the table at its contact knots
-    (:func:`_hand_table_shortfall`); the best by (blocked, warm-start score) wins over ``plan`` only if it
-    is better. A candidate (or ``plan``) whose warm start leaves a Grasp / Use / Release knot unreached
-    counts as blocked: its hand clearance there is measured on a posture off the keyframes. With
+    (:func:`_hand_table_shortfall`). An object's candidates are ranked by :func:`_roll_key`: first whether
+    the hand is blocked where THAT grasp places it (so that a later object's blocked grasp does not hide
+    the roll that frees this one), then whether it is blocked anywhere, then the warm-start score; the
+    result wins over ``plan`` only if it frees more objects' grasps, or as many and is better (blocked
+    anywhere, then the score). A candidate (or ``plan``) whose warm start leaves a Grasp / Use / Release
+    knot unreached counts as blocked: its hand clearance there is measured on a posture off the keyframes. With
     ``budget``, no further candidate is scored once it is spent. Returns ``(plan, Q0, ok)``."""
     lim, margin = problem.panda_limits(), problem.limits.joint_margin
     specs = {o.name: o.spec for o in problem.scene.objects}
@@ -302,13 +311,16 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
             grasped.append(s.obj)
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}
     rolls: dict[str, float] = {}
-    best = (blocked > HAND_BLOCK_TOL or _contact_unreached(plan, ok), score, plan, Q0, ok, blocked)
+    bad0 = blocked > HAND_BLOCK_TOL or _contact_unreached(plan, ok)
+    start = (plan, Q0, ok, blocked, score)
+    best = start
     for name in grasped:
         sym = yaw_symmetry(specs[name]) if name in specs else 0.0
         alts = [turns.get(name, 0.0)]
         if sym > 0.0 and abs(sym - math.pi) < 1e-9:  # a box: its half turn too
             alts.append(float((alts[0] + 2 * math.pi) % (2 * math.pi) - math.pi))
         choice = None
+        key_best = _roll_key(problem, sp, name, *best)
         for tr in alts:
             for a in GRASP_ROLLS:
                 if budget is not None and budget.spent():
@@ -317,18 +329,67 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
                 p = build_plan(problem, t_, rolls=r_)
                 sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
                 bl = max(bl, _hand_table_shortfall(problem, p, sp, Q))
-                key = (bl > HAND_BLOCK_TOL or _contact_unreached(p, o), sc)
-                if key < best[:2]:
-                    best, choice = (*key, p, Q, o, bl), (t_, r_)
+                key = _roll_key(problem, sp, name, p, Q, o, bl, sc)
+                if key < key_best:
+                    best, key_best, choice = (p, Q, o, bl, sc), key, (t_, r_)
         if choice is not None:
             turns, rolls = choice
-        if not best[0]:
+        if not key_best[1]:
             break
-    if best[2] is not plan:
+    if best[0] is not plan:
+        # the objects freed one at a time: the result must free more of them than ``plan`` does, or as
+        # many and be better overall (blocked anywhere, then the warm-start score)
+        def overall(p, Q, o, bl, sc):
+            own = sum(_roll_key(problem, sp, n, p, Q, o, bl, sc)[0] for n in grasped)
+            return own, bl > HAND_BLOCK_TOL or _contact_unreached(p, o), sc
+
+        if overall(*best) >= overall(plan, Q0, ok, blocked, score):
+            best = start
+    if best[0] is not plan:
         log.info("grasps turned about the fingers' axis %s (symmetry turns %s; warm-start score %.3g, hand %.1f mm "
-                 "short of its clearance, was %.3g / %.1f mm)", {k: round(v, 3) for k, v in rolls.items()},
-                 {k: round(v, 3) for k, v in turns.items() if v}, best[1], 1e3 * best[5], score, 1e3 * blocked)
-    return best[2], best[3], best[4]
+                 "short of its clearance, was %.3g / %.1f mm%s)", {k: round(v, 3) for k, v in rolls.items()},
+                 {k: round(v, 3) for k, v in turns.items() if v}, best[4], 1e3 * best[3], score, 1e3 * blocked,
+                 ", blocked" if bad0 else "")
+    return best[0], best[1], best[2]
+
+
+def _own_knots(problem: TransferProblem, plan: Plan, name: str) -> np.ndarray:
+    """``(N,)`` bool: the Grasp / Use / Release knots of ``plan`` at which ``name``'s grasp places the hand
+    (:func:`_holder_at`): its own Grasp and what the hand does holding it, up to its Release."""
+    out = np.zeros(plan.n, bool)
+    for s in plan.knot_segments:
+        if s.therblig in CONTACT and s.stop > s.start and _holder_at(problem, plan, s.start) == name:
+            out[s.start:s.stop] = True
+    return out
+
+
+def _own_shortfall(problem: TransferProblem, plan: Plan, sp: SymbolicPanda, Q: np.ndarray, name: str) -> float:
+    """m, the largest clearance shortfall at ``Q`` of the spheres the contact keyframes fix
+    (:meth:`ObjectClearance.keyframe_fixed`) at the knots where ``name``'s grasp places the hand
+    (:func:`_own_knots`)."""
+    fam, g, rows = object_clearance_rows(problem, plan, sp, Q)
+    if fam is None:
+        return 0.0
+    sel = fam.keyframe_fixed(rows) & _own_knots(problem, plan, name)[rows.knot]
+    return float(np.maximum(rows.lb[sel] - g[sel], 0.0).max(initial=0.0))
+
+
+def _roll_key(problem: TransferProblem, sp: SymbolicPanda, name: str, plan: Plan, Q: np.ndarray, ok: np.ndarray,
+              blocked: float, score: float) -> tuple[bool, bool, float]:
+    """How :func:`roll_grasps` ranks a plan for the grasp of ``name`` (lower is better): whether the hand is
+    blocked (or a knot unreached) where that grasp places it (:func:`_own_knots`), whether it is anywhere
+    (``blocked`` m, the plan's; an unreached Grasp / Use / Release knot), then the warm-start ``score``.
+    Another object's grasp blocked under every candidate does not hide the candidate that frees this one."""
+    anywhere = blocked > HAND_BLOCK_TOL or _contact_unreached(plan, ok)
+    return anywhere and _own_bad(problem, sp, plan, Q, ok, name), anywhere, score
+
+
+def _own_bad(problem: TransferProblem, sp: SymbolicPanda, plan: Plan, Q: np.ndarray, ok: np.ndarray,
+             name: str) -> bool:
+    """Whether, at the warm start ``Q`` (``ok`` per knot), the hand is blocked
+    (:func:`_own_shortfall`) or a knot unreached where ``name``'s grasp places it (:func:`_own_knots`)."""
+    own = _own_knots(problem, plan, name)
+    return _own_shortfall(problem, plan, sp, Q, name) > HAND_BLOCK_TOL or not np.asarray(ok, bool)[own].all()
 
 
 def alternative_plans(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, limit: int = 2,
@@ -381,6 +442,28 @@ def _holder(problem: TransferProblem, name: str) -> str | None:
         elif s.obj == name and s.therblig in CONTACT:
             return held
     return held
+
+
+def _holder_at(problem: TransferProblem, plan: Plan, knot: int) -> str | None:
+    """The object whose grasp places the hand at ``knot`` of ``plan``: that of the last Grasp at or before
+    its segment (None: no Grasp before it, or the knot is none)."""
+    if not 0 <= knot < plan.n:
+        return None
+    for s in reversed(plan.knot_segments[:int(plan.seg[knot]) + 1]):
+        if s.therblig is Therblig.GRASP:
+            return s.obj if s.obj in problem.X_WO_new else None
+    return None
+
+
+def _blocking_holder(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, name: str,
+                     turn: float, rolls: dict[str, float]) -> str | None:
+    """The object whose grasp places the hand where ``name``'s contact runs are blocked under ``plan``'s
+    grasps (``turn``, ``rolls``): the holder at the knot of the smallest margin (:func:`turn_check`), else
+    :func:`_holder`. An object acted on under two grasps (a pad that takes one block, then another) is
+    blocked under one of them; turning the other grasp cannot free it."""
+    c = turn_check(problem, kin, name, turn, sp, rolls)
+    held = _holder_at(problem, plan, c.knot) if c.trackable and c.knot >= 0 else None
+    return held if held is not None else _holder(problem, name)
 
 
 def _clear(c: TurnCheck) -> bool:
@@ -446,8 +529,8 @@ def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     :func:`blocked_objects` with ``plan``'s turns about the fingers' axis).
 
     An object's grasps are its symmetry turns (:func:`~tbbf_planner.transfer.symmetry.symmetric_turns`: a
-    box from its other side) times the turns of the grasp that places the hand there
-    (:func:`_holder`) about the fingers' axis, none and :data:`GRASP_ROLLS` (the smallest first). They are
+    box from its other side) times the turns of the grasp that places the hand where it is blocked
+    (:func:`_blocking_holder`) about the fingers' axis, none and :data:`GRASP_ROLLS` (the smallest first). They are
     checked in that order (:func:`turn_check`) until one keeps the hand clear at the object's contact runs,
     and, where it turns a grasp, also at those of the other objects acted on with the same grasp (each at
     its turn in ``plan``). Where no grasp of the grid does, the rolls between two neighbouring rolls of
@@ -468,7 +551,8 @@ def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     freed, still = [], []
     for b in blocked:
         name = b["object"]
-        holder = _holder(problem, name)
+        holder = _blocking_holder(problem, kin, sp, plan, name, turns.get(name, 0.0),
+                                  {k: v for k, v in rolls.items() if v})
         cands = symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])
         others = [o for o in contact if o != name and _holder(problem, o) == holder] if holder is not None else []
         tried: list[dict] = []

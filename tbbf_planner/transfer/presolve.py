@@ -1,7 +1,7 @@
 """Checks before the solve: what a few milliseconds of geometry and inverse kinematics can prove about a
 problem (:func:`presolve`), said with the reason and the shortfall before any optimisation runs.
 
-Three checks, over every grasp the transfer would try (the symmetry turns of each object,
+Four checks, over every grasp the transfer would try (the symmetry turns of each object,
 :func:`~tbbf_planner.transfer.symmetry.symmetric_turns`, and the grasps turned about the fingers' axis,
 :data:`~tbbf_planner.transfer.grasp_search.GRASP_ROLLS`):
 
@@ -14,6 +14,11 @@ Three checks, over every grasp the transfer would try (the symmetry turns of eac
   keeps), deeper than the pose tolerances could move them (:func:`hand_slack`), under every grasp of a
   box (both symmetric turns, every roll) or of an object without symmetry. Objects of continuous symmetry
   (cylinders) are not judged: the solve may take them at any heading.
+* ``hand_blocked`` at a Use or Release (a proof, :func:`_contact_blocked`): the same, at the knots of a
+  Use or Release, under every turn of its object and every turn of the grasp that holds what the hand
+  carries there. The keyframes fix the hand relative to that object, and an object an earlier Release
+  placed on it too (a block set on a pad before the second comes): where the demonstration's own hand
+  comes as close, the finding says so (the demonstration itself collides under the hand's model).
 * ``keyframe_unreachable`` (inverse kinematics, with restarts): a contact keyframe no grasp makes
   reachable within its tolerances, by more than :data:`IK_MARGIN_M` / :data:`IK_MARGIN_RAD`. IK is a
   local method, so this is evidence rather than proof; the margins keep it to poses far out.
@@ -28,14 +33,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tbbf_planner.therbligs import Therblig
 from tbbf_planner.transfer.clearance import wrist_gaps
-from tbbf_planner.transfer.grasp_search import GRASP_ROLLS
+from tbbf_planner.transfer.grasp_search import GRASP_ROLLS, HAND_BLOCK_TOL
 from tbbf_planner.transfer.kinematics import SymbolicPanda
 from tbbf_planner.transfer.retarget import CONTACT, Plan, build_plan
 from tbbf_planner.transfer.symmetry import rz, symmetric_turns, yaw_symmetry
@@ -441,12 +446,80 @@ def _grasp_finding(c: _Ctx, obj: str, why: list[tuple[dict, float, float]]) -> F
     return c.finding(reason, k, short, unit, detail, against=against, proof=not ik, grasps=len(why))
 
 
+def _contact_blocked(c: _Ctx) -> list[Finding]:
+    """``hand_blocked`` at a Use or Release: the hand, the fingers or link 7 at its knots come into
+    another object (or short of the clearance link 7 keeps) deeper than the tolerances' slack under every
+    grasp the transfer may use there (:func:`_grasp_variants`: the symmetry turns of the segment's object x
+    the turns about the fingers' axis of the grasp that holds what the hand carries). The keyframes and
+    the path fix the hand relative to the segment's object; an object placed earlier on that same object
+    (a block already on the pad) is fixed relative to it too, so only another grasp could move the hand
+    away, and none does. Objects of continuous symmetry are not judged (see the module)."""
+    tol, clearance = c.problem.tolerances, c.problem.limits.clearance
+    out: list[Finding] = []
+    for si, s in enumerate(c.plan.knot_segments):
+        if s.therblig not in (Therblig.USE, Therblig.RELEASE) or s.obj is None:
+            continue
+        if c.late():
+            break
+        if _segment_shortfall(c, c.plan, si, clearance, tol) is None:
+            continue  # the default grasp keeps the hand clear: no verdict
+        held = c.held_at(si)
+        variants = _grasp_variants(c, s.obj, held)
+        if variants is None:
+            continue
+        worst = []
+        for turns, rolls in variants:
+            if c.late():
+                return out
+            w = _segment_shortfall(c, c.variant(turns, rolls), si, clearance, tol)
+            if w is None:
+                break
+            worst.append(w)
+        else:
+            out.append(_contact_finding(c, si, held, worst))
+    return out
+
+
+def _contact_finding(c: _Ctx, si: int, held: str | None, worst: list[tuple]) -> Finding:
+    """The :class:`Finding` of a Use / Release (segment ``si``) that no grasp frees (``worst``: the
+    :func:`_segment_shortfall` of each grasp), with the demonstration's own margin there against the same
+    object where the demonstration's layout has it (a demonstrated hand as deep in it says the
+    demonstration itself collides under the hand's collision model)."""
+    plan, problem = c.plan, c.problem
+    s = plan.knot_segments[si]
+    beyond, frame, against, raw = min(worst, key=lambda w: w[0])
+    k = min(int(np.searchsorted(plan.frames, frame)), plan.n - 1)
+    others = sorted({w[2] for w in worst})
+    whose = f"{held}'s" if held else "the"
+    detail = (f"under none of the {len(worst)} grasps the transfer may use (the symmetry turns of {s.obj} x the "
+              f"turns of {whose} grasp about the fingers' axis) does the hand at this "
+              f"{s.therblig.name.lower()} clear {' / '.join(others)}: at best {1e3 * raw:.1f} mm into {against} "
+              f"or short of its clearance at frame {frame}, {1e3 * beyond:.1f} mm beyond what the pose tolerances "
+              "can take up")
+    if against in problem.X_WO_demo and s.obj in problem.X_WO_demo:
+        demo_plan = build_plan(replace(problem, X_WO_new=dict(problem.X_WO_demo)))
+        seg = demo_plan.knot_segments[si]
+        g = wrist_gaps(demo_plan, c.sp, problem.limits.clearance, range(seg.start, seg.stop))
+        m = g.margin[g.other == against]
+        if m.size and float(m.min()) < -HAND_BLOCK_TOL:
+            detail += (f"; the demonstration's own hand there is {-1e3 * float(m.min()):.1f} mm into {against} or "
+                       "short of its clearance too (the demonstration itself collides with it under the hand's "
+                       "collision model)")
+    return c.finding("hand_blocked", k, beyond, "m", detail, against=against, proof=True, grasps=len(worst))
+
+
 def _grasp_shortfall(c: _Ctx, plan: Plan, obj: str, clearance: float, tol) -> tuple | None:
     """The worst shortfall beyond the tolerances' slack of the wrist spheres at the Grasp knots of ``obj``
     in ``plan`` (keyframes and path knots): ``(beyond, frame, against, raw)``, or None where none is short."""
-    seg = next((s for s in plan.knot_segments if s.therblig is Therblig.GRASP and s.obj == obj), None)
-    if seg is None:
-        return None
+    i = next((i for i, s in enumerate(plan.knot_segments) if s.therblig is Therblig.GRASP and s.obj == obj), None)
+    return None if i is None else _segment_shortfall(c, plan, i, clearance, tol)
+
+
+def _segment_shortfall(c: _Ctx, plan: Plan, index: int, clearance: float, tol) -> tuple | None:
+    """The worst shortfall beyond the tolerances' slack of the wrist spheres at the knots of segment
+    ``index`` of ``plan`` (its keyframes and path knots): ``(beyond, frame, against, raw)``, or None where
+    none is short."""
+    seg = plan.knot_segments[index]
     kf = set(int(k) for k in plan.keyframes)
     pk = set(int(k) for k in plan.path)
     knots = [k for k in range(seg.start, seg.stop) if k in kf or k in pk]
@@ -474,7 +547,8 @@ def presolve(problem: TransferProblem, sp: SymbolicPanda, plan: Plan | None = No
     c = _Ctx(problem, plan, sp, t0 + float(time_s))
     findings: list[Finding] = []
     checks = {}
-    for name, fn in (("out_of_reach", _reach), ("grasps", _grasps), ("keyframe_unreachable", _ik_reach)):
+    for name, fn in (("out_of_reach", _reach), ("grasps", _grasps), ("contact_blocked", _contact_blocked),
+                     ("keyframe_unreachable", _ik_reach)):
         if c.late():
             checks[name] = "not run (time)"
             continue
