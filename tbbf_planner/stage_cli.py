@@ -279,7 +279,7 @@ def register(sub) -> None:
     p.add_argument("--backend", choices=("casadi", "drake"), default=None, help="default: the problem's")
     p.add_argument("--max-iter", type=positive_int, default=None, help="solver iteration limit")
     p.add_argument("--time-limit", type=positive_float, default=None, metavar="S",
-                   help="time budget of the transfer, s of CPU time (default: the problem's "
+                   help="budget of the transfer, s (work-seconds: deterministic; default: the problem's "
                         "backend.options.time_limit, else 30)")
     p.add_argument("--no-diagnose", action="store_true", help="skip relaxing families on failure")
     p.add_argument("--no-sim", action="store_true", help="skip the Drake simulation check")

@@ -100,7 +100,8 @@ def solve_active_set(problem: TransferProblem, plan: Plan, families: list[Family
                      duals0: KeyedDuals | None = None) -> tuple[BackendResult, ConstraintReport]:
     """Solve with the back-end ``backend_name`` from ``Q0`` on the pruned rows, adding the rows a solve
     comes near and solving again (at most :data:`ACTIVE_SET_ROUNDS` times, while the back-end solves and,
-    with a ``budget``, while time is left: each solve is given what is left); the last result and its
+    with a ``budget``, while some of it is left: each solve is given what is left, and a work budget is
+    charged what each solve did, :mod:`~tbbf_planner.transfer.budget`); the last result and its
     report (every row). Where :func:`warm_duals_on`, the first solve starts from the multipliers
     ``duals0`` (another plan's, keyed: read on this plan's rows), each later one from the previous
     round's, and the result carries its own keyed (:attr:`BackendResult.keyed_duals`)."""
@@ -130,7 +131,7 @@ def solve_active_set(problem: TransferProblem, plan: Plan, families: list[Family
         if not grow or res.outcome is not BackendOutcome.SOLVED:
             break
         if budget is not None and budget.spent():
-            log.info("active set: the time is spent after round %d", round_ + 1)
+            log.info("active set: the budget is spent after round %d", round_ + 1)
             break
         Q_start = res.Q
         log.info("active-set round %d: rows added", round_ + 1)

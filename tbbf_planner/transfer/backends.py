@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from tbbf_planner.errors import ValidationError
-from tbbf_planner.transfer.budget import Budget
+from tbbf_planner.transfer.budget import Budget, ipopt_build_work, ipopt_iteration_work, ipopt_work
 from tbbf_planner.transfer.constraints import objective
 from tbbf_planner.transfer.duals import Duals, KeyedDuals, from_solver, to_solver
 from tbbf_planner.transfer.family import INF, Family
@@ -59,6 +59,8 @@ class BackendResult:
     #: the same keyed by what each row constrains, for a solve of another plan (set by the active set,
     #: :func:`~tbbf_planner.transfer.active_set.solve_active_set`, where multipliers are carried)
     keyed_duals: KeyedDuals | None = None
+    #: the solve stopped at an iteration limit the transfer's budget set below the options' own
+    budget_limited: bool = False
 
 
 class Backend(Protocol):
@@ -78,8 +80,9 @@ WARM_DUALS_IPOPT = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-
                     "warm_start_slack_bound_push": 1e-6, "warm_start_slack_bound_frac": 1e-6,
                     "warm_start_mult_bound_push": 1e-6}
 
-#: s, the least wall-clock time a solver is given (a budget spent to the last few milliseconds still gets one
-#: short solve, so that a result exists)
+#: s, the least time a solver is given on a clock budget (a budget spent to the last few milliseconds still
+#: gets one short solve, so that a result exists; a work budget gives at least
+#: :data:`~tbbf_planner.transfer.budget.MIN_SOLVER_ITERS` iterations)
 MIN_SOLVER_TIME_S = 0.1
 
 _IPOPT_OUTCOME = {
@@ -264,33 +267,54 @@ class CasadiBackend:
     def solve(self, families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
               masks: dict[str, np.ndarray] | None = None, budget: Budget | None = None,
               duals: Duals | None = None) -> BackendResult:
-        """Solve; with ``budget`` (the transfer's), IPOPT's ``max_cpu_time`` (and, for a wall-clock budget,
-        ``max_wall_time``) is at most what is left of it. With ``duals`` (a previous solve's multipliers
-        over the families' full rows, :mod:`~tbbf_planner.transfer.duals`), IPOPT starts from them as well
+        """Solve; with a work ``budget`` (the transfer's, :mod:`~tbbf_planner.transfer.budget`), IPOPT's
+        ``max_iter`` is at most what is left of it after the build (and ``max_cpu_time``, read as ws, bounds
+        the solve's work too; IPOPT's own CPU-time limit is what is left of the budget's clock net), and
+        the solve's work is charged to it; with a clock budget, IPOPT's ``max_cpu_time`` (and, for a
+        wall-clock budget, ``max_wall_time``) is at most what is left of it. With ``duals`` (a previous
+        solve's multipliers over the families' full rows, :mod:`~tbbf_planner.transfer.duals`), IPOPT starts from them as well
         as from ``Q0``, with the warm start's pushes off the bounds small (:data:`WARM_DUALS_IPOPT`;
         an ``ipopt`` mapping in ``options`` overrides them). IPOPT's results carry their multipliers
         (:attr:`BackendResult.duals`); Fatrop's do not, and take no ``duals``."""
         self._budget = budget
         self._duals = duals
+        self._cut = False
         if options.get("solver", "ipopt") == "fatrop":
             from tbbf_planner.transfer.fatrop_backend import solve_fatrop  # the staged NLP: only for Fatrop
 
-            return solve_fatrop(families, sp, plan, Q0, options, masks)
+            return solve_fatrop(families, sp, plan, Q0, options, masks, budget)
         if str(options.get("formulation", "lifted")) == "plain" or options.get("symbolic", "MX") == "SX":
-            return self._solve_plain(families, sp, plan, Q0, options, masks)
-        return self._solve_lifted(families, sp, plan, Q0, options, masks)
+            res = self._solve_plain(families, sp, plan, Q0, options, masks)
+        else:
+            res = self._solve_lifted(families, sp, plan, Q0, options, masks)
+        if budget is not None:
+            budget.charge("ipopt", ipopt_work(*self._size, res.iterations))
+            res.budget_limited = self._cut and res.outcome is BackendOutcome.ITERATION_LIMIT
+        return res
 
     _budget: Budget | None = None
     _duals: Duals | None = None
+    _cut = False
+    _size = (0, 0)
 
-    def _ipopt_opts(self, options) -> dict:
+    def _ipopt_opts(self, options, n_knots: int, n_rows: int) -> dict:
+        """IPOPT's options for an NLP of ``n_knots`` knots and ``n_rows`` constraint rows, within the budget."""
         extra = {f"ipopt.{k}": v for k, v in dict(options.get("ipopt", {}) or {}).items()}
         warm = {f"ipopt.{k}": v for k, v in WARM_DUALS_IPOPT.items()} if self._duals is not None else {}
         out = {**self._ipopt_base(options), **warm, **extra}
-        if self._budget is not None:
-            left = max(self._budget.left(), MIN_SOLVER_TIME_S)
+        self._size = (int(n_knots), int(n_rows))
+        b = self._budget
+        if b is not None and b.clock == "work":
+            cap = int(out["ipopt.max_iter"])
+            it = b.iterations(ipopt_iteration_work(n_knots, n_rows), ipopt_build_work(n_knots, n_rows), cap,
+                              float(options.get("max_cpu_time", 20.0)))
+            out["ipopt.max_iter"], self._cut = it, it < cap
+            net = max(b.net_left(), MIN_SOLVER_TIME_S)
+            out["ipopt.max_cpu_time"] = min(float(extra.get("ipopt.max_cpu_time", net)), net)
+        elif b is not None:
+            left = max(b.left(), MIN_SOLVER_TIME_S)
             out["ipopt.max_cpu_time"] = min(float(out["ipopt.max_cpu_time"]), left)
-            if self._budget.clock == "wall":
+            if b.clock == "wall":
                 out["ipopt.max_wall_time"] = min(float(out.get("ipopt.max_wall_time", left)), left)
         return out
 
@@ -479,11 +503,13 @@ class CasadiBackend:
                       masks: dict[str, np.ndarray] | None) -> BackendResult:
         t0 = time.perf_counter()
         n = plan.n
-        opts = self._ipopt_opts(options)
-        custom = bool(options.get("custom_jacobian", True)) and opts["ipopt.hessian_approximation"] == "exact"
+        hessian = str(dict(options.get("ipopt", {}) or {}).get("hessian_approximation",
+                                                              options.get("hessian", "exact")))
+        custom = bool(options.get("custom_jacobian", True)) and hessian == "exact"
         ids: list = []
         nlp, hess, jac_g, grad_f, lbx, ubx, lbg, ubg, expressed = self.build_lifted(
             families, sp, plan, masks, custom_derivatives=custom, ids=ids)
+        opts = self._ipopt_opts(options, n, len(lbg))
         if options.get("custom_jacobian", True):
             opts["jac_g"] = jac_g
             opts["grad_f"] = grad_f
@@ -512,7 +538,7 @@ class CasadiBackend:
         J = objective(Q, sp, plan)
         nlp = {"x": X, "f": J, "g": ca.vertcat(*gs) if gs else sym(0, 1)}
         # expand: faster iterations, slower build
-        opts = {**self._ipopt_opts(options), "expand": bool(options.get("expand", False))}
+        opts = {**self._ipopt_opts(options, n, sum(len(b) for b in lbg)), "expand": bool(options.get("expand", False))}
         solver = ca.nlpsol("transfer", "ipopt", nlp, opts)
         x0 = np.clip(Q0.reshape(-1), lbx, ubx)  # (N, 7) row-major == vec of Q (7, N)
         return self._run_ipopt(solver, x0, lbx, ubx, np.concatenate(lbg) if lbg else np.zeros(0),

@@ -36,7 +36,8 @@ def _groups() -> dict[str, tuple[str, ...]]:
 #: (:data:`~tbbf_planner.transfer.constraints.FAMILY_CLASSES`).
 GROUPS: dict[str, tuple[str, ...]] = _groups()
 
-#: iterations and CPU seconds at most of each trial solve of the diagnosis
+#: iterations and seconds at most of each trial solve of the diagnosis (the back-end's ``max_cpu_time``:
+#: ws of work on a work budget, :mod:`~tbbf_planner.transfer.budget`, CPU seconds otherwise)
 TRIAL_MAX_ITER, TRIAL_MAX_CPU_S = 150, 5.0
 
 
@@ -53,7 +54,9 @@ def diagnose_families(problem: TransferProblem, plan: Plan, families: list[Famil
       dropping any one of them solves (then the solve itself, not a conflict, failed).
 
     Each trial is a short solve (at most :data:`TRIAL_MAX_ITER` iterations, :data:`TRIAL_MAX_CPU_S` s), and
-    none starts once ``budget`` is spent (the trials not run say nothing, so the lists may be shorter)."""
+    none starts once ``budget`` is spent (the trials not run say nothing, so the lists may be shorter); on
+    a work budget each trial's work is charged to it, so which trials run does not depend on the machine's
+    load."""
     blocking, conflicting = [], []
     opts = dict(opts, max_iter=min(int(opts.get("max_iter", 300)), TRIAL_MAX_ITER),
                 max_cpu_time=min(float(opts.get("max_cpu_time", 20.0)), TRIAL_MAX_CPU_S))

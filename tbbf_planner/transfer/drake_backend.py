@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import functools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -22,7 +22,7 @@ from pydrake.solvers import (CommonSolverOption, IpoptSolver, MathematicalProgra
 
 from tbbf_planner.robot import PandaPlant, build_panda_plant
 from tbbf_planner.transfer.backends import MIN_SOLVER_TIME_S, BackendOutcome, BackendResult
-from tbbf_planner.transfer.budget import Budget
+from tbbf_planner.transfer.budget import Budget, drake_iteration_work, drake_work
 from tbbf_planner.transfer.family import Family, NumericCache, evaluate_numeric
 from tbbf_planner.transfer.kinematics import SymbolicPanda
 from tbbf_planner.transfer.retarget import Plan
@@ -60,6 +60,8 @@ class _Program:
     ctx: Any
     W: Any
     E: Any
+    #: the evaluations of the CasADi rows' constraints so far (the solves' work, charged to the budget)
+    evals: list = field(default_factory=lambda: [0])
 
     def full(self, k: int) -> np.ndarray:
         """Plant-ordered decision variables of knot k (fingers fixed at the model's opening)."""
@@ -107,8 +109,12 @@ class DrakeBackend:
 
     def solve(self, families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
               masks: dict[str, np.ndarray] | None = None, budget: Budget | None = None) -> BackendResult:
-        """Solve; with ``budget`` (the transfer's), each phase's time limit is what is left of it (SNOPT's
-        ``Time limit``, CPU time; IPOPT's ``max_cpu_time``, and ``max_wall_time`` for a wall-clock budget)."""
+        """Solve; with a work ``budget`` (the transfer's, :mod:`~tbbf_planner.transfer.budget`), each
+        phase's iteration limit is at most what is left of it (SNOPT's major iterations, IPOPT's
+        iterations; their CPU-time limits: what is left of the budget's clock net) and the evaluations of
+        the CasADi rows are charged to it (:func:`~tbbf_planner.transfer.budget.drake_work`); with a clock
+        budget, each phase's time limit is what is left of it (SNOPT's ``Time limit``, CPU time; IPOPT's
+        ``max_cpu_time``, and ``max_wall_time`` for a wall-clock budget)."""
         t0 = time.perf_counter()
         P = self._program(plan.n)
         expressed = {f.name: f.name in self.NATIVE for f in families}
@@ -120,9 +126,25 @@ class DrakeBackend:
         P.prog.SetInitialGuess(P.q, Q0)
         if P.others:
             P.prog.SetInitialGuess(P.fingers, np.full((plan.n, len(P.others)), P.opening))
-        solver, so = self._solver(options, budget)
+        self._budget, self._cut = budget, False
+        solver, so = self._solver(options, budget, plan.n)
         build = time.perf_counter() - t0
-        return self._solve_phases(P, families, sp, plan, options, solver, so, build, expressed)
+        res = self._solve_phases(P, families, sp, plan, options, solver, so, build, expressed)
+        if budget is not None:
+            budget.charge("drake", drake_work(P.evals[0]))
+            res.budget_limited = self._cut and res.outcome is BackendOutcome.ITERATION_LIMIT
+        return res
+
+    _budget: Budget | None = None
+    _cut = False
+
+    def _major_limit(self, cap: int, n: int) -> int:
+        """SNOPT's major iterations: ``cap``, at most what is left of a work budget."""
+        if self._budget is None:
+            return cap
+        it = self._budget.iterations(drake_iteration_work(n), 0.0, cap)
+        self._cut = self._cut or it < cap
+        return it
 
     @staticmethod
     def _program(n: int) -> _Program:
@@ -222,7 +244,8 @@ class DrakeBackend:
                 rows_k = ca.Function("rows", [Y[:, int(k)] for Y in Ysym], [g_y])
                 g_k = rows_k(*yk)
                 G = ca.Function(f"g_{f.name}_{k}", [qk], [g_k, ca.jacobian(g_k, qk)])
-                P.prog.AddConstraint(_autodiff_wrap(G), np.maximum(r.lb[sel], -1e20), np.minimum(r.ub[sel], 1e20),
+                P.prog.AddConstraint(_autodiff_wrap(G, P.evals), np.maximum(r.lb[sel], -1e20),
+                                     np.minimum(r.ub[sel], 1e20),
                                      P.q[int(k)], description=f"{f.name}[{k}]")
 
     @staticmethod
@@ -246,16 +269,17 @@ class DrakeBackend:
             out.append(prog.AddQuadraticCost(cs * 0.01 / n * ((q - plan.q_demo) ** 2).sum(), is_convex=True))
         return out
 
-    @staticmethod
-    def _solver(options: dict, budget: Budget | None = None):
+    def _solver(self, options: dict, budget: Budget | None = None, n: int = 0):
         """``(solver, SolverOptions)``: SNOPT where available and asked for, else IPOPT; what is left of
-        ``budget`` bounds each solve."""
-        left = None if budget is None else max(budget.left(), MIN_SOLVER_TIME_S)
+        ``budget`` bounds each solve (of ``n`` knots)."""
+        work = budget is not None and budget.clock == "work"
+        left = None if budget is None else max(budget.net_left() if work else budget.left(), MIN_SOLVER_TIME_S)
         which = str(options.get("solver", "snopt")).lower()
         solver = SnoptSolver() if which == "snopt" and SnoptSolver().available() else IpoptSolver()
         so = SolverOptions()
         if solver.solver_id() == SnoptSolver.id():
-            so.SetOption(solver.solver_id(), "Major iterations limit", int(options.get("max_iter", 100)))
+            so.SetOption(solver.solver_id(), "Major iterations limit",
+                         self._major_limit(int(options.get("max_iter", 100)), n))
             so.SetOption(solver.solver_id(), "Major feasibility tolerance", 1e-7)
             so.SetOption(solver.solver_id(), "Major optimality tolerance", float(options.get("optimality_tol", 1e-3)))
             if options.get("print_file"):
@@ -265,7 +289,7 @@ class DrakeBackend:
             if left is not None:
                 so.SetOption(solver.solver_id(), "Time limit", left)
         else:
-            so.SetOption(solver.solver_id(), "max_iter", int(options.get("max_iter", 300)))
+            so.SetOption(solver.solver_id(), "max_iter", self._major_limit(int(options.get("max_iter", 300)), n))
             so.SetOption(solver.solver_id(), "print_level", 0)
             if left is not None:
                 so.SetOption(solver.solver_id(), "max_cpu_time", left)
@@ -299,7 +323,8 @@ class DrakeBackend:
         # stays feasible, otherwise the feasible point is)
         self._add_costs(P, plan, cs)
         if solver.solver_id() == SnoptSolver.id():
-            so.SetOption(solver.solver_id(), "Major iterations limit", int(options.get("optimality_iters", 40)))
+            so.SetOption(solver.solver_id(), "Major iterations limit",
+                         self._major_limit(int(options.get("optimality_iters", 40)), plan.n))
         prog.SetInitialGuess(q, Q1)
         if P.others:
             prog.SetInitialGuess(P.fingers, res1.GetSolution(P.fingers))
@@ -331,10 +356,12 @@ def _worst_scaled_violation(families: list[Family], sp: SymbolicPanda, Q: np.nda
     return worst
 
 
-def _autodiff_wrap(G):
-    """A Drake constraint evaluator from a CasADi function ``x -> (g, dg/dx)``."""
+def _autodiff_wrap(G, evals: list):
+    """A Drake constraint evaluator from a CasADi function ``x -> (g, dg/dx)``, counting its evaluations in
+    ``evals[0]``."""
 
     def evaluate(x):
+        evals[0] += 1
         if x.dtype == float:
             return np.asarray(G(x)[0], dtype=float).ravel()
         xv = ExtractValue(x).ravel()

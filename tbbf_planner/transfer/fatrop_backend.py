@@ -29,8 +29,9 @@ kernels mapped over the knots as in the lifted formulation. Option ``expand`` (d
 the graph to SX: measured on 150-knot problems, a Hessian evaluation 2.7x cheaper (21 ms instead of
 56) for a build 4.7x dearer (4.4 s CPU instead of 0.9, at every active-set round); over the 20 problems
 of :mod:`tbbf_planner.transfer.fatrop_bench` the median transfer took 9.0 s CPU expanded, 7.7 s not.
-Fatrop has no time limit: a solve runs to its iteration limit (``max_iter``) whatever the transfer's
-budget says.
+Fatrop has no time limit: a solve runs to its iteration limit (``max_iter``); on a work budget
+(:mod:`~tbbf_planner.transfer.budget`) that limit is at most what is left of it (IPOPT's cost model of the
+same NLP times :data:`~tbbf_planner.transfer.budget.FATROP_FACTOR`), and the solve's work is charged to it.
 
 IPOPT stays the default: on those 20 problems (A/B in one run) Fatrop's transfers took a median 7.7 s CPU
 against IPOPT's 2.8 s, the staged NLP's build and CasADi's AD Hessian (IPOPT gets the lifted
@@ -49,6 +50,7 @@ import numpy as np
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.transfer.backends import BackendOutcome, BackendResult, CasadiBackend
+from tbbf_planner.transfer.budget import FATROP_FACTOR, Budget, ipopt_build_work, ipopt_iteration_work, ipopt_work
 from tbbf_planner.transfer.family import INF, Family
 from tbbf_planner.transfer.kinematics import SymbolicPanda
 from tbbf_planner.transfer.options import FATROP_OPTIONS
@@ -290,15 +292,31 @@ def _outcome(ret: int, iters: int, max_iter: int) -> BackendOutcome:
 
 
 def solve_fatrop(families: list[Family], sp: SymbolicPanda, plan: Plan, Q0: np.ndarray, options: dict,
-                 masks: dict | None = None) -> BackendResult:
-    """Build the staged NLP, solve it with Fatrop from ``Q0 (n, 7)``, and map the solution back to knots."""
+                 masks: dict | None = None, budget: Budget | None = None) -> BackendResult:
+    """Build the staged NLP, solve it with Fatrop from ``Q0 (n, 7)``, and map the solution back to knots
+    (within a work ``budget``'s iterations, charged to it)."""
     t0 = time.perf_counter()
     st = staged_nlp(families, sp, plan, masks)
     opts = _fatrop_opts(options, st)
+    rows = int(np.size(st.lbg))
+    cap = int(opts["fatrop"]["max_iter"])
+    if budget is not None:
+        per, fixed = FATROP_FACTOR * ipopt_iteration_work(plan.n, rows), FATROP_FACTOR * ipopt_build_work(plan.n, rows)
+        opts["fatrop"]["max_iter"] = budget.iterations(per, fixed, cap)
+    res = _run_fatrop(st, opts, Q0, time.perf_counter() - t0)
+    if budget is not None:
+        budget.charge("fatrop", FATROP_FACTOR * ipopt_work(plan.n, rows, res.iterations))
+        res.budget_limited = opts["fatrop"]["max_iter"] < cap and res.outcome is BackendOutcome.ITERATION_LIMIT
+    return res
+
+
+def _run_fatrop(st: StagedNLP, opts: dict, Q0: np.ndarray, build: float) -> BackendResult:
+    """Solve the staged NLP ``st`` with Fatrop's ``opts`` from ``Q0 (n, 7)`` (``build``: s the build took)."""
+    t0 = time.perf_counter()
     solver = ca.nlpsol("transfer_fatrop", "fatrop", st.nlp, opts)
     w0 = np.clip(st.layout.w_from_q(np.asarray(Q0, float)), st.lbw, st.ubw)
-    build = time.perf_counter() - t0
     t1 = time.perf_counter()
+    build += t1 - t0
     try:
         sol = solver(x0=w0, lbx=st.lbw, ubx=st.ubw, lbg=st.lbg, ubg=st.ubg)
     except RuntimeError as exc:  # Fatrop raised inside the plugin: the start point is what there is

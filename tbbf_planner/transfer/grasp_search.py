@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Callable, NamedTuple
 import numpy as np
 
 from tbbf_planner.therbligs import Therblig
-from tbbf_planner.transfer.budget import Budget
+from tbbf_planner.transfer.budget import Budget, candidate_work, check_work
 from tbbf_planner.transfer.clearance import TableClearance
 from tbbf_planner.transfer.family import evaluate_numeric
 from tbbf_planner.transfer.kinematics import SymbolicPanda
@@ -245,7 +245,7 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
                     dk = yaw_of(np.asarray(problem.X_WO_new[other]) @ np.linalg.inv(np.asarray(problem.X_WO_demo[other])))
                     cands.append(float((dk + a - d + math.pi) % (2 * math.pi) - math.pi))
         for a in cands:
-            if budget is not None and budget.spent():
+            if budget is not None and not budget.take("candidate", candidate_work(plan.n)):
                 break
             if same_turn(a, turns[name]) or not allowed(name, a):
                 continue
@@ -323,7 +323,7 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
         key_best = _roll_key(problem, sp, name, *best)
         for tr in alts:
             for a in GRASP_ROLLS:
-                if budget is not None and budget.spent():
+                if budget is not None and not budget.take("candidate", candidate_work(plan.n)):
                     break
                 t_, r_ = dict(turns, **{name: tr}), dict(rolls, **{name: a})
                 p = build_plan(problem, t_, rolls=r_)
@@ -418,7 +418,7 @@ def alternative_plans(problem: TransferProblem, kin: PandaKinematics, sp: Symbol
     lim = problem.panda_limits()
     scored = []
     for combo in itertools.product(*options):
-        if budget is not None and budget.spent():
+        if budget is not None and not budget.take("candidate", candidate_work(plan.n)):
             break
         if all(same_turn(a, base.get(k, 0.0)) for k, a in zip(names, combo)):
             continue
@@ -495,7 +495,7 @@ def _roll_between(own: Callable[[float], float], others: Callable[[float], float
         a1, a2 = grid[lo], grid[hi]
         if not (math.isfinite(a1) and math.isfinite(a2)) or max(a1, a2) < -HAND_BLOCK_TOL:
             continue
-        if budget is not None and budget.spent():
+        if budget is not None and not budget.take("check", check_work()):
             return None, False
         b1, b2 = others(lo), others(hi)
         if not (math.isfinite(b1) and math.isfinite(b2)):
@@ -507,7 +507,7 @@ def _roll_between(own: Callable[[float], float], others: Callable[[float], float
         if not each and a1 + d1 / (d1 - d2) * (a2 - a1) < -HAND_BLOCK_TOL:
             continue
         for _ in range(ROLL_BISECTIONS):
-            if budget is not None and budget.spent():
+            if budget is not None and not budget.take("check", check_work()):
                 return None, False
             mid = 0.5 * (lo + hi)
             am = own(mid)
@@ -580,7 +580,7 @@ def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
         found, complete, grid = None, True, {a: {} for a in cands}
         for r in ((0.0,) + GRASP_ROLLS) if holder is not None else (0.0,):
             for a in cands:
-                if budget is not None and budget.spent():
+                if budget is not None and not budget.take("check", check_work()):
                     complete = False
                     break
                 c = check(a, r)

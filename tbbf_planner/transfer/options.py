@@ -96,10 +96,10 @@ def _yes_no(meaning: str) -> OptionSpec:
 
 
 _TOL = "a tolerance"
-_TIME_LIMIT = ("time budget of the whole transfer (presolve, attempts, diagnosis), s (30); the solvers' time "
-               "limits are set from what is left")
-_TIME_CLOCK = ("the clock time_limit counts on: this process's CPU time ('cpu', the default: the wall-clock time on an "
-               "unloaded machine, not eaten by other jobs) or the wall-clock time ('wall')")
+_TIME_LIMIT = ("budget of the whole transfer (presolve, attempts, diagnosis), s (30; work-seconds unless time_clock "
+               "names a clock); the solvers' limits are set from what is left")
+_TIME_CLOCK = ("what time_limit counts: deterministic work ('work', the default: s read as work-seconds, about what "
+               "as many CPU s buy unloaded) or a clock, this process's CPU time ('cpu') or the wall-clock time ('wall')")
 #: IPOPT options accepted in a CasADi ``ipopt:`` mapping (IPOPT's names and types; ``linear_solver`` is
 #: ``mumps`` only, the one this build ships).
 IPOPT_OPTIONS: Mapping[str, OptionSpec] = {
@@ -217,7 +217,7 @@ BACKEND_OPTIONS: Mapping[str, Mapping[str, OptionSpec]] = {
         "tol": _pos("IPOPT's optimality tolerance on the scaled NLP error (1e-4)", 1.0),
         "constr_viol_tol": _pos("IPOPT's constraint violation tolerance (1e-7)", 1.0),
         "print_level": _int("IPOPT output verbosity (0)", 0, 12),
-        "max_cpu_time": _pos("IPOPT CPU time limit, s (20)", _DAY_S),
+        "max_cpu_time": _pos("IPOPT's limit per solve, s (20; work-seconds on a work budget, else CPU s)", _DAY_S),
         "hessian": _choice("IPOPT's Hessian: exact or quasi-Newton ('exact')", "exact", "limited-memory"),
         "formulation": _choice("the NLP: per-knot kinematics mapped, or CasADi's AD of it all ('lifted')",
                                "lifted", "plain"),
@@ -229,7 +229,7 @@ BACKEND_OPTIONS: Mapping[str, Mapping[str, OptionSpec]] = {
                                          "refined plan) starts from its multipliers too (true)"),
         "ipopt": OptionSpec("map", "further IPOPT options, passed on verbatim", table=IPOPT_OPTIONS),
         "time_limit": _pos(_TIME_LIMIT, _DAY_S),
-        "time_clock": _choice(_TIME_CLOCK, "cpu", "wall"),
+        "time_clock": _choice(_TIME_CLOCK, "work", "cpu", "wall"),
         "solver": _choice("the NLP solver: IPOPT/MUMPS, or Fatrop on the NLP written in stages ('ipopt'; "
                           "Fatrop has no time limit: it runs to max_iter)", "ipopt", "fatrop"),
         "fatrop": OptionSpec("map", "further Fatrop options (solver: fatrop), passed on verbatim",
@@ -245,7 +245,7 @@ BACKEND_OPTIONS: Mapping[str, Mapping[str, OptionSpec]] = {
         "print_file": OptionSpec("str", "SNOPT's print file"),
         "snopt": OptionSpec("map", "further SNOPT options, passed on verbatim", table=SNOPT_OPTIONS),
         "time_limit": _pos(_TIME_LIMIT, _DAY_S),
-        "time_clock": _choice(_TIME_CLOCK, "cpu", "wall"),
+        "time_clock": _choice(_TIME_CLOCK, "work", "cpu", "wall"),
     },
 }
 

@@ -1,8 +1,9 @@
 """``solve(problem) -> TransferResult``: retarget, check what a presolve can prove
 (:mod:`~tbbf_planner.transfer.presolve`), choose the symmetric grasps, warm start, optimise, report; on
 failure retry (continued, with the clearance relaxed then restored, with the next-best grasps), then
-diagnose — all within one time budget (:data:`TIME_LIMIT_S`, the back-end options ``time_limit`` and
-``time_clock``).
+diagnose — all within one budget (:data:`TIME_LIMIT_S`, the back-end options ``time_limit`` and
+``time_clock``), by default of deterministic work (:mod:`~tbbf_planner.transfer.budget`): the same problem
+gives the same plan and verdict however loaded the machine is.
 
 Config → Solver → Result: a :class:`TransferProblem` goes in; a :class:`TransferResult` with a
 :class:`TransferStatus` always comes out (never a traceback for bad input or an infeasible layout).
@@ -24,7 +25,7 @@ from tbbf_planner.errors import TbbfError, ValidationError
 from tbbf_planner.trajectory import GripperEvent, JointPath
 from tbbf_planner.transfer.active_set import solve_active_set
 from tbbf_planner.transfer.backends import BackendOutcome, BackendResult
-from tbbf_planner.transfer.budget import Budget
+from tbbf_planner.transfer.budget import Budget, WorkKin
 from tbbf_planner.transfer.constraints import build_families
 from tbbf_planner.transfer.diagnose import diagnose_families, unreachable_keyframes
 from tbbf_planner.transfer.duals import KeyedDuals
@@ -45,9 +46,10 @@ __all__ = ["Attempt", "MIN_RETRY_S", "TIME_LIMIT_S", "TransferResult", "Transfer
 
 log = logging.getLogger(__name__)
 
-#: s, the default time budget of one :func:`solve` (the back-end option ``time_limit``). The slowest
-#: feasible problems measured (fresh layouts, a solvable flip of the reach tests) need 10-20 s of CPU on
-#: a shared 2-core machine: a 10-s budget turns them into time limits
+#: s, the default budget of one :func:`solve` (the back-end option ``time_limit``): ws of work (what about as
+#: many CPU seconds buy, :mod:`~tbbf_planner.transfer.budget`), or s on the clock ``time_clock``. The
+#: slowest feasible problems measured (fresh layouts, a solvable flip of the reach tests) need 10-20 s of
+#: CPU on a shared 2-core machine: a 10-s budget turns them into time limits
 TIME_LIMIT_S = 30.0
 #: s, the least time left for a retry to start (a solve given less rarely gets anywhere)
 MIN_RETRY_S = 0.5
@@ -163,7 +165,7 @@ class _Setup:
     kin: Any = None
 
     def left(self) -> float:
-        """s left for the attempts."""
+        """What is left for the attempts (ws of work, or s on the budget's clock)."""
         return float("inf") if self.budget is None else self.budget.left()
 
 
@@ -336,33 +338,38 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
             grasps, where the grasps chosen were blocked and others free them).
         options: back-end options overriding the problem's (``max_iter``, ``tol``, ``time_limit``, ...).
 
-    The whole call keeps to the time budget ``time_limit`` (s, default :data:`TIME_LIMIT_S`), counted on
-    the clock ``time_clock`` (:data:`~tbbf_planner.transfer.budget.CLOCKS`: ``"cpu"``, the default, this
-    process's CPU time — the wall-clock time on an unloaded machine —, or ``"wall"``): the
+    The whole call keeps to the budget ``time_limit`` (default :data:`TIME_LIMIT_S`), counted as
+    ``time_clock`` says (:data:`~tbbf_planner.transfer.budget.BUDGET_CLOCKS`): ``"work"``, the default,
+    deterministic work in ws (:mod:`~tbbf_planner.transfer.budget`: the solvers' iterations, the grasp
+    search's candidates and inverse kinematics, each weighted by what it costs; ``time_limit`` s become as
+    many ws, about what as many CPU seconds buy on an unloaded machine, and a far CPU-clock net stops a
+    pathological problem), or the old clocks ``"cpu"`` (this process's CPU time) or ``"wall"``: the
     presolve (:func:`~tbbf_planner.transfer.presolve.presolve`, at most
     :data:`~tbbf_planner.transfer.presolve.PRESOLVE_TIME_S`) first — what it proves is the verdict
     (``INFEASIBLE``, with its findings in ``blocking["presolve"]``) and no solve runs —, then the attempts
     (with ``diagnose``, until :data:`ATTEMPT_SHARE` of the budget; each solver is given what is left),
-    then the diagnosis. A failure with the time spent is ``ITERATION_LIMIT`` (``stats["time_limit_hit"]``).
-    The warm start itself is not interrupted.
+    then the diagnosis. A failure with the budget spent is ``ITERATION_LIMIT`` (``stats["time_limit_hit"]``;
+    ``stats["time_used_s"]``: what was used on the budget's count, ws or s; ``stats["work_used_ws"]``,
+    ``"work_by_kind_ws"``, ``"work_counts"``: the work charged; ``"cpu_used_s"``: this call's CPU time;
+    ``"safety_net_hit"``: whether the clock net stopped it). The warm start itself is not interrupted.
     """
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         problem, name, opts = _load(problem, backend, options)
-        clock = str(opts.pop("time_clock", "cpu"))
-        start = c0 if clock == "cpu" else t0
+        clock = str(opts.pop("time_clock", "work"))
         plan = build_plan(problem)
     except TbbfError as exc:
         return TransferResult(TransferStatus.INVALID_INPUT, message=str(exc))
     budget = float(opts.pop("time_limit", TIME_LIMIT_S))
-    whole = Budget(budget, clock, start, start + budget)
+    whole = Budget.begin(budget, clock, at=t0 if clock == "wall" else c0)
     sp = symbolic_panda()
     pre = presolve(problem, sp, plan, time_s=max(min(PRESOLVE_TIME_S, whole.left()), 0.0))
     t_plan = time.perf_counter() - t0
     if pre.infeasible:
-        return _presolved(problem, name, pre, t_plan, budget)
+        return _presolved(problem, name, pre, t_plan, budget, clock)
     t1 = time.perf_counter()
-    kin = IKMemo(sp.kin)  # the grasp search's candidates repeat most of one another's IK calls
+    # the grasp search's candidates repeat most of one another's IK calls; those computed are charged
+    kin = IKMemo(WorkKin(sp.kin, whole))
     plan, Q0, ik_ok = choose_symmetry(problem, kin, plan, sp, whole.until(SEARCH_SHARE))
     t_ws = time.perf_counter() - t1
     su = _Setup(problem, sp, name, opts, whole.until(ATTEMPT_SHARE if diagnose else 1.0), whole, kin)
@@ -375,7 +382,8 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
         return TransferResult(TransferStatus.NUMERICAL_FAILURE, message=f"{name} back-end failed: {exc}")
     res, plan = att.result, att.plan
     status = TransferStatus.SOLVED if att.report.satisfied else _STATUS[res.outcome]
-    hit = status is not TransferStatus.SOLVED and (short or su.left() <= 0.0 or res.raw_status in _TIME_STATUSES)
+    hit = status is not TransferStatus.SOLVED and (short or su.left() <= 0.0 or res.raw_status in _TIME_STATUSES
+                                                   or res.budget_limited)
     if hit:
         status = TransferStatus.ITERATION_LIMIT
     stats = {"backend": name, "raw_status": res.raw_status, "iterations": res.iterations,
@@ -386,20 +394,24 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
              "grasp_rolls": {k: float(v) for k, v in plan.grasp_roll.items()},
              "refined_knots": int(plan.n - att.n_knots0), "interval_clearance_min_m": att.gap, "attempts": attempts,
              "time_limit_s": budget, "time_clock": clock, "time_used_s": whole.used(), "time_limit_hit": bool(hit),
-             "presolve": pre.to_dict()}
+             "presolve": pre.to_dict(), **whole.to_dict()}
     message = f"{status.value}: {name} ({res.raw_status}) in {res.solve_time:.2f} s, {plan.n} knots"
     if hit:
-        message += f"; stopped by the time limit ({budget:g} s {clock})"
+        message += f"; stopped by the time limit ({budget:g} {'ws of work' if clock == 'work' else 's ' + clock})"
+        if whole.ledger.net_hit:
+            message += " (by its CPU-clock net)"
     blocking: dict[str, list] = {}
     if status is not TransferStatus.SOLVED:
         blocking = _blocking(su, att, blocked, diagnose)
+        stats.update(whole.to_dict())  # the diagnosis's work too
         message += _blocking_message(blocking) + "".join(f"; {c}" for c in [unrefinable_chord(att.report)] if c)
-    stats["total_time_s"] = time.perf_counter() - t0
+    stats["total_time_s"], stats["cpu_used_s"] = time.perf_counter() - t0, time.process_time() - c0
     path = _joint_path(problem, plan, res.Q, name, res.expressed)
     return TransferResult(status, path, att.report, stats, message, blocking)
 
 
-def _presolved(problem: TransferProblem, name: str, pre: Presolve, t_plan: float, budget: float) -> TransferResult:
+def _presolved(problem: TransferProblem, name: str, pre: Presolve, t_plan: float, budget: float,
+               clock: str) -> TransferResult:
     """The result of a problem the presolve found infeasible: no path, no report; ``blocking`` names the
     segments, the families the findings make unsatisfiable, the keyframes and the findings themselves."""
     f = pre.findings
@@ -414,8 +426,8 @@ def _presolved(problem: TransferProblem, name: str, pre: Presolve, t_plan: float
                             for x in f if x.reason == "hand_blocked"],
         "presolve": [x.to_dict() for x in f]}
     stats = {"backend": name, "raw_status": "presolve", "iterations": 0, "plan_time_s": t_plan, "attempts": 0,
-             "demo_duration_s": float(problem.demo.duration), "time_limit_s": budget, "time_limit_hit": False,
-             "presolve": pre.to_dict(), "total_time_s": t_plan}
+             "demo_duration_s": float(problem.demo.duration), "time_limit_s": budget, "time_clock": clock,
+             "time_limit_hit": False, "presolve": pre.to_dict(), "total_time_s": t_plan}
     message = f"infeasible: found before the solve in {pre.time_s:.2f} s (CPU): {pre.message()}"
     return TransferResult(TransferStatus.INFEASIBLE, None, None, stats, message, blocking)
 

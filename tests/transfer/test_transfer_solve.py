@@ -187,7 +187,7 @@ def test_a_between_knot_failure_alone_is_not_diagnosed_by_relaxing_families():
 
 
 def test_the_time_budget_stops_the_attempts_and_the_solver(monkeypatch):
-    """A budget too small for the moved stamp: IPOPT is given what is left (its own CPU-time limit stops
+    """A CPU-clock budget too small for the moved stamp: IPOPT is given what is left (its own CPU-time limit stops
     it), no retry and no diagnosis trial starts, and the verdict is the iteration / time limit with the
     families violated at the last iterate. (The solver's least allotment is lowered to 10 ms so that no
     machine is fast enough to reach a feasible iterate in it.)"""
@@ -195,7 +195,7 @@ def test_the_time_budget_stops_the_attempts_and_the_solver(monkeypatch):
 
     monkeypatch.setattr(backends, "MIN_SOLVER_TIME_S", 0.01)
     prob = load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml")
-    r = solve(prob, time_limit=0.01)
+    r = solve(prob, time_limit=0.01, time_clock="cpu")
     assert r.status is TransferStatus.ITERATION_LIMIT, r.message
     assert r.stats["time_limit_hit"] and r.stats["time_limit_s"] == 0.01 and r.stats["time_clock"] == "cpu"
     assert r.stats["raw_status"] == "Maximum_CpuTime_Exceeded"
