@@ -2,10 +2,14 @@
 table and away from the objects, at the knots, and the same rows sampled between the knots.
 
 * ``table_clearance``: m — arm spheres (outside contact segments) and the held object (while
-  transported) above the table top by ``clearance``.
+  transported) above the table top by ``clearance``; the held object at the other knots it is held at
+  (a transport's ends, a Use, a Release) no lower than the retargeted reference puts it
+  (:func:`held_table_floors`).
 * ``object_clearance``: m — arm and held-object spheres away from every object the segment does not act
   on (rounded-rectangle prisms of the objects), and the held object's spheres away from the robot's own
-  base column (:data:`BASE_COLUMN`), which the arm spheres do not model.
+  base column (:data:`BASE_COLUMN`), which the arm spheres do not model. A Use's target with a held tool
+  is an obstacle too, with a floor at the reference's own depth for the spheres rigid with the hand
+  (:attr:`Plan.use_target`).
 
 Both read the sphere centres through one sparse linear map of the knots' chain vectors
 (:class:`CentreMap`); numbers take a numpy path through the same code.
@@ -25,7 +29,7 @@ from tbbf_planner.transfer.kinematics import HAND_LINKS, SymbolicPanda
 from tbbf_planner.transfer.retarget import TRANSPORT, Obstacle, Plan
 
 __all__ = ["BASE_COLUMN", "TABLE", "CentreMap", "ObjectClearance", "TableClearance", "WristGap", "chord_shortfalls",
-           "interval_clearance", "sample_clearance", "wrist_gaps"]
+           "held_table_floors", "interval_clearance", "sample_clearance", "wrist_gaps"]
 
 #: m, beyond the clearance: the sphere-object pairs of the object-clearance family given to the solver are
 #: those this close at the warm start (the rest join the active set where a solve comes near them)
@@ -194,6 +198,15 @@ class TableClearance(Family):
                 continue
             maps.append(CentreMap(*(getattr(cm, f)[keep] for f in ("radius", "knot", "item", "index", "coef"))))
             lb.append(np.full(keep.size, clear))
+        # the held object where it need not keep the clearance (a transport's ends, a Use, a Release): no
+        # lower than the reference puts it (a lifted tool does not sink back onto the table after its grasp)
+        floors = getattr(plan, "held_floor", None)
+        floors = held_table_floors(plan, self.clearance) if floors is None else floors
+        hk = np.array([k for k in range(plan.n) if floors[k] is not None and not plan.held_vs_table[k]], int)
+        if hk.size:
+            cm = _centre_map(sp, plan, hk, np.zeros(sp.n_spheres, bool))
+            maps.append(cm)
+            lb.append(np.concatenate([floors[k] for k in hk]))
         if not maps:
             return CentreMap(np.zeros(0), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 4), int),
                              np.zeros((0, 3, 4))), np.zeros(0)
@@ -218,6 +231,47 @@ class TableClearance(Family):
 TABLE = "table"
 
 
+def _reach(plan, p_ES: np.ndarray) -> np.ndarray:
+    """m, per offset ``p_ES (..., 3)`` from the TCP: how far a point rigid with the hand may move within the
+    plan's contact path tolerances (:attr:`Plan.path_tol`: the position's plus the rotation's sweep)."""
+    tp, tr = getattr(plan, "path_tol", (0.0, 0.0))
+    return float(tp) + float(tr) * np.linalg.norm(np.asarray(p_ES, float), axis=-1)
+
+
+def held_table_floors(plan: Plan, clearance: float) -> tuple[np.ndarray | None, ...]:
+    """Per knot, the lower bounds ``(P,)`` m of the held object's sphere heights over the table less their
+    radii (None where nothing is held): ``clearance`` where it is transported clear of everything
+    (:attr:`Plan.held_vs_table`); elsewhere no lower than the retargeted reference puts it, and no higher
+    than ``clearance`` at a transport's end knots and 0 in contact: at a transport's first knot after a
+    Grasp the tool lifted off the table by the demonstration may not sink back onto it, and at a Use or
+    Release it goes no deeper than the demonstration's own contact with the table (less the path
+    tolerances' reach, :func:`_reach`; the conservative spheres of a flat tool lying on the table are
+    below its top there)."""
+    out: list[np.ndarray | None] = []
+    for k in range(plan.n):
+        H = plan.held[k]
+        if H.shape[0] == 0:
+            out.append(None)
+            continue
+        if plan.held_vs_table[k]:
+            out.append(np.full(H.shape[0], float(clearance)))
+            continue
+        X = plan.X_ref[k]
+        z = X[2, :3] @ H[:, :3].T + X[2, 3] - H[:, 3]
+        contact = not plan.hand_vs_table[k]
+        cap = 0.0 if contact else float(clearance)
+        slack = _reach(plan, H[:, :3]) if contact else 0.0
+        out.append(np.minimum(cap, z - slack))
+    return tuple(out)
+
+
+def _tcp_offsets(sp) -> np.ndarray:
+    """``(3, S)`` m, the arm spheres' centres in the TCP frame at the nominal configuration (exact for the
+    spheres rigid with the TCP)."""
+    p, R, P = (np.asarray(v, float) for v in sp.chain(sp.kin.q_nominal))
+    return R.T @ (P - p.reshape(3, 1))
+
+
 def _lifted(plan, lb: np.ndarray, knot: np.ndarray, item: np.ndarray, against: np.ndarray) -> np.ndarray:
     """``lb`` with the rows that :attr:`Plan.lifts` names (knot's frame, sphere, object) raised by their lift
     (a plan without lifts, or the sample configurations of :func:`interval_clearance`, keep ``lb``)."""
@@ -232,7 +286,8 @@ def _lifted(plan, lb: np.ndarray, knot: np.ndarray, item: np.ndarray, against: n
 
 
 class _NoHeld:
-    """A plan view without held objects (contact knots: the held object touches the target)."""
+    """A plan view without held objects (the groups of arm spheres at contact knots; the held object's
+    spheres there are a group of their own)."""
 
     def __init__(self, plan: Plan):
         self._plan = plan
@@ -263,7 +318,8 @@ class ObjectClearance(Family):
         self.wrist = self.hand | np.array([s.link == "panda_link7" for s in sp.sphere_list])
         # in contact (Grasp / Use / Release, and a transport's end knots) the hand and the held object
         # follow the object-relative keyframes and path, close to what they act on: the arm links keep the
-        # clearance there, the hand and fingers must only stay out of the other objects (lower bound 0)
+        # clearance there, the hand, the fingers and the held object must only stay out of the other objects
+        # (lower bound 0)
         knots = np.array([k for k in range(plan.n) if plan.obstacles[k]], dtype=int)
         free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & np.array(
             [plan.held[k].shape[0] == 0 for k in knots], bool))]
@@ -301,13 +357,16 @@ class ObjectClearance(Family):
         key = id(sp)
         if getattr(self, "_map_key", None) != key:
             held_only = np.zeros(sp.n_spheres, bool)
+            # at contact knots the held object's spheres keep out of every obstacle (lower bound 0), as the
+            # hand's do: the tool touches only what its segment acts on
             groups = [(g_, lb_) for g_, lb_ in (
                 (_centre_map(sp, plan, free, None) if free.size else None, self.clearance),
                 (_centre_map(sp, _NoHeld(plan), contact, ~self.hand) if contact.size else None, self.clearance),
                 (_centre_map(sp, _NoHeld(plan), contact, self.hand) if contact.size else None, 0.0),
+                (_centre_map(sp, plan, contact, held_only) if contact.size else None, 0.0),
                 (_centre_map(sp, plan, self._held_knots, held_only) if self._held_knots.size else None,
                  self.clearance))
-                if g_ is not None]
+                if g_ is not None and g_.size]
             cm = CentreMap.concat([g_ for g_, _ in groups])
             lb_c = np.concatenate([np.full(g_.size, lb_) for g_, lb_ in groups])
             # pairs (centre m, obstacle j of its knot), centre-major; the last group's centres (the held
@@ -320,7 +379,8 @@ class ObjectClearance(Family):
             jj = np.where(base, 0, jj)
             O = np.where(base[:, None], _BASE_ROW[None, :], self._obs[cm.knot[cols], jj])
             names = np.where(base, BASE_COLUMN.name, self._names[cm.knot[cols], jj]).astype(object)
-            self._pairs = (cm, _lifted(plan, lb_c[cols], cm.knot[cols], cm.item[cols], names), cols, O, names)
+            lb_p = self._target_floors(sp, cm, cols, O, names, lb_c[cols])
+            self._pairs = (cm, _lifted(plan, lb_p, cm.knot[cols], cm.item[cols], names), cols, O, names)
             self._map_key = key
         cm, lb_p, cols, O_all, names_all = self._pairs
         kn, ids, r = cm.knot, cm.item, cm.radius
@@ -339,13 +399,43 @@ class ObjectClearance(Family):
         m = sel.size
         return Rows(d, lb_p[sel], np.full(m, INF), kn[cols_a], ids[cols_a], names)
 
+    def _target_floors(self, sp, cm: CentreMap, cols: np.ndarray, O: np.ndarray, names: np.ndarray,
+                       lb: np.ndarray) -> np.ndarray:
+        """``lb`` (per pair) with the pairs of a Use's target (:attr:`Plan.use_target`) and a sphere rigid
+        with the hand lowered to what the retargeted reference does there: the hand's and fingers' spheres
+        to ``min(lb, gap)``, the held tool's to ``min(lb, gap - reach)`` (the path tolerances' reach,
+        :func:`_reach`: the tool works in its target as deep as the demonstration's contact, within the
+        path's own tolerance). A plan view without references or targets keeps ``lb``."""
+        plan = self.plan
+        targets = getattr(plan, "use_target", ())
+        if not targets or not any(targets) or cols.size == 0:
+            return lb
+        S = sp.n_spheres
+        kn, it = cm.knot[cols], cm.item[cols]
+        tgt = np.array([t or "" for t in targets], dtype=object)[kn]
+        rigid = (it >= S) | self.wrist[np.minimum(it, S - 1)]
+        sel = np.flatnonzero((tgt != "") & (names == tgt) & rigid & self.contact[kn])
+        if sel.size == 0:
+            return lb
+        arm = _tcp_offsets(sp)
+        p_ES = np.array([plan.held[kn[j]][it[j] - S, :3] if it[j] >= S else arm[:, it[j]] for j in sel])
+        X = plan.X_ref[kn[sel]]
+        C = np.einsum("nij,nj->ni", X[:, :3, :3], p_ES) + X[:, :3, 3]
+        gap = _prism_gap((np.sqrt, np.maximum, np.minimum), C[:, 0], C[:, 1], C[:, 2], O[sel].T, cm.radius[cols[sel]])
+        slack = np.where(it[sel] >= S, _reach(plan, p_ES), 0.0)
+        out = np.array(lb, float, copy=True)
+        out[sel] = np.minimum(out[sel], gap - slack)
+        return out
+
     def keyframe_fixed(self, rows: Rows) -> np.ndarray:
         """Which of ``rows`` (this family's) belong to spheres the contact keyframes fix: the hand's, the
-        fingers' and link 7's at Grasp / Use / Release knots. No posture of the arm moves them; only
-        another grasp (a symmetry turn of the object) can."""
+        fingers', link 7's and the held object's at Grasp / Use / Release knots (the base column aside).
+        No posture of the arm moves them; only another grasp (a symmetry turn of the object) can."""
         S = self.wrist.size
         it = np.asarray(rows.item, int)
-        return self.contact[rows.knot] & (it < S) & self.wrist[np.minimum(it, S - 1)]
+        rigid = (it >= S) & (np.asarray(rows.other, dtype=object) != BASE_COLUMN.name) if rows.other is not None \
+            else np.zeros(it.size, bool)
+        return self.contact[rows.knot] & (rigid | ((it < S) & self.wrist[np.minimum(it, S - 1)]))
 
 
 class WristGap(NamedTuple):
@@ -368,10 +458,10 @@ def wrist_gaps(plan: Plan, sp: SymbolicPanda, clearance: float, knots, X_WE: np.
     fam = ObjectClearance(plan, sp, clearance)
     knots = np.asarray(knots, int)
     X = plan.X_ref[knots] if X_WE is None else np.asarray(X_WE, float)
-    p, R, P = (np.asarray(v, float) for v in sp.chain(sp.kin.q_nominal))
     sel = np.flatnonzero(fam.wrist)
-    p_ES = R.T @ (P[:, sel] - p.reshape(3, 1))  # (3, W) in the TCP frame
+    p_ES = _tcp_offsets(sp)[:, sel]  # (3, W) in the TCP frame
     arm = np.linalg.norm(p_ES, axis=0)
+    targets = getattr(plan, "use_target", ()) or (None,) * plan.n
     out: list[tuple] = []
     for i, k in enumerate(knots):
         n_obs = int(fam._n_obs[k])
@@ -385,8 +475,13 @@ def wrist_gaps(plan: Plan, sp: SymbolicPanda, clearance: float, knots, X_WE: np.
         r = np.repeat(sp.sphere_radii[sel], n_obs)
         d = _prism_gap((np.sqrt, np.maximum, np.minimum), cx, cy, cz, Ot, r)
         lb = np.where(fam.contact[k] & np.repeat(fam.hand[sel], n_obs), 0.0, fam.clearance)
-        out.append((d - lb, np.full(d.size, k), np.repeat(sel, n_obs), np.repeat(arm, n_obs),
-                    np.tile(fam._names[k, :n_obs], W)))
+        names = np.tile(fam._names[k, :n_obs], W)
+        if targets[k] is not None and fam.contact[k]:  # the Use's target: the floor at the reference's gap
+            on = names == targets[k]
+            Cr = plan.X_ref[k, :3, :3] @ p_ES + plan.X_ref[k, :3, 3:4]
+            ref = _prism_gap((np.sqrt, np.maximum, np.minimum), *(np.repeat(Cr[c], n_obs) for c in range(3)), Ot, r)
+            lb = np.where(on, np.minimum(lb, ref), lb)
+        out.append((d - lb, np.full(d.size, k), np.repeat(sel, n_obs), np.repeat(arm, n_obs), names))
     if not out:
         z = np.zeros(0)
         return WristGap(z, z.astype(int), z.astype(int), z, z.astype(object))
@@ -403,10 +498,23 @@ class _IntervalPlan:
     held: tuple
     held_vs_table: np.ndarray
     hand_vs_table: np.ndarray
+    #: per sample, the held object's table floors (:func:`held_table_floors`), the looser of its knots'
+    held_floor: tuple
 
     @property
     def n(self) -> int:
         return len(self.obstacles)
+
+
+def _interval_floors(plan: Plan, pos: np.ndarray, clearance: float) -> tuple:
+    """Per knot interval starting at ``pos (M,)``: the held object's table floors of :func:`held_table_floors`,
+    the smaller of the interval's two knots' (the first knot's where the two hold different objects)."""
+    floors = held_table_floors(plan, clearance)
+    out = []
+    for k in np.asarray(pos, int):
+        a, b = floors[k], floors[min(k + 1, plan.n - 1)]
+        out.append(a if a is None or b is None or a.shape != b.shape else np.minimum(a, b))
+    return tuple(out)
 
 
 def interval_clearance(plan: Plan, sp: SymbolicPanda, Q: np.ndarray, clearance: float,
@@ -480,7 +588,7 @@ def sample_clearance(plan: Plan, sp: SymbolicPanda, Qv: np.ndarray, pos: np.ndar
     nxt = np.minimum(pos + 1, plan.n - 1)
     vplan = _IntervalPlan(tuple(plan.obstacles[k] for k in pos), tuple(plan.held[k] for k in pos),
                           plan.held_vs_table[pos] & plan.held_vs_table[nxt],
-                          plan.hand_vs_table[pos] & plan.hand_vs_table[nxt])
+                          plan.hand_vs_table[pos] & plan.hand_vs_table[nxt], _interval_floors(plan, pos, clearance))
     from tbbf_planner.transfer.self_clearance import SelfClearance  # (it builds on this module)
 
     fams = [TableClearance(vplan, sp, clearance), SelfClearance(vplan, sp, clearance)]
@@ -509,7 +617,8 @@ def chord_shortfalls(plan: Plan, sp: SymbolicPanda, Q: np.ndarray, k: int, clear
     pos = np.full(m, k)
     vplan = _IntervalPlan(tuple(plan.obstacles[k] for _ in pos), tuple(plan.held[k] for _ in pos),
                           np.full(m, bool(plan.held_vs_table[k] and plan.held_vs_table[k + 1])),
-                          np.full(m, bool(plan.hand_vs_table[k] and plan.hand_vs_table[k + 1])))
+                          np.full(m, bool(plan.hand_vs_table[k] and plan.hand_vs_table[k + 1])),
+                          _interval_floors(plan, pos, clearance))
     from tbbf_planner.transfer.self_clearance import SelfClearance  # (it builds on this module)
 
     fams = [TableClearance(vplan, sp, clearance), SelfClearance(vplan, sp, clearance)]

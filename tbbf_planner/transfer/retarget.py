@@ -144,6 +144,14 @@ class Plan:
     #: between two adjacent-frame knots comes closer to it than the knots do and no knot fits between
     #: them (:func:`~tbbf_planner.transfer.refine.refine_knots`)
     lifts: dict = field(default_factory=dict)
+    #: per knot, the object a Use acts on with a held tool, or None (see :func:`_scene_at_knots`): it is
+    #: among that knot's obstacles, for the arm's spheres and the tool's, each row with a floor at what the
+    #: retargeted reference itself does to it (the clearance families); ``()``: None at every knot
+    use_target: tuple = ()
+    #: (m, rad), the path tolerances of the contact knots (:class:`~tbbf_planner.transfer.problem.Tolerances`):
+    #: how far a tool sphere may move from where the reference puts it, which the clearance floors of the
+    #: tool against its Use's target and the table allow beyond the reference
+    path_tol: tuple = (0.0, 0.0)
 
     @property
     def n(self) -> int:
@@ -403,7 +411,8 @@ def build_plan(problem: TransferProblem, turns: Mapping[str, float] | None = Non
                 knot_segments=knots.segments, X_ref=X_ref, X_demo=X_demo, T=T, keyframes=keyframes,
                 path=path, free=free, hold_pairs=hold_pairs, obstacles=scene.obstacles, held=scene.held,
                 held_vs_table=scene.held_vs_table, hand_vs_table=scene.hand_vs_table, wrench_W=wrench,
-                events=scene.events, retreat=retreat, q_demo=demo.q[frames_a],
+                events=scene.events, retreat=retreat, q_demo=demo.q[frames_a], use_target=scene.use_target,
+                path_tol=(float(problem.tolerances.path_position), float(problem.tolerances.path_rotation)),
                 symmetry_turn={k: v[1] for k, v in sym.items() if v[1] != 0.0}, ties=knots.ties, grasp_roll=rolls,
                 p_track=p_track)
 
@@ -504,24 +513,33 @@ def _knot_transforms(segs, frames_a: np.ndarray, seg_idx: np.ndarray, T_of) -> n
 @dataclass(frozen=True)
 class _KnotScene:
     """Per knot, what :func:`_scene_at_knots` finds: the obstacles, the held object's spheres, whether
-    the held object and the hand must clear the table; and the gripper events."""
+    the held object and the hand must clear the table, the target of a Use with a held tool (or None);
+    and the gripper events."""
 
     obstacles: tuple[tuple[Obstacle, ...], ...]
     held: tuple[np.ndarray, ...]
     held_vs_table: np.ndarray
     hand_vs_table: np.ndarray
     events: tuple[tuple[int, str, str], ...]
+    use_target: tuple[str | None, ...]
 
 
 def _scene_at_knots(problem: TransferProblem, specs: dict, seg_idx: np.ndarray, Xd_all: np.ndarray,
                     T_of) -> _KnotScene:
     """The objects each knot must keep clear of (where they are then: a released object stays where it
-    was placed), the object held at it and the gripper events (:class:`_KnotScene`)."""
+    was placed), the object held at it and the gripper events (:class:`_KnotScene`).
+
+    A Grasp or Release acts on its object with the fingers, and a Use with an empty hand with the hand
+    itself: that object is no obstacle there. A Use with a held tool acts on its target with the tool
+    only: the target stays an obstacle of that Use's knots (``use_target``), and the clearance families
+    bound every sphere rigid with the hand against it no deeper than the retargeted reference goes (the
+    demonstration's own contact, object-relative), the hand's and fingers' spheres at most to touching,
+    the arm's other spheres by the clearance."""
     demo, segs = problem.demo, problem.segments
     ends = _segment_frames(segs)
     n = seg_idx.size
     obstacles, held, held_tab, hand_tab = [], [], np.zeros(n, bool), np.zeros(n, bool)
-    events = []
+    events, target = [], []
     # object poses change when a held object is released
     poses = {k: np.asarray(v, dtype=float) for k, v in problem.X_WO_new.items()}
     boxes: dict = {}  # (name, pose bytes) -> Obstacle: most segments see the same objects where they were
@@ -538,12 +556,15 @@ def _scene_at_knots(problem: TransferProblem, specs: dict, seg_idx: np.ndarray, 
         a, b = ends[i]
         # the transport's own destination and origin are excluded: its first knots start where the
         # previous contact ended, and the held object may still touch its last target
-        excluded = {a, b, s.obj, held_name}
+        tool_use = s.therblig is Therblig.USE and held_name is not None and s.obj not in (None, held_name)
+        excluded = {held_name} | (set() if tool_use else {a, b, s.obj})
         obs = tuple(box_of(nm) for nm in poses if nm not in excluded and nm in specs)
         sph = np.zeros((0, 4)) if X_EO is None else _held_spheres(specs[held_name], X_EO)
+        tgt = s.obj if tool_use and s.obj in specs else None
         for k in ks:
             obstacles.append(obs)
             held.append(sph)
+            target.append(tgt)
             # not at a transport's ends: there the held object still touches (or already touches) a surface
             held_tab[k] = (s.therblig in TRANSPORT and ks[0] < k < ks[-1]) or s.therblig in HOLD
             hand_tab[k] = s.therblig not in CONTACT
@@ -557,7 +578,7 @@ def _scene_at_knots(problem: TransferProblem, specs: dict, seg_idx: np.ndarray, 
                 poses[held_name] = T_of(s.obj) @ Xd_all[c] @ X_EO
                 events.append((int(ks[-1]), "open", held_name))
             held_name, X_EO = None, None
-    return _KnotScene(tuple(obstacles), tuple(held), held_tab, hand_tab, tuple(events))
+    return _KnotScene(tuple(obstacles), tuple(held), held_tab, hand_tab, tuple(events), tuple(target))
 
 
 def _knot_wrenches(problem: TransferProblem, frames_a: np.ndarray, R_demo_all: np.ndarray,

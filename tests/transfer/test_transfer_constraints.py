@@ -123,7 +123,9 @@ def test_gripper_events_at_grasp_and_release_ends(plan):
 def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     """The vectorised pairs (sphere centre, obstacle of its knot) give, row by row, the distance of a
     plain loop over the centres and their knots' obstacles (cluttered layout), followed by the held
-    object's spheres against the robot's base column at every knot that holds it."""
+    object's spheres against the robot's base column at every knot that holds it. Against a Use's target
+    (a held tool's) the spheres rigid with the hand are bounded at what the reference does: the hand's no
+    deeper than its gap there, the tool's less the path tolerances' reach."""
     import casadi as ca
 
     from tbbf_planner.transfer.clearance import BASE_COLUMN, ObjectClearance, _centres, _NoHeld
@@ -142,11 +144,13 @@ def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     free = knots[plan.held_vs_table[knots] | (plan.hand_vs_table[knots] & no_held)]
     contact = np.setdiff1d(knots, free)
     # free knots: every sphere at the clearance; contact knots: the arm's at the clearance, the hand's
-    # (and fingers') out of the objects
+    # (and fingers') and the held object's out of the objects
+    S = sp.n_spheres
     parts = [(p, lb) for p, lb in ((_centres(Qd, sp, plan, free, None) if free.size else None, 0.01),
                                    (_centres(Qd, sp, _NoHeld(plan), contact, ~f.hand) if contact.size else None, 0.01),
-                                   (_centres(Qd, sp, _NoHeld(plan), contact, f.hand) if contact.size else None, 0.0))
-             if p is not None]
+                                   (_centres(Qd, sp, _NoHeld(plan), contact, f.hand) if contact.size else None, 0.0),
+                                   (_centres(Qd, sp, plan, contact, np.zeros(S, bool)) if contact.size else None, 0.0))
+             if p is not None and p[2].size]
     held = np.array([k for k in range(plan.n) if plan.held[k].shape[0]], dtype=int)
     assert held.size
     base = _centres(Qd, sp, plan, held, np.zeros(sp.n_spheres, bool))
@@ -154,20 +158,33 @@ def test_object_clearance_rows_equal_a_brute_force_loop(sp):
     C = np.hstack([np.asarray(p[0]) for p, _ in parts])
     r = np.concatenate([p[1] for p, _ in parts])
     kn = np.concatenate([p[2] for p, _ in parts])
+    it = np.concatenate([p[3] for p, _ in parts])
     lbs = np.concatenate([np.full(p[2].size, lb) for p, lb in parts])
     on_base = np.arange(kn.size) >= kn.size - base[2].size
+    X_WE = sp.kin.fk_batch(Q)
+    wrist = f.wrist
     ref, ref_k, ref_lb, ref_o = [], [], [], []
     for m in range(kn.size):
-        for ob in ((BASE_COLUMN,) if on_base[m] else plan.obstacles[kn[m]]):
+        k = kn[m]
+        for ob in ((BASE_COLUMN,) if on_base[m] else plan.obstacles[k]):
             ref.append(float(ob.signed_distance(C[:, m])[0]) - r[m])
-            ref_k.append(kn[m])
-            ref_lb.append(lbs[m])
+            ref_k.append(k)
+            lb = lbs[m]
+            if (not on_base[m] and k in contact and plan.use_target[k] == ob.name
+                    and (it[m] >= S or wrist[it[m]])):
+                p_ES = X_WE[k, :3, :3].T @ (C[:, m] - X_WE[k, :3, 3])  # rigid with the TCP
+                at_ref = float(ob.signed_distance(plan.X_ref[k, :3, :3] @ p_ES + plan.X_ref[k, :3, 3])[0]) - r[m]
+                reach = plan.path_tol[0] + plan.path_tol[1] * np.linalg.norm(p_ES) if it[m] >= S else 0.0
+                lb = min(lb, at_ref - reach)
+            ref_lb.append(lb)
             ref_o.append(ob.name)
     np.testing.assert_allclose(g, ref, atol=1e-8, rtol=0)
     np.testing.assert_array_equal(rows.knot, ref_k)
-    np.testing.assert_array_equal(rows.lb, ref_lb)
+    np.testing.assert_allclose(rows.lb, ref_lb, atol=1e-9, rtol=0)
     assert list(rows.other) == ref_o and len(set(ref_o)) > 2  # each row names the object it keeps off
     assert (rows.lb == 0.0).any() and (rows.lb == 0.01).any()
+    floored = np.asarray(ref_lb) < 0.0  # the stamp in the ink pad and on the paper
+    assert floored.any() and all(plan.use_target[k] == o for k, o in zip(rows.knot[floored], rows.other[floored]))
 
 
 
@@ -287,7 +304,9 @@ def test_retreat_knots_follow_each_release_and_rows_are_the_upward_cone(sp):
 def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
     """Between two Transport knots the check evaluates the object-, table- and self-clearance rows at the
     chord's samples: per interval, the smallest distance of a plain loop over the arm and held-object
-    spheres at ``(q_k + q_(k+1)) / 2``; intervals of other segments are not checked (inf)."""
+    spheres at ``(q_k + q_(k+1)) / 2``; intervals of other segments are not checked (inf). Near a
+    transport's ends the held object keeps out of the objects (bound 0) and no lower over the table than
+    the reference puts it at either knot."""
     from tbbf_planner.transfer.constraints import interval_clearance
     from tbbf_planner.transfer.retarget import TRANSPORT
 
@@ -300,7 +319,7 @@ def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
     hand = np.array([s.link in HAND_LINKS for s in sp.sphere_list])
     hand7 = np.array([s.link in ("panda_hand", "panda_link7") for s in sp.sphere_list])
     finger = hand & ~np.array([s.link == "panda_hand" for s in sp.sphere_list])
-    checked = with_objects = 0
+    checked = with_objects = held_floors = 0
     for k in range(plan.n - 1):
         transport = plan.seg[k] == plan.seg[k + 1] and plan.segments[plan.seg[k]].therblig in TRANSPORT
         if not transport:
@@ -320,10 +339,24 @@ def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
         slack = np.zeros(C.shape[1])
         if not free:
             slack[:sp.n_spheres] = 0.01 * hand
+        if not free and Ch.shape[1]:  # the held object near a transport's end: out of the objects
+            C = np.hstack([C, Ch])
+            r = np.concatenate([r, plan.held[k][:, 3]])
+            slack = np.concatenate([slack, np.full(Ch.shape[1], 0.01)])
         best = np.inf
         for ob in plan.obstacles[k]:
             best = min(best, float((ob.signed_distance(C.T) - r + slack).min()))
         with_objects += bool(plan.obstacles[k])
+        if Ch.shape[1] and not (plan.held_vs_table[k] and plan.held_vs_table[k + 1]):
+            # over the table no lower than the reference at the lower of the two knots (at most the clearance)
+            H = plan.held[k]
+            floor = np.full(H.shape[0], 0.01)
+            for j in (k, k + 1):
+                if not plan.held_vs_table[j]:
+                    z_ref = plan.X_ref[j, 2, :3] @ H[:, :3].T + plan.X_ref[j, 2, 3] - H[:, 3]
+                    floor = np.minimum(floor, z_ref)
+            best = min(best, float((Ch[2] - H[:, 3] - floor + 0.01).min()))
+            held_floors += 1
         # the table: every sphere above it by the clearance; near a contact the hand and link 7 only
         # out of it, the fingers unchecked
         if hand_free:
@@ -346,7 +379,7 @@ def test_interval_clearance_is_the_distance_at_the_chord_samples(sp):
                                         - radii[a]).min()))
         assert abs(gaps[k] - best) < 1e-8, k
         checked += 1
-    assert checked > 10 and with_objects > 10
+    assert checked > 10 and with_objects > 10 and held_floors > 2
 
 
 def test_refined_knot_is_tied_to_the_chord_it_splits(demo, sp):
