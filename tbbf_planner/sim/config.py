@@ -217,7 +217,8 @@ class ForceConfig:
         speed: m/s, the top speed of the set-point offset; offset_max: m, its largest size.
         threshold: N, planned contact force above which the loop is active.
         filter_s: s, time constant of the low-pass of the measured force.
-        period: s, the loop's update period (at least the plant's step).
+        period: s, the loop's update period (at least the plant's step: a plant stepped at 6 ms or more
+            updates the loop every step).
         contact_min: N, measured force along the planned direction below which there is no contact: the
             set-point then searches towards the surface at ``search`` times the top speed, at most
             ``search_depth`` m deep (a plan whose contact is not real in the simulation is not dragged
@@ -316,8 +317,26 @@ class SimConfig:
     """Settings of the simulation check.
 
     Attributes:
-        time_step: s, the discrete plant's step.
-        log_dt: s, the logging period (at least ``time_step``).
+        time_step: s, the discrete plant's step. 4 ms: a longer step is cheaper (the SAP step is most of a
+            run: at 8 ms a novel suite problem takes 1.5-2.2x fewer CPU seconds, at 6 ms a replay 1.1-1.5x
+            fewer) and at 8 ms kept the verdict of each of 14 runs compared (the five novel suite
+            problems, four fresh trials' plans, three replays, two plans 20 mm / 10 deg off their target),
+            the logged tracking error doubling (about 8 -> 17 mrad of 50: the arm's state is a step's
+            motion away from the set-point sampled with it), but it loosens the force loop's hold on a
+            sliding stroke, which cannot update faster than the plant: the sponge's share of force samples
+            in band in surface wiping's replay falls from 92 / 89 % (4 ms) to 83 / 70 % (6 ms) and
+            65 / 56 % (8 ms; 54-65 % with ``force_gain`` 0 or 1), against the judge's 90 %. A knocked
+            object is thrown harder too: a hand sweeping through a 30-cm bottle threw it off the table in
+            5 of 8 placements at 8 ms (1 of 8 at 4 ms), and at 6 ms flung it at 107 m/s in one (a
+            simulation error, not a failed criterion).
+        log_dt: s, the logging period (at least ``time_step``); None: every plant step. The judge reads
+            contacts only in the logged samples: logged every 10 ms, the touch of a knock lasting a step
+            or two can fall between two samples (2 of the 8 bottle placements above were judged a success,
+            the bottle thrown up to 0.3 m); logged every step, all 8 fail with the bottle named, and the
+            samples fall on the plant's steps, where nothing is recomputed between them (7 % more CPU time
+            than 10 ms over 10 runs, each with the same verdict: replays, trials and off-target plans). It
+            is not the default: it moves the share-in-band figures the force bands were drawn on by a few
+            points (surface wiping 92 / 89 % -> 89 / 90 %).
         settle_time: s simulated after the trajectory's end, the arm holding its last sample.
         realtime_rate: target real-time rate of the simulator; 0 = as fast as possible.
         max_wall_time: s of wall-clock time after which the run stops with status SIM_ERROR and the
@@ -333,7 +352,7 @@ class SimConfig:
     """
 
     time_step: float = 0.004
-    log_dt: float = 0.01
+    log_dt: float | None = 0.01
     settle_time: float = 0.5
     realtime_rate: float = 0.0
     max_wall_time: float | None = None
@@ -346,11 +365,17 @@ class SimConfig:
     force: ForceConfig | None = field(default_factory=ForceConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
 
+    @property
+    def sample_dt(self) -> float:
+        """s, the logging period in effect: ``log_dt``, or the plant's step where it is None."""
+        return self.time_step if self.log_dt is None else float(self.log_dt)
+
     def __post_init__(self) -> None:
         _require_positive_or_none(self, "", "max_wall_time", "None or a finite number of seconds > 0")
         _require_positive_or_none(self, "", "sleep_margin", "None or a distance > 0 in m")
-        _require_positive(self, "", ("time_step", "log_dt", "max_object_speed", "max_object_spin"))
-        if self.log_dt < self.time_step:
+        _require_positive_or_none(self, "", "log_dt", "None or a period > 0 in s")
+        _require_positive(self, "", ("time_step", "max_object_speed", "max_object_spin"))
+        if self.log_dt is not None and self.log_dt < self.time_step:
             raise ValidationError(f"log_dt {self.log_dt} < time_step {self.time_step}", field="log_dt",
                                   expected=">= time_step")
         for name, cls in _PARTS.items():

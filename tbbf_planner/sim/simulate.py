@@ -20,12 +20,13 @@ Objects the plan never acts on sleep, held at their scene poses, until something
 ``SimConfig.sleep_margin`` of them (:mod:`tbbf_planner.sim.sleep`; ``metrics['woken']``: when each woke,
 ``metrics['asleep_at_end']``: those that slept all run).
 
-The run logs every ``SimConfig.log_dt``: joint tracking error, applied arm torques and the limits they
-are checked against, finger openings, the net contact force on the hand and the held object from the
-environment, contacts of the robot (or the held object) with every other object, and all object
-poses. The tracking error is the arm's distance to the set-point it was commanded: the planned
-``q(t)`` plus the force loop's shift (:class:`~tbbf_planner.sim.force_loop.ForceLoop`), which in a
-contact phase moves the set-point to reach the planned force; ``metrics['setpoint_shift']`` reports
+The run logs every ``SimConfig.sample_dt`` (``log_dt``, or every plant step): joint tracking error,
+applied arm torques and the limits they are checked against, finger openings, the net contact force on
+the hand and the held object from the environment, contacts of the robot (or the held object) with
+every other object, and all object poses. The tracking error is the arm's distance to the set-point it
+was commanded: the planned ``q(t)`` plus the force loop's shift
+(:class:`~tbbf_planner.sim.force_loop.ForceLoop`), which in a contact phase moves the set-point to reach
+the planned force; ``metrics['setpoint_shift']`` reports
 that shift (joints and TCP) and the arm's distance to the plan itself (:func:`shift_metrics`).
 :func:`simulate` never raises on a simulation failure: it returns a :class:`SimReport` with
 status SIM_ERROR and the reason.
@@ -111,7 +112,7 @@ def simulate(scene, traj, *, criteria: SuccessCriteria | None = None, config: Si
             ratio's ``tau_max``, in the log and the criteria); default the datasheet's
             (:meth:`PandaLimits.load`).
         progress: if given, called as ``progress(done, total)`` (simulated seconds) as the run advances,
-            once per logged sample (``SimConfig.log_dt``), and with ``done == total`` at the end.
+            once per logged sample (``SimConfig.sample_dt``), and with ``done == total`` at the end.
 
     Returns:
         :class:`SimReport`; SIM_ERROR (with ``diagnosis``) if the simulation could not be built or run.
@@ -325,8 +326,8 @@ def _advance(simulator, t: float) -> None:
 
 def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]:
     """Run the built diagram ``sim`` over ``traj`` and ``settle_time`` beyond: switch the welds at their
-    close and open times, log every ``log_dt`` (and call ``progress(done, total)``, simulated s, if given).
-    Returns the log and the run's metrics.
+    close and open times, log every ``SimConfig.sample_dt`` (and call ``progress(done, total)``, simulated
+    s, if given). Returns the log and the run's metrics.
 
     Raises:
         RuntimeError: the state ran away (:func:`~tbbf_planner.sim.divergence.find_divergence`: an object
@@ -341,8 +342,9 @@ def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]
     sleepers = Sleepers(sim.plant, sim.scene_graph, sim.sleepers, table, cfg.sleep_margin or 0.0)
     sleepers.start(root)
     t_end = float(traj.t[-1]) + cfg.settle_time
-    n = int(math.floor((t_end - traj.t[0]) / cfg.log_dt + 1e-9)) + 1
-    times = traj.t[0] + cfg.log_dt * np.arange(n)
+    log_dt = cfg.sample_dt
+    n = int(math.floor((t_end - traj.t[0]) / log_dt + 1e-9)) + 1
+    times = traj.t[0] + log_dt * np.arange(n)
     # switching times: each weld on at its close, off at its open
     switches = sorted([(w.t_close, k, True) for k, w in enumerate(sim.welds)]
                       + [(w.t_open, k, False) for k, w in enumerate(sim.welds) if w.t_open is not None])
@@ -380,6 +382,6 @@ def _run(sim, scene, traj, cfg: SimConfig, progress=None) -> tuple[SimLog, dict]
     metrics = {"sim_time": sim_time, "wall_time": wall, "real_time_factor": sim_time / max(wall, 1e-9),
                "cpu_time": cpu, "real_time_factor_cpu": sim_time / max(cpu, 1e-9),
                "time_step": cfg.time_step, "contact_approximation": cfg.contact.approximation,
-               "log_dt": cfg.log_dt, "weld_snap": grip.snaps, "woken": dict(sleepers.woken),
+               "log_dt": log_dt, "weld_snap": grip.snaps, "woken": dict(sleepers.woken),
                "asleep_at_end": sorted(sleepers.asleep), "setpoint_shift": shift_metrics(times, rec.q, q_plan, rec.shift)}
     return rec.log(times, q_plan), metrics

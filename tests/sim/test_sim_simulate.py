@@ -100,7 +100,12 @@ def test_a_sleeping_object_is_held_until_something_comes_near():
     assert r.status is SimStatus.SUCCESS, r.diagnosis
     assert r.metrics["asleep_at_end"] == ["bottle"] and r.metrics["woken"] == {}
     poses = r.log.object_poses["bottle"]
-    assert np.abs(poses - poses[0]).max() < 1e-4  # held still, to the weld's compliance
+    # held still, to the weld's compliance: SAP's weld lets it sag under gravity by a fixed amount that
+    # grows with the step squared (0.03 mm at the 4-ms step, 0.07 mm at 6 ms, 0.12 mm at 8 ms), settling
+    # within a tenth of a second, and there it stays
+    sag = np.abs(poses - poses[0]).max(axis=(1, 2))
+    late = sag[sag.size // 2:]
+    assert sag.max() < 1e-4 and np.ptp(late) < 1e-6, (sag.max(), np.ptp(late))
     near = pick_place_example(move_time=0.6, hold_time=0.6, distractor_xy=(0.40, -0.15))
     cfg = SimConfig(settle_time=0.1)
     r = simulate(near.scene, near.traj, config=cfg)
@@ -260,6 +265,29 @@ def test_sim_config_validation_names_the_field(part, kwargs, field):
     with pytest.raises(ValidationError) as e:
         SimConfig(**{part: parts[part](**kwargs)})
     assert e.value.field == field
+
+
+def test_the_log_period_in_effect():
+    assert SimConfig().sample_dt == SimConfig().log_dt
+    assert SimConfig(log_dt=None).sample_dt == SimConfig().time_step
+    assert SimConfig(time_step=0.006, log_dt=None).sample_dt == 0.006
+    for bad in (0.001, 0.0, -0.01, float("nan")):
+        with pytest.raises(ValidationError) as e:
+            SimConfig(time_step=0.004, log_dt=bad)
+        assert e.value.field == "log_dt"
+
+
+@pytest.mark.parametrize("xy", [(0.46, -0.01), (0.5, 0.03), (0.47, 0.04)])
+def test_a_knock_between_two_samples_is_still_seen(xy):
+    """The hand sweeping through a 30-cm bottle at these spots knocks it within one or two plant steps;
+    logged every 10 ms that touch can fall between the samples ("success", the bottle thrown up to 0.3 m,
+    at a 4- or an 8-ms step); logged every plant step (``log_dt`` None) the judge sees it and names the
+    bottle."""
+    ex = pick_place_example(move_time=0.8, hold_time=0.6, distractor_xy=xy, distractor_height=0.3)
+    r = simulate(ex.scene, ex.traj, config=SimConfig(log_dt=None))
+    assert r.metrics["log_dt"] == SimConfig().time_step
+    assert r.status is SimStatus.FAILED
+    assert not r.criterion("untouched[bottle]").passed
 
 
 def test_sim_config_parts_must_be_their_configs():
