@@ -73,6 +73,23 @@ def _yaw_err(a: float, b: float) -> float:
     return abs((a - b + math.pi / 2) % math.pi - math.pi / 2)
 
 
+def _hidden_behind(reg, o, true_scene) -> str:
+    """For an object not found: the true objects nearest the candidates of the first place that could hide
+    it (``match["hidden_behind"]``, :func:`~tbbf_planner.perception.occlusion.hiding_places`) and the
+    pixels at its height along their edge, e.g. ``"water_bottle (96 px)"``; "" otherwise."""
+    places = o.match.get("hidden_behind") or []
+    segs = getattr(reg, "segmentations", None)
+    if not places or not segs or segs[1] is None:
+        return ""
+    names = []
+    for i in places[0]["candidates"]:
+        fp = segs[1].candidates[i].footprint
+        near = min(true_scene.objects, key=lambda t: math.hypot(t.x - fp.x, t.y - fp.y))
+        if near.name not in names:
+            names.append(near.name)
+    return f"{'+'.join(names)} ({places[0]['pieces_px']} px)"
+
+
 def score_registration(reg, true_scene, true_demo=None) -> list[dict]:
     """One row per registered object: right / ambiguous / not found, position and yaw errors; with
     ``true_demo`` (the demonstration's true scene) also the displacement scores (module docstring)."""
@@ -80,7 +97,8 @@ def score_registration(reg, true_scene, true_demo=None) -> list[dict]:
     for o in reg.objects:
         row = {"object": o.name, "status": o.status.value, "method": o.method, "right": False,
                "pos_err": math.nan, "yaw_err": math.nan, "yaw_sift_err": math.nan, "yaw_footprint_err": math.nan,
-               "right_disp": False, "disp_err": math.nan, "shape": o.shape, "inliers": o.match.get("inliers", 0)}
+               "right_disp": False, "disp_err": math.nan, "shape": o.shape, "inliers": o.match.get("inliers", 0),
+               "hidden_behind": _hidden_behind(reg, o, true_scene)}
         if o.new_pose is not None and o.status.value == "ok" and o.name in true_scene.object_names:
             d = {t.name: math.hypot(t.x - o.new_pose.x, t.y - o.new_pose.y) for t in true_scene.objects}
             nearest = min(d, key=d.get)

@@ -12,13 +12,17 @@ true area (:func:`hidden_fraction`).
 :func:`fit_circle_radius` places a disc of a known radius on the outline pixels that ARE seen (a cylinder
 whose top the demonstration showed whole): the centroid of a partly hidden disc lies off its centre,
 towards the part that is seen.
+
+:func:`hiding_places` says, for an object no candidate of a view matches, which taller objects of that
+view could hide its top face: the region of the plane at the face's height that lies behind them from
+the camera, and the pieces of a face at that height seen along their edges (too small to be candidates).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["hidden_outline", "hidden_fraction", "fit_circle_radius", "rim_centre", "rect_pose"]
+__all__ = ["hidden_outline", "hidden_fraction", "fit_circle_radius", "rim_centre", "rect_pose", "hiding_places"]
 
 #: m: a neighbour this much higher than a top face hides it (well above depth noise on a top face)
 HIGHER_BY = 0.01
@@ -26,6 +30,10 @@ HIGHER_BY = 0.01
 RIM_TOL = 0.003
 #: px: how far from the face's outline a higher neighbour counts (depth holes line the edges of objects)
 REACH_PX = 4
+#: a taller object could hide a face when the plane at the face's height behind it holds this share of the face
+HIDE_SHARE = 0.5
+#: m: pixels this close to a face's height (raw depth) are pieces of a face at that height
+PIECE_TOL = 0.004
 
 
 def hidden_outline(top_mask: np.ndarray, height_img: np.ndarray, top_height: float, *,
@@ -175,3 +183,55 @@ def rect_pose(seg, c, length: float, width: float, yaw0: float, *, min_points: i
     if float(np.median(np.abs(rim))) > max(RIM_TOL, 0.1 * width) or np.hypot(x - start[0], y - start[1]) > half[0]:
         return None
     return float(x), float(y), float(th)
+
+
+def hiding_places(seg, height: float, area: float, *, skip: frozenset[int] = frozenset(), part_tol: float = 0.0,
+                  taken: frozenset[int] = frozenset()) -> list[dict]:
+    """Where in ``seg``'s view a top face of ``height`` (m) and ``area`` (m^2) could lie hidden: one entry
+    per group of touching candidates (one object seen as several faces, or objects side by side; those in
+    ``skip`` left out) whose tops stand higher than the face by :data:`HIGHER_BY`, with ``candidates``
+    (their indices), ``hidden_area`` (m^2: the plane at the face's height behind their higher pixels, less
+    their own footprints) and ``pieces_px`` (pixels of no candidate within :data:`REACH_PX` of their
+    higher pixels whose height is the face's to :data:`PIECE_TOL`: the slivers of a face they hide
+    almost all of, or any other surface passing that height) and ``parts`` (the other candidates, not in
+    ``taken``, whose top lies within ``part_tol`` of the face's height and within :data:`REACH_PX` of their
+    higher pixels: pieces big enough to be candidates, too small for the face). Only groups whose
+    ``hidden_area`` holds :data:`HIDE_SHARE` of ``area`` are listed, most pieces first (pixels, the parts'
+    top pixels included; then most hidden area)."""
+    import cv2
+
+    from tbbf_planner.perception.planar import pixel_areas
+
+    h = np.nan_to_num(np.asarray(seg.height, dtype=np.float32), nan=-1.0)
+    any_cand = np.zeros(h.shape, bool)
+    for c in seg.candidates:
+        any_cand |= c.mask
+    pieces = (np.abs(h - height) < PIECE_TOL) & ~any_cand
+    tall = [c for c in seg.candidates if c.index not in skip and c.height > height + HIGHER_BY]
+    grow = np.ones((5, 5), np.uint8)
+    grown = {c.index: cv2.dilate(c.mask.astype(np.uint8), grow) > 0 for c in tall}
+    groups: list[list] = []
+    for c in tall:  # union of the groups it touches
+        touching = [g for g in groups if any((grown[c.index] & o.mask).any() for o in g)]
+        merged = [c] + [o for g in touching for o in g]
+        groups = [g for g in groups if all(g is not t for t in touching)] + [merged]
+    k = 2 * REACH_PX + 1
+    out = []
+    for g in groups:
+        higher = np.zeros(h.shape, bool)
+        for c in g:
+            higher |= c.mask & (h > height + HIGHER_BY)
+        vs, us = np.nonzero(higher)
+        behind = float(np.nansum(pixel_areas(seg.view, seg.plane, np.stack([us, vs], axis=1).astype(np.float64),
+                                             height)))
+        hidden_area = behind - sum(c.footprint.area for c in g)
+        if hidden_area < HIDE_SHARE * area:
+            continue
+        near = cv2.dilate(higher.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+        in_g = {c.index for c in g}
+        parts = [c for c in seg.candidates if c.index not in in_g and c.index not in taken
+                 and abs(c.height - height) <= part_tol and (c.top_mask & near).any()]
+        out.append({"candidates": sorted(in_g), "hidden_area": hidden_area, "pieces_px": int((pieces & near).sum()),
+                    "parts": sorted(c.index for c in parts), "_px": sum(int(c.top_mask.sum()) for c in parts)})
+    out.sort(key=lambda e: (-(e["pieces_px"] + e["_px"]), -e["hidden_area"]))
+    return [{k: v for k, v in e.items() if k != "_px"} for e in out]

@@ -26,7 +26,9 @@
    estimate are both reported (``match.cross_check_*``). A partly hidden cylinder's position is the
    centre of the demonstration's disc fitted to the rim that is seen (``match.centre_from = "rim"``).
 
-Every object of the new view not matched is an obstacle (footprint and height). Nothing here reads a
+Every object of the new view not matched is an obstacle (footprint and height). An object not found
+is noted with the taller objects of the new view that could hide it, and the pieces of a face at its
+height seen along their edges (:func:`~tbbf_planner.perception.occlusion.hiding_places`). Nothing here reads a
 scene's objects: the inputs are images, depth, the camera and the prompts.
 
 Before step 2 a corrector (LAP-VC, :mod:`~tbbf_planner.perception.correct`) may move the prompts onto
@@ -470,6 +472,23 @@ def _pending(groups, seg_d: Segmentation, seg_n: Segmentation, cfg: RegisterConf
     return pending
 
 
+def _hiding(d: Candidate, seg: Segmentation, reg: ObjectRegistration, cfg: RegisterConfig, used: set[int]) -> str:
+    """The end of a not-found note: the taller objects of the new view that could hide ``d``'s top face
+    (:func:`~tbbf_planner.perception.occlusion.hiding_places`, kept in ``reg.match["hidden_behind"]``)."""
+    from tbbf_planner.perception.occlusion import hiding_places
+
+    places = hiding_places(seg, d.height, d.footprint.area, part_tol=max(cfg.height_tol, cfg.height_rel * d.height),
+                           taken=frozenset(used))
+    reg.match["hidden_behind"] = places
+    p0 = places[0] if places else {}
+    parts = f"; candidates {p0['parts']} of its height beside them" if p0.get("parts") else ""
+    return "".join([f"; it may be hidden behind candidate(s) {p0['candidates']} ({p0['pieces_px']} px at its "
+                    f"height along their edge{parts}, {1e4 * p0['hidden_area']:.0f} cm^2 of the plane at its height "
+                    "behind them)" if places else "; nothing taller in the new image could hide it (absent, "
+                    "or out of view)",
+                    "".join(f", or {p['candidates']}" for p in places[1:])])
+
+
 def _choose(pending, cfg: RegisterConfig, notes, objects) -> set[int]:
     """Decide each pending object's candidate, best-supported first; returns the candidates taken."""
     used: set[int] = set()
@@ -485,9 +504,11 @@ def _choose(pending, cfg: RegisterConfig, notes, objects) -> set[int]:
                                  match={"keypoints_demo": len(fd.xy)})
         if not chosen and alts:
             notes.append(f"{name}: no candidate of the new image has its area, height and shape (the nearest in "
-                         f"shape at distance {min(a['shape_distance'] for a in alts):.2f} > {cfg.shape_max})")
+                         f"shape at distance {min(a['shape_distance'] for a in alts):.2f} > {cfg.shape_max})"
+                         + _hiding(d, seg_obj, reg, cfg, used))
         elif not chosen:
-            notes.append(f"{name}: no candidate of the new image has its area and height")
+            notes.append(f"{name}: no candidate of the new image has its area and height"
+                         + _hiding(d, seg_obj, reg, cfg, used))
         else:
             c, m = chosen[0]
             pose, checks = _new_pose(d, c, m)

@@ -68,7 +68,9 @@ class ObjectRegistration:
         shape: "box" or "cylinder" as perceived; symmetry: rad (see the module docstring).
         confidence: 0..1 (1 - second score / best score, scaled down for few inliers).
         method: "sift" (identity from feature inliers) or "shape" (textureless: area, height, sides).
-        match: match statistics of the chosen candidate (``Match.to_dict`` plus the cross-checks).
+        match: match statistics of the chosen candidate (``Match.to_dict`` plus the cross-checks); for an
+            object not found, ``hidden_behind``: the new view's taller objects that could hide it
+            (:func:`~tbbf_planner.perception.occlusion.hiding_places`).
         alternatives: the other candidates that passed the area / height filter, with their scores (and
             poses, for an ambiguous match).
     """
