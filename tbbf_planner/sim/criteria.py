@@ -370,6 +370,9 @@ class SuccessCriteria:
             ``q_des`` the set-point the arm was commanded (the plan plus the force loop's shift).
         torque_ratio_max: the largest allowed ``max_j |tau_j| / tau_max_j`` (1 = the Panda's limits).
         touch_force_min: N, contact forces at or below this do not count as touching.
+        max_disturbance: m, how far an untouchable object may move from where it lay (its largest
+            displacement over the run); ``max_disturbance_angle``: rad, how far it may turn. A knock shows
+            in the object's pose even where its touch falls between two logged samples.
         effects: what each Use must do to its object (:class:`UseEffect`).
         placements: where released objects must end relative to their supports (:class:`PlacedPose`).
     """
@@ -381,6 +384,8 @@ class SuccessCriteria:
     torque_ratio_max: float = 1.0
     touch_force_min: float = 0.0
     meta: Mapping[str, Any] = field(default_factory=dict)
+    max_disturbance: float = 0.005
+    max_disturbance_angle: float = 0.0873
     effects: tuple[UseEffect, ...] = ()
     placements: tuple[PlacedPose, ...] = ()
 
@@ -393,6 +398,8 @@ class SuccessCriteria:
         _positive(self.max_tracking_error, "max_tracking_error")
         _positive(self.torque_ratio_max, "torque_ratio_max")
         _positive(self.touch_force_min, "touch_force_min", allow_zero=True)
+        _positive(self.max_disturbance, "max_disturbance")
+        _positive(self.max_disturbance_angle, "max_disturbance_angle")
         names = [t.obj for t in self.targets]
         if len(set(names)) != len(names):
             raise ValidationError("two targets for one object", field="targets", expected="one target per object")
@@ -414,6 +421,7 @@ class SuccessCriteria:
                 "use_bands": [b.to_dict() for b in self.use_bands], "untouchable": list(self.untouchable),
                 "max_tracking_error": self.max_tracking_error, "torque_ratio_max": self.torque_ratio_max,
                 "touch_force_min": self.touch_force_min, "meta": dict(self.meta),
+                "max_disturbance": self.max_disturbance, "max_disturbance_angle": self.max_disturbance_angle,
                 "effects": [e.to_dict() for e in self.effects], "placements": [p.to_dict() for p in self.placements]}
 
     @classmethod
@@ -428,6 +436,8 @@ class SuccessCriteria:
                        max_tracking_error=d.get("max_tracking_error", 0.05),
                        torque_ratio_max=d.get("torque_ratio_max", 1.0),
                        touch_force_min=d.get("touch_force_min", 0.0), meta=d.get("meta", {}),
+                       max_disturbance=d.get("max_disturbance", 0.005),
+                       max_disturbance_angle=d.get("max_disturbance_angle", 0.0873),
                        effects=tuple(UseEffect.from_dict(e) for e in d.get("effects", [])),
                        placements=tuple(PlacedPose.from_dict(p) for p in d.get("placements", [])))
         except KeyError as exc:

@@ -248,6 +248,7 @@ def evaluate(criteria: SuccessCriteria, log: SimLog, seg_times: SegTimes, metric
     results += effect_results(criteria, log)
     contacts, untouched = _untouched_results(criteria, log, seg_info)
     results += untouched
+    results += _undisturbed_results(criteria, log, seg_info)
     results += _tracking_and_torque_results(criteria, log, seg_info)
     segments = _segment_reports(log, seg_times, seg_of, results, contacts)
     diagnosis = _diagnosis(results)
@@ -366,6 +367,33 @@ def _untouched_results(criteria: SuccessCriteria, log: SimLog, seg_info
         else:
             results.append(CriterionResult(f"untouched[{name}]", fmax, criteria.touch_force_min, True, "N"))
     return contacts, results
+
+
+def _undisturbed_results(criteria: SuccessCriteria, log: SimLog, seg_info) -> list[CriterionResult]:
+    """Per untouchable object with a logged pose: its largest displacement from its first logged pose
+    against ``max_disturbance`` (and its largest turn against ``max_disturbance_angle``), with the sample
+    where it first went beyond either."""
+    results = []
+    for name in criteria.untouchable:
+        X = log.object_poses.get(name)
+        if X is None or len(X) == 0:
+            continue
+        X = np.asarray(X, float)
+        d = np.linalg.norm(X[:, :3, 3] - X[0, :3, 3], axis=1)
+        R = np.einsum("ji,kjl->kil", X[0, :3, :3], X[:, :3, :3])
+        ang = np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+        out = (d > criteria.max_disturbance) | (ang > criteria.max_disturbance_angle)
+        k = int(np.argmax(d))
+        detail = f"moved up to {1e3 * d[k]:.1f} mm (t = {log.t[k]:.2f} s), turned up to {np.degrees(ang.max()):.1f} deg"
+        if out.any():
+            j = int(np.flatnonzero(out)[0])
+            s, th = seg_info(j)
+            results.append(CriterionResult(f"undisturbed[{name}]", float(d.max()), criteria.max_disturbance, False,
+                                           "m", "<=", s, th, f"knocked at t = {log.t[j]:.2f} s: {detail}"))
+        else:
+            results.append(CriterionResult(f"undisturbed[{name}]", float(d.max()), criteria.max_disturbance, True,
+                                           "m", "<=", detail=detail))
+    return results
 
 
 def _tracking_and_torque_results(criteria: SuccessCriteria, log: SimLog, seg_info) -> list[CriterionResult]:

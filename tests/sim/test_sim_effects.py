@@ -182,7 +182,7 @@ DEFAULT_REPLAYS = ("tool_pick_and_place", "cup_pouring", "plate_scrubbing", "boa
 #: the other tasks' replays (minutes in all) run on request
 ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #: the tasks whose own seed-0 replay fails a criterion today, as measured, with why: a strict expected
-#: failure, so the day one passes the test says so. None today (generator v10).
+#: failure, so the day one passes the test says so.
 #:
 #: Tissue sweeping passes since its bands are judged where the plan presses (``UseBand.pressed``; the
 #: brush is lifted on its return strokes, 0 N planned and demonstrated, which took half the band's
@@ -209,7 +209,11 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #: the paper); with it the paper stays within 0.02 mm of the table (seeds 0, 1 and 2 succeed; seed 2's
 #: second inking peaked at 13.0 N against a 12-N band until the press loop's lead term, ``ForceConfig.lead_s``,
 #: and now at 11.8 N).
-KNOWN_REPLAY_FAILURES: dict[str, str] = {}
+KNOWN_REPLAY_FAILURES: dict[str, str] = {
+    "surface_wiping": "the first stroke band holds 88.8 % of its judged samples (90 % needed; 94.5 % before the "
+                      "timing kept a gripper's close at its knot, commit 65c97ec); not the dip rule (measured "
+                      "without it: 88.8 %)",
+}
 
 
 def _replay_param(task):

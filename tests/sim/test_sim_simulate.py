@@ -421,3 +421,22 @@ def test_robot_side_pairs_are_the_pairs_across_the_sides(short):
             seen["robot-block"] += sum(held == "" and sim.labels.object_of.get(b) == "block" for _, b, _ in got)
             seen["held-table"] += sum(held == "block" and b == world for _, b, _ in got)
     assert seen["robot-block"] > 0 and seen["held-table"] > 0, seen  # both kinds of pair were compared
+
+
+@pytest.mark.parametrize("xy", [(0.46, -0.01), (0.5, 0.03)])
+def test_a_knock_between_two_samples_moves_the_object(xy):
+    """The same knocks logged every 10 ms (the default): the touch may fall between two samples, but the
+    bottle's pose does not lie: ``undisturbed[bottle]`` fails, naming when it was knocked."""
+    ex = pick_place_example(move_time=0.8, hold_time=0.6, distractor_xy=xy, distractor_height=0.3)
+    r = simulate(ex.scene, ex.traj)
+    assert r.metrics["log_dt"] == SimConfig().log_dt
+    c = r.criterion("undisturbed[bottle]")
+    assert not c.passed and c.value > 0.005 and "knocked at" in c.detail
+    assert r.status is SimStatus.FAILED
+
+
+def test_an_object_nothing_touches_is_undisturbed():
+    ex = pick_place_example(move_time=0.8, hold_time=0.6, distractor_xy=(0.3, 0.3), distractor_height=0.3)
+    r = simulate(ex.scene, ex.traj)
+    c = r.criterion("undisturbed[bottle]")
+    assert c.passed and c.value < 1e-3, c
