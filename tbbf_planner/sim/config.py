@@ -234,8 +234,17 @@ class ForceConfig:
         hold_normal: once the loop measures the contact, the planned path's further motion down into
             the surface is dropped for the rest of that contact: along the surface normal (the world's
             z, as every contact surface of a scene is the top of an object on the table) the force loop
-            alone moves the set-point (hybrid force/position control). Motion along the surface, and
-            up, is tracked as planned.
+            alone moves the set-point (hybrid force/position control). Motion along the surface is
+            tracked as planned, and in a press so is motion up.
+        hold_stroke: with ``hold_normal``, in a stroke (a planned contact that slides, ``slide_min``) the
+            planned path's motion up is dropped too: along the normal the set-point stays at the height
+            where the contact was measured, moved by the force loop alone. A demonstrated stroke's path
+            wanders up and down by the hand's tremor; tracked up from the contact's height, it lifted the
+            tool by the part of the wander above that height, which depends on where in the approach the
+            tool first touched (so on how deep the tool sits in the hand). Measured on surface wiping's
+            replays (seeds 0-2, two strokes each): 88.8 / 91.5 / 93.4 % and 89.9 / 86.5 / 94.8 % of the
+            judged force samples in band without it, 89.7 / 92.8 / 93.8 % and 89.9 / 86.7 / 94.8 % with
+            it; the rest of the spread is the sliding contact's own (20-50 Hz chatter, the reversals).
         along: "normal": the loop regulates the planned force's component along the surface normal (the
             world's z), measured along it, and moves the set-point along it; "plan": the planned force's
             magnitude along its own direction, friction included (the direction then turns with the
@@ -247,9 +256,11 @@ class ForceConfig:
             swing of the normal force as large as the stroke force.
         force_gain: the proportional force feedback on the torques, ``-Jᵀ n k (F - n·f)`` with the
             unfiltered measured force ``f`` (clamped to ``±F``), beside the admittance's integral action on the set-point
-            (0: none). The default 1.5 holds a wiping sponge's force through its strokes' reversals (94 % of
-            its samples in band; 1: 93 / 91 %, 2: 94 / 94 %); 3 destabilised the saw-on-beam contact of
-            crossbeam cutting while the saw had the default 5-MPa modulus (0-150 N).
+            (0: none). The default 1.5 holds a wiping sponge's force through its strokes' reversals; the
+            gain does not move the share in band one way on every demonstration (surface wiping's replays,
+            seed 0 / seed 1, both strokes: 1: 88.8-90.3 / 84.8-89.6 %, 1.5: 89.7-89.9 / 86.7-92.8 %, 2:
+            87.0-88.5 / 89.3-93.7 %); 3 destabilised the saw-on-beam contact of crossbeam cutting while the
+            saw had the default 5-MPa modulus (0-150 N).
         slide_min: ``friction_ff`` "measured" and ``force_gain`` act only in a planned contact whose
             tangential force reaches this share of its normal force (a stroke that slides under friction);
             a press (no planned friction, or a rolling pin's 0.05) keeps the planned wrench, without the
@@ -276,6 +287,7 @@ class ForceConfig:
     guard: float | None = 15.0
     ff_ramp: float | None = 0.15
     hold_normal: bool = True
+    hold_stroke: bool = True
     along: str = "normal"
     friction_ff: str = "measured"
     force_gain: float = 1.5

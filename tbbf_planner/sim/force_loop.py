@@ -102,7 +102,8 @@ class ForceLoop(LeafSystem):
         self.DeclareVectorInputPort("state", nx)
         self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
         # [z (m), filtered measured force along n (N), n (3), feed-forward share s (0..1),
-        #  contact latched (0/1), planned TCP position at the contact p0 (3, m), filtered measured
+        #  contact latched (0; 1 a press, 2 a stroke, ForceConfig.hold_stroke), planned TCP position at
+        #  the contact p0 (3, m), filtered measured
         #  tangential force (3, N), the force loop's proportional force (N, along n)]
         self.xd = self.DeclareDiscreteState(14)
         self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
@@ -164,7 +165,7 @@ class ForceLoop(LeafSystem):
             # the planned contact is over: the next one starts without feed-forward, unlatched; the
             # dropped normal motion becomes part of the offset, which then returns to 0 smoothly
             if latched:
-                z -= self._dropped(t, p0) / max(float(n[2]), 0.5)
+                z -= self._dropped(t, p0, latched) / max(float(n[2]), 0.5)
             share, latched, p0, f_t = 0.0, 0.0, np.zeros(3), np.zeros(3)
         guard = mag <= cfg.threshold and bool(self.guard_k[min(max(k - 1, 0), self.guard_k.size - 1)])
         if guard and (z == 0.0 or np.allclose(n, _UP)):
@@ -224,8 +225,9 @@ class ForceLoop(LeafSystem):
         else:
             if cfg.ff_ramp is not None:  # contact made: the feed-forward ramps in and stays
                 share = min(1.0, share + dt / cfg.ff_ramp)
-            if latched == 0.0 and cfg.hold_normal:
-                latched, p0 = 1.0, self._p_plan(t)
+            if latched == 0.0 and cfg.hold_normal:  # 2: a stroke's, whose plan's normal motion is all dropped
+                slide0 = bool(self.slide_k[max(k - 1, 0):k + 1].any())  # either end of t's knot interval
+                latched, p0 = (2.0 if slide0 and cfg.hold_stroke else 1.0), self._p_plan(t)
             if f_f < cfg.contact_min:  # contact lost: search again
                 z = max(z, min(z + cfg.search * dz, cfg.search_depth))
             else:
@@ -247,9 +249,11 @@ class ForceLoop(LeafSystem):
     def _p_plan(self, t: float) -> np.ndarray:
         return self._at(t, 2)[:3, 3].copy()
 
-    def _dropped(self, t: float, p0: np.ndarray) -> float:
-        """m, how far the plan has moved down into the surface since the contact at ``p0``."""
-        return max(float(p0[2] - self._p_plan(t)[2]), 0.0)
+    def _dropped(self, t: float, p0: np.ndarray, latched: float) -> float:
+        """m, how far the plan has moved down into the surface since the contact at ``p0`` (``latched``
+        1: a press's, 0 if it moved up; 2: a stroke's, negative if it moved up)."""
+        d = float(p0[2] - self._p_plan(t)[2])
+        return d if latched == 2.0 else max(d, 0.0)
 
     def _out_ff(self, context, output) -> None:
         x = context.get_discrete_state(self.xd).get_value()
@@ -279,8 +283,8 @@ class ForceLoop(LeafSystem):
         n = np.asarray(x[2:5])
         dx = np.zeros(6)
         dx[:3] = -float(x[0]) * n
-        if x[6] > 0.0:  # contact latched: drop the plan's motion down into the surface since the contact
-            dx[2] += max(float(x[9]) - float(self._at(t, 2)[2, 3]), 0.0)
+        if x[6] > 0.0:  # contact latched: drop the plan's motion down into the surface (a stroke's: up too)
+            dx[2] += self._dropped(t, x[7:10], float(x[6]))
         dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), dx)
         out = np.zeros(14)
         out[:7] = dq

@@ -210,9 +210,10 @@ ALL_REPLAYS = bool(os.environ.get("TBBF_REPLAY_TESTS"))
 #: second inking peaked at 13.0 N against a 12-N band until the press loop's lead term, ``ForceConfig.lead_s``,
 #: and now at 11.8 N).
 KNOWN_REPLAY_FAILURES: dict[str, str] = {
-    "surface_wiping": "the first stroke band holds 88.8 % of its judged samples (90 % needed; 94.5 % before the "
-                      "timing kept a gripper's close at its knot, commit 65c97ec); not the dip rule (measured "
-                      "without it: 88.8 %)",
+    "surface_wiping": "the sliding sponge's force spreads too widely (20-50 Hz chatter, std 2.7 N about a 12.6-N "
+                      "mean that matches the plan): its bands hold 89.7 / 89.9 % of the judged samples, 90 % "
+                      "needed; seed 1 fails too (92.8 / 86.7 %), seed 2 passes; a 1.8-mm change of where the "
+                      "sponge is welded moved seed 0 from 94 % (before commit 65c97ec) to 89 %",
 }
 
 

@@ -133,3 +133,62 @@ def test_the_plan_samples_are_those_of_the_trajectory_bit_for_bit():
         assert np.array_equal(loop._at(float(t), 1), kin.jacobian(q_ref)), t
         assert np.array_equal(loop._at(float(t), 2), kin.fk(q_ref)), t
         assert np.array_equal(loop._at(float(t), 0), q_ref), t
+
+
+def _wandering_contact(f_t: float) -> TimedTrajectory:
+    """A planned contact of 10 N down (and ``f_t`` N along x: a stroke when >= ``slide_min`` x 10 N)
+    from 0.2 s to 1.8 s, while the planned TCP wanders up and down by 2 mm (a hand's tremor), from its lowest at the touch."""
+    from tbbf_planner.robot import PandaKinematics
+
+    kin = PandaKinematics()
+    t = np.arange(0.0, 2.0, 0.01)
+    J = kin.jacobian(np.asarray(Q))
+    up = J.T @ np.linalg.solve(J @ J.T, np.r_[0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # rad per m of TCP rise
+    q = np.asarray(Q) + np.outer(-0.002 * np.cos(2.0 * np.pi * 1.5 * (t - 0.2)), up)  # lowest at the touch
+    W = np.zeros((t.size, 6))
+    on = (t >= 0.2) & (t < 1.8)
+    W[on, 0], W[on, 2] = f_t, 10.0
+    zero = np.zeros_like(q)
+    return TimedTrajectory(t, q, zero, zero, np.zeros(t.size, dtype=np.int64), (Segment(Therblig.USE, 0, t.size),),
+                           wrench_W=W)
+
+
+def _setpoint_heights(cfg: ForceConfig, traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, z, z_plan)``: the TCP height (m) of the joint set-point (the plan plus the loop's
+    ``dx_desired``, to first order) and of the plan at each loop update, the contact measured at exactly
+    the planned force."""
+    from tbbf_planner.sim.force_loop import ForceLoop
+
+    loop = ForceLoop(traj, cfg, 0.004, 14)
+    ctx = loop.CreateDefaultContext()
+    xd = loop.AllocateDiscreteVariables()
+    T, Z, P = [], [], []
+    for t in np.arange(0.0, traj.t[-1], loop.dt):
+        ctx.SetTime(float(t))
+        loop._measured = lambda context, t=t: np.asarray(loop._wrench(float(t))[:3])
+        loop._update(ctx, xd)
+        ctx.SetDiscreteState(xd.get_vector(0).value().copy())
+        dq = loop.GetOutputPort("dx_desired").Eval(ctx)[:7]
+        T.append(t)
+        P.append(float(loop._at(float(t), 2)[2, 3]))
+        Z.append(P[-1] + float((loop._at(float(t), 1) @ dq)[2]))
+    return np.array(T), np.array(Z), np.array(P)
+
+
+def test_a_strokes_setpoint_holds_its_height_through_the_plans_tremor():
+    """In a stroke the set-point stays at the height where the contact was measured (``hold_stroke``):
+    the plan's wander up is dropped as its wander down is; without it, and in a press, the set-point
+    follows the plan up (by up to the 4 mm of the wander above the touch). Outside the contact it follows the plan."""
+    stroke, press = _wandering_contact(5.0), _wandering_contact(0.0)
+    for traj, cfg, held in ((stroke, ForceConfig(), True), (stroke, ForceConfig(hold_stroke=False), False),
+                            (press, ForceConfig(), False)):
+        t, z, z_plan = _setpoint_heights(cfg, traj)
+        inside = (t > 0.25) & (t < 1.75)
+        spread = float(np.ptp(z[inside]))
+        if held:
+            assert spread < 1e-4, spread
+        else:
+            assert spread > 3e-3, spread
+        late = t > 1.95  # the offset has returned to 0: the set-point is the plan again
+        assert np.abs(z[late] - z_plan[late]).max() < 1e-6
+        assert np.abs(z[t < 0.15] - z_plan[t < 0.15]).max() < 1e-9
