@@ -13,7 +13,11 @@ from pathlib import Path
 
 from tbbf_planner.argtypes import positive_float, positive_int
 
-__all__ = ["register"]
+__all__ = ["TIME_CLOCKS", "register"]
+
+#: what ``--time-limit`` counts (:data:`tbbf_planner.transfer.budget.BUDGET_CLOCKS`, named here so that the
+#: parser imports nothing of the transfer)
+TIME_CLOCKS = ("work", "cpu", "wall")
 
 
 # ----------------------------------------------------------------------------- solve
@@ -29,6 +33,8 @@ def cmd_solve(args) -> int:
         opts["max_iter"] = args.max_iter
     if args.time_limit is not None:
         opts["time_limit"] = args.time_limit
+    if args.time_clock is not None:
+        opts["time_clock"] = args.time_clock
     with progress_bar("simulating", unit="s", console=console, waiting="solving the transfer and retiming ...",
                       enabled=bars_wanted(quiet=args.quiet, json=args.json)) as sim_progress:
         res = run_problem(Path(args.problem), Path(args.output), backend=args.backend, simulate=not args.no_sim,
@@ -279,8 +285,12 @@ def register(sub) -> None:
     p.add_argument("--backend", choices=("casadi", "drake"), default=None, help="default: the problem's")
     p.add_argument("--max-iter", type=positive_int, default=None, help="solver iteration limit")
     p.add_argument("--time-limit", type=positive_float, default=None, metavar="S",
-                   help="budget of the transfer, s (work-seconds: deterministic; default: the problem's "
-                        "backend.options.time_limit, else 30)")
+                   help="budget of the transfer, s (work-seconds unless --time-clock names a clock; default: "
+                        "the problem's backend.options.time_limit, else 30)")
+    p.add_argument("--time-clock", choices=TIME_CLOCKS, default=None,
+                   help="what --time-limit counts: 'work', deterministic work-seconds (the same plan and verdict "
+                        "under any load), or this process's CPU time ('cpu') or the wall-clock time ('wall'), "
+                        "which depend on the load (default: the problem's backend.options.time_clock, else work)")
     p.add_argument("--no-diagnose", action="store_true", help="skip relaxing families on failure")
     p.add_argument("--no-sim", action="store_true", help="skip the Drake simulation check")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")

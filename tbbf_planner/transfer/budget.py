@@ -15,7 +15,12 @@ the machine is. What is charged (:class:`Ledger`, by kind):
   call and Gauss-Newton iteration;
 * ``"candidate"``: one candidate scored by the grasp search (a warm start of a plan turned another way),
   :func:`candidate_work`, per knot; ``"check"``: one grasp of an object checked along its contact runs
-  (:func:`check_work`).
+  (:func:`check_work`);
+* ``"presolve_ik"``, ``"presolve_plan"``, ``"presolve_gaps"``: the presolve's
+  (:mod:`~tbbf_planner.transfer.presolve`) inverse kinematics (:func:`presolve_ik_work`), the plans it
+  builds for other grasps (:func:`presolve_plan_work`, per knot) and its checks of the wrist's gaps
+  (:func:`presolve_gap_work`, per knot checked), within its own share of :data:`PRESOLVE_WS`
+  (:meth:`Budget.within`).
 
 Calibration (2-core AMD EPYC, shared and heavily loaded — load average 5-13 —, CPU only, single-threaded
 solves with ``OMP_NUM_THREADS=1``, fresh 60-s problems of :mod:`~tbbf_planner.transfer.fresh_bench`): the
@@ -31,6 +36,20 @@ over the CPU time used was 0.91 in the median (0.66-1.17), so the default 30 ws 
 bought on that machine under that load; on an unloaded machine, where the same work takes fewer CPU
 seconds, it buys less than 30 CPU s do (by the load's inflation of CPU time, 1.3-2x; not measured: no
 unloaded machine was at hand). Under load, charged work runs slower in seconds but no differently.
+
+The presolve's constants were measured on the same machine under load like the above (load average 6-7):
+24 presolves (the ten fresh 60-s problems of seeds 2004 and 3103, and the blocked and the free foam-block
+layouts of the presolve's tests, twice) and 119 plans built for other grasps (those presolves' and 36 more
+of six fresh problems, with and without a turn of the grasp about the fingers' axis). A plan's cost is a
+least-squares fit per knot, per knot and scene object (its obstacle boxes) and per knot of a rolled grasp
+(the held segment's rotations re-derived; median relative error 28 %); a gap check's 0.39 ms + 0.23 ms per
+knot checked (179 checks); the IK calls (338) fitted 0.13 ms + 0.10 ms per iteration, near enough to
+:class:`WorkKin`'s constants, which are kept. :data:`PRESOLVE_OVERHEAD` is the median of a presolve's whole
+CPU time over its pieces' model (1.03; 0.81-1.94, the large ratios on presolves of 20-40 ms; 1.14 over all
+their CPU time together). Those presolves took 20 ms to 2.4 CPU s (the longest, foam block flipping com
+3103, checks 18 grasps of a block at its Grasp and 18 at its Use), so :data:`PRESOLVE_WS` is about the 2 CPU
+s the presolve was given on a clock under that load (less on an idle machine, as above). The presolve's
+work is not in :data:`OVERHEAD`'s fit (it was uncharged then, about 1 % of those problems' CPU time).
 
 ``clock="cpu"`` (this process's CPU time) or ``"wall"`` keeps the old clock budget (what is charged is still
 recorded). A work budget keeps a far clock net: once this process's CPU time since the start exceeds
@@ -48,8 +67,9 @@ from dataclasses import dataclass, field
 
 from tbbf_planner.errors import ValidationError
 
-__all__ = ["BUDGET_CLOCKS", "CLOCKS", "Budget", "Ledger", "WorkKin", "candidate_work", "check_work",
-           "drake_iteration_work", "drake_work", "ipopt_work"]
+__all__ = ["BUDGET_CLOCKS", "CLOCKS", "PRESOLVE_WS", "Budget", "Ledger", "WorkKin", "candidate_work", "check_work",
+           "drake_iteration_work", "drake_work", "ipopt_work", "presolve_gap_work", "presolve_ik_work",
+           "presolve_plan_work"]
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +99,16 @@ DRAKE_EVAL_WS, DRAKE_ITER_PER_KNOT = 8.5e-4, 1e-3
 #: ws per knot of one candidate the grasp search scores, and of one check of an object's grasp (the
 #: inverse kinematics along its contact runs; before :data:`OVERHEAD`)
 CANDIDATE_PER_KNOT, CHECK_WS = 3.7e-4, 0.043
+#: ws of a plan the presolve builds for another grasp: per knot, per knot and object of the scene, and per
+#: knot of a grasp turned about the fingers' axis (before :data:`PRESOLVE_OVERHEAD`)
+PRESOLVE_PLAN_PER_KNOT, PRESOLVE_PLAN_PER_KNOT_OBJECT, PRESOLVE_PLAN_PER_ROLLED_KNOT = 4.4e-5, 1.15e-5, 1.08e-4
+#: ws of the presolve's check of the wrist's gaps: per call and per knot checked (before :data:`PRESOLVE_OVERHEAD`)
+PRESOLVE_GAP_CALL_WS, PRESOLVE_GAP_PER_KNOT = 3.9e-4, 2.3e-4
+#: the presolve's uncharged work's factor (its whole CPU time over its charged pieces', see the module)
+PRESOLVE_OVERHEAD = 1.05
+#: ws, the presolve's share of a work budget (s of a clock budget's clock): its checks stop, with no verdict,
+#: when it is spent
+PRESOLVE_WS = 2.0
 #: the least iterations a solver is given (a budget spent still gets one short solve, so that a result exists)
 MIN_SOLVER_ITERS = 3
 #: the safety net of a work budget: CPU seconds since its start, this times its ws plus NET_SLACK_S
@@ -118,6 +148,25 @@ def candidate_work(n_knots: int) -> float:
 def check_work() -> float:
     """ws of one check of an object's grasp by the grasp search (its contact runs' inverse kinematics)."""
     return OVERHEAD * CHECK_WS
+
+
+def presolve_ik_work(iterations: int) -> float:
+    """ws of one inverse-kinematics call of the presolve that took ``iterations`` Gauss-Newton iterations."""
+    return PRESOLVE_OVERHEAD * (IK_CALL_WS + IK_ITER_WS * max(int(iterations), 0))
+
+
+def presolve_plan_work(n_knots: int, n_objects: int, rolled: bool) -> float:
+    """ws of one plan of ``n_knots`` knots the presolve builds (another grasp's retargeting) in a scene of
+    ``n_objects`` objects, with a grasp turned about the fingers' axis where ``rolled``."""
+    per_knot = PRESOLVE_PLAN_PER_KNOT + PRESOLVE_PLAN_PER_KNOT_OBJECT * max(int(n_objects), 0)
+    if rolled:
+        per_knot += PRESOLVE_PLAN_PER_ROLLED_KNOT
+    return PRESOLVE_OVERHEAD * per_knot * max(int(n_knots), 1)
+
+
+def presolve_gap_work(n_knots: int) -> float:
+    """ws of one check of the wrist's gaps at ``n_knots`` knots by the presolve."""
+    return PRESOLVE_OVERHEAD * (PRESOLVE_GAP_CALL_WS + PRESOLVE_GAP_PER_KNOT * max(int(n_knots), 0))
 
 
 @dataclass
@@ -212,6 +261,11 @@ class Budget:
     def until(self, share: float) -> Budget:
         """The same budget ending at ``share`` of its seconds (never later than it ends)."""
         return dataclasses.replace(self, end=min(self.end, self.start + share * self.seconds))
+
+    def within(self, seconds: float) -> Budget:
+        """The same budget ending ``seconds`` (ws, or s of its clock) from now (never later than it ends):
+        a share of what is left, charged to the same ledger."""
+        return dataclasses.replace(self, end=min(self.end, self.now() + float(seconds)))
 
     def net_left(self) -> float:
         """CPU s left for a solver's own time limit: what is left of a clock budget, of a work budget's net."""

@@ -97,7 +97,7 @@ def _yes_no(meaning: str) -> OptionSpec:
 
 _TOL = "a tolerance"
 _TIME_LIMIT = ("budget of the whole transfer (presolve, attempts, diagnosis), s (30; work-seconds unless time_clock "
-               "names a clock); the solvers' limits are set from what is left")
+               "names a clock; the presolve's share is 2 of it); the solvers' limits are set from what is left")
 _TIME_CLOCK = ("what time_limit counts: deterministic work ('work', the default: s read as work-seconds, about what "
                "as many CPU s buy unloaded) or a clock, this process's CPU time ('cpu') or the wall-clock time ('wall')")
 #: IPOPT options accepted in a CasADi ``ipopt:`` mapping (IPOPT's names and types; ``linear_solver`` is

@@ -23,9 +23,14 @@ Four checks, over every grasp the transfer would try (the symmetry turns of each
   reachable within its tolerances, by more than :data:`IK_MARGIN_M` / :data:`IK_MARGIN_RAD`. IK is a
   local method, so this is evidence rather than proof; the margins keep it to poses far out.
 
-A check that runs out of its time (:data:`PRESOLVE_TIME_S` of this process's CPU time in all, the
-transfer's budget clock, :mod:`~tbbf_planner.transfer.budget`) gives no verdict: the presolve only
-ever says ``infeasible`` for what it has established, and otherwise leaves the problem to the solve.
+The checks count their work on the transfer's budget (:mod:`~tbbf_planner.transfer.budget`), within a
+share of :data:`PRESOLVE_WS` of it: on a work budget (the default) each inverse-kinematics call, each plan
+built for another grasp and each check of the wrist's gaps is charged as the work it is
+(:func:`~tbbf_planner.transfer.budget.presolve_ik_work`, ``presolve_plan_work``, ``presolve_gap_work``), so
+how far the checks get, and so the verdict, is the same under any load; on a clock budget (``cpu``,
+``wall``) the share is that many seconds of its clock. A check that runs out of its share gives no
+verdict: the presolve only ever says ``infeasible`` for what it has established, and otherwise leaves the
+problem to the solve.
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from tbbf_planner.therbligs import Therblig
+from tbbf_planner.transfer.budget import (PRESOLVE_WS, Budget, presolve_gap_work, presolve_ik_work,
+                                          presolve_plan_work)
 from tbbf_planner.transfer.clearance import wrist_gaps
 from tbbf_planner.transfer.grasp_search import GRASP_ROLLS, HAND_BLOCK_TOL
 from tbbf_planner.transfer.kinematics import SymbolicPanda
@@ -49,13 +56,14 @@ if TYPE_CHECKING:
     from tbbf_planner.robot import PandaKinematics
     from tbbf_planner.transfer.problem import TransferProblem
 
-__all__ = ["Finding", "IK_MARGIN_M", "IK_MARGIN_RAD", "PRESOLVE_TIME_S", "Presolve", "hand_slack", "presolve",
-           "reach_bound"]
+__all__ = ["Finding", "IK_MARGIN_M", "IK_MARGIN_RAD", "PRESOLVE_TIME_S", "PRESOLVE_WS", "Presolve", "hand_slack",
+           "presolve", "reach_bound"]
 
 log = logging.getLogger(__name__)
 
-#: s (CPU), the presolve's time at most (its checks stop, with no verdict, when it is spent)
-PRESOLVE_TIME_S = 2.0
+#: the presolve's share of the budget (:data:`~tbbf_planner.transfer.budget.PRESOLVE_WS`: ws on a work
+#: budget, s of its clock on a clock budget)
+PRESOLVE_TIME_S = PRESOLVE_WS
 #: beyond the keyframe tolerances: an IK residual (best over the grasps) that marks a keyframe unreachable
 IK_MARGIN_M, IK_MARGIN_RAD = 0.005, 0.05
 @dataclass(frozen=True)
@@ -107,13 +115,17 @@ class Finding:
 
 @dataclass(frozen=True)
 class Presolve:
-    """What :func:`presolve` found: ``findings`` (empty: nothing proved), its time (CPU s) and whether every
-    check ran to its end (``complete``; a check cut short by the time gives no verdict)."""
+    """What :func:`presolve` found: ``findings`` (empty: nothing proved), its time (CPU s), whether every
+    check ran to its end (``complete``; a check cut short by its share gives no verdict), each check's
+    outcome, the work it charged (``work_ws``) and the budget's count (``clock``: ``"work"``, ``"cpu"``
+    or ``"wall"``)."""
 
     findings: tuple[Finding, ...] = ()
     time_s: float = 0.0
     complete: bool = True
     checks: dict[str, str] = field(default_factory=dict)
+    work_ws: float = 0.0
+    clock: str = "work"
 
     @property
     def infeasible(self) -> bool:
@@ -121,7 +133,8 @@ class Presolve:
 
     def to_dict(self) -> dict[str, Any]:
         return {"infeasible": self.infeasible, "time_s": self.time_s, "complete": self.complete,
-                "checks": dict(self.checks), "findings": [f.to_dict() for f in self.findings]}
+                "checks": dict(self.checks), "work_ws": self.work_ws, "clock": self.clock,
+                "findings": [f.to_dict() for f in self.findings]}
 
     def message(self) -> str:
         """The findings, one clause each."""
@@ -172,25 +185,57 @@ def hand_slack(tolerances, keyframe: bool, arm: np.ndarray) -> np.ndarray:
     return tp + 2.0 * math.sin(0.5 * tr) * np.asarray(arm, float) + 1e-6
 
 
-class _Ctx:
-    """What the checks share: the problem, the default plan, the deadline, the plans of other grasps."""
+class _Kin:
+    """The robot's kinematics with each inverse-kinematics call charged to ``budget``
+    (:func:`~tbbf_planner.transfer.budget.presolve_ik_work`); every other attribute is the model's."""
 
-    def __init__(self, problem: TransferProblem, plan: Plan, sp: SymbolicPanda, deadline: float):
-        self.problem, self.plan, self.sp, self.kin, self.deadline = problem, plan, sp, sp.kin, deadline
+    def __init__(self, kin: PandaKinematics, budget: Budget):
+        self._kin, self._budget = kin, budget
+
+    def __getattr__(self, name: str):
+        return getattr(self._kin, name)
+
+    def ik(self, X_WE_target, q_init=None, **kw):
+        r = self._kin.ik(X_WE_target, q_init, **kw)
+        self._budget.charge("presolve_ik", presolve_ik_work(r.iterations))
+        return r
+
+
+class _Ctx:
+    """What the checks share: the problem, the default plan, the presolve's share of the budget (its work
+    charged there), the plans of other grasps."""
+
+    def __init__(self, problem: TransferProblem, plan: Plan, sp: SymbolicPanda, budget: Budget):
+        self.problem, self.plan, self.sp, self.budget = problem, plan, sp, budget
+        self.kin = _Kin(sp.kin, budget)
         self.specs = {o.name: o.spec for o in problem.scene.objects}
         self._plans: dict[tuple, Plan] = {}
         self.cut = False
 
     def late(self) -> bool:
-        if time.process_time() > self.deadline:
+        if self.budget.spent():
             self.cut = True
         return self.cut
+
+    def build(self, problem: TransferProblem, turns: dict | None = None, rolls: dict | None = None) -> Plan:
+        """:func:`~tbbf_planner.transfer.retarget.build_plan`, its work charged."""
+        p = build_plan(problem, turns, rolls=rolls) if turns is not None or rolls else build_plan(problem)
+        self.budget.charge("presolve_plan", presolve_plan_work(p.n, len(problem.scene.objects), bool(rolls)))
+        return p
+
+    def gaps(self, plan: Plan, knots, clearance: float | None = None):
+        """:func:`~tbbf_planner.transfer.clearance.wrist_gaps` at ``knots`` of ``plan`` (``clearance``: the
+        problem's by default), its work charged."""
+        knots = list(knots)
+        g = wrist_gaps(plan, self.sp, self.problem.limits.clearance if clearance is None else clearance, knots)
+        self.budget.charge("presolve_gaps", presolve_gap_work(len(knots)))
+        return g
 
     def variant(self, turns: dict[str, float], rolls: dict[str, float]) -> Plan:
         key = (tuple(sorted((k, round(v, 9)) for k, v in turns.items())),
                tuple(sorted((k, round(v, 9)) for k, v in rolls.items() if v)))
         if key not in self._plans:
-            self._plans[key] = build_plan(self.problem, turns, rolls={k: v for k, v in rolls.items() if v})
+            self._plans[key] = self.build(self.problem, turns, {k: v for k, v in rolls.items() if v})
         return self._plans[key]
 
     def turns(self, name: str | None) -> list[float] | None:
@@ -497,9 +542,9 @@ def _contact_finding(c: _Ctx, si: int, held: str | None, worst: list[tuple]) -> 
               f"or short of its clearance at frame {frame}, {1e3 * beyond:.1f} mm beyond what the pose tolerances "
               "can take up")
     if against in problem.X_WO_demo and s.obj in problem.X_WO_demo:
-        demo_plan = build_plan(replace(problem, X_WO_new=dict(problem.X_WO_demo)))
+        demo_plan = c.build(replace(problem, X_WO_new=dict(problem.X_WO_demo)))
         seg = demo_plan.knot_segments[si]
-        g = wrist_gaps(demo_plan, c.sp, problem.limits.clearance, range(seg.start, seg.stop))
+        g = c.gaps(demo_plan, range(seg.start, seg.stop))
         m = g.margin[g.other == against]
         if m.size and float(m.min()) < -HAND_BLOCK_TOL:
             detail += (f"; the demonstration's own hand there is {-1e3 * float(m.min()):.1f} mm into {against} or "
@@ -525,7 +570,7 @@ def _segment_shortfall(c: _Ctx, plan: Plan, index: int, clearance: float, tol) -
     knots = [k for k in range(seg.start, seg.stop) if k in kf or k in pk]
     if not knots:
         return None
-    g = wrist_gaps(plan, c.sp, clearance, knots)
+    g = c.gaps(plan, knots, clearance)
     if g.margin.size == 0:
         return None
     is_kf = np.array([int(k) in kf for k in g.knot])
@@ -538,13 +583,17 @@ def _segment_shortfall(c: _Ctx, plan: Plan, index: int, clearance: float, tol) -
 
 
 def presolve(problem: TransferProblem, sp: SymbolicPanda, plan: Plan | None = None, *,
-             time_s: float = PRESOLVE_TIME_S) -> Presolve:
-    """The checks of this module on ``problem`` (``plan``: its default plan, built if not given), within
-    ``time_s`` seconds of CPU time. ``Presolve.infeasible`` where one found a reason; see the module for
-    each (``time_s`` of the result: CPU seconds)."""
+             budget: Budget | None = None, time_s: float = PRESOLVE_WS) -> Presolve:
+    """The checks of this module on ``problem`` (``plan``: its default plan, built if not given) within a
+    share of ``time_s`` of ``budget`` (:meth:`~tbbf_planner.transfer.budget.Budget.within`: ws of work charged
+    to its ledger on a work budget, s of its clock on a clock budget; default: a work budget of its own of
+    ``time_s`` ws). ``Presolve.infeasible`` where one found a reason; see the module for each (``time_s``
+    of the result: CPU seconds, ``work_ws``: the work charged)."""
     t0 = time.process_time()
     plan = plan if plan is not None else build_plan(problem)
-    c = _Ctx(problem, plan, sp, t0 + float(time_s))
+    share = Budget.begin(time_s) if budget is None else budget.within(time_s)
+    w0 = share.ledger.work
+    c = _Ctx(problem, plan, sp, share)
     findings: list[Finding] = []
     checks = {}
     for name, fn in (("out_of_reach", _reach), ("grasps", _grasps), ("contact_blocked", _contact_blocked),
@@ -558,6 +607,7 @@ def presolve(problem: TransferProblem, sp: SymbolicPanda, plan: Plan | None = No
         if found:
             break  # one established reason is the verdict
     dt = time.process_time() - t0
-    out = Presolve(tuple(findings), dt, not c.cut, checks)
-    log.info("presolve in %.3f s: %s", dt, out.message() or "nothing found" + ("" if not c.cut else " (cut short)"))
+    out = Presolve(tuple(findings), dt, not c.cut, checks, share.ledger.work - w0, share.clock)
+    log.info("presolve in %.3f CPU s (%.3f ws of work): %s", dt, out.work_ws,
+             out.message() or "nothing found" + ("" if not c.cut else " (cut short)"))
     return out

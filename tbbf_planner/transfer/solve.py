@@ -363,7 +363,7 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
     budget = float(opts.pop("time_limit", TIME_LIMIT_S))
     whole = Budget.begin(budget, clock, at=t0 if clock == "wall" else c0)
     sp = symbolic_panda()
-    pre = presolve(problem, sp, plan, time_s=max(min(PRESOLVE_TIME_S, whole.left()), 0.0))
+    pre = presolve(problem, sp, plan, budget=whole, time_s=PRESOLVE_TIME_S)
     t_plan = time.perf_counter() - t0
     if pre.infeasible:
         return _presolved(problem, name, pre, t_plan, budget, clock)

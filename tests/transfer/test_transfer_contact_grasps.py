@@ -20,6 +20,7 @@ import tbbf_planner.transfer.grasp_search as G
 import tbbf_planner.transfer.presolve as P
 from tbbf_planner.therbligs import Therblig
 from tbbf_planner.transfer import make_problem
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.kinematics import symbolic_panda
 from tbbf_planner.transfer.problem import _generated
 from tbbf_planner.transfer.retarget import build_plan
@@ -84,7 +85,7 @@ def _pad_blocked_layout(sp, depth: float):
 def test_a_release_no_grasp_frees_is_proved_blocked_naming_the_object(sp):
     prob, i = _pad_blocked_layout(sp, 0.008)
     plan = build_plan(prob)
-    c = P._Ctx(prob, plan, sp, time.process_time() + 30.0)
+    c = P._Ctx(prob, plan, sp, Budget.begin(30.0))
     t0 = time.process_time()
     found = P._contact_blocked(c)
     assert time.process_time() - t0 <= P.PRESOLVE_TIME_S
@@ -106,7 +107,7 @@ def test_a_release_no_grasp_frees_is_proved_blocked_naming_the_object(sp):
         assert w is not None and w[0] >= f.shortfall - 1e-12
     # with the posts clear of the whole hand (its body reaches well past the fingers along their axis)
     far, j = _pad_blocked_layout(sp, -0.15)
-    cf = P._Ctx(far, build_plan(far), sp, time.process_time() + 30.0)
+    cf = P._Ctx(far, build_plan(far), sp, Budget.begin(30.0))
     assert not [f for f in P._contact_blocked(cf) if f.segment == j]
 
 
@@ -126,7 +127,7 @@ def test_a_pad_blocked_under_the_second_grasp_turns_that_grasp(sp, captured_prob
     assert G._blocking_holder(prob, sp.kin, sp, plan, "flip_pad", plan.symmetry_turn.get("flip_pad", 0.0),
                               plan.grasp_roll) == "foam_block_b"
     # rolled far enough the other way, the hand clears foam_block_a there: the presolve proves nothing
-    c = P._Ctx(prob, build_plan(prob), sp, time.process_time() + 30.0)
+    c = P._Ctx(prob, build_plan(prob), sp, Budget.begin(30.0))
     i = max(i for i, s in enumerate(c.plan.knot_segments) if s.therblig is Therblig.RELEASE)
     w = P._segment_shortfall(c, c.variant(dict(c.plan.symmetry_turn), {"foam_block_b": 0.45}), i,
                              prob.limits.clearance, prob.tolerances)

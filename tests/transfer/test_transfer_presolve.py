@@ -15,6 +15,7 @@ import pytest
 from tbbf_planner.errors import TbbfError
 from tbbf_planner.therbligs import Therblig
 from tbbf_planner.transfer import TransferStatus, load_problem, make_problem, solve
+from tbbf_planner.transfer.budget import Budget
 from tbbf_planner.transfer.clearance import ObjectClearance, wrist_gaps
 from tbbf_planner.transfer.family import evaluate_numeric
 from tbbf_planner.transfer.kinematics import symbolic_panda
@@ -171,7 +172,7 @@ def test_the_poses_of_other_grasps_at_a_use_are_the_retargeted_ones(sp):
 
     prob = _blocked_layout(0.06)
     plan = build_plan(prob)
-    c = P._Ctx(prob, plan, sp, time.process_time() + 60.0)
+    c = P._Ctx(prob, plan, sp, Budget.begin(60.0))
     turns = dict(plan.symmetry_turn, flip_pad=plan.symmetry_turn.get("flip_pad", 0.0) + math.pi)
     rolls = {"foam_block_a": 0.3}
     built = c.variant(turns, rolls)
@@ -182,3 +183,64 @@ def test_the_poses_of_other_grasps_at_a_use_are_the_retargeted_ones(sp):
         j = int(np.searchsorted(built.frames, plan.frames[k]))
         assert np.abs(P._variant_pose(c, k, use.obj, turns, rolls) - built.X_ref[j]).max() < 1e-6
         assert P._poses_exact(c, k, use.obj, [(turns, rolls)])
+
+
+def _fast_cpu_clock(monkeypatch, factor: float) -> None:
+    """This process's CPU clock (``time.process_time`` and the budget's ``"cpu"`` clock) running ``factor``
+    times fast from now: what a machine under load looks like to a CPU-time deadline."""
+    from tbbf_planner.transfer import budget as B
+
+    real = time.process_time
+    base = real()
+
+    def fast() -> float:
+        return base + factor * (real() - base)
+
+    monkeypatch.setattr(time, "process_time", fast)
+    monkeypatch.setitem(B.CLOCKS, "cpu", fast)
+
+
+def _verdict(pre) -> dict:
+    d = pre.to_dict()
+    d.pop("time_s")  # CPU seconds: a record of the run, not part of the verdict
+    return d
+
+
+@pytest.mark.parametrize("share", [0.8, 0.1])
+def test_the_presolve_gives_the_same_result_with_the_cpu_clock_3x_fast(sp, monkeypatch, share):
+    """The blocked grasp's proof takes about 0.5 ws of the presolve's work (18 grasps checked, about 0.4 CPU
+    s): within a share of 0.8 it is found, within 0.1 the checks stop short with no verdict; either way the
+    result is the same when the CPU clock runs 3x fast (a loaded machine), as the work counted does not
+    change (with a CPU-clock deadline of 0.8 s instead, the 3x clock cuts the proof short)."""
+    prob = _blocked_layout(0.008)
+    plan = build_plan(prob)
+    ref = presolve(prob, sp, plan, time_s=share)
+    assert ref.clock == "work" and ref.work_ws > 0.0
+    if share >= 0.8:
+        assert ref.infeasible and ref.complete and ref.findings[0].grasps == 18, ref.to_dict()
+        assert ref.work_ws <= share
+    else:
+        assert not ref.infeasible and not ref.complete
+        assert "cut short (time)" in ref.checks.values()
+    _fast_cpu_clock(monkeypatch, 3.0)
+    assert _verdict(presolve(prob, sp, plan, time_s=share)) == _verdict(ref)
+
+
+def test_the_presolves_work_is_charged_to_the_transfers_budget_within_its_share(sp):
+    """Given the transfer's budget, the presolve charges its work to that budget's ledger (its own kinds)
+    and stops at its share of what is left; on a clock budget its share is seconds of that clock."""
+    prob = _blocked_layout(0.008)
+    plan = build_plan(prob)
+    whole = Budget.begin(30.0)
+    pre = presolve(prob, sp, plan, budget=whole)
+    kinds = {k: v for k, v in whole.ledger.by_kind.items() if k.startswith("presolve_")}
+    assert set(kinds) >= {"presolve_plan", "presolve_gaps"}
+    assert sum(kinds.values()) == pytest.approx(pre.work_ws) and whole.ledger.work == pytest.approx(pre.work_ws)
+    assert pre.infeasible and whole.left() == pytest.approx(30.0 - pre.work_ws)
+    # a whole budget smaller than the share: the presolve gets what there is, and stops there
+    small = Budget.begin(0.1)
+    cut = presolve(prob, sp, plan, budget=small)
+    assert not cut.complete and not cut.infeasible and small.spent()
+    assert _verdict(cut) == _verdict(presolve(prob, sp, plan, time_s=0.1))
+    on_cpu = presolve(prob, sp, plan, budget=Budget.begin(60.0, "cpu"))
+    assert on_cpu.clock == "cpu" and on_cpu.infeasible
