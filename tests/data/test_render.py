@@ -191,11 +191,14 @@ def test_texture_turns_with_yaw_and_sift_recovers_it(shape, size, texture) -> No
 
 
 def test_render_is_fast(scene: Scene) -> None:
+    """A loose bound on this process's CPU time (the wall clock of a shared machine says little): a render
+    well within the perception's 0.5 s per scene; the figures themselves come from the perception
+    benchmark."""
     render(scene, rng=np.random.default_rng(0))  # warm the texture caches
     times = []
     for i in range(5):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         render(scene, rng=np.random.default_rng(i))
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     assert len(scene.objects) == 10
-    assert float(np.median(times)) < 0.2
+    assert float(np.median(times)) < 0.5

@@ -161,12 +161,12 @@ def test_ik_warm_start_is_fast(kin):
         q = np.clip(q + rng.normal(0.0, 0.01, 7), kin.lower + 0.1, kin.upper - 0.1)
         Xs.append(kin.fk(q))
     q = kin.ik(Xs[0]).q
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # this process's CPU time: the wall clock of a shared machine says little
     for X in Xs:
         r = kin.ik(X, q)
         assert r.ok
         q = r.q
-    per_call = (time.perf_counter() - t0) / len(Xs)
+    per_call = (time.process_time() - t0) / len(Xs)
     assert per_call < 1e-3, f"{per_call * 1e3:.3f} ms per warm-started IK call"
 
 

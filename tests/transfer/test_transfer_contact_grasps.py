@@ -10,7 +10,6 @@ then the other), on problems captured from fresh end-to-end trials (``conftest.c
 """
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -86,9 +85,8 @@ def test_a_release_no_grasp_frees_is_proved_blocked_naming_the_object(sp):
     prob, i = _pad_blocked_layout(sp, 0.008)
     plan = build_plan(prob)
     c = P._Ctx(prob, plan, sp, Budget.begin(30.0))
-    t0 = time.process_time()
     found = P._contact_blocked(c)
-    assert time.process_time() - t0 <= P.PRESOLVE_TIME_S
+    assert 0.0 < c.budget.used() <= P.PRESOLVE_TIME_S  # the work it charged: within the presolve's share
     hits = [f for f in found if f.segment == i]
     assert hits, [f.to_dict() for f in found]
     f = hits[0]

@@ -48,9 +48,8 @@ def test_the_reach_bound_holds_for_every_posture_and_is_tight(sp):
 
 def test_an_object_out_of_reach_is_rejected_before_the_solve_with_the_shortfall(sp):
     prob = load_problem(PROBLEMS / "paper_stamping_sim_unreachable.yaml")
-    t0 = time.process_time()  # the presolve's time is CPU time (the machine may be shared)
     pre = presolve(prob, sp)
-    assert time.process_time() - t0 <= PRESOLVE_TIME_S
+    assert pre.work_ws <= PRESOLVE_TIME_S  # its share, counted in deterministic work (not a clock)
     assert pre.infeasible and pre.complete is True
     f = pre.findings[0]
     assert (f.reason, f.therblig, f.object, f.unit, f.proof) == ("out_of_reach", "G", "stamp", "m", True)
