@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from typing import TYPE_CHECKING, Callable, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,17 +17,20 @@ from tbbf_planner.therbligs import Therblig
 from tbbf_planner.transfer.budget import Budget, candidate_work, check_work
 from tbbf_planner.transfer.clearance import TableClearance
 from tbbf_planner.transfer.family import evaluate_numeric
+from tbbf_planner.transfer.grasp_checks import (HAND_BLOCK_TOL, ROLL_BISECTIONS, TurnCheck, _clear, _margin,
+                                               _roll_between, keyframe_check, turn_check)
 from tbbf_planner.transfer.kinematics import SymbolicPanda
 from tbbf_planner.transfer.retarget import CONTACT, Plan, build_plan
 from tbbf_planner.transfer.symmetry import symmetric_turns, yaw_of, yaw_symmetry
-from tbbf_planner.transfer.warm_start import contact_chains, object_clearance_rows, track_segment, warm_start_score
+from tbbf_planner.transfer.warm_start import contact_chains, object_clearance_rows, warm_start_score
 
 if TYPE_CHECKING:
     from tbbf_planner.robot import PandaKinematics
     from tbbf_planner.transfer.problem import TransferProblem
 
-__all__ = ["GRASP_ROLLS", "HAND_BLOCK_TOL", "TurnCheck", "alternative_plans", "blocked_objects", "choose_symmetry",
-           "free_grasps", "object_turn_checks", "reachable_turns", "roll_grasps", "same_turn", "turn_check"]
+__all__ = ["GRASP_ROLLS", "HAND_BLOCK_TOL", "ROLL_BISECTIONS", "TurnCheck", "alternative_plans", "blocked_objects",
+           "choose_symmetry", "free_grasps", "keyframe_check", "object_turn_checks", "reachable_turns", "roll_grasps",
+           "same_turn", "turn_check"]
 
 log = logging.getLogger(__name__)
 
@@ -35,63 +38,9 @@ log = logging.getLogger(__name__)
 PlanStart = tuple[Plan, np.ndarray, np.ndarray]
 
 
-#: m: a clearance shortfall of the hand (or link 7) larger than this at a Grasp / Use / Release knot
-#: marks a symmetry turn as blocked (:func:`turn_check`)
-HAND_BLOCK_TOL = 1e-3
-
-
 def same_turn(a: float, b: float) -> bool:
     """Whether two turns about z (rad) are the same rotation (``pi`` and ``-pi`` are)."""
     return abs((a - b + math.pi) % (2 * math.pi) - math.pi) < 1e-9
-
-
-class TurnCheck(NamedTuple):
-    """An object's symmetry turn checked by :func:`turn_check`: IK follows its contact runs
-    (``trackable``); the smallest clearance margin there (m, negative: short of the clearance) of the
-    spheres the keyframes fix, the object it is against and the knot where it is (-1: none)."""
-
-    trackable: bool
-    hand_margin: float
-    against: str | None = None
-    knot: int = -1
-
-
-def turn_check(problem: TransferProblem, kin: PandaKinematics, name: str, turn: float,
-               sp: SymbolicPanda | None = None, rolls: dict[str, float] | None = None) -> TurnCheck:
-    """:class:`TurnCheck` of object ``name`` taken at symmetry turn ``turn`` (rad) (and the grasps turned
-    about the fingers' axis by ``rolls``, object -> rad: :func:`~tbbf_planner.transfer.retarget.rolled_grasps`).
-
-    Trackable: inverse kinematics follows every Grasp / Use / Release run acting on it
-    (:func:`contact_chains`) continuously, inside the problem's joint margins and at joint speeds within
-    the limits (:func:`track_segment`). With ``sp``, the hand margin is the smallest object-clearance
-    margin along those runs of the spheres rigid with the TCP — hand, fingers (bound: out of the
-    object) and link 7 (bound: the clearance), :meth:`ObjectClearance.keyframe_fixed` — ``inf``
-    without obstacles, ``-inf`` when not trackable. The keyframes fix them relative to the object, so a
-    hand in a can beside the block at the grasp is a collision no solver can remove; only a turn of the
-    grasp can."""
-    plan = build_plan(problem, {name: turn}, rolls=rolls)
-    dq_max = np.asarray(problem.panda_limits().dq_max) * problem.limits.velocity_scale
-    Q = np.array(plan.q_demo, float)
-    chains = contact_chains(plan, name)
-    for ch in chains:
-        paths = track_segment(plan, kin, ch, margin=problem.limits.joint_margin, dq_max=dq_max)
-        if not paths:
-            return TurnCheck(False, -math.inf)
-        Q[ch.start:ch.stop] = paths[0]
-    if sp is None or not chains:
-        return TurnCheck(True, math.inf)
-    fam, g, rows = object_clearance_rows(problem, plan, sp, Q)
-    if fam is None:
-        return TurnCheck(True, math.inf)
-    in_chain = np.zeros(plan.n, bool)
-    for ch in chains:
-        in_chain[ch.start:ch.stop] = True
-    sel = np.flatnonzero(in_chain[rows.knot] & fam.keyframe_fixed(rows))
-    if sel.size == 0:
-        return TurnCheck(True, math.inf)
-    m = g[sel] - rows.lb[sel]
-    j = int(np.argmin(m))
-    return TurnCheck(True, float(m[j]), str(rows.other[sel[j]]), int(rows.knot[sel[j]]))
 
 
 def _contact_objects(problem: TransferProblem) -> list[str]:
@@ -172,8 +121,8 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
     equivalents of the objects the segments act on are tried, one object at a time in the order they are
     used, discrete symmetries first (a box: its half turn; a cylinder: a grid of headings, and the
     headings of the other objects' frames, so that a held tool meets its target as turned as it was
-    grasped). With ``budget``, no further candidate is scored once it is spent (the best so far is kept).
-    Returns ``(plan, Q0, ok)``."""
+    grasped). Where the hand is still blocked, other grasps (:func:`_unblock`). With ``budget``, no further
+    candidate is scored once it is spent (the best so far is kept). Returns ``(plan, Q0, ok)``."""
     lim = problem.panda_limits()
     margin = problem.limits.joint_margin
     plan = plan if plan is not None else build_plan(problem)
@@ -256,8 +205,21 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
                 best, plan, Q0, ok, turns, blocked = sc, p, Q, o, trial, bl
     log.info("symmetry turns %s (warm-start score %.3g)", {k: round(v, 3) for k, v in turns.items() if v}, best)
     if blocked > HAND_BLOCK_TOL and sp is not None:
-        return roll_grasps(problem, kin, sp, plan, Q0, ok, best, blocked, budget)
+        return _unblock(problem, kin, sp, (plan, Q0, ok), best, blocked, budget)
     return plan, Q0, ok
+
+
+def _unblock(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, start: PlanStart, score: float,
+             blocked: float, budget: Budget | None) -> PlanStart:
+    """Where the hand is blocked under ``start``'s grasps (``blocked`` m; ``score``, its warm start's):
+    if the layout blocks an object whichever way round it is taken (:func:`blocked_objects`), the plan with
+    the other grasps that free it (:func:`free_grasps`; the per-object checks, cheaper than scoring whole
+    plans), so that the first solve is not spent on a hand no solver can move out of the object it is
+    in; else, or where none frees it, the grasps turned about the fingers' axis (:func:`roll_grasps`)."""
+    plan = start[0]
+    found = blocked_objects(problem, kin, sp, {}, plan.grasp_roll) if budget is None or not budget.spent() else []
+    alt = free_grasps(problem, kin, sp, plan, found, budget)[0] if found else None
+    return alt if alt is not None else roll_grasps(problem, kin, sp, *start, score, blocked, budget)
 
 
 #: rad, the turns of a grasp about the fingers' closing axis tried where the layout blocks the hand at the
@@ -466,61 +428,96 @@ def _blocking_holder(problem: TransferProblem, kin: PandaKinematics, sp: Symboli
     return held if held is not None else _holder(problem, name)
 
 
-def _clear(c: TurnCheck) -> bool:
-    return c.trackable and c.hand_margin >= -HAND_BLOCK_TOL
+def _search_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, name: str, holder: str | None,
+                   turns: dict[str, float], base: dict[str, float], plan_rolls: dict[str, float], others: list[str],
+                   tried: list[dict], budget: Budget | None, loose: bool
+                   ) -> tuple[tuple[float, dict] | None, bool, tuple[float, dict] | None]:
+    """:func:`free_grasps`' search for one blocked object ``name`` under the grasp rolls ``base`` (object
+    -> rad, nonzero only): the grid of its symmetry turns times the rolls of ``holder``'s grasp, then the
+    rolls between two of the grid's (:func:`_roll_between`). A grasp whose rolls differ from
+    ``plan_rolls`` must also keep the hand clear at the contact runs of ``others``. Each grasp checked is
+    appended to ``tried``. With ``loose``, the first grasp :func:`turn_check` calls untrackable that
+    :func:`keyframe_check` finds with every keyframe reached and the hand clear (and ``others`` clear,
+    tracked or knot by knot) is kept aside. Returns ``(found, complete, aside)``: the grasp that frees
+    ``name`` (``(turn, rolls)``) or None, whether the budget let every grasp be checked, the grasp kept
+    aside or None."""
+    spec = next((o.spec for o in problem.scene.objects if o.name == name), None)
+    cands = symmetric_turns(spec, problem.X_WO_new[name], problem.X_WO_demo[name])
+    memo: dict[float, tuple[float, str | None]] = {}
 
+    def turned(r):
+        return {k: v for k, v in dict(base, **({holder: r} if holder else {})).items() if v}
 
-def _margin(c: TurnCheck) -> float:
-    """The hand margin of a :class:`TurnCheck` (m), ``-inf`` where its contact runs are lost."""
-    return c.hand_margin if c.trackable else -math.inf
+    def others_at(r):
+        """The smallest hand margin of ``others`` under the holder's roll ``r``, and the first blocked."""
+        if r not in memo:
+            ms = [(_margin(turn_check(problem, kin, o, turns.get(o, 0.0), sp, turned(r))), o) for o in others]
+            memo[r] = (min((m for m, _ in ms), default=math.inf),
+                       next((o for m, o in ms if m < -HAND_BLOCK_TOL), None))
+        return memo[r]
 
+    def check(a, r, between=False):
+        c = turn_check(problem, kin, name, a, sp, turned(r))
+        tried.append({"turn_rad": float(a), "roll_rad": float(r), "trackable": c.trackable,
+                      "hand_margin_m": c.hand_margin if c.trackable else None, "against": c.against})
+        if base != plan_rolls:
+            tried[-1]["rolls"] = turned(r)
+        if between:
+            tried[-1]["between"] = True
+        return c
 
-#: the most rolls :func:`free_grasps` checks between two neighbouring rolls of its grid (per pair): a
-#: bisection of the 0.15-rad step down to about 5 mrad
-ROLL_BISECTIONS = 5
-
-
-def _roll_between(own: Callable[[float], float], others: Callable[[float], float], grid: dict[float, float],
-                  budget: Budget | None) -> tuple[float | None, bool]:
-    """A roll between two neighbouring rolls of the grid where the hand clears both the blocked object's
-    contact runs (``own``: roll -> hand margin, m; ``grid``: its values at the grid's rolls) and those of
-    the other objects the same grasp places it on (``others``: their smallest margin). Searched where the
-    margins trade places between the neighbours (``own - others`` changes sign) and each neighbour clears
-    one of the two, or the margins interpolated linearly clear both where they cross: a bisection on the
-    sign of ``own - others``, which narrows onto the roll where the worse of the two is best when each
-    changes monotonically, at most :data:`ROLL_BISECTIONS` rolls per pair. Returns ``(roll, complete)``:
-    the roll (None where none was found) and whether the budget let every pair be searched."""
-    rs = sorted(grid)
-    for lo, hi in zip(rs, rs[1:]):
-        a1, a2 = grid[lo], grid[hi]
-        if not (math.isfinite(a1) and math.isfinite(a2)) or max(a1, a2) < -HAND_BLOCK_TOL:
-            continue
+    def knot_clear(o, a, r):
+        """Whether ``o`` at turn ``a`` under roll ``r`` reaches every keyframe with the hand clear, knot
+        by knot (:func:`keyframe_check`; one check of the budget)."""
         if budget is not None and not budget.take("check", check_work()):
-            return None, False
-        b1, b2 = others(lo), others(hi)
-        if not (math.isfinite(b1) and math.isfinite(b2)):
-            continue
-        d1, d2 = a1 - b1, a2 - b2
-        if d1 * d2 >= 0.0:
-            continue
-        each = min(max(a1, b1), max(a2, b2)) >= -HAND_BLOCK_TOL
-        if not each and a1 + d1 / (d1 - d2) * (a2 - a1) < -HAND_BLOCK_TOL:
-            continue
-        for _ in range(ROLL_BISECTIONS):
+            return False
+        k = keyframe_check(problem, kin, o, a, sp, turned(r))
+        return k is not None and k.hand_margin >= -HAND_BLOCK_TOL
+
+    def aside_ok(a, r):
+        if not knot_clear(name, a, r):
+            return False
+        for o in others:
+            c = turn_check(problem, kin, o, turns.get(o, 0.0), sp, turned(r))
+            if not _clear(c) and (c.trackable or not knot_clear(o, turns.get(o, 0.0), r)):
+                return False
+        return True
+
+    found, complete, aside, grid = None, True, None, {a: {} for a in cands}
+    for r in ((0.0,) + GRASP_ROLLS) if holder is not None else (0.0,):
+        for a in cands:
             if budget is not None and not budget.take("check", check_work()):
-                return None, False
-            mid = 0.5 * (lo + hi)
-            am = own(mid)
-            bm = others(mid) if math.isfinite(am) else -math.inf
-            if min(am, bm) >= -HAND_BLOCK_TOL:
-                return mid, True
-            if not (math.isfinite(am) and math.isfinite(bm)):
+                complete = False
                 break
-            if (am - bm) * d1 > 0.0:
-                lo, d1 = mid, am - bm
-            else:
-                hi = mid
-    return None, True
+            c = check(a, r)
+            grid[a][r] = _margin(c)
+            if not _clear(c):
+                if loose and aside is None and not c.trackable and aside_ok(a, r):
+                    aside = (a, turned(r))
+                    tried[-1]["keyframes_clear"] = True
+                continue
+            if turned(r) != plan_rolls:  # a turned grasp: the others it places clear
+                bad = others_at(r)[1]
+                if bad is not None:
+                    tried[-1]["blocks"] = bad
+                    continue
+            found = (a, turned(r))
+            break
+        if found is not None or not complete:
+            break
+    for a in cands if found is None and complete and others else ():
+        def own(r, a=a):
+            c = check(a, r, between=True)
+            if _clear(c) and others_at(r)[1] is not None:
+                tried[-1]["blocks"] = others_at(r)[1]
+            return _margin(c)
+
+        r, complete = _roll_between(own, lambda r: others_at(r)[0], grid[a], budget)
+        if r is not None:
+            found = (a, turned(r))
+        if r is not None or not complete:
+            break
+    return found, complete, aside
 
 
 def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, plan: Plan, blocked: list[dict],
@@ -536,86 +533,53 @@ def free_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     its turn in ``plan``). Where no grasp of the grid does, the rolls between two neighbouring rolls of
     the grid at which the object and those others trade places (one clear, the other blocked) are
     searched (:func:`_roll_between`): a grasp that leans just enough away from the obstacle at the pick
-    and not yet into it at the placement. With ``budget``, no grasp is checked once it is spent.
+    and not yet into it at the placement. Where ``plan`` also turns other grasps than that one (a roll
+    chosen for another object, which can put a keyframe of this one out of reach), the same search is
+    repeated with those grasps as demonstrated; a grasp found so must keep the hand clear at every other
+    object's contact runs. Last, where neither search frees the object: the first grasp that
+    :func:`turn_check` calls untrackable but whose keyframes inverse kinematics reaches one by one with
+    the hand clear (:func:`keyframe_check`, the other objects' runs clear too): the whole plan's solve,
+    whose warm start follows several IK branches, judges it. With ``budget``, no grasp is checked once it
+    is spent (each check, tracked or knot by knot, is charged; the inverse kinematics is charged by the
+    solve's kinematics).
 
     Returns ``(start, still)``: ``start``, the plan with the freed objects' grasps and its warm start
     (``(plan, Q0, ok)``, :func:`warm_start_score`), or None where no object was freed; ``still``, the
     entries of ``blocked`` that no grasp freed, each with ``grasps`` (``turn_rad``, ``roll_rad``,
     ``trackable``, ``hand_margin_m`` (``None`` where not trackable), ``against``, ``between`` (a roll off
-    the grid), and ``blocks``, the other object whose contact runs a grasp that clears this one leaves
-    blocked) and ``complete`` (whether every grasp was checked before the budget ran out)."""
-    specs = {o.name: o.spec for o in problem.scene.objects}
+    the grid), ``rolls`` (the grasps' rolls where the others are as demonstrated), and ``blocks``, the
+    other object whose contact runs a grasp that clears this one leaves blocked) and ``complete``
+    (whether every grasp was checked before the budget ran out)."""
     turns = {k: plan.symmetry_turn.get(k, 0.0) for k in problem.X_WO_demo}  # a plan keeps only turns other than 0
-    rolls = dict(plan.grasp_roll)
+    rolls = {k: v for k, v in plan.grasp_roll.items() if v}
     contact = _contact_objects(problem)
     freed, still = [], []
     for b in blocked:
         name = b["object"]
-        holder = _blocking_holder(problem, kin, sp, plan, name, turns.get(name, 0.0),
-                                  {k: v for k, v in rolls.items() if v})
-        cands = symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])
-        others = [o for o in contact if o != name and _holder(problem, o) == holder] if holder is not None else []
+        holder = _blocking_holder(problem, kin, sp, plan, name, turns.get(name, 0.0), rolls)
+        same = [o for o in contact if o != name and _holder(problem, o) == holder] if holder is not None else []
+        bases = [(rolls, same)]
+        if any(k != holder for k in rolls):  # the other grasps as demonstrated, every other object clear
+            bases.append(({k: v for k, v in rolls.items() if k == holder}, [o for o in contact if o != name]))
         tried: list[dict] = []
-        memo: dict[float, tuple[float, str | None]] = {}
-
-        def turned(r):
-            return {k: v for k, v in dict(rolls, **({holder: r} if holder else {})).items() if v}
-
-        def others_at(r):
-            """The smallest hand margin of ``others`` under the holder's roll ``r``, and the first blocked."""
-            if r not in memo:
-                ms = [(_margin(turn_check(problem, kin, o, turns.get(o, 0.0), sp, turned(r))), o) for o in others]
-                memo[r] = (min((m for m, _ in ms), default=math.inf),
-                           next((o for m, o in ms if m < -HAND_BLOCK_TOL), None))
-            return memo[r]
-
-        def check(a, r, between=False):
-            c = turn_check(problem, kin, name, a, sp, turned(r))
-            tried.append({"turn_rad": float(a), "roll_rad": float(r), "trackable": c.trackable,
-                          "hand_margin_m": c.hand_margin if c.trackable else None, "against": c.against})
-            if between:
-                tried[-1]["between"] = True
-            return c
-
-        found, complete, grid = None, True, {a: {} for a in cands}
-        for r in ((0.0,) + GRASP_ROLLS) if holder is not None else (0.0,):
-            for a in cands:
-                if budget is not None and not budget.take("check", check_work()):
-                    complete = False
-                    break
-                c = check(a, r)
-                grid[a][r] = _margin(c)
-                if not _clear(c):
-                    continue
-                if turned(r) != {k: v for k, v in rolls.items() if v}:  # a turned grasp: the others it places clear
-                    bad = others_at(r)[1]
-                    if bad is not None:
-                        tried[-1]["blocks"] = bad
-                        continue
-                found = (a, turned(r))
-                break
+        found, aside = None, None
+        for base, others in bases:
+            found, complete, a_ = _search_grasps(problem, kin, sp, name, holder, turns, base, rolls, others, tried,
+                                                 budget, aside is None)
+            aside = aside or a_
             if found is not None or not complete:
                 break
-        for a in cands if found is None and complete and others else ():
-            def own(r, a=a):
-                c = check(a, r, between=True)
-                if _clear(c) and others_at(r)[1] is not None:
-                    tried[-1]["blocks"] = others_at(r)[1]
-                return _margin(c)
-
-            r, complete = _roll_between(own, lambda r: others_at(r)[0], grid[a], budget)
-            if r is not None:
-                found = (a, turned(r))
-            if r is not None or not complete:
-                break
+        how = "keeps it clear"
+        if found is None and aside is not None:
+            found, how = aside, "keeps it clear at every keyframe, reached knot by knot (untracked: the solve judges it)"
         if found is None:
             still.append(dict(b, grasps=tried, complete=complete))
             continue
         turns[name], rolls = found
         freed.append(name)
         log.info("%s: blocked under its grasp (hand %.1f mm short of its clearance from %s); the grasp at symmetry "
-                 "turn %.3f rad, turned %s about the fingers' axis, keeps it clear", name, -1e3 * b["hand_margin_m"],
-                 b["against"], found[0], {k: round(v, 3) for k, v in found[1].items()})
+                 "turn %.3f rad, turned %s about the fingers' axis, %s", name, -1e3 * b["hand_margin_m"],
+                 b["against"], found[0], {k: round(v, 3) for k, v in found[1].items()}, how)
     if not freed:
         return None, still
     p = build_plan(problem, turns, rolls=rolls)

@@ -20,7 +20,8 @@ if TYPE_CHECKING:
     from tbbf_planner.robot import PandaKinematics, PandaLimits
     from tbbf_planner.transfer.problem import TransferProblem
 
-__all__ = ["IKMemo", "contact_chains", "object_clearance_rows", "track_segment", "warm_start", "warm_start_score"]
+__all__ = ["IKMemo", "contact_chains", "object_clearance_rows", "reach_knots", "track_segment", "warm_start",
+           "warm_start_score"]
 
 log = logging.getLogger(__name__)
 
@@ -295,3 +296,28 @@ def track_segment(plan: Plan, kin: PandaKinematics, seg: Segment, *, margin: flo
             if len(paths) >= max_paths:
                 break
     return paths
+
+
+def reach_knots(plan: Plan, kin: PandaKinematics, seg: Segment, *, margin: float = 1e-4,
+                restarts: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse kinematics of a contact segment's retargeted poses knot by knot, each knot on its own (no
+    continuity or joint-speed condition between knots, unlike :func:`track_segment`): ``(Q (stop - start,
+    7), ok (stop - start,))``. A knot is tried from the previous knot's posture where that was reached,
+    then from the demonstration's posture there, then (a keyframe of ``plan`` only) from the nominal
+    posture with ``restarts`` seeded random restarts; ``ok`` where it is reached with the joints
+    ``margin`` rad inside their limits. An unreached knot's row is the demonstration's posture."""
+    ks = np.arange(seg.start, seg.stop)
+    key = set(int(k) for k in plan.keyframes)
+    Q = np.array(plan.q_demo[seg.start:seg.stop], float)
+    ok = np.zeros(ks.size, bool)
+    for i, k in enumerate(ks):
+        seeds = ([Q[i - 1]] if i > 0 and ok[i - 1] else []) + [plan.q_demo[k]]
+        for q0 in seeds:
+            r = kin.ik(plan.X_ref[k], q0, restarts=0, max_iters=60, margin=margin)
+            if r.ok:
+                break
+        if not r.ok and int(k) in key and restarts > 0:
+            r = kin.ik(plan.X_ref[k], kin.q_nominal, restarts=restarts, margin=margin)
+        if r.ok:
+            Q[i], ok[i] = r.q, True
+    return Q, ok
