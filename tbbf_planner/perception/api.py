@@ -71,7 +71,9 @@ def register_demonstration(demo, new: SceneImage, *, backend: MaskBackend | None
     vision LLM behind an OpenAI-compatible endpoint, configured by ``TBBF_LLM_*`` environment variables:
     :mod:`~tbbf_planner.perception.llm_corrector`; none is reachable offline), a :class:`~tbbf_planner.perception.correct.Corrector`,
     or None (the prompts as projected). The Use keyframes' wrist forces go with the prompts, so a contact
-    shows an object's height where the view has no depth.
+    shows an object's height where the view has no depth, and so does the hand's orientation, so a Use or
+    Release done holding a tool is prompted at the tool's ends
+    (:func:`~tbbf_planner.perception.prompts.held_tool_prompts`).
 
     Raises:
         ValidationError: no image or depth, wrong size, blank, another camera, no table plane, no
@@ -85,7 +87,7 @@ def register_demonstration(demo, new: SceneImage, *, backend: MaskBackend | None
         raise ValidationError("the new image was taken by another camera than the demonstration's",
                               file=new.source, field="camera_json",
                               expected=f"the calibrated camera {cam.width_px}x{cam.height_px}, fx {cam.fx:g}")
-    prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB, wrench_E=demo.wrench_E)
+    prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB, wrench_E=demo.wrench_E, rvec_WE=demo.rvec_WE)
     d_view = View(demo.image, demo.depth, cam, X_WB)
     n_view = View(new.rgb, new.depth, new.camera, np.asarray(new.X_WB))
     if isinstance(corrector, str):

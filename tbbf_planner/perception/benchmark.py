@@ -351,7 +351,7 @@ def run_benchmark(n_scenes: int, *, n_demos: int = 2, seed: int = 910_000, tasks
                     if shot is None:  # the stored demonstration image: its masks from a render of its scene
                         shot = shots.setdefault(id(demo.image), render(true_demo, rng=np.random.default_rng(0)))
                     cam, X_WB = demo_camera(demo)
-                    prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB, demo.wrench_E)
+                    prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB, demo.wrench_E, demo.rvec_WE)
                     if fault == "grasp":
                         prompts = offset_grasps(prompts, true_demo, rng)
                     regs, dv = (_register_rgb if rgb_only else _register_scene)(demo, image, prompts,

@@ -5,7 +5,9 @@
 1. both views are segmented by the same :class:`~tbbf_planner.perception.segment.MaskBackend` (default
    the classical backend);
 2. each keyframe prompt (:mod:`tbbf_planner.perception.prompts`) selects the demonstration candidate whose
-   top face lies under the hand (the nearest in x, y of W, within ``prompt_radius``); the prompts of one
+   top face lies under the hand (the nearest in x, y of W, within ``prompt_radius``) — at a Use or Release
+   done holding a tool, under the tool's ends (the Grasp's candidate carried by the hand; ends over
+   different candidates: ambiguous, unless the object's other prompts decide); the prompts of one
    object (the same label, or the same candidate when unlabelled) vote, Grasps and Releases more than
    Uses, and the objects take candidates one to one by the most votes in all (:func:`_group`); an object
    the votes leave between two candidates is ambiguous;
@@ -32,7 +34,7 @@ height seen along their edges (:func:`~tbbf_planner.perception.occlusion.hiding_
 scene's objects: the inputs are images, depth, the camera and the prompts.
 
 Before step 2 a corrector (LAP-VC, :mod:`~tbbf_planner.perception.correct`) may move the prompts onto
-the objects they belong to; without depth the views take the RGB-only path
+the objects they belong to (a held tool's prompts stay at its ends); without depth the views take the RGB-only path
 (:mod:`~tbbf_planner.perception.rgb_only`): each prompted object is taken as a prism of the height its
 keyframes show, in both views.
 """
@@ -50,7 +52,7 @@ import numpy as np
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.perception.match import Features, Match, features, match_views, topdown
 from tbbf_planner.perception.planar import View, ray_points, wrap_angle
-from tbbf_planner.perception.prompts import Prompt
+from tbbf_planner.perception.prompts import Prompt, grasped_tools, held_tool_prompts
 from tbbf_planner.perception.result import (ObjectRegistration, ObjectStatus, Obstacle, PerceivedPose, Registration,
                                             RegistrationStatus)
 from tbbf_planner.perception.segment import Candidate, ClassicalBackend, MaskBackend, Segmentation
@@ -120,21 +122,34 @@ def _top_xy(view: View, seg: Segmentation, c: Candidate, step: int = 2) -> np.nd
     return p[np.isfinite(p).all(axis=1), :2]
 
 
-def _select(prompts: list[Prompt], seg: Segmentation, cfg: RegisterConfig) -> list[int | None]:
-    """The demonstration candidate each prompt selects (None: nothing within ``prompt_radius``)."""
+_END_OVER = 0.01  #: m: a held tool's end this near a top face lies over it (:func:`_select`)
+
+
+def _select(prompts: list[Prompt], seg: Segmentation, cfg: RegisterConfig,
+            amb: list[list[int]] | None = None) -> list[int | None]:
+    """The demonstration candidate each prompt selects (None: nothing within ``prompt_radius``); a held
+    tool's, the face its ends lie over (within :data:`_END_OVER`; none: under the hand), and where they lie
+    over different faces, None and those faces in ``amb`` (a list per prompt, filled when given)."""
     tops = [_top_xy(seg.view, seg, c) for c in seg.candidates]
-    out: list[int | None] = []
-    for p in prompts:
-        best, best_d = None, cfg.prompt_radius
+
+    def pick(x: float, y: float, radius: float = cfg.prompt_radius) -> int | None:
+        best, best_d = None, radius
         for c, xy in zip(seg.candidates, tops):
             if len(xy) == 0:
                 continue
-            d = float(np.min(np.hypot(xy[:, 0] - p.p_WE[0], xy[:, 1] - p.p_WE[1])))
+            d = float(np.min(np.hypot(xy[:, 0] - x, xy[:, 1] - y)))
             # inside the face: prefer the highest face under the hand (an object on a surface)
             if d < best_d - 1e-4 or (best is not None and d <= 0.004 and best_d <= 0.004
                                       and c.height > seg.candidates[best].height):
                 best, best_d = c.index, d
-        out.append(best)
+        return best
+
+    out: list[int | None] = []
+    for p in prompts:
+        under = sorted({c for c in (pick(e[0], e[1], _END_OVER) for e in p.ends) if c is not None})
+        if amb is not None:
+            amb.append(under if len(under) > 1 else [])
+        out.append(under[0] if len(under) == 1 else None if under else pick(*p.hand_xyz[:2]))
     return out
 
 
@@ -142,8 +157,8 @@ def _select(prompts: list[Prompt], seg: Segmentation, cfg: RegisterConfig) -> li
 _HAND_VOTE = 2
 
 
-def _group(prompts: list[Prompt], chosen: list[int | None],
-           notes: list[str]) -> dict[str, tuple[list[Prompt], int | None, list[int], bool]]:
+def _group(prompts: list[Prompt], chosen: list[int | None], notes: list[str],
+           amb: list[list[int]] | None = None) -> dict[str, tuple[list[Prompt], int | None, list[int], bool]]:
     """object name -> (its prompts, the demonstration candidate it is, the candidates tied for it, whether
     that candidate is another object's).
 
@@ -158,7 +173,8 @@ def _group(prompts: list[Prompt], chosen: list[int | None],
     they are all returned (the third item; the second is then None): the demonstration does not say which
     the object is. An object that no best assignment gives a candidate keeps its most-voted one, shared
     with another object (the fourth item True): it is not registered (:func:`_pending`; the sharing is
-    reported by :func:`register_views`). Prompts outvoted are reported in ``notes``."""
+    reported by :func:`register_views`). Prompts outvoted are reported in ``notes``. A held tool's prompt
+    with ends over different candidates (``amb``) votes for none: with no other vote, they are tied."""
     groups: dict[str, list[tuple[Prompt, int | None]]] = {}
     for p, c in zip(prompts, chosen):
         if p.obj:
@@ -178,10 +194,18 @@ def _group(prompts: list[Prompt], chosen: list[int | None],
             if key not in owner.values() and c is not None:
                 votes[key][c] += 1
                 given[key] = {c}
+    open_ = {}  # object -> the candidates its held tool's ends leave open
+    for i, p in enumerate(prompts):
+        if amb and amb[i]:
+            name = p.obj or f"object_unresolved_{p.segment}"  # the group of its own, as above
+            open_.setdefault(name, set()).update(amb[i])
+            notes.append(f"{name}: at frame {p.frame} the held tool's ends lie over demonstration candidates "
+                         f"{amb[i]}: which one it acts on is not decided")
     out = {}
     for name, items in groups.items():
         shared = name not in given and bool(votes[name])
-        options = given.get(name) or ({max(votes[name], key=lambda c: (votes[name][c], -c))} if votes[name] else set())
+        options = given.get(name) or ({max(votes[name], key=lambda c: (votes[name][c], -c))} if votes[name]
+                                      else open_.get(name, set()))
         tied = sorted(options)
         ci = tied[0] if len(tied) == 1 else None
         out[name] = ([p for p, _ in items], ci, tied if len(tied) > 1 else [], shared)
@@ -558,13 +582,14 @@ def register_views(demo_view: View, new_view: View, prompts: list[Prompt], *, ba
     cfg = config or RegisterConfig()
     seg_d = _segment(backend, demo_view, "demo", files[0])
     seg_n = _segment(backend, new_view, "new_image", files[1])
-    correction = None
-    if corrector is not None:
-        correction = corrector.correct(prompts, seg_d)
-        correction_doc = {**correction.to_dict(), "prompts_given": [p.to_dict() for p in prompts]}
-        prompts = correction.prompts
-    objects, notes = {}, []
-    groups = _group(prompts, _select(prompts, seg_d, cfg), notes)
+    correction, objects, notes, amb = None, {}, [], []
+    given, tools = prompts, grasped_tools(prompts, _select(prompts, seg_d, cfg), seg_d.candidates)
+    prompts = held_tool_prompts(given, tools, demo_view.X_WB, demo_view.camera)
+    if corrector is not None:  # fitted on the hand's prompts: a held tool's ends are not where its hand is
+        correction = corrector.correct(given, seg_d)
+        correction_doc = {**correction.to_dict(), "prompts_given": [p.to_dict() for p in given]}
+        prompts = [c if t.made == "hand" else t for t, c in zip(prompts, correction.prompts)]
+    groups = _group(prompts, _select(prompts, seg_d, cfg, amb), notes, amb)
     if rgb_only:
         notes.append("RGB-only: no depth; heights from the demonstration's keyframes, the table plane from the "
                      "calibration (z = 0 of W)")
@@ -580,12 +605,9 @@ def register_views(demo_view: View, new_view: View, prompts: list[Prompt], *, ba
               for names in shared.values() if len(names) > 1]
     obstacles = [Obstacle(c.index, c.footprint.to_dict(), math.nan if rgb_only else c.height)
                  for c in seg_n.candidates if c.index not in used]
-    if any(o.status == ObjectStatus.AMBIGUOUS for o in objects):
-        status = RegistrationStatus.AMBIGUOUS
-    elif all(o.status == ObjectStatus.OK for o in objects):
-        status = RegistrationStatus.OK
-    else:
-        status = RegistrationStatus.INCOMPLETE
+    status = (RegistrationStatus.AMBIGUOUS if any(o.status == ObjectStatus.AMBIGUOUS for o in objects)
+              else RegistrationStatus.OK if all(o.status == ObjectStatus.OK for o in objects)
+              else RegistrationStatus.INCOMPLETE)
     planes = {"demo": seg_d.plane.to_dict(), "new": seg_n.plane.to_dict()}
     if correction is not None and cfg.undo_shift and correction.status == "ok" and correction.shift_support >= 2:
         _undo_shift(objects, obstacles, correction)
