@@ -61,18 +61,26 @@ def turn_check(problem: TransferProblem, kin: PandaKinematics, name: str, turn: 
         Q[ch.start:ch.stop] = paths[0]
     if sp is None or not chains:
         return TurnCheck(True, math.inf)
-    fam, g, rows = object_clearance_rows(problem, plan, sp, Q)
-    if fam is None:
-        return TurnCheck(True, math.inf)
     in_chain = np.zeros(plan.n, bool)
     for ch in chains:
         in_chain[ch.start:ch.stop] = True
-    sel = np.flatnonzero(in_chain[rows.knot] & fam.keyframe_fixed(rows))
+    return _hand_margin(problem, plan, sp, Q, in_chain, True)
+
+
+def _hand_margin(problem: TransferProblem, plan, sp: SymbolicPanda, Q: np.ndarray, knots: np.ndarray,
+                 trackable: bool) -> TurnCheck:
+    """The :class:`TurnCheck` (``trackable`` as given) with the worst margin (m) of the obstacle rows the
+    keyframes fix at the knots where ``knots`` is True (``inf`` without such rows), the object it is
+    against and its knot."""
+    fam, g, rows = object_clearance_rows(problem, plan, sp, Q)
+    if fam is None:
+        return TurnCheck(trackable, math.inf)
+    sel = np.flatnonzero(knots[rows.knot] & fam.keyframe_fixed(rows))
     if sel.size == 0:
-        return TurnCheck(True, math.inf)
+        return TurnCheck(trackable, math.inf)
     m = g[sel] - rows.lb[sel]
     j = int(np.argmin(m))
-    return TurnCheck(True, float(m[j]), str(rows.other[sel[j]]), int(rows.knot[sel[j]]))
+    return TurnCheck(trackable, float(m[j]), str(rows.other[sel[j]]), int(rows.knot[sel[j]]))
 
 
 def keyframe_check(problem: TransferProblem, kin: PandaKinematics, name: str, turn: float, sp: SymbolicPanda,
@@ -96,15 +104,7 @@ def keyframe_check(problem: TransferProblem, kin: PandaKinematics, name: str, tu
         if not okc[key[ch.start:ch.stop]].all():
             return None
         Q[ch.start:ch.stop], reached[ch.start:ch.stop] = Qc, okc
-    fam, g, rows = object_clearance_rows(problem, plan, sp, Q)
-    if fam is None:
-        return TurnCheck(False, math.inf)
-    sel = np.flatnonzero(reached[rows.knot] & fam.keyframe_fixed(rows))
-    if sel.size == 0:
-        return TurnCheck(False, math.inf)
-    m = g[sel] - rows.lb[sel]
-    j = int(np.argmin(m))
-    return TurnCheck(False, float(m[j]), str(rows.other[sel[j]]), int(rows.knot[sel[j]]))
+    return _hand_margin(problem, plan, sp, Q, reached, False)
 
 
 def _clear(c: TurnCheck) -> bool:

@@ -58,3 +58,25 @@ def _captured_problem(case: Path):
 def captured_problem():
     """:func:`_captured_problem`, for the tests built on a problem captured from a trial."""
     return _captured_problem
+
+
+@pytest.fixture
+def loaded_cpu_clock(monkeypatch):
+    """``run_fast(factor)``: this process's CPU clock (``time.process_time`` and the budget's ``"cpu"``
+    clock) running ``factor`` times fast from now, which is what a machine under load looks like to a
+    CPU-time deadline."""
+    import time
+
+    from tbbf_planner.transfer import budget as B
+
+    def run_fast(factor: float) -> None:
+        real = time.process_time
+        base = real()
+
+        def fast() -> float:
+            return base + factor * (real() - base)
+
+        monkeypatch.setattr(time, "process_time", fast)
+        monkeypatch.setitem(B.CLOCKS, "cpu", fast)
+
+    return run_fast

@@ -24,18 +24,6 @@ def moved():
     return load_problem(PROBLEMS / "paper_stamping_sim_moved.yaml")
 
 
-def _slow_clock(monkeypatch, factor: float) -> None:
-    """This process's CPU clock made to run ``factor`` times fast (a machine ``factor`` times slower)."""
-    real = time.process_time
-    t0 = real()
-
-    def slow() -> float:
-        return t0 + factor * (real() - t0)
-
-    monkeypatch.setattr(time, "process_time", slow)
-    monkeypatch.setitem(B.CLOCKS, "cpu", slow)
-
-
 def test_work_budget_counts_what_is_charged_and_shares_it():
     b = Budget.begin(2.0)
     assert b.clock == "work" and b.left() == 2.0 and not b.spent()
@@ -81,13 +69,13 @@ def test_the_clock_net_stops_a_work_budget(monkeypatch, caplog):
 
 
 @pytest.mark.parametrize("limit", [0.4, 0.6, 30.0])
-def test_a_slow_clock_changes_neither_the_plan_nor_the_verdict(moved, monkeypatch, limit):
+def test_a_slow_clock_changes_neither_the_plan_nor_the_verdict(moved, loaded_cpu_clock, limit):
     """The same problem solved twice, the second time with the CPU clock three times as fast (a loaded
     machine): bit-identical joint paths, the same verdict, iterations and work. At 0.4 and 0.6 ws the
     budget cuts the solve (IPOPT's iterations come from it); at 30 ws it does not. (On the CPU clock, 0.5
     and 0.6 s gave other iterations and paths under the fast clock, 0.5 s another verdict.)"""
     a = solve(moved, time_limit=limit)
-    _slow_clock(monkeypatch, 3.0)
+    loaded_cpu_clock(3.0)
     b = solve(moved, time_limit=limit)
     assert a.status is b.status and a.stats["time_limit_hit"] == b.stats["time_limit_hit"]
     assert np.array_equal(a.path.q, b.path.q)
@@ -109,11 +97,11 @@ def test_the_cpu_clock_budget_is_kept_on_request(moved):
     assert r.stats["work_by_kind_ws"]["ipopt"] > 0.0  # the work is still recorded
 
 
-def test_fatrop_takes_its_iterations_from_the_work_budget(moved, monkeypatch):
+def test_fatrop_takes_its_iterations_from_the_work_budget(moved, loaded_cpu_clock):
     """Fatrop has no time limit of its own: a work budget too small for the moved stamp cuts its iterations
     (charged as Fatrop's work), the same under a clock three times as fast."""
     a = solve(moved, solver="fatrop", time_limit=1.0, diagnose=False)
-    _slow_clock(monkeypatch, 3.0)
+    loaded_cpu_clock(3.0)
     b = solve(moved, solver="fatrop", time_limit=1.0, diagnose=False)
     assert a.status is TransferStatus.ITERATION_LIMIT and a.stats["time_limit_hit"], a.message
     assert a.stats["work_counts"]["fatrop"] >= 1 and a.stats["iterations"] < 35  # 35 solve it unbounded

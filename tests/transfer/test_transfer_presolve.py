@@ -184,21 +184,6 @@ def test_the_poses_of_other_grasps_at_a_use_are_the_retargeted_ones(sp):
         assert P._poses_exact(c, k, use.obj, [(turns, rolls)])
 
 
-def _fast_cpu_clock(monkeypatch, factor: float) -> None:
-    """This process's CPU clock (``time.process_time`` and the budget's ``"cpu"`` clock) running ``factor``
-    times fast from now: what a machine under load looks like to a CPU-time deadline."""
-    from tbbf_planner.transfer import budget as B
-
-    real = time.process_time
-    base = real()
-
-    def fast() -> float:
-        return base + factor * (real() - base)
-
-    monkeypatch.setattr(time, "process_time", fast)
-    monkeypatch.setitem(B.CLOCKS, "cpu", fast)
-
-
 def _verdict(pre) -> dict:
     d = pre.to_dict()
     d.pop("time_s")  # CPU seconds: a record of the run, not part of the verdict
@@ -206,7 +191,7 @@ def _verdict(pre) -> dict:
 
 
 @pytest.mark.parametrize("share", [0.8, 0.1])
-def test_the_presolve_gives_the_same_result_with_the_cpu_clock_3x_fast(sp, monkeypatch, share):
+def test_the_presolve_gives_the_same_result_with_the_cpu_clock_3x_fast(sp, loaded_cpu_clock, share):
     """The blocked grasp's proof takes about 0.5 ws of the presolve's work (18 grasps checked, about 0.4 CPU
     s): within a share of 0.8 it is found, within 0.1 the checks stop short with no verdict; either way the
     result is the same when the CPU clock runs 3x fast (a loaded machine), as the work counted does not
@@ -221,7 +206,7 @@ def test_the_presolve_gives_the_same_result_with_the_cpu_clock_3x_fast(sp, monke
     else:
         assert not ref.infeasible and not ref.complete
         assert "cut short (time)" in ref.checks.values()
-    _fast_cpu_clock(monkeypatch, 3.0)
+    loaded_cpu_clock(3.0)
     assert _verdict(presolve(prob, sp, plan, time_s=share)) == _verdict(ref)
 
 
