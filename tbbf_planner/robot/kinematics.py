@@ -15,6 +15,7 @@ The model is the URDF of :mod:`tbbf_planner.robot.description` with the two fing
 from __future__ import annotations
 
 import enum
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -31,7 +32,15 @@ __all__ = ["IKStatus", "IKResult", "IKTrackResult", "PandaKinematics"]
 log = logging.getLogger(__name__)
 
 _EYE6 = np.eye(6)
+_EYE3 = np.eye(3)
 _ZERO7 = np.zeros(7)
+
+try:  # the LAPACK gesv kernel np.linalg.solve calls for a (n, n) system and a (n,) right-hand side
+    from numpy.linalg import _umath_linalg
+
+    _solve_kernel = functools.partial(_umath_linalg.solve1, signature="dd->d")
+except (ImportError, AttributeError):  # another numpy layout: the public function (same kernel)
+    _solve_kernel = np.linalg.solve
 
 
 class IKStatus(enum.Enum):
@@ -95,18 +104,25 @@ class IKTrackResult:
 
 def _check_q(q, n: int = 7, name: str = "q") -> np.ndarray:
     arr = np.asarray(q, dtype=np.float64)
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+    if arr.shape != (n,) or not np.isfinite(arr).all():
         raise ValidationError(f"got shape {arr.shape}" if arr.shape != (n,) else "non-finite entries",
                               field=name, expected=f"finite array of shape ({n},)")
     return arr
 
 
+def _det3(R: np.ndarray) -> float:
+    """``det(R)`` of a ``(3, 3)`` array by cofactors (its sign is what :func:`_check_pose` reads: an R that
+    passed the orthonormality test has ``|det R|`` within about 1e-6 of 1)."""
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
 def _check_pose(X, name: str = "X_WE") -> np.ndarray:
     arr = np.asarray(X, dtype=np.float64)
-    if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
+    if arr.shape != (4, 4) or not np.isfinite(arr).all():
         raise ValidationError(f"got shape {arr.shape}", field=name, expected="finite (4, 4) pose")
     R = arr[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+    if np.abs(R.T @ R - _EYE3).max() > 1e-6 or _det3(R) < 0:
         raise ValidationError("rotation block is not a rotation matrix", field=name,
                               expected="orthonormal R with det +1 (to 1e-6)")
     return arr
@@ -174,6 +190,7 @@ class PandaKinematics:
         self._q_nominal = np.asarray(desc.q_nominal, dtype=np.float64).copy()
         for a in (self._lower, self._upper, self._q_nominal):
             a.setflags(write=False)
+        self._bounds_by_margin: dict[float, tuple[np.ndarray, np.ndarray, bool]] = {}
         if not self.within_limits(self._q_nominal):
             raise ModelError("q_nominal is outside the joint limits", file=desc.source, field="q_nominal")
         log.debug("PandaKinematics: %s, fingers locked at %.4f m", desc.urdf_path.name, opening)
@@ -278,56 +295,103 @@ class PandaKinematics:
         return np.triu(M) + np.triu(M, 1).T
 
     # --- inverse kinematics ------------------------------------------------------------------------
+    def _bounds(self, margin: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        """``(lower + margin, upper - margin, whether lower + margin < upper - margin in every joint)``,
+        kept per margin (read-only arrays)."""
+        key = float(margin)
+        out = self._bounds_by_margin.get(key)
+        if out is None:
+            lo, hi = self._lower + margin, self._upper - margin
+            lo.setflags(write=False)
+            hi.setflags(write=False)
+            out = self._bounds_by_margin[key] = (lo, hi, bool(np.all(lo < hi)))
+        return out
+
     def _solve(self, T, q0: np.ndarray, ptol: float, rtol: float, max_iters: int, lo: np.ndarray,
-               hi: np.ndarray, null_gain: float, max_step: float):
-        """Damped least squares on the SE(3) log error from ``q0``.
+               hi: np.ndarray, null_gain: float, max_step: float, ordered: bool | None = None):
+        """Damped least squares on the SE(3) log error from ``q0`` (``ordered``: whether ``lo < hi`` in
+        every joint, computed where not given).
 
         Returns ``(q, position_error, rotation_error, iterations, at_limit (7,) bool)``.
+
+        Long: one loop; its arithmetic is kept operation for operation (the same numpy and LAPACK calls
+        on the same operands), only the Python work around it is cut: the 6 x 6 system goes straight to
+        numpy's LAPACK ``gesv`` kernel (what ``np.linalg.solve`` calls, without its argument checks;
+        :func:`np.linalg.solve` is called again where the result is not finite, so a singular system
+        raises as before), the target's translation is read once, and the active set's test is skipped
+        while no joint sits at a limit (``q`` is clipped into ``[lo, hi]``, so ``q <= lo`` exactly when the
+        unclipped step reached ``lo``).
         """
         pin, model, data, fid = self._pin, self.model, self.data, self._tcp_id
         local = pin.LOCAL
+        joint_jacobians, frame_placement, frame_jacobian = (pin.computeJointJacobians, pin.updateFramePlacement,
+                                                            pin.getFrameJacobian)
+        log6, jlog6 = pin.log6, pin.Jlog6
+        solve6, maximum, minimum = _solve_kernel, np.maximum, np.minimum
+        q_nominal, p_target = self._q_nominal, T.translation
+        sqrt = math.sqrt
+        if ordered is None:
+            ordered = bool(np.all(lo < hi))
         q = np.clip(q0, lo, hi)
         at_limit = np.zeros(7, dtype=bool)
+        at_lo, at_hi = q <= lo, q >= hi
+        nonzero = np.count_nonzero
+        pinned = bool(nonzero(at_lo) or nonzero(at_hi))
         pos_err = rot_err = math.inf
+        far_p, far_r = 10.0 * ptol, 10.0 * rtol
         for it in range(max_iters + 1):
-            pin.computeJointJacobians(model, data, q)
-            X = pin.updateFramePlacement(model, data, fid)
+            joint_jacobians(model, data, q)
+            X = frame_placement(model, data, fid)
             dX = X.actInv(T)
-            err = pin.log6(dX).vector
-            dp = T.translation - X.translation
-            pos_err = math.sqrt(float(dp @ dp))
-            rot_err = math.sqrt(float(err[3:] @ err[3:]))
+            err = log6(dX).vector
+            dp = p_target - X.translation
+            pos_err = sqrt(float(dp @ dp))
+            w = err[3:]
+            rot_err = sqrt(float(w @ w))
             if pos_err <= ptol and rot_err <= rtol:
                 return q, pos_err, rot_err, it, at_limit
             if it == max_iters:
                 break
-            J = pin.Jlog6(dX.inverse()) @ pin.getFrameJacobian(model, data, fid, local)
+            J = jlog6(dX.inverse()) @ frame_jacobian(model, data, fid, local)
             # Levenberg-Marquardt-like damping: tiny near the solution, larger far away (robust there
             # and near singularities).
             damping = 1e-6 + 1e-3 * float(err @ err)
             # Null-space pull toward the nominal posture, only while far from the target: near it the
             # pull would keep re-creating task error and slow the final (quadratic) convergence.
-            far = pos_err > 10.0 * ptol or rot_err > 10.0 * rtol
-            z = null_gain * (self._q_nominal - q) if far else _ZERO7
-            free = None
-            for _ in range(2):  # one active-set pass: freeze joints that push against their limits
-                Jf = J if free is None else J * free
-                zf = z if free is None else z * free
+            z = null_gain * (q_nominal - q) if pos_err > far_p or rot_err > far_r else _ZERO7
+            Jf, zf = J, z
+            for rnd in range(2):  # one active-set pass: freeze joints that push against their limits
                 # dq = z + J⁺ (err - J z): task step plus the projection of z onto J's null space.
-                y = np.linalg.solve(Jf @ Jf.T + damping * _EYE6, err - Jf @ zf)
+                A = Jf @ Jf.T
+                A += damping * _EYE6
+                b = err - Jf @ zf
+                y = solve6(A, b)
                 dq = zf + Jf.T @ y
-                blocked = ((q <= lo) & (dq < 0.0)) | ((q >= hi) & (dq > 0.0))
-                if free is not None:
-                    blocked &= free
-                if not blocked.any():
+                if not pinned or rnd == 1:
                     break
-                free = ~blocked if free is None else free & ~blocked
-            step = float(np.abs(dq).max())
+                blocked = (at_lo & (dq < 0.0)) | (at_hi & (dq > 0.0))
+                if not nonzero(blocked):
+                    break
+                free = ~blocked
+                Jf, zf = J * free, z * free  # the second pass's step is kept whatever its own test says
+            steps = dq.tolist()
+            step = max(map(abs, steps))  # = float(np.abs(dq).max()) while dq is finite
+            if not math.isfinite(sum(steps)):
+                np.linalg.solve(A, b)  # raises LinAlgError where the system is singular
+                step = float(np.abs(dq).max())
             if step > max_step:
                 dq *= max_step / step
             q_new = q + dq
-            at_limit = (q_new <= lo) | (q_new >= hi)
-            q = np.minimum(np.maximum(q_new, lo), hi)
+            if ordered:  # q is clipped into [lo, hi]: q <= lo exactly where q_new <= lo (likewise hi)
+                at_lo, at_hi = q_new <= lo, q_new >= hi
+                at_limit = at_lo | at_hi
+                pinned = nonzero(at_limit) > 0
+                q = minimum(maximum(q_new, lo, out=q_new), hi, out=q_new)
+            else:
+                at_limit = (q_new <= lo) | (q_new >= hi)
+                q = minimum(maximum(q_new, lo), hi)
+                at_lo, at_hi = q <= lo, q >= hi
+                pinned = bool(nonzero(at_lo) or nonzero(at_hi))
         return q, pos_err, rot_err, max_iters, at_limit
 
     def ik(self, X_WE_target, q_init=None, *, position_tol: float = 1e-4, rotation_tol: float = 1e-3,
@@ -356,9 +420,9 @@ class PandaKinematics:
         X = _check_pose(X_WE_target, "X_WE_target")
         q0 = self._q_nominal if q_init is None else _check_q(q_init, name="q_init")
         T = pin.SE3(X[:3, :3].copy(), X[:3, 3].copy())
-        lo, hi = self._lower + margin, self._upper - margin
+        lo, hi, ordered = self._bounds(margin)
         q, pe, re, iters, at_limit = self._solve(T, q0, position_tol, rotation_tol, max_iters, lo, hi,
-                                                 nullspace_gain, max_step)
+                                                 nullspace_gain, max_step, ordered)
         total = iters
         best = (q, pe, re, at_limit)
         used = 0
@@ -366,7 +430,7 @@ class PandaKinematics:
             gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
             for used in range(1, restarts + 1):
                 q, pe, re, iters, at_limit = self._solve(T, gen.uniform(lo, hi), position_tol, rotation_tol,
-                                                         max_iters, lo, hi, nullspace_gain, max_step)
+                                                         max_iters, lo, hi, nullspace_gain, max_step, ordered)
                 total += iters
                 if pe / position_tol + re / rotation_tol < best[1] / position_tol + best[2] / rotation_tol:
                     best = (q, pe, re, at_limit)

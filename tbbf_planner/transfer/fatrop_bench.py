@@ -3,14 +3,16 @@ the lifted NLP (the default) and Fatrop on the NLP written in stages
 (:mod:`tbbf_planner.transfer.fatrop_backend`, option ``solver: fatrop``).
 
 ``python -m tbbf_planner.transfer.fatrop_bench [--suite] [--seeds 101 102 ...] [--time-limit S]
-[--fatrop-expand yes|no] [--out DIR]`` solves each problem with :func:`tbbf_planner.transfer.solve`
+[--time-clock work|cpu|wall] [--fatrop-expand yes|no] [--out DIR]`` solves each problem with :func:`tbbf_planner.transfer.solve`
 once per solver, one after the other in the same process, and prints one line per (problem, solver):
 status, the CPU seconds of the ``solve`` call, the iterations and the raw status of the last solver run,
 its cost, the largest violation left in the constraint report (in the unit of its family, which is
 named) and whether the two solvers' verdicts (statuses) agree. Problems: ``--suite``, the ten
 novel-task problems of ``problems/novel`` (five tasks, sim and com); ``--seeds``, fresh problems
 (:func:`tbbf_planner.transfer.fresh_bench.fresh_problem`, seeds used in turn over task and scenario).
-Writes ``fatrop_bench.csv`` and ``fatrop_bench.md`` (machine noted).
+``--time-clock`` says what the budget counts (solve's ``time_clock``: deterministic
+work-seconds by default). Writes ``fatrop_bench.csv`` and ``fatrop_bench.md`` (machine and budget clock
+noted).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from tbbf_planner.transfer.budget import BUDGET_CLOCKS
 
 __all__ = ["SOLVERS", "main", "run_one"]
 
@@ -94,6 +98,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="*", default=[], help="fresh problems of these seeds")
     ap.add_argument("--duration", type=float, default=60.0, help="fresh demonstrations' length, s")
     ap.add_argument("--time-limit", type=float, default=None, help="the transfer's budget, s (default: solve's)")
+    ap.add_argument("--time-clock", choices=BUDGET_CLOCKS, default=None,
+                    help="what --time-limit counts: deterministic work-seconds ('work', solve's default) or this "
+                         "process's CPU time ('cpu') or the wall-clock time ('wall'), which depend on the load")
     ap.add_argument("--fatrop-expand", choices=("yes", "no"), default="no",
                     help="Fatrop's staged NLP expanded to SX (the back-end's option expand; default no)")
     ap.add_argument("--out", type=Path, default=Path("out/fatrop_bench"))
@@ -102,6 +109,8 @@ def main(argv=None) -> int:
         ap.error("give --suite and/or --seeds")
     opts = {"all": {} if a.time_limit is None else {"time_limit": a.time_limit},
             "fatrop": {"expand": a.fatrop_expand == "yes"}}
+    if a.time_clock is not None:
+        opts["all"]["time_clock"] = a.time_clock
     rows: list[dict] = []
     for name, prob in _problems(a):
         pair = [run_one(name, prob, s, opts) for s in SOLVERS]
@@ -119,7 +128,7 @@ def main(argv=None) -> int:
         w.writeheader()
         for r in rows:
             w.writerow({**{k: r[k] for k in _FIELDS}, "machine": machine})
-    md = _markdown(rows, machine, opts["fatrop"])
+    md = _markdown(rows, f"{machine}; budget clock {a.time_clock or 'work'}", opts["fatrop"])
     (a.out / "fatrop_bench.md").write_text("\n".join(md) + "\n")
     print("\n".join(md[-(len(SOLVERS) + 1):]))
     return 0

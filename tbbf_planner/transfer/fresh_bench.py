@@ -3,10 +3,13 @@ seed and a layout drawn from the same seed without the planner's reachability fi
 table, apart, each reachable from above by the hand: the layout sampler's own check), solved once each.
 
 ``python -m tbbf_planner.transfer.fresh_bench --seeds 101 102 ... [--durations 30 60 120] [--all-seeds]
-[--time-limit S] [--out DIR]`` prints one line per problem (status, CPU and wall-clock seconds of the
-``solve`` call, attempts, the presolve's verdict), then the CPU-time median / 95th percentile / maximum
+[--time-limit S] [--time-clock work|cpu|wall] [--out DIR]`` prints one line per problem (status, CPU and
+wall-clock seconds of the ``solve`` call, the work it charged, attempts, the presolve's verdict), then the CPU-time median / 95th percentile / maximum
 per demonstration length and task (:func:`group_summary`) and over all, and writes ``fresh_bench.json``
-and ``fresh_bench.md`` (machine noted). Seeds are used in turn over (task, scenario): with ten seeds each
+and ``fresh_bench.md`` (machine noted). ``--time-clock`` says what the budget counts (solve's
+``time_clock``: deterministic work-seconds by default); each row keeps the budget used (``work_ws``: ws
+on the work clock, s on a clock) and ``path_sha1``, a digest of the joint path's knots (bit for bit), so
+two runs can be compared plan for plan. Seeds are used in turn over (task, scenario): with ten seeds each
 of the ten problems has its own; with ``--all-seeds`` every problem is drawn with every seed. A seed whose
 demonstration the generator cannot make at a length is listed as ``generation_failed`` and not timed. The layout is drawn as the regression suite draws one
 (``tbbf_planner.evaluation.suite.new_layout_poses(..., check_transfer=False)``: the same random stream),
@@ -16,6 +19,7 @@ so a problem here is the suite's unfiltered layout of that seed.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import logging
 import time
@@ -23,7 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["fresh_problem", "group_summary", "main", "summary"]
+from tbbf_planner.transfer.budget import BUDGET_CLOCKS
+
+__all__ = ["fresh_problem", "group_summary", "main", "path_digest", "summary"]
 
 log = logging.getLogger(__name__)
 
@@ -86,9 +92,14 @@ def main(argv=None) -> int:
                     help="demonstration lengths, s (each problem drawn at each)")
     ap.add_argument("--all-seeds", action="store_true", help="every problem with every seed")
     ap.add_argument("--time-limit", type=float, default=None, help="the transfer's budget, s (default: solve's)")
+    ap.add_argument("--time-clock", choices=BUDGET_CLOCKS, default=None,
+                    help="what --time-limit counts: deterministic work-seconds ('work', solve's default) or this "
+                         "process's CPU time ('cpu') or the wall-clock time ('wall'), which depend on the load")
     ap.add_argument("--out", type=Path, default=Path("out/fresh_bench"))
     a = ap.parse_args(argv)
     opts = {} if a.time_limit is None else {"time_limit": a.time_limit}
+    if a.time_clock is not None:
+        opts["time_clock"] = a.time_clock
     rows = []
     for dur in a.durations:
         for task, sc, seed in _draws(NOVEL_TASKS, a.seeds, a.all_seeds):
@@ -98,7 +109,8 @@ def main(argv=None) -> int:
                 print(f"{dur:g}-s {task:<20} {sc:<3} seed {seed:<5} {row['status']}: {row['message'][:120]}", flush=True)
                 continue
             print(f"{dur:g}-s {task:<20} {sc:<3} seed {seed:<5} {row['status']:<16} cpu {row['cpu_s']:6.2f} s  wall "
-                  f"{row['wall_s']:6.2f} s  attempts {row['attempts']}  presolve {row['presolve']}", flush=True)
+                  f"{row['wall_s']:6.2f} s  used {row['work_ws']:6.2f}  attempts {row['attempts']}  presolve "
+                  f"{row['presolve']}", flush=True)
     groups = group_summary(rows)
     print("\n".join(groups))
     rows_t = [r for r in rows if "cpu_s" in r]
@@ -106,10 +118,12 @@ def main(argv=None) -> int:
     machine = describe_machine()
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "fresh_bench.json").write_text(json.dumps({"machine": machine, "rows": rows, "summary": s}, indent=1))
-    md = [f"# Fresh transfer problems\n\nMachine: {machine}\n",
-          "| length s | task | scenario | seed | status | cpu s | wall s |", "|---|---|---|---|---|---|---|"]
+    md = [f"# Fresh transfer problems\n\nMachine: {machine}\n\nBudget clock: {a.time_clock or 'work'}\n",
+          "| length s | task | scenario | seed | status | cpu s | wall s | used | path |",
+          "|---|---|---|---|---|---|---|---|---|"]
     md += [f"| {r['duration_s']:g} | {r['task']} | {r['scenario']} | {r['seed']} | {r['status']} | "
-           f"{r.get('cpu_s', float('nan')):.2f} | {r.get('wall_s', float('nan')):.2f} |" for r in rows]
+           f"{r.get('cpu_s', float('nan')):.2f} | {r.get('wall_s', float('nan')):.2f} | "
+           f"{r.get('work_ws', float('nan')):.2f} | {r.get('path_sha1', '-')[:12]} |" for r in rows]
     md += ["", "```", *groups, "```"]
     md += ["", f"statuses: {s['statuses']}; CPU s median {s['cpu_s']['median']:.2f}, p95 {s['cpu_s']['p95']:.2f}, "
            f"max {s['cpu_s']['max']:.2f}"]
@@ -137,10 +151,18 @@ def _solve_one(task: str, scenario: str, seed: int, duration: float, opts: dict,
         return dict(row, status="generation_failed", message=str(exc)[:300])
     t0, c0 = time.perf_counter(), time.process_time()
     r = solve(prob, **opts)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
     pre = r.stats.get("presolve") or {}
-    return dict(row, status=r.status.value, cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - t0,
-                attempts=r.stats.get("attempts"), presolve="infeasible" if pre.get("infeasible") else "-",
-                message=r.message[:300])
+    return dict(row, status=r.status.value, cpu_s=cpu, wall_s=wall, work_ws=float(r.stats.get("time_used_s", float("nan"))),
+                path_sha1=path_digest(r.path), attempts=r.stats.get("attempts"),
+                presolve="infeasible" if pre.get("infeasible") else "-", message=r.message[:300])
+
+
+def path_digest(path) -> str:
+    """SHA-1 of a joint path's knots (``path.q`` as float64, bit for bit); ``"-"`` for no path."""
+    if path is None:
+        return "-"
+    return hashlib.sha1(np.ascontiguousarray(np.asarray(path.q, dtype=np.float64)).tobytes()).hexdigest()
 
 
 if __name__ == "__main__":
