@@ -223,8 +223,12 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
     the retries; if none frees every blocked object, the retries below stop there); after an iteration
     limit its last iterate continued once, then the continuation on the
     clearance (:func:`_clearance_continuation`); the next-best symmetry turns; the grasps turned about
-    the fingers' axis. Returns the attempt kept (the first that solves, else the first), the number of
-    attempts, the blocked objects and whether the time ran out before the retries were done. (Where
+    the fingers' axis. Where the warm start leaves a keyframe or contact path knot unreached
+    (:func:`unreached_contact`), the turned grasps are looked at BEFORE the first attempt, which then
+    solves the one with the better warm start (more iterations on a plan whose hand poses IK does not
+    reach rarely solve it, and spend the budget the other grasps need). Returns the attempt kept (the
+    first that solves, else the first), the number of attempts, the blocked objects and whether the time
+    ran out before the retries were done. (Where
     the chosen grasps were blocked and another grasp frees them, "the first" is that grasp's attempt.)
 
     Long: one sequence of guarded retries, each a few lines; split, the order would be harder to read."""
@@ -241,6 +245,18 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
         log.info("no time left for %s", what)
         return False
 
+    rolled = False
+    if retries > 0 and unreached_contact(plan, ik_ok) and not plan.grasp_roll:
+        # the warm start reaches some keyframe or contact path knot under none of the IK branches tried:
+        # no number of iterations reaches it on this plan (IPOPT spends its limit trading the poses), so the
+        # grasps turned about the fingers' axis are looked at first, and the first attempt solves the one
+        # with the better warm start
+        log.info("the warm start leaves %d contact knot(s) unreached: the turned grasps first",
+                 unreached_contact(plan, ik_ok))
+        rolled = True
+        sc, _, _, short_ = warm_start_score(plan, kin, problem.panda_limits(), problem.limits.joint_margin,
+                                            problem, sp)
+        plan, Q0, ik_ok = roll_grasps(problem, kin, sp, plan, Q0, ik_ok, sc, short_, su.budget)
     out = _attempt(su, plan, Q0, ik_ok)
     if not out.satisfied and any(plan.obstacles):
         blocked = blocked_objects(problem, kin, sp, memo, plan.grasp_roll)
@@ -286,7 +302,7 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
                 log.info("solved with symmetry turns %s (attempt %d)", alt[0].symmetry_turn, attempts)
                 out = again
                 break
-    if not out.satisfied and retry and not plan.grasp_roll and time_for("the turned grasps"):
+    if not out.satisfied and retry and not rolled and not plan.grasp_roll and time_for("the turned grasps"):
         # then the grasps turned about the fingers' axis, where that gives a better warm start
         sc, _, _, short_ = warm_start_score(plan, kin, problem.panda_limits(), problem.limits.joint_margin,
                                             problem, sp)
@@ -298,6 +314,14 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
                 log.info("solved with the grasps turned %s (attempt %d)", alt[0].grasp_roll, attempts)
                 out = again
     return out, attempts, blocked, short
+
+
+def unreached_contact(plan: Plan, ik_ok: np.ndarray) -> int:
+    """How many of ``plan``'s pose-constrained knots (keyframes, contact path knots) its warm start left
+    unreached (``ik_ok`` False there)."""
+    fixed = np.ones(plan.n, bool)
+    fixed[np.asarray(plan.free, int)] = False
+    return int((fixed & ~np.asarray(ik_ok, bool)).sum())
 
 
 def _load(problem: TransferProblem | str | Path, backend: str | None, options: dict

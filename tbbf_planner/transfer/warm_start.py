@@ -20,8 +20,8 @@ if TYPE_CHECKING:
     from tbbf_planner.robot import PandaKinematics, PandaLimits
     from tbbf_planner.transfer.problem import TransferProblem
 
-__all__ = ["IKMemo", "contact_chains", "object_clearance_rows", "reach_knots", "track_segment", "warm_start",
-           "warm_start_score"]
+__all__ = ["IKMemo", "SINGULAR_COST", "contact_chains", "object_clearance_rows", "reach_knots", "singular_knots",
+           "track_segment", "warm_start", "warm_start_score"]
 
 log = logging.getLogger(__name__)
 
@@ -67,37 +67,61 @@ class IKMemo:
         return dataclasses.replace(r, q=r.q.copy())
 
 
+def singular_knots(plan: Plan, kin: PandaKinematics, Q: np.ndarray, w_min: float) -> np.ndarray:
+    """``(N,)`` bool: the pose-constrained knots (keyframes and contact path knots, where the solver cannot
+    move the hand) at which ``Q`` is below the manipulability floor ``w_min`` (all False for ``w_min <= 0``).
+
+    There the hand's pose and the floor conflict on the IK branch of ``Q``: on a branch whose self-motion
+    cannot raise the manipulability to the floor (an elbow folded against its limit beside the base, say)
+    the solver can only trade the pose for it, and IPOPT wanders at its iteration limit; another branch
+    may reach the same poses well clear of the floor."""
+    out = np.zeros(plan.n, bool)
+    if w_min <= 0.0:
+        return out
+    fixed = np.ones(plan.n, bool)
+    fixed[np.asarray(plan.free, int)] = False
+    for k in np.flatnonzero(fixed):
+        out[k] = kin.manipulability(Q[k]) < w_min
+    return out
+
+
 def warm_start(plan: Plan, kin: PandaKinematics, lim: PandaLimits | None = None,
-               margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+               margin: float = 0.0, w_min: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """IK of the retargeted reference poses along the knots, starting from the demonstration's first
     configuration: ``(Q0 (N, 7), ok (N,))``.
 
     First :meth:`PandaKinematics.ik_track` (continuous, no restarts). Where it loses the path — a
     retargeted segment whose hand turns further than the demonstration's posture allows, so the tracked
-    branch runs into a joint limit although another branch reaches every knot — :func:`_branch_warm_start`
-    chooses, knot by knot, among several IK branches the sequence with the smallest joint jumps. A
+    branch runs into a joint limit although another branch reaches every knot — or, with a manipulability
+    floor ``w_min``, where it reaches a pose-constrained knot only below that floor
+    (:func:`singular_knots`), :func:`_branch_warm_start` chooses, knot by knot, among several IK branches
+    the sequence with the smallest joint jumps (and, with ``w_min``, the fewest knots below the floor). A
     tracked knot closer than ``margin`` rad to a joint limit counts as lost (the solver's bounds would
-    clip it off its pose)."""
+    clip it off its pose). ``ok`` says whether each knot was reached (a knot below the floor is reached)."""
     r = kin.ik_track(plan.X_ref, plan.q_demo[0], max_joint_step=1.0, stop_on_failure=True)
     Q, ok = np.asarray(r.q), np.asarray(r.ok)
     if margin > 0.0:
         lo, hi = np.asarray(kin.lower) + margin - 1e-6, np.asarray(kin.upper) - margin + 1e-6
         ok = ok & ((Q >= lo) & (Q <= hi)).all(axis=1)
-    if ok.all():
+    if ok.all() and not singular_knots(plan, kin, Q, w_min).any():
         return Q, ok
-    return _branch_warm_start(plan, kin, Q, ok, lim, margin)
+    return _branch_warm_start(plan, kin, Q, ok, lim, margin, w_min)
 
 
 #: candidate IK branches kept per knot by :func:`_branch_warm_start`
 N_BRANCHES = 4
 
 
-def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0.0, w_min: float = 0.0
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Multi-branch warm start: per knot a few IK solutions (the tracked one, one seeded by the
     demonstration's posture at that knot, ones propagated forward and backward from the neighbours'
     candidates, random restarts where none converged), then dynamic programming over knots for the
     sequence with the least joint motion, joint-speed excess (at the demonstration's timing) and joint
-    limit proximity. Returns ``(Q (N, 7), ok (N,))``."""
+    limit proximity, and (``w_min > 0``) the fewest pose-constrained knots below the manipulability floor.
+    A contact chain the chosen sequence does not follow, or follows below the floor, is tracked whole
+    from other postures (:func:`track_segment`, its paths kept clear of the floor). Returns ``(Q (N, 7),
+    ok (N,))``."""
     n = plan.n
     lo, hi = np.asarray(kin.lower), np.asarray(kin.upper)
     dq_max = np.asarray(lim.dq_max) if lim is not None else np.full(7, 2.5)
@@ -131,16 +155,20 @@ def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0
         r = kin.ik(plan.X_ref[k], kin.q_nominal, restarts=8, margin=max(margin, 1e-4))
         if r.ok:
             cands[k].append(r.q)
-    Q, ok = _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max)
+    w = _candidate_manipulability(kin, cands, free, w_min)
+    Q, ok = _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max, w, w_min)
     # a contact chain the chosen sequence does not follow (a knot unreached or a branch switch inside
-    # it): knot-by-knot IK may have lost a path that tracking the whole chain from other starting
-    # postures follows (another wrist branch, say); its joint path joins the candidates, and so do the
-    # knots after and before it continued on that branch, then the sequence is chosen again
+    # it), or follows below the manipulability floor: knot-by-knot IK may have lost a path that tracking
+    # the whole chain from other starting postures follows (another wrist branch, say); its joint path
+    # joins the candidates, and so do the knots after and before it continued on that branch, then the
+    # sequence is chosen again
     tracked = 0
+    sing = singular_knots(plan, kin, Q, w_min)
     for seg in contact_chains(plan):
-        if ok[seg.start:seg.stop].all():
+        if ok[seg.start:seg.stop].all() and not sing[seg.start:seg.stop].any():
             continue
-        for path in track_segment(plan, kin, seg, margin=max(margin, 1e-4), dq_max=dq_max, max_paths=2):
+        for path in track_segment(plan, kin, seg, margin=max(margin, 1e-4), dq_max=dq_max, max_paths=2,
+                                  w_min=w_min):
             tracked += 1
             for k, q in zip(range(seg.start, seg.stop), path):
                 if all(np.abs(q - c).max() > 0.05 for c in cands[k]):
@@ -153,16 +181,34 @@ def _branch_warm_start(plan, kin, Q_track, ok_track, lim=None, margin: float = 0
                     cands[k].append(r.q)
                     q = r.q
     if tracked:
-        Q, ok = _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max)
-    log.info("branch warm start: %d of %d knots ok, %d segment paths tracked (knot-by-knot tracking: %d)",
-             int(ok.sum()), n, tracked, int(ok_track.sum()))
+        w = _candidate_manipulability(kin, cands, free, w_min)
+        Q, ok = _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max, w, w_min)
+    log.info("branch warm start: %d of %d knots ok, %d below the manipulability floor, %d segment paths tracked "
+             "(knot-by-knot tracking: %d)", int(ok.sum()), n, int(singular_knots(plan, kin, Q, w_min).sum()),
+             tracked, int(ok_track.sum()))
     return Q, ok
 
 
-def _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max) -> tuple[np.ndarray, np.ndarray]:
+#: the branch choice's cost of a pose-constrained knot's candidate below the manipulability floor (that of
+#: an unreached knot is 100: a knot reached below the floor is better than one not reached)
+SINGULAR_COST = 30.0
+
+
+def _candidate_manipulability(kin, cands, free, w_min: float) -> list[np.ndarray] | None:
+    """Per knot, the manipulability of each IK candidate at a pose-constrained knot (``inf`` at a free
+    knot); ``None`` without a floor (``w_min <= 0``)."""
+    if w_min <= 0.0:
+        return None
+    return [np.array([np.inf if free[k] else kin.manipulability(q) for q in c]) for k, c in enumerate(cands)]
+
+
+def _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max, w=None, w_min: float = 0.0
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Dynamic programming over the knots' IK candidates ``cands`` (a list per knot) for the sequence
     with the least joint motion, joint-speed excess at the demonstration's timing and joint-limit
-    proximity: ``(Q (N, 7), ok (N,))``, ok where a knot was reached without a jump over 1 rad."""
+    proximity, and (with the candidates' manipulability ``w``, :func:`_candidate_manipulability`) the
+    fewest candidates below the floor ``w_min`` (:data:`SINGULAR_COST` each): ``(Q (N, 7), ok (N,))``, ok
+    where a knot was reached without a jump over 1 rad."""
     n = plan.n
     reached = np.array([len(c) > 0 for c in cands])
     # a free knot (Transport, Rest, Delay) whose blended reference is out of reach carries only a cost:
@@ -176,7 +222,8 @@ def _branch_choice(plan, cands, free, Q_track, lo, hi, dq_max) -> tuple[np.ndarr
 
     def node(i):
         inside = np.maximum(np.maximum(lo + 0.1 - C[i], C[i] - hi + 0.1), 0.0).sum(axis=1)
-        return 10.0 * inside + (0.0 if reached[use[i]] else 100.0)
+        low = SINGULAR_COST * (w[use[i]] < w_min) if w is not None and reached[use[i]] else 0.0
+        return 10.0 * inside + (0.0 if reached[use[i]] else 100.0) + low
 
     cost = [node(0)]
     back = []
@@ -208,11 +255,14 @@ def warm_start_score(plan: Plan, kin: PandaKinematics, lim: PandaLimits, margin:
     """How hard a plan's warm start looks: ``(score, Q0, ok, blocked)``; lower is better. Inverse-kinematics
     failures dominate, then postures inside the joint margin, then (with ``problem`` and ``sp``) how deep
     the arm's spheres reach into the other objects (``100`` per metre summed over the sphere-object pairs:
-    a grasp from the side of a box that leaves the wrist in a can), then joint speeds over the datasheet
+    a grasp from the side of a box that leaves the wrist in a can), then (with ``problem``) the reached
+    keyframes and contact path knots below the manipulability floor (:data:`SINGULAR_COST` each: no IK
+    branch clear of the floor was found there, :func:`singular_knots`), then joint speeds over the datasheet
     limits at the demonstration's timing, then how far the hands turn from the demonstration (a tie-break).
     ``blocked`` (m) is the largest clearance shortfall of the hand (and link 7) at a Grasp / Use / Release
     knot: there the hand follows the object-relative keyframes, so no solver can move it out."""
-    Q, ok = warm_start(plan, kin, lim, margin)
+    w_min = problem.limits.manipulability_min if problem is not None else 0.0
+    Q, ok = warm_start(plan, kin, lim, margin, w_min)
     lo, hi = np.asarray(lim.q_min) + margin, np.asarray(lim.q_max) - margin
     inside = np.maximum(np.maximum(lo - Q, Q - hi), 0.0).sum()
     v = np.abs(np.diff(Q, axis=0)) / np.diff(plan.t)[:, None] / np.asarray(lim.dq_max)
@@ -220,7 +270,9 @@ def warm_start_score(plan: Plan, kin: PandaKinematics, lim: PandaLimits, margin:
     turn = sum(abs(a) for a in plan.symmetry_turn.values())
     clash, blocked = _clearance_shortfall(problem, plan, sp, Q) if problem is not None and sp is not None \
         else (0.0, 0.0)
-    score = 100.0 * float((~ok).sum()) + 10.0 * float(inside) + 100.0 * clash + float(over) + 1e-3 * turn
+    low = float((singular_knots(plan, kin, Q, w_min) & ok).sum())
+    score = (100.0 * float((~ok).sum()) + 10.0 * float(inside) + 100.0 * clash + SINGULAR_COST * low + float(over)
+             + 1e-3 * turn)
     return score, Q, ok, blocked
 
 
@@ -264,10 +316,11 @@ def contact_chains(plan: Plan, obj: str | None = None) -> list[Segment]:
 
 def track_segment(plan: Plan, kin: PandaKinematics, seg: Segment, *, margin: float = 1e-4,
                   dq_max: np.ndarray | None = None, seeds: int = 8, q_start: np.ndarray | None = None,
-                  max_paths: int = 1) -> list[np.ndarray]:
+                  max_paths: int = 1, w_min: float = 0.0) -> list[np.ndarray]:
     """Joint paths ``(stop - start, 7)`` along which inverse kinematics follows a contact segment's
     retargeted poses (keyframes and path) continuously: every knot reached with the joints ``margin`` rad
-    inside their limits, and joint steps between knots within ``dq_max`` at the demonstration's timing.
+    inside their limits (and, ``w_min > 0``, the manipulability at or above ``w_min``), and joint steps
+    between knots within ``dq_max`` at the demonstration's timing.
     Tracking starts at the segment's first knot from ``q_start``, the demonstration's posture, then
     ``seeds`` seeded random postures; up to ``max_paths`` distinct paths are returned ([] if none)."""
     ks = np.arange(seg.start, seg.stop)
@@ -283,11 +336,13 @@ def track_segment(plan: Plan, kin: PandaKinematics, seg: Segment, *, margin: flo
         if not r.ok or any(np.abs(r.q - c).max() < 0.05 for c in tried):
             continue
         tried.append(r.q)
+        if w_min > 0.0 and kin.manipulability(r.q) < w_min:
+            continue
         path, good = [r.q], True
         for k in ks[1:]:
             r = kin.ik(plan.X_ref[k], path[-1], restarts=0, max_iters=60, margin=margin)
             step = np.abs(r.q - path[-1]) / max(float(plan.t[k] - plan.t[k - 1]), 1e-3)
-            if not r.ok or (step > dq_max).any():
+            if not r.ok or (step > dq_max).any() or (w_min > 0.0 and kin.manipulability(r.q) < w_min):
                 good = False
                 break
             path.append(r.q)
