@@ -141,6 +141,9 @@ class GeneratorConfig:
     torque_drift_std: float = 0.04
     dq_noise_std: float = 0.003
     render_image: bool = True
+    #: the image's renderer: "drake" (the arm in view at the first state), "raycast", or None for
+    #: tbbf_planner.data.render_drake.DEFAULT_RENDERER
+    renderer: str | None = None
     max_speed_fraction: float = 0.8
     posture_gain: float = 0.05
     max_layout_tries: int = 20
@@ -276,13 +279,16 @@ def _perform(spec: TaskSpec, scenario: str, scene: Scene, specs: Mapping[str, Ob
     states[:, 20:23], states[:, 23:26] = f_E, tau_E
     labels, seg_meta = _labels(timeline, bounds, n, cfg, rng)
 
-    image = depth = None
-    if cfg.render_image:
+    image = depth = image_meta = None
+    if cfg.render_image:  # the scene before the task, the arm at the first state (Drake's image)
         from tbbf_planner.data.depth_sensor import simulate_depth_sensor
-        from tbbf_planner.data.render import render
+        from tbbf_planner.data.render_drake import DEFAULT_RENDERER, render_with
 
-        shot = render(scene, rng=rng)
+        shot = render_with(cfg.renderer, scene, rng=rng, robot_q=Q[0])
         image, depth = shot.rgb, simulate_depth_sensor(shot.depth, rng)
+        image_meta = {"image_renderer": cfg.renderer or DEFAULT_RENDERER}
+        if shot.robot_mask is not None:
+            image_meta["image_robot_q"] = [float(v) for v in Q[0]]
     meta = {
         "task": spec.name,
         "scenario": scenario,
@@ -297,6 +303,7 @@ def _perform(spec: TaskSpec, scenario: str, scene: Scene, specs: Mapping[str, Ob
         "grasps": perf.grasp_log,
         "final_poses": {k: v.tolist() for k, v in perf.world.poses.items()},
         "task_objects": list(spec.object_names),
+        **(image_meta or {}),
     }
     demo = Demonstration(states=states, t=t, labels=labels, image=image, scene=scene.to_dict(), meta=meta,
                          depth=depth)

@@ -117,6 +117,8 @@ class RenderResult:
         depth: float32 (H, W), z in the camera frame, m (None if not requested).
         lighting: the lighting used.
         seconds: wall time of the render, s.
+        robot_mask: bool (H, W), the pixels of the robot arm when the renderer drew it (Drake's, with a
+            joint configuration); None when no arm is in the image.
     """
 
     rgb: np.ndarray
@@ -128,6 +130,7 @@ class RenderResult:
     depth: np.ndarray | None
     lighting: Lighting
     seconds: float = field(default=0.0)
+    robot_mask: np.ndarray | None = field(default=None)
 
 
 # ---------------------------------------------------------------------------------------------------------

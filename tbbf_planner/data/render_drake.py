@@ -1,25 +1,33 @@
-"""A second renderer: Drake's ``RenderEngineVtk`` (VTK through EGL, headless) for a
-:class:`tbbf_planner.scene.Scene`, with the same :class:`~tbbf_planner.data.render.RenderResult` as the
-project's ray caster (:func:`tbbf_planner.data.render.render`).
+"""The project's primary renderer: Drake's ``RenderEngineVtk`` (VTK through EGL, headless) for a
+:class:`tbbf_planner.scene.Scene`, with the Panda in view, and the same
+:class:`~tbbf_planner.data.render.RenderResult` as the project's ray caster (:func:`tbbf_planner.data.render.render`).
 
-Why a second one: perception is developed on the ray caster's images; a renderer it never saw (another
-rasteriser, its own Phong shading and shadow maps, its own texture mapping of each face, no contact
-shadows) stands in for the gap between rendering and a real camera (the perception benchmark's
-``--renderer drake``). Drake's ``RenderEngineGl`` would be a third, but needs an X display, which these
-machines do not have.
+:data:`DEFAULT_RENDERER` names the renderer of the generated demonstration images
+(:mod:`tbbf_planner.data.generator`) and new-scene images
+(:func:`tbbf_planner.perception.scene_image.render_new_scene`): ``"drake"``; ``"raycast"`` (the ray
+caster, which draws no arm) stays selectable everywhere (:func:`render_with`) and is the second
+renderer the perception is evaluated on: another rasteriser, its own shading, shadows and texture
+mapping, no arm, standing in for the gap between rendering and a real camera (the perception
+benchmark's ``--renderer raycast``). Drake's ``RenderEngineGl`` would be a third, but needs an X
+display, which these machines do not have.
 
 The scene is registered in a ``SceneGraph`` as anchored geometry: the table top (a box 2 cm thick, its
 top at z = 0), the floor, and every primitive of every object (box or cylinder) with its texture, tinted
 by the object's colour as the ray caster tints it, as a PNG ``("phong", "diffuse_map")`` and its object's
-``("label", "id")``. One directional light comes from the :class:`~tbbf_planner.data.render.Lighting`
-(plus its ambient share as the engine's exposure), with shadow maps on. Colour, depth (the camera's z,
-m) and labels are rendered by the scene's own camera (intrinsics and ``X_WC``, OpenCV axes as Drake's
-camera frame). Masks come from the label image; an object's top face is where its surface, from the
-depth image's normals, faces up within 18 degrees. ``visible_fraction`` compares each object's visible
-pixels with its silhouette rendered alone (on request: one more render per object).
+``("label", "id")``. With joint angles (``robot_q``) the Panda is added from the project's robot
+description (:mod:`tbbf_planner.data.render_robot`): it hides what lies behind it, casts its shadow, and
+its pixels are the result's ``robot_mask`` (label :data:`~tbbf_planner.data.render_robot.ROBOT_LABEL`,
+0 in ``labels``). One directional light comes from the :class:`~tbbf_planner.data.render.Lighting`
+(plus its ambient share as a fill light from the camera's side), with shadow maps on. Colour (rendered
+at :data:`SUPERSAMPLE` times the resolution and averaged down, as a camera pixel integrates its area),
+depth (the camera's z, m) and labels are rendered by the scene's own camera (intrinsics and ``X_WC``,
+OpenCV axes as Drake's camera frame). Masks come from the label image; an object's top face is where
+its surface, from the depth image's normals, faces up within 18 degrees. ``visible_fraction`` compares
+each object's visible pixels with its silhouette rendered alone (on request: one more render per object).
 
-Cost: about 0.7 s for a 640x480 scene of 7 objects on the shared 2-core build machine, most of it
-building the engine and loading the textures (the render itself is about 50-70 ms). Needs pydrake with VTK (``drake`` is a core dependency) and EGL (Mesa's ``libegl1``).
+Cost: about 0.6 s of CPU for a 640x480 scene of 7 objects (0.75 s with the arm) on the shared 2-core
+build machine, most of it building the engine, parsing the robot and loading the textures. Needs pydrake
+with VTK (``drake`` is a core dependency) and EGL (Mesa's ``libegl1``).
 """
 
 from __future__ import annotations
@@ -41,10 +49,17 @@ from tbbf_planner.textures import get_texture
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["render_drake", "RENDERERS"]
+__all__ = ["render_drake", "render_with", "RENDERERS", "DEFAULT_RENDERER"]
 
 #: the renderers the project's images may come from
 RENDERERS = ("raycast", "drake")
+#: the renderer of the generated demonstration and new-scene images unless one is named ("raycast" for
+#: the old ray caster, which then draws no arm)
+DEFAULT_RENDERER = "drake"
+#: the colour image is rendered at this many times the camera's resolution and averaged down: the engine
+#: samples textures at pixel centres (no mipmaps), so a fine print seen at a distance would alias into
+#: patterns that change with the view; a real camera's pixel integrates the light over its area
+SUPERSAMPLE = 2
 #: cos of the largest tilt of a surface that counts as facing up (the ray caster's 18 degrees)
 _UP_COS = math.cos(math.radians(18.0))
 _TEX_DIR: Path | None = None
@@ -100,8 +115,12 @@ def _load_triton_first() -> None:
         logger.debug("triton could not be imported before the renderer (%s)", exc)
 
 
-def _build(scene: Scene, light: Lighting, only: int | None = None):
-    """``(diagram, scene_graph, camera cores)`` of ``scene`` (only object ``only``, 1-based, if given)."""
+def _build(scene: Scene, light: Lighting, only: int | None = None, robot_q=None):
+    """``(diagram, scene_graph, context)`` of ``scene`` (only object ``only``, 1-based, if given), with the
+    Panda at ``robot_q`` (7 rad) when given (:mod:`tbbf_planner.data.render_robot`).
+
+    Long: one registration of the lights, the table, the floor and every primitive, each with its
+    texture and label."""
     _load_triton_first()
     from pydrake.geometry import (Box, Cylinder, GeometryInstance, LightParameter, MakePhongIllustrationProperties,
                                   MakeRenderEngineVtk, PerceptionProperties, RenderEngineVtkParams, RenderLabel, Rgba,
@@ -109,7 +128,14 @@ def _build(scene: Scene, light: Lighting, only: int | None = None):
     from pydrake.systems.framework import DiagramBuilder
 
     builder = DiagramBuilder()
-    sg = builder.AddSystem(SceneGraph())
+    arm = None
+    if robot_q is not None:
+        from tbbf_planner.data.render_robot import add_arm
+
+        plant, sg, panda = add_arm(builder)
+        arm = (plant, panda, robot_q)
+    else:
+        sg = builder.AddSystem(SceneGraph())
     c = np.asarray(light.color, float) * light.brightness
     l_W = light.l_W
     params = RenderEngineVtkParams()
@@ -160,7 +186,12 @@ def _build(scene: Scene, light: Lighting, only: int | None = None):
                 X_WP = X_WP @ _shift(0.0, 0.0, size[1] / 2)
             add(geom, X_WP, f"{obj.name}_{i}", texture, color, RenderLabel(k))
     diagram = builder.Build()
-    return diagram, sg
+    ctx = diagram.CreateDefaultContext()
+    if arm is not None:
+        from tbbf_planner.data.render_robot import set_arm
+
+        set_arm(diagram, arm[0], arm[1], ctx, arm[2])
+    return diagram, sg, ctx
 
 
 def _shift(x: float, y: float, z: float) -> np.ndarray:
@@ -169,35 +200,50 @@ def _shift(x: float, y: float, z: float) -> np.ndarray:
     return X
 
 
-def _cameras(scene: Scene):
+def _cameras_for(cam, scale: int = 1):
+    """(colour camera, depth camera) of Drake for ``cam`` (a :class:`tbbf_planner.camera.Camera`); with
+    ``scale`` > 1 the same view at ``scale`` times the resolution (pixel (u, v) of ``cam`` covers the
+    ``scale`` x ``scale`` block of pixels from (scale u, scale v)). Pixel centres as the project's camera
+    model has them (a test checks the projection of a link's origin and the objects' outlines)."""
     from pydrake.geometry import ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, RenderCameraCore
     from pydrake.math import RigidTransform
     from pydrake.systems.sensors import CameraInfo
 
-    cam = scene.camera
-    info = CameraInfo(cam.width_px, cam.height_px, cam.fx, cam.fy, cam.cx, cam.cy)
+    # the project's intrinsics put pixel (u, v)'s centre at (u, v) (OpenCV's convention); Drake's at
+    # (u + 0.5, v + 0.5): its principal point is the project's plus half a pixel (then scaled)
+    k = int(scale)
+    info = CameraInfo(cam.width_px * k, cam.height_px * k, cam.fx * k, cam.fy * k, (cam.cx + 0.5) * k,
+                      (cam.cy + 0.5) * k)
     core = RenderCameraCore("vtk", info, ClippingRange(0.01, 20.0), RigidTransform())
     return ColorRenderCamera(core, False), DepthRenderCamera(core, DepthRange(0.02, 19.0))
 
 
-def _render_images(scene: Scene, light: Lighting, only: int | None = None, colour: bool = True):
-    """``(rgb (H, W, 3) uint8 or None, depth (H, W) float32, labels (H, W) int32)``."""
+def _render_images(scene: Scene, light: Lighting, only: int | None = None, colour: bool = True, robot_q=None):
+    """``(rgb (H, W, 3) uint8 or None, depth (H, W) float32, labels (H, W) int32, robot (H, W) bool)``:
+    labels 0 where no object is (table, floor, the arm)."""
     from pydrake.geometry import RenderLabel
 
-    diagram, sg = _build(scene, light, only)
-    ctx = diagram.CreateDefaultContext()
+    from tbbf_planner.data.render_robot import ROBOT_LABEL
+
+    diagram, sg, ctx = _build(scene, light, only, robot_q)
     query = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(ctx))
-    color_cam, depth_cam = _cameras(scene)
+    color_cam, depth_cam = _cameras_for(scene.camera)
     X_WC = _rigid(scene.X_WC)
     world = query.inspector().world_frame_id()
     rgb = None
-    if colour:
-        img = query.RenderColorImage(color_cam, world, X_WC)
-        rgb = np.array(img.data, copy=True)[:, :, :3]
+    if colour:  # supersampled, then each pixel the mean of its block (a camera pixel integrates its area)
+        import cv2
+
+        img = query.RenderColorImage(_cameras_for(scene.camera, SUPERSAMPLE)[0], world, X_WC)
+        hi = np.array(img.data, copy=False)[:, :, :3].astype(np.float32)
+        cam = scene.camera
+        rgb = np.clip(cv2.resize(hi, (cam.width_px, cam.height_px), interpolation=cv2.INTER_AREA) + 0.5, 0,
+                      255).astype(np.uint8)
     depth = np.array(query.RenderDepthImage(depth_cam, world, X_WC).data, copy=True)[:, :, 0].astype(np.float32)
     labels = np.array(query.RenderLabelImage(color_cam, world, X_WC).data, copy=True)[:, :, 0].astype(np.int32)
+    robot = labels == ROBOT_LABEL
     labels[(labels < 0) | (labels > len(scene.objects)) | (labels == int(RenderLabel.kDontCare))] = 0
-    return rgb, depth, labels
+    return rgb, depth, labels, robot
 
 
 def _up_mask(scene: Scene, depth: np.ndarray) -> np.ndarray:
@@ -222,13 +268,17 @@ def _up_mask(scene: Scene, depth: np.ndarray) -> np.ndarray:
 
 def render_drake(scene: Scene, *, rng: np.random.Generator | None = None, lighting: Lighting | None = None,
                  noise_std: float = 2.0, blur_sigma: float = 0.6, with_depth: bool = True,
-                 visibility: bool = False) -> RenderResult:
+                 visibility: bool = False, robot_q=None) -> RenderResult:
     """Render ``scene`` with Drake's ``RenderEngineVtk`` (module docstring); the arguments are
     :func:`tbbf_planner.data.render.render`'s (``visibility``: compute ``visible_fraction``, one more
-    render per object, about 0.5 s each; otherwise it is NaN).
+    render per object, about 0.5 s each; otherwise it is NaN). With ``robot_q`` (7 joint angles, rad) the
+    Panda stands in the scene at that configuration (base at ``scene.X_WB``): it hides what lies behind
+    it, casts its shadow, and its pixels are ``RenderResult.robot_mask`` (label 0 in ``labels``; an
+    object's ``visible_fraction`` counts it as an occluder).
 
     Raises:
-        ValidationError: not a Scene, bad noise or blur, or a lighting that is not a Lighting.
+        ValidationError: not a Scene, bad noise or blur, a lighting that is not a Lighting, a bad
+            ``robot_q``, or a scene whose robot base is not at the world origin.
         ModelError: the render engine cannot start here (no EGL).
     """
     import cv2
@@ -245,8 +295,15 @@ def render_drake(scene: Scene, *, rng: np.random.Generator | None = None, lighti
         lighting = Lighting.random(rng) if rng is not None else Lighting()
     elif not isinstance(lighting, Lighting):
         raise ValidationError(f"lighting is {type(lighting).__name__}", field="lighting", expected="a Lighting")
+    if robot_q is not None:
+        from tbbf_planner.data.render_robot import check_q_arm
+
+        robot_q = check_q_arm(robot_q)
+        if not np.allclose(np.asarray(scene.X_WB, float), np.eye(4), atol=1e-9):
+            raise ValidationError("the scene's robot base is not at the world origin", field="X_WB",
+                                  expected="W = B (the robot model welds its base at the identity)")
     try:
-        rgb, depth, labels = _render_images(scene, lighting)
+        rgb, depth, labels, robot = _render_images(scene, lighting, robot_q=robot_q)
     except RuntimeError as exc:  # VTK / EGL could not start
         raise ModelError(f"Drake's RenderEngineVtk could not render here: {exc}",
                          expected="pydrake with VTK and EGL (Mesa's libegl1)") from exc
@@ -275,4 +332,23 @@ def render_drake(scene: Scene, *, rng: np.random.Generator | None = None, lighti
     logger.debug("Drake VTK rendered %d objects in %.1f ms", len(scene.objects), dt * 1e3)
     return RenderResult(rgb=rgb, masks=masks, top_masks=top, boxes_px=boxes, visible_fraction=visible,
                         labels=labels.astype(np.int16), depth=depth if with_depth else None, lighting=lighting,
-                        seconds=dt)
+                        seconds=dt, robot_mask=robot if robot_q is not None else None)
+
+
+def render_with(renderer: str | None, scene: Scene, *, robot_q=None, **kw) -> RenderResult:
+    """:class:`~tbbf_planner.data.render.RenderResult` of ``scene`` by ``renderer`` (``"raycast"``,
+    ``"drake"``, or None for :data:`DEFAULT_RENDERER`; keyword arguments as
+    :func:`tbbf_planner.data.render.render`'s). ``robot_q`` (7 rad) puts the arm in Drake's image; the ray
+    caster draws no arm and ignores it (its ``robot_mask`` is None).
+
+    Raises:
+        ValidationError: an unknown renderer (field ``renderer``).
+    """
+    renderer = DEFAULT_RENDERER if renderer is None else renderer
+    if renderer == "raycast":
+        from tbbf_planner.data.render import render
+
+        return render(scene, **kw)
+    if renderer == "drake":
+        return render_drake(scene, robot_q=robot_q, **kw)
+    raise ValidationError(f"unknown renderer {renderer!r}", field="renderer", expected="one of " + ", ".join(RENDERERS))

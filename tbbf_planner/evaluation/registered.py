@@ -121,7 +121,7 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     folder = Path(folder)
     true = true_scene_of(demo, poses)
     rng = np.random.default_rng(np.random.SeedSequence([int(trial.lighting_seed), 0x1AC3]))
-    if renderer != "raycast":  # the demonstration's image too, by the same renderer (its own lighting and noise)
+    if demo.meta.get("image_renderer", "raycast") != renderer:  # the demonstration's image too, by the same renderer
         demo = rerender_demo_image(demo, np.random.default_rng(np.random.SeedSequence([int(trial.lighting_seed),
                                                                                       0xD1A])), renderer)
     image = render_new_scene(true, rng, lighting=trial.lighting(), renderer=renderer)

@@ -88,8 +88,10 @@ def register_demonstration(demo, new: SceneImage, *, backend: MaskBackend | None
                               file=new.source, field="camera_json",
                               expected=f"the calibrated camera {cam.width_px}x{cam.height_px}, fx {cam.fx:g}")
     prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB, wrench_E=demo.wrench_E, rvec_WE=demo.rvec_WE)
-    d_view = View(demo.image, demo.depth, cam, X_WB)
-    n_view = View(new.rgb, new.depth, new.camera, np.asarray(new.X_WB))
+    from tbbf_planner.perception.self_filter import demo_robot_q, image_robot_q, self_filtered
+
+    d_view = self_filtered(View(demo.image, demo.depth, cam, X_WB), demo_robot_q(demo))
+    n_view = self_filtered(View(new.rgb, new.depth, new.camera, np.asarray(new.X_WB)), image_robot_q(new))
     if isinstance(corrector, str):
         from tbbf_planner.perception.correct import make_corrector
 

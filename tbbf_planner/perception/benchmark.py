@@ -1,9 +1,14 @@
 """Perception benchmark: register the task objects of the five novel tasks in fresh new scenes.
 
 ``python -m tbbf_planner.perception.benchmark --scenes N [--demos K] [--seed S] [--faults F,...] [--out DIR]
-[--masks classical|yolo]``
+[--masks classical|yolo] [--renderer drake|raycast]``
 
 ``--masks`` picks the mask backend (:mod:`~tbbf_planner.perception.backends`; the same for every method).
+``--renderer`` renders both images (the demonstrations' and the new scenes'): ``drake`` (the default,
+:data:`~tbbf_planner.data.render_drake.DEFAULT_RENDERER`: Drake's ``RenderEngineVtk`` with the arm in
+view, at the demonstration's first state and at home in the new scene, left out by the robot
+self-filter, :mod:`~tbbf_planner.perception.self_filter`) or ``raycast`` (the project's ray caster, no
+arm: the second renderer, which the perception was not tuned on).
 
 Per task and scenario (``sim``: task objects only; ``com``: with the demonstration's clutter), ``K``
 demonstrations are generated (seeds ``S + j``), and ``N`` new layouts are drawn (seeded from ``S``, the task,
@@ -138,36 +143,40 @@ class _CachedBackend:
         return self._cache[key][1]
 
 
-def _faulty_views(demo, new, fault: str, rng: np.random.Generator):
+def _faulty_views(demo, new, fault: str, rng: np.random.Generator, renderer: str | None = None):
     """(demo, new-scene image, demo shot) with both images re-rendered by the same camera whose hand-eye
     pose is off as ``fault`` says (:func:`~tbbf_planner.perception.faults.miscalibrated_camera`); each
-    keeps the calibrated camera."""
+    keeps the calibrated camera (and the arm's joint angles its image records)."""
     from tbbf_planner.data.depth_sensor import simulate_depth_sensor
-    from tbbf_planner.data.render import render
+    from tbbf_planner.data.render_drake import render_with
     from tbbf_planner.perception.faults import miscalibrated_camera
     from tbbf_planner.perception.scene_image import render_new_scene
+    from tbbf_planner.perception.self_filter import demo_robot_q
 
     demo_scene = demo.scene_obj()
     true_cam = miscalibrated_camera(demo_scene.camera, fault, rng)
-    shot = render(dataclasses.replace(demo_scene, camera=true_cam), rng=rng)  # the demonstration's lighting
+    shot = render_with(renderer, dataclasses.replace(demo_scene, camera=true_cam), rng=rng,  # the demo's lighting
+                       robot_q=demo_robot_q(demo))
     demo = dataclasses.replace(demo, image=shot.rgb, depth=simulate_depth_sensor(shot.depth, rng))
-    img = render_new_scene(dataclasses.replace(new, camera=true_cam), rng)
+    img = render_new_scene(dataclasses.replace(new, camera=true_cam), rng, renderer=renderer)
     return demo, dataclasses.replace(img, camera=new.camera), shot
 
 
-def _demos(task: str, scenario: str, n_demos: int, seed: int, max_skips: int = 20) -> list:
-    """``n_demos`` demonstrations of ``task`` from the seeds ``seed, seed + 1, ...``: a seed whose
-    demonstration the generator cannot perform (no feasible layout) is logged and skipped for the next.
+def _demos(task: str, scenario: str, n_demos: int, seed: int, max_skips: int = 20, renderer: str | None = None) -> list:
+    """``n_demos`` demonstrations of ``task`` from the seeds ``seed, seed + 1, ...`` (images by ``renderer``):
+    a seed whose demonstration the generator cannot perform (no feasible layout) is logged and skipped for
+    the next.
 
     Raises:
         GenerationError: more than ``max_skips`` seeds in a row could not be performed."""
-    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.data.generator import GeneratorConfig, generate_demonstration
     from tbbf_planner.data.performer import GenerationError
 
     demos, j, skipped = [], 0, 0
+    kw = {} if renderer is None else {"config": GeneratorConfig(renderer=renderer)}
     while len(demos) < n_demos:
         try:
-            demos.append(generate_demonstration(task, scenario, seed + j, index=0))
+            demos.append(generate_demonstration(task, scenario, seed + j, index=0, **kw))
             skipped = 0
         except GenerationError as exc:
             skipped += 1
@@ -178,7 +187,8 @@ def _demos(task: str, scenario: str, n_demos: int, seed: int, max_skips: int = 2
     return demos
 
 
-def _scenes(task: str, scenario: str, n: int, n_demos: int, seed: int, fault: str = "none"):
+def _scenes(task: str, scenario: str, n: int, n_demos: int, seed: int, fault: str = "none",
+            renderer: str | None = None):
     """(demo, true new scene, new-scene image, demo shot, rng) for scene 0..n-1 of a task and scenario under
     ``fault`` (:data:`~tbbf_planner.perception.faults.FAULTS`); the demo shot (masks of the demonstration
     image) is rendered only for the calibration faults (else None)."""
@@ -188,7 +198,7 @@ def _scenes(task: str, scenario: str, n: int, n_demos: int, seed: int, fault: st
     from tbbf_planner.scene import Scene
 
     spec = get_task(task)
-    demos = _demos(task, scenario, n_demos, seed)
+    demos = _demos(task, scenario, n_demos, seed, renderer=renderer)
     task_id = list(TASKS).index(task)
     fault_id = ("none", "calib", "calib_large", "grasp").index(fault)
     for i in range(n):
@@ -201,10 +211,10 @@ def _scenes(task: str, scenario: str, n: int, n_demos: int, seed: int, fault: st
         kw = {"distractors": clutter} if scenario == "com" and clutter else {}
         new = sample_layout(task_objects(spec), scenario, rng, **kw)
         if fault in ("calib", "calib_large"):
-            demo_f, img, shot = _faulty_views(demo, new, fault, rng)
+            demo_f, img, shot = _faulty_views(demo, new, fault, rng, renderer)
             yield demo_f, new, img, shot, rng
         else:
-            yield demo, new, render_new_scene(new, rng), None, rng
+            yield demo, new, render_new_scene(new, rng, renderer=renderer), None, rng
 
 
 def _summary(task: str, scenario: str, rows: list[dict], times: list[float], method: str = "plain") -> dict:
@@ -276,12 +286,15 @@ def _register_rgb(demo, image, prompts, backend):
     from tbbf_planner.perception.planar import View
     from tbbf_planner.perception.register import register_views
 
+    from tbbf_planner.perception.self_filter import demo_robot_q, image_robot_q, self_filtered
+
     cam, X_WB = demo_camera(demo)
     out = {}
     for method in RGB_METHODS:
         depth = method == "depth"
-        dv = View(demo.image, demo.depth if depth else None, cam, X_WB)
-        nv = View(image.rgb, image.depth if depth else None, image.camera, np.asarray(image.X_WB))
+        dv = self_filtered(View(demo.image, demo.depth if depth else None, cam, X_WB), demo_robot_q(demo))
+        nv = self_filtered(View(image.rgb, image.depth if depth else None, image.camera, np.asarray(image.X_WB)),
+                           image_robot_q(image))
         t0, c0 = time.perf_counter(), time.process_time()
         out[method] = (register_views(dv, nv, prompts, backend=backend if depth else None),
                        (time.perf_counter() - t0, time.process_time() - c0))
@@ -296,16 +309,19 @@ def _register_scene(demo, image, prompts, backend):
     from tbbf_planner.perception.correct import LocalCorrector
     from tbbf_planner.perception.planar import View
     from tbbf_planner.perception.register import _undo_shift, register_views
+    from tbbf_planner.perception.self_filter import demo_robot_q, image_robot_q, self_filtered
 
     cam, X_WB = demo_camera(demo)
-    dv = View(demo.image, demo.depth, cam, X_WB)
-    nv = View(image.rgb, image.depth, image.camera, np.asarray(image.X_WB))
+    t0, c0 = time.perf_counter(), time.process_time()  # the self-filter is part of the registration's time
+    dv = self_filtered(View(demo.image, demo.depth, cam, X_WB), demo_robot_q(demo))
+    nv = self_filtered(View(image.rgb, image.depth, image.camera, np.asarray(image.X_WB)), image_robot_q(image))
+    filt = (time.perf_counter() - t0, time.process_time() - c0)
     out = {}
     for method in METHODS[:2]:
         t0, c0 = time.perf_counter(), time.process_time()
         out[method] = (register_views(dv, nv, prompts, backend=backend,
                                       corrector=LocalCorrector() if method == "lapvc" else None),
-                       (time.perf_counter() - t0, time.process_time() - c0))
+                       (time.perf_counter() - t0 + filt[0], time.process_time() - c0 + filt[1]))
     reg, times = out["lapvc"]
     undone = copy.copy(reg)
     undone.objects, undone.obstacles = copy.deepcopy(reg.objects), list(reg.obstacles)
@@ -321,17 +337,20 @@ def _register_scene(demo, image, prompts, backend):
 
 def run_benchmark(n_scenes: int, *, n_demos: int = 2, seed: int = 910_000, tasks=None,
                   scenarios=("sim", "com"), faults=("none",),
-                  rgb_only: bool = False, masks: str = "classical") -> tuple[list[dict], list[dict], list[dict]]:
+                  rgb_only: bool = False, masks: str = "classical",
+                  renderer: str | None = None) -> tuple[list[dict], list[dict], list[dict]]:
     """(summary rows per task, scenario + fault and method; per-object rows; alignment rows per task and
     scenario + fault) of the benchmark (module docstring); ``rgb_only`` compares :data:`RGB_METHODS`
-    instead of :data:`METHODS` (and scores no alignment).
+    instead of :data:`METHODS` (and scores no alignment); ``renderer`` renders both images (None: the
+    default renderer).
 
     Long: one loop over scenarios, faults, tasks and scenes, each scene registered by every method."""
-    from tbbf_planner.data.render import render
+    from tbbf_planner.data.render_drake import render_with
     from tbbf_planner.data.tasks import NOVEL_TASKS
     from tbbf_planner.perception.api import demo_camera
     from tbbf_planner.perception.faults import keypoints, offset_grasps
     from tbbf_planner.perception.prompts import keyframe_prompts
+    from tbbf_planner.perception.self_filter import demo_robot_q
     from tbbf_planner.scene import Scene
 
     if isinstance(faults, bool):  # the former flag: the calibration fault alone
@@ -346,10 +365,13 @@ def run_benchmark(n_scenes: int, *, n_demos: int = 2, seed: int = 910_000, tasks
                 times = {m: [] for m in methods}
                 al, shots, kp_cache = [], {}, {}
                 for i, (demo, new, image, shot, rng) in enumerate(_scenes(task, scenario, n_scenes, n_demos, seed,
-                                                                          fault)):
+                                                                          fault, renderer)):
                     true_demo = Scene.from_dict(demo.scene)
                     if shot is None:  # the stored demonstration image: its masks from a render of its scene
-                        shot = shots.setdefault(id(demo.image), render(true_demo, rng=np.random.default_rng(0)))
+                        if id(demo.image) not in shots:
+                            shots[id(demo.image)] = render_with(renderer, true_demo, rng=np.random.default_rng(0),
+                                                                robot_q=demo_robot_q(demo))
+                        shot = shots[id(demo.image)]
                     cam, X_WB = demo_camera(demo)
                     prompts = keyframe_prompts(demo.p_WE, demo.segments, cam, X_WB, demo.wrench_E, demo.rvec_WE)
                     if fault == "grasp":
@@ -391,7 +413,8 @@ def _markdown(summaries: list[dict], align: list[dict], machine: str, args) -> s
              + "\n")
     abody = "".join(f"| {a['task']} | {a['scenario']} | {a['points']} | "
                     + " | ".join(f"{a[k]:.3f}" for k in ALIGN_METHODS) + " |\n" for a in align)
-    return (f"# Perception benchmark ({getattr(args, 'masks', 'classical')} backend)\n\n"
+    return (f"# Perception benchmark ({getattr(args, 'masks', 'classical')} backend, "
+            f"{getattr(args, 'renderer', None) or 'default'} renderer)\n\n"
             f"{args.scenes} new scenes per task and scenario, "
             f"{args.demos} demonstrations each, seed {args.seed}, faults {args.faults}.\nMachine: {machine}.\n\n"
             "Methods: `plain` (prompts as given), `lapvc` (LAP-VC corrected prompts), `lapvc_undo` (and the "
@@ -402,6 +425,7 @@ def _markdown(summaries: list[dict], align: list[dict], machine: str, args) -> s
 
 
 def main(argv=None) -> int:
+    from tbbf_planner.data.render_drake import DEFAULT_RENDERER, RENDERERS
     from tbbf_planner.perception.backends import BACKENDS, DEFAULT_BACKEND
 
     ap = argparse.ArgumentParser(prog="python -m tbbf_planner.perception.benchmark", description=__doc__.split("\n")[0])
@@ -417,6 +441,8 @@ def main(argv=None) -> int:
                     help="compare each scene registered with depth and without (the RGB-only path)")
     ap.add_argument("--masks", choices=BACKENDS, default=DEFAULT_BACKEND,
                     help="mask backend: classical (default) or yolo (the trained segmenter, models/perception/)")
+    ap.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER,
+                    help="renderer of both images: drake (the arm in view, self-filtered) or raycast (no arm)")
     args = ap.parse_args(argv)
     if args.calibration_fault:
         args.faults = "calib"
@@ -432,7 +458,7 @@ def main(argv=None) -> int:
     tasks = args.tasks.split(",") if args.tasks else None
     summaries, rows, align = run_benchmark(args.scenes, n_demos=args.demos, seed=args.seed, tasks=tasks,
                                            scenarios=tuple(args.scenarios.split(",")), faults=faults,
-                                           rgb_only=args.rgb_only, masks=args.masks)
+                                           rgb_only=args.rgb_only, masks=args.masks, renderer=args.renderer)
     args.out.mkdir(parents=True, exist_ok=True)
     md = _markdown(summaries, align, describe_machine(), args)
     (args.out / "perception_benchmark.md").write_text(md)

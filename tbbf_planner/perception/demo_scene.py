@@ -92,7 +92,10 @@ def perceive_demo_scene(demo, backend=None) -> PerceivedDemoScene:
         raise ValidationError("the demonstration has no image", file=demo.source, field="image",
                               expected="the camera image of the scene before the task")
     try:
-        seg = _backend_for(demo, backend).segment(View(demo.image, demo.depth, cam, X_WB))
+        from tbbf_planner.perception.self_filter import demo_robot_q, self_filtered
+
+        seg = _backend_for(demo, backend).segment(self_filtered(View(demo.image, demo.depth, cam, X_WB),
+                                                                demo_robot_q(demo)))
     except ValidationError as exc:
         raise ValidationError(exc.message, file=demo.source, field=f"demo.{exc.field or 'image'}",
                               expected=exc.expected) from None

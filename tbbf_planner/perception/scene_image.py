@@ -2,13 +2,17 @@
 
 Keys: ``rgb`` (uint8 H×W×3; or ``rgb_jpeg``, the JPEG bytes of it, for a small file: a real camera's
 stream is often JPEG too), ``depth_mm`` (uint16 H×W, mm, 0 = no reading; optional), ``camera_json``
-(:meth:`tbbf_planner.camera.Camera.to_dict`), ``X_WB`` (4×4), ``meta_json`` (free: lighting, seed, ...)
+(:meth:`tbbf_planner.camera.Camera.to_dict`), ``X_WB`` (4×4), ``meta_json`` (free: lighting, seed, ...;
+``robot_q``: the arm's 7 joint angles when the image was taken, as a real camera pipeline stamps them from
+the joint encoders, which the perception's robot self-filter uses, :mod:`~tbbf_planner.perception.self_filter`)
 and, for generated scenes only, ``true_scene_json``: the scene that was rendered, for evaluation.
 Registration never reads ``true_scene_json``.
 
 :func:`render_new_scene` renders a scene as a new-scene image: the lighting changed from the
 demonstration's (another light direction, brightness and colour temperature), sensor noise and the depth
-sensor model of :mod:`tbbf_planner.data.depth_sensor`. :func:`render_problem_new_scene` does it for a
+sensor model of :mod:`tbbf_planner.data.depth_sensor`, by :data:`~tbbf_planner.data.render_drake.DEFAULT_RENDERER`
+unless another is named; Drake's image shows the arm at its home configuration (the description's
+``q_nominal``) unless another is given. :func:`render_problem_new_scene` does it for a
 problem file with a generated demonstration (its ``new_poses`` or ``new_scene`` applied to the
 demonstration's scene).
 """
@@ -144,53 +148,57 @@ NEW_LIGHTING = {"direction_W": (-0.3, -0.45, 1.0), "brightness": 0.9, "shadow_st
 
 
 def render_new_scene(scene, rng: np.random.Generator, *, lighting=None, depth: bool = True,
-                     renderer: str = "raycast") -> SceneImage:
+                     renderer: str | None = None, robot_q=None) -> SceneImage:
     """Render ``scene`` (a :class:`tbbf_planner.scene.Scene`) as a new-scene image (module docstring), by
-    the project's ray caster (``renderer="raycast"``, :func:`tbbf_planner.data.render.render`) or Drake's
-    ``RenderEngineVtk`` (``"drake"``, :func:`tbbf_planner.data.render_drake.render_drake`)."""
+    Drake's ``RenderEngineVtk`` (``renderer="drake"``, :func:`tbbf_planner.data.render_drake.render_drake`,
+    with the arm at ``robot_q``, default the home configuration) or the project's ray caster
+    (``"raycast"``, :func:`tbbf_planner.data.render.render`, no arm); None: the default renderer. The
+    image's ``meta["robot_q"]`` records the arm's configuration when the arm is in the image."""
     from tbbf_planner.data.depth_sensor import simulate_depth_sensor
     from tbbf_planner.data.render import Lighting
+    from tbbf_planner.data.render_drake import DEFAULT_RENDERER
 
+    renderer = DEFAULT_RENDERER if renderer is None else renderer
     light = lighting or Lighting.random(rng, Lighting(**NEW_LIGHTING))
-    shot = render_with(renderer, scene, rng=rng, lighting=light)
+    q = None
+    if renderer == "drake":
+        from tbbf_planner.data.render_robot import check_q_arm
+        from tbbf_planner.robot.description import load_description
+
+        q = check_q_arm(load_description().q_nominal if robot_q is None else robot_q)
+    shot = render_with(renderer, scene, rng=rng, lighting=light, robot_q=q)
     d = simulate_depth_sensor(shot.depth, rng) if depth else None
     meta = {"lighting": {"direction_W": list(light.direction_W), "brightness": light.brightness,
                          "color": list(light.color), "shadow_strength": light.shadow_strength},
             "renderer": renderer}
+    if shot.robot_mask is not None:
+        meta["robot_q"] = [float(v) for v in q]
     return SceneImage(shot.rgb, d, scene.camera, scene.X_WB, meta, scene.to_dict())
 
 
-def render_with(renderer: str, scene, **kw):
-    """:class:`~tbbf_planner.data.render.RenderResult` of ``scene`` by ``renderer`` (``"raycast"`` or
-    ``"drake"``; keyword arguments as :func:`tbbf_planner.data.render.render`'s).
+def render_with(renderer: str | None, scene, **kw):
+    """:func:`tbbf_planner.data.render_drake.render_with` (``renderer`` None: the default renderer)."""
+    from tbbf_planner.data.render_drake import render_with as _render_with
 
-    Raises:
-        ValidationError: an unknown renderer (field ``renderer``).
-    """
-    from tbbf_planner.data.render_drake import RENDERERS
-
-    if renderer == "raycast":
-        from tbbf_planner.data.render import render
-
-        return render(scene, **kw)
-    if renderer == "drake":
-        from tbbf_planner.data.render_drake import render_drake
-
-        return render_drake(scene, **kw)
-    raise ValidationError(f"unknown renderer {renderer!r}", field="renderer", expected="one of " + ", ".join(RENDERERS))
+    return _render_with(renderer, scene, **kw)
 
 
 def rerender_demo_image(demo, rng: np.random.Generator, renderer: str = "drake"):
     """``demo`` with its image and depth rendered again, from its scene before the task, by ``renderer``
     (the demonstration's own lighting drawn from ``rng``, as the generator draws it): the same
-    demonstration seen by another camera pipeline."""
+    demonstration seen by another camera pipeline; Drake's image shows the arm at the demonstration's
+    first state (``meta["image_robot_q"]``), the ray caster's none (the key is dropped)."""
     import dataclasses
 
     from tbbf_planner.data.depth_sensor import simulate_depth_sensor
 
-    shot = render_with(renderer, demo.scene_obj(), rng=rng)
-    return dataclasses.replace(demo, image=shot.rgb, depth=simulate_depth_sensor(shot.depth, rng),
-                               meta={**demo.meta, "image_renderer": renderer})
+    q = np.asarray(demo.states[0, :7], dtype=float) if renderer == "drake" else None
+    shot = render_with(renderer, demo.scene_obj(), rng=rng, robot_q=q)
+    meta = {k: v for k, v in demo.meta.items() if k != "image_robot_q"}
+    meta["image_renderer"] = renderer
+    if shot.robot_mask is not None:
+        meta["image_robot_q"] = [float(v) for v in q]
+    return dataclasses.replace(demo, image=shot.rgb, depth=simulate_depth_sensor(shot.depth, rng), meta=meta)
 
 
 def render_problem_new_scene(problem: str | Path, seed: int = 0):

@@ -13,7 +13,8 @@ uses what the interface returns.
    inliers;
 2. every pixel's height above that plane; foreground is what stands more than ``min_height`` above it,
    or what lies on it (|height| < ``flat_tol``) in a colour the table does not have (chroma distance in
-   CIE Lab from the table's robust colour model, for sheets such as paper that depth alone cannot see);
+   CIE Lab from the table's robust colour model, for sheets such as paper that depth alone cannot see,
+   and a chromaticity the table does not have, so a shadow on the table is not a sheet);
 3. the foreground split at height edges (a jump of more than ``edge_jump`` between neighbours), its
    connected components, the split pixels handed back to their neighbouring component;
 4. per component: its top faces — flat plateaus of the (median-filtered) height, each a compact region
@@ -22,6 +23,9 @@ uses what the interface returns.
    height (median) and footprint fitted on the plane at that height
    (:func:`~tbbf_planner.perception.planar.fit_footprint`, pixels weighted by the area they cover).
 
+With a robot self-filter (:class:`~tbbf_planner.perception.self_filter.FilteredView`) the arm's pixels
+are never foreground, and its margin counts as a higher surface next to the faces it hides.
+
 This backend needs depth: a view without it gets a named error (:func:`~tbbf_planner.perception.sensor.check_depth`).
 Steps 2 (colour foreground) and 4 (footprint on the plane at a given height) are what an RGB-only backend
 reuses, with the calibrated table plane and heights from elsewhere (the TCP height at a Grasp or Use).
@@ -29,6 +33,7 @@ reuses, with the calibrated table plane and heights from elsewhere (the TCP heig
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -121,6 +126,8 @@ class ClassicalBackend:
     min_height: float = 0.006
     flat_tol: float = 0.006
     chroma_tol: float = 14.0
+    #: the least distance in chromaticity (r, g over r + g + b) from the table's of a flat foreground pixel
+    chromaticity_tol: float = 0.03
     plane_tol: float = 0.005
     max_tilt_deg: float = 12.0
     ransac_iters: int = 150
@@ -132,8 +139,10 @@ class ClassicalBackend:
 
     def segment(self, view: View, *, file: str | None = None) -> Segmentation:
         """Segment ``view`` (module docstring). Raises :class:`ValidationError` for unusable images."""
+        from tbbf_planner.perception.self_filter import robot_mask_of
+
         view, plane, height = self.height_image(view, file=file)
-        fg, ab = self._foreground(view.rgb, height)
+        fg, ab = self._foreground(view.rgb, height, robot_mask_of(view))
         labels = self._components(fg, height)
         cands = []
         n_lab = int(labels.max())
@@ -157,10 +166,13 @@ class ClassicalBackend:
         cam = view.camera
         check_rgb(view.rgb, cam.width_px, cam.height_px, file=file)
         depth = check_depth(view.depth, cam.width_px, cam.height_px, file=file)
-        view = View(view.rgb, depth, cam, view.X_WB)
+        view = dataclasses.replace(view, depth=depth)  # (a FilteredView keeps its arm mask)
         p_W, valid = view.points_W()
         plane = self.fit_plane(p_W, valid, file=file)
-        return view, plane, np.where(valid, plane.height(p_W), np.nan).astype(np.float32)
+        height = np.where(valid, plane.height(p_W), np.nan).astype(np.float32)
+        from tbbf_planner.perception.self_filter import arm_as_occluder
+
+        return view, plane, arm_as_occluder(height, view)  # the arm's margin: as high as the arm next to it
 
     # ---------------------------------------------------------------------------------------------------
     def fit_plane(self, p_W: np.ndarray, valid: np.ndarray, *, file: str | None = None) -> TablePlane:
@@ -196,8 +208,10 @@ class ClassicalBackend:
         frac = float((np.abs(pts @ n + d) < self.plane_tol).mean())
         return TablePlane(tuple(float(v) for v in n), d, frac)
 
-    def _foreground(self, rgb: np.ndarray, height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The foreground mask and the image's Lab chroma (H, W, 2)."""
+    def _foreground(self, rgb: np.ndarray, height: np.ndarray,
+                    exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The foreground mask (never in ``exclude``: the robot self-filter's arm) and the image's Lab
+        chroma (H, W, 2)."""
         import cv2
 
         tall = height > self.min_height
@@ -210,6 +224,15 @@ class ClassicalBackend:
             dist = np.linalg.norm(ab - med, axis=-1)
             spread = float(np.median(np.linalg.norm(table_ab - med, axis=-1))) * 1.4826
             odd = flat & (dist > max(self.chroma_tol, 4.0 * spread))
+            # ... and in a chromaticity the table does not have (r, g, b over their sum: the same under
+            # any brightness of the same light, so a shadow on the table, which darkens it and shifts
+            # its Lab chroma, is no sheet)
+            blur = cv2.GaussianBlur(rgb, (0, 0), 1.2).astype(np.float32) + 1.0
+            rg = blur[..., :2] / blur.sum(axis=-1, keepdims=True)
+            table_rg = rg[::3, ::3][flat[::3, ::3]]
+            med_rg = np.median(table_rg, axis=0)
+            spread_rg = float(np.median(np.linalg.norm(table_rg - med_rg, axis=-1))) * 1.4826
+            odd &= np.linalg.norm(rg - med_rg, axis=-1) > max(self.chromaticity_tol, 4.0 * spread_rg)
             # a chroma blob must be a sizeable region: open it to drop the table's grain
             odd = cv2.morphologyEx(odd.astype(np.uint8), cv2.MORPH_OPEN, np.ones((5, 5), np.uint8)) > 0
         else:
@@ -217,7 +240,7 @@ class ClassicalBackend:
         fg = (tall | odd).astype(np.uint8)
         fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
         fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-        return fg > 0, ab
+        return (fg > 0) if exclude is None else (fg > 0) & ~exclude, ab
 
     def _components(self, fg: np.ndarray, height: np.ndarray) -> np.ndarray:
         """Connected components of ``fg`` after cutting it at height edges; cut pixels rejoin a neighbour."""

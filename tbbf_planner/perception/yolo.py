@@ -117,7 +117,7 @@ class YoloBackend:
         cl = self.classical
         view, plane, height = cl.height_image(view, file=file)
         masks, conf = self.instance_masks(view.rgb)
-        fg, ab = cl._foreground(view.rgb, height)
+        fg, ab = cl._foreground(view.rgb, height, getattr(view, "robot_mask", None))  # (robot self-filter)
         labels = self._labels(masks, conf, fg)
         if self.grow or self.classical_fill:
             comps = cl._components(fg, height)

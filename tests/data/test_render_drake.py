@@ -76,3 +76,30 @@ def test_torch_compiles_after_a_render():
             "print('ok')\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), (r.returncode, r.stderr[-2000:])
+
+
+def test_drake_pixels_are_centred_as_the_camera_model_says(shots):
+    """Drake puts a pixel's centre at (u + 0.5, v + 0.5), the project's camera model at (u, v): the
+    renderer shifts its principal point by half a pixel, so a top face's mask lies where the ray caster
+    (which casts through the model's pixel centres) has it, to well under a pixel (0.55 px off unshifted:
+    1.3 mm on the table)."""
+    scene, ray, drake = shots
+    for o in scene.objects:
+        a, b = ray.top_masks[o.name], drake.top_masks[o.name]
+        if o.spec.shape != "box" or a.sum() < 200:
+            continue
+        (va, ua), (vb, ub) = (np.nonzero(m) for m in (a, b))
+        assert abs(ua.mean() - ub.mean()) < 0.25 and abs(va.mean() - vb.mean()) < 0.25, o.name
+
+
+def test_the_default_renderer_is_drake_with_the_arm_in_the_demonstration_image():
+    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.data.render_drake import DEFAULT_RENDERER, RENDERERS
+
+    assert DEFAULT_RENDERER in RENDERERS
+    demo = generate_demonstration("paper_stamping", "sim", 71_901)
+    assert demo.meta["image_renderer"] == DEFAULT_RENDERER
+    if DEFAULT_RENDERER == "drake":  # the arm stands at the demonstration's first state
+        assert np.allclose(demo.meta["image_robot_q"], demo.states[0, :7])
+    else:
+        assert "image_robot_q" not in demo.meta
