@@ -8,6 +8,19 @@ obstacle is a volume to keep out of, so overlapping fits are merged into the sma
 both (``cv2.minAreaRect`` of their corners) as tall as the taller: the merged volume contains every
 fitted one, so no collision the separate fits would have caught is lost. Merging repeats until no two
 obstacles overlap by more than ``tolerance``.
+
+What an obstacle covers (:func:`covering_obstacles`): the candidate's top face is fitted for a task
+object's pose, but an obstacle must hold the whole object, and clutter is often wider below its top (toy
+blocks on a larger block, a pen holder's base) or slanted (a photo frame's leaning panel, whose top is a
+narrow strip). So an obstacle's footprint is the smaller (in area) of the minimum-area rectangle and the
+smallest circle around the depth points of the object's pixels that the view shows, grown by half a
+pixel's spacing, and its height is the highest of their heights after a 5x5 median filter, at least the
+top face's. Where every such point lies within :data:`TOP_EXPLAINS` of the top face's fit (a box, a
+can: a prism under its top face), the fit is kept: it is not grown by the depth noise's extremes. Its pixels: those of the candidate's mask (and the parts beside it that no candidate claims,
+:func:`unclaimed_parts`) joined to its top face without crossing a depth edge, either no higher than
+the top face or rising from it (:func:`_joined`); a mask may hold a neighbour's side shared out to the
+nearest face, which is neither. A part of the object that no pixel of the view shows (behind the object
+itself or a taller one: a mug's handle on its far side, a bottle's rim behind its cap) is not covered.
 """
 
 from __future__ import annotations
@@ -21,7 +34,8 @@ import numpy as np
 from tbbf_planner._footprint import Footprint, overlap_depth
 from tbbf_planner.perception.result import Obstacle
 
-__all__ = ["obstacle_corners", "merge_overlapping"]
+__all__ = ["DEPTH_JUMP", "ORPHAN_MIN_HEIGHT", "PART_ABOVE_TOP", "TOP_EXPLAINS", "covering_obstacle", "covering_obstacles",
+           "merge_overlapping", "obstacle_corners", "unclaimed_parts"]
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +56,169 @@ def obstacle_corners(fp: dict) -> np.ndarray:
     return local @ np.array([[c, s], [-s, c]]) + [x, y]
 
 
+#: m: mask points lower than this above the table are not the object's (a colour foreground's flat rim)
+_HULL_MIN_HEIGHT = 0.003
+#: m: a pixel higher than this above the table is an object's (the classical backend's foreground height)
+ORPHAN_MIN_HEIGHT = 0.006
+#: m: how far an unclaimed part may rise above the top face of the candidate it joins (depth noise)
+PART_ABOVE_TOP = 0.005
+#: m: an object whose seen points all lie within this of its top face's fit is a prism under that face,
+#: and keeps the fit: about 3 standard deviations of the sensor's depth noise across the table
+#: (:data:`~tbbf_planner.data.depth_sensor.SIGMA_1M` x z^2 at z of 1.1-1.2 m), which a hull of the raw
+#: points would add to the object's outline
+TOP_EXPLAINS = 0.005
+#: m: a depth jump between neighbouring pixels larger than this is an occlusion edge between two objects
+DEPTH_JUMP = 0.012
+
+
+def _box_fp(cx: float, cy: float, w: float, h: float, deg: float, extra: dict | None = None) -> dict:
+    """A box footprint dict from ``cv2.minAreaRect``'s ``(centre, (w, h), angle)`` (m, deg): length the
+    longer side, yaw along it, wrapped into (-pi, pi]."""
+    length, width, yaw = (w, h, math.radians(deg)) if w >= h else (h, w, math.radians(deg) + math.pi / 2)
+    yaw = math.atan2(math.sin(yaw), math.cos(yaw))
+    return {"x": float(cx), "y": float(cy), "yaw": yaw, "kind": "box", "length": float(length),
+            "width": float(width), "radius": 0.0, "area": float(length * width),
+            "elongation": float(length / max(width, 1e-9)), **(extra or {})}
+
+
+def covering_obstacle(seg, cand, extra: np.ndarray | None = None) -> Obstacle:
+    """The :class:`Obstacle` of candidate ``cand`` of the segmentation ``seg`` that covers what the view
+    shows of it (module docstring): footprint around the depth points of its mask that are its own (and
+    of ``extra``, a bool image of pixels that are the same object's), height the highest filtered height
+    there, at least its top face's. Its own: joined to its top face without crossing a depth edge, either
+    no higher than the top face or rising from it (:func:`_joined`). A view without depth (or a mask
+    without depth points) gives the top face's fit and height as they are."""
+    import cv2
+
+    fp = cand.footprint.to_dict()
+    view = seg.view
+    if view.depth is None:
+        return Obstacle(cand.index, fp, float(cand.height))
+    mask = cand.mask if extra is None else cand.mask | extra
+    height = np.where(mask & np.isfinite(seg.height), seg.height, -1.0).astype(np.float32)
+    h0, seen = float(cand.height), mask & np.isfinite(view.depth)
+    below = seen & (height > _HULL_MIN_HEIGHT) & (height <= h0 + PART_ABOVE_TOP)
+    above = seen & (height >= h0 - PART_ABOVE_TOP)  # a taller part rises from the top face, never from below it
+    own = _joined(view.depth, below, cand.top_mask) | _joined(view.depth, above, cand.top_mask)
+    vs, us = np.nonzero(own)
+    if len(us) < 3:
+        return Obstacle(cand.index, fp, float(cand.height))
+    z = view.depth[vs, us].astype(np.float64)
+    p = view.rays_W(np.stack([us, vs], axis=1).astype(np.float64)) * z[:, None] + view.X_WC[:3, 3]
+    xy = p[:, :2]
+    pad = 0.5 * float(z.max()) / min(view.camera.fx, view.camera.fy)  # the points are pixel centres
+    c0 = xy.mean(axis=0)
+    pts = ((xy - c0) * 1000.0).astype(np.float32)  # mm: float32 keeps precision
+    (rx, ry), (w, h), deg = cv2.minAreaRect(pts)
+    (ex, ey), r = cv2.minEnclosingCircle(pts)
+    w, h, r = w / 1000.0 + 2 * pad, h / 1000.0 + 2 * pad, r / 1000.0 + pad
+    if math.pi * r * r < w * h:
+        x, y = c0 + np.array([ex, ey]) / 1000.0
+        out = {"x": float(x), "y": float(y), "yaw": 0.0, "kind": "cylinder", "length": 2 * r, "width": 2 * r,
+               "radius": r, "area": math.pi * r * r, "elongation": 1.0}
+    else:
+        x, y = c0 + np.array([rx, ry]) / 1000.0
+        out = _box_fp(x, y, w, h, deg)
+    top = cv2.medianBlur(np.where(own, height, -1.0).astype(np.float32), 5)[own]
+    h = max(float(cand.height), float(top.max()))
+    beyond = float(_outside(xy, fp).max())
+    if beyond <= TOP_EXPLAINS:  # a prism under its top face: the face's fit, which the noise does not grow
+        return Obstacle(cand.index, {**fp, "top_height": float(cand.height), "beyond_top": beyond}, h)
+    return Obstacle(cand.index, {**out, "top_height": float(cand.height), "beyond_top": beyond}, h)
+
+
+def _outside(xy: np.ndarray, fp: dict) -> np.ndarray:
+    """m, how far each point of ``xy`` (n, 2) lies outside the footprint ``fp`` (0 inside)."""
+    d = xy - [float(fp["x"]), float(fp["y"])]
+    if fp.get("kind") == "cylinder":
+        return np.maximum(np.hypot(d[:, 0], d[:, 1]) - float(fp["radius"]), 0.0)
+    c, s = math.cos(float(fp["yaw"])), math.sin(float(fp["yaw"]))
+    u = np.abs(d @ [c, s]) - float(fp["length"]) / 2
+    v = np.abs(d @ [-s, c]) - float(fp["width"]) / 2
+    return np.hypot(np.maximum(u, 0.0), np.maximum(v, 0.0))
+
+
+def _joined(depth: np.ndarray, mask: np.ndarray, top: np.ndarray) -> np.ndarray:
+    """The pixels of ``mask`` joined to the top face ``top`` without crossing a depth edge (a jump of more
+    than :data:`DEPTH_JUMP` between neighbouring pixels: where a nearer object hides a farther one); an
+    edge pixel at the depth of a joined neighbour is joined too."""
+    import cv2
+
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return mask
+    y0, y1, x0, x1 = max(rows[0] - 1, 0), rows[-1] + 2, max(cols[0] - 1, 0), cols[-1] + 2
+    z = depth[y0:y1, x0:x1].astype(np.float64)
+    edge = np.zeros(z.shape, bool)
+    with np.errstate(invalid="ignore"):
+        jx, jy = np.abs(np.diff(z, axis=1)) > DEPTH_JUMP, np.abs(np.diff(z, axis=0)) > DEPTH_JUMP
+    edge[:, 1:] |= jx
+    edge[:, :-1] |= jx
+    edge[1:, :] |= jy
+    edge[:-1, :] |= jy
+    m = mask[y0:y1, x0:x1]
+    inner = m & ~edge
+    n, lab = cv2.connectedComponents(inner.astype(np.uint8), connectivity=8)
+    keep = np.unique(lab[inner & top[y0:y1, x0:x1]])
+    kept = np.isin(lab, keep[keep > 0])
+    k3 = np.ones((3, 3), np.uint8)  # an edge pixel next to a kept one at its depth is on the kept side
+    near_lo = cv2.erode(np.where(kept, z, 1e3).astype(np.float32), k3) - DEPTH_JUMP
+    near_hi = cv2.dilate(np.where(kept, z, -1e3).astype(np.float32), k3) + DEPTH_JUMP
+    with np.errstate(invalid="ignore"):
+        kept |= m & edge & (z >= near_lo) & (z <= near_hi)
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = kept
+    return out
+
+
+def unclaimed_parts(seg, min_height: float = ORPHAN_MIN_HEIGHT) -> tuple[np.ndarray, list[set[int]]]:
+    """The pixels that stand more than ``min_height`` above the table but belong to no candidate of
+    ``seg`` (a part too thin or too small for a top face of its own: a photo frame's base in front of
+    its panel), as ``(labels, touches)``: their connected components (``labels``, int (H, W), 0 none;
+    opened 3x3 first, so single noisy pixels go) and per component ``k`` (``touches[k - 1]``) the
+    indices of the candidates it touches (within 2 pixels) and could be part of: no part of an object
+    stands higher than its top face, so a component higher than a candidate's top by more than
+    :data:`PART_ABOVE_TOP` (the arm reaching into the view behind an object) is not that candidate's."""
+    import cv2
+
+    claimed = np.zeros(seg.height.shape, bool)
+    for c in seg.candidates:
+        claimed |= c.mask
+    loose = (np.nan_to_num(seg.height, nan=0.0) > min_height) & ~claimed
+    loose = cv2.morphologyEx(loose.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, labels = cv2.connectedComponents(loose, connectivity=8)
+    touches: list[set[int]] = [set() for _ in range(n - 1)]
+    if n > 1:
+        h = np.nan_to_num(seg.height, nan=-1.0).astype(np.float32)
+        tops = np.full(n, -np.inf)
+        np.maximum.at(tops, labels.ravel(), h.ravel())
+        tops = tops[1:]
+        kernel = np.ones((5, 5), np.uint8)
+        for c in seg.candidates:
+            near = cv2.dilate(c.mask.astype(np.uint8), kernel) > 0
+            for k in np.unique(labels[near]):
+                if k and tops[k - 1] <= c.height + PART_ABOVE_TOP:
+                    touches[k - 1].add(c.index)
+    return labels, touches
+
+
+def covering_obstacles(seg, used) -> list[Obstacle]:
+    """The :func:`covering_obstacle` of every candidate of ``seg`` whose index is not in ``used`` (the
+    task objects' candidates), in candidate order; each also covers the unclaimed parts
+    (:func:`unclaimed_parts`) that touch it and no task object's candidate."""
+    labels, touches = unclaimed_parts(seg) if seg.view.depth is not None else (None, [])
+    out = []
+    for c in seg.candidates:
+        if c.index in used:
+            continue
+        ks = [k + 1 for k, t in enumerate(touches) if c.index in t and not (t & set(used))]
+        extra = np.isin(labels, ks) if ks else None
+        if ks:
+            log.info("obstacle %d: %d unclaimed pixels beside it are its own", c.index, int(extra.sum()))
+        out.append(covering_obstacle(seg, c, extra))
+    return out
+
+
 def _footprint(ob: Obstacle) -> Footprint:
     fp = ob.footprint
     z = (0.0, float(ob.height) if np.isfinite(ob.height) else math.inf)
@@ -57,14 +234,9 @@ def _merged(a: Obstacle, b: Obstacle) -> Obstacle:
 
     pts = np.vstack([obstacle_corners(a.footprint), obstacle_corners(b.footprint)]).astype(np.float32)
     (cx, cy), (w, h), deg = cv2.minAreaRect(pts)
-    length, width, yaw = (w, h, math.radians(deg)) if w >= h else (h, w, math.radians(deg) + math.pi / 2)
-    yaw = math.atan2(math.sin(yaw), math.cos(yaw))
     heights = [v for v in (a.height, b.height) if np.isfinite(v)]
-    fp = {"x": float(cx), "y": float(cy), "yaw": yaw, "kind": "box", "length": float(length),
-          "width": float(width), "radius": 0.0, "area": float(length * width),
-          "elongation": float(length / max(width, 1e-9)),
-          "merged_from": sorted({*a.footprint.get("merged_from", [a.candidate]),
-                                 *b.footprint.get("merged_from", [b.candidate])})}
+    fp = _box_fp(cx, cy, w, h, deg, {"merged_from": sorted({*a.footprint.get("merged_from", [a.candidate]),
+                                                            *b.footprint.get("merged_from", [b.candidate])})})
     return Obstacle(min(a.candidate, b.candidate), fp, max(heights) if heights else math.nan)
 
 

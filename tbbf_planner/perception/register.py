@@ -51,6 +51,7 @@ import numpy as np
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.perception.match import Features, Match, features, match_views, topdown
+from tbbf_planner.perception.obstacles import covering_obstacles
 from tbbf_planner.perception.planar import View, ray_points, wrap_angle
 from tbbf_planner.perception.prompts import Prompt, grasped_tools, held_tool_prompts
 from tbbf_planner.perception.result import (ObjectRegistration, ObjectStatus, Obstacle, PerceivedPose, Registration,
@@ -603,8 +604,8 @@ def register_views(demo_view: View, new_view: View, prompts: list[Prompt], *, ba
             shared.setdefault(o.demo_candidate, []).append(o.name)
     notes += [f"{', '.join(names)}: the prompts of these objects select the same object of the demonstration"
               for names in shared.values() if len(names) > 1]
-    obstacles = [Obstacle(c.index, c.footprint.to_dict(), math.nan if rgb_only else c.height)
-                 for c in seg_n.candidates if c.index not in used]
+    obstacles = ([Obstacle(c.index, c.footprint.to_dict(), math.nan) for c in seg_n.candidates if c.index not in used]
+                 if rgb_only else covering_obstacles(seg_n, used))  # the whole object the view shows
     status = (RegistrationStatus.AMBIGUOUS if any(o.status == ObjectStatus.AMBIGUOUS for o in objects)
               else RegistrationStatus.OK if all(o.status == ObjectStatus.OK for o in objects)
               else RegistrationStatus.INCOMPLETE)
