@@ -261,10 +261,14 @@ class ForceConfig:
             seed 0 / seed 1, both strokes: 1: 88.8-90.3 / 84.8-89.6 %, 1.5: 89.7-89.9 / 86.7-92.8 %, 2:
             87.0-88.5 / 89.3-93.7 %); 3 destabilised the saw-on-beam contact of crossbeam cutting while the
             saw had the default 5-MPa modulus (0-150 N).
-        slide_min: ``friction_ff`` "measured" and ``force_gain`` act only in a planned contact whose
-            tangential force reaches this share of its normal force (a stroke that slides under friction);
-            a press (no planned friction, or a rolling pin's 0.05) keeps the planned wrench, without the
-            proportional force, which raised the stamp's press peaks by up to 5 N.
+        slide_min: ``friction_ff`` "measured", ``force_gain`` and ``hold_stroke`` act only in a planned
+            contact whose largest tangential force reaches this share of its largest normal force (a
+            stroke that slides under friction: a sponge's 0.45, a glued brick's 0.3); a press (no planned
+            friction, a rolling pin's 0.05, measured up to 0.18 with the hand's noise, or a spoon's drag
+            through sugar, 0.11-0.13 of its scoop force) keeps the planned wrench, without the
+            proportional force, which raised the stamp's press peaks by up to 5 N. At 0.1 a scoop was
+            regulated as a stroke: its set-point held at the height of the touch, at the fixed
+            admittance, it peaked at 2.0 N on a 3.15-N plan (spoon com 1407).
         lead_s: s, in a press (a planned contact that does not slide, ``slide_min``; a stroke keeps the
             plain integral beside its proportional force) the admittance integrates the force error
             predicted this far ahead, ``e + lead_s·ė`` with ``ė`` the planned force's rate less the
@@ -273,6 +277,18 @@ class ForceConfig:
             (0) the offset winds up while the force lags on a short press's ramp (the feed-forward
             ramping in, the arm following its set-point) and the force overshoots the plan's peak where
             the ramp flattens.
+        press_bandwidth: 1/s, in a press while the set-point is between ``soft_depth[0]`` and
+            ``soft_depth[1]`` m into the surface from where the contact was measured, the admittance is
+            raised to ``press_bandwidth / k`` where that exceeds ``admittance``, at most
+            ``press_gain_max`` times it, ``k`` the contact's stiffness as the loop sees it (the filtered
+            force per metre of set-point depth): the loop's bandwidth ``admittance·k`` rises towards
+            ``press_bandwidth`` on a soft content (a spoon in 0.2-MPa sugar, about 1 kN/m: 1.6-2/s at
+            the fixed admittance, too slow for a 0.85-s scoop, which peaked at 0.63-0.79 of its plan) and
+            is unchanged on a stiff surface (``k >= press_bandwidth / admittance``, 5 kN/m: the stamp on
+            paper; its ink pad, about 4 kN/m, is raised a little). 10/s is ``1 / lead_s``: the lead term then feeds the plan's force rate forward in
+            full. The depth's top and the cap bound the raise where the set-point sinks without the
+            force following (a held brick pressed on another: an uncapped raise failed its tracking).
+            None: the fixed admittance.
     """
 
     admittance: float = 0.002
@@ -291,11 +307,22 @@ class ForceConfig:
     along: str = "normal"
     friction_ff: str = "measured"
     force_gain: float = 1.5
-    slide_min: float = 0.1
+    slide_min: float = 0.2
     lead_s: float = 0.1
+    press_bandwidth: float | None = 10.0
+    soft_depth: tuple[float, float] = (0.001, 0.005)
+    press_gain_max: float = 3.0
 
     def __post_init__(self) -> None:
-        _require_positive(self, "force.", ("speed", "offset_max", "threshold", "filter_s", "period"))
+        _require_positive(self, "force.", ("speed", "offset_max", "threshold", "filter_s", "period", "press_gain_max"))
+        try:
+            lo_hi = tuple(float(x) for x in self.soft_depth)
+        except (TypeError, ValueError):
+            lo_hi = ()
+        if not (len(lo_hi) == 2 and 0.0 < lo_hi[0] < lo_hi[1] < math.inf):
+            raise ValidationError(f"{self.soft_depth!r}", field="force.soft_depth", expected="(lo, hi) m, 0 < lo < hi")
+        object.__setattr__(self, "soft_depth", lo_hi)
+        _require_positive_or_none(self, "force.", "press_bandwidth", "a bandwidth > 0 in 1/s, or None")
         _require_positive_or_none(self, "force.", "guard", "a force > 0 in N, or None")
         _require_positive_or_none(self, "force.", "ff_ramp", "a time > 0 in s, or None")
         _require_non_negative(self, "force.", ("admittance", "contact_min", "search", "force_gain", "slide_min",

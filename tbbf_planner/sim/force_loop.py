@@ -54,7 +54,8 @@ class ForceLoop(LeafSystem):
     (low-passed) contact force ``f`` of the environment on the hand and the held object, and integrates
     the error of its component along ``n``: ``ż = admittance (e + lead_s ė)`` (m/s, clamped to
     ``±speed``), ``e = F - n·f`` and, in a press (a contact that does not slide, ``slide_min``), ``ė`` its
-    rate (the plan's less the filtered force's; 0 in a stroke),
+    rate (the plan's less the filtered force's; 0 in a stroke; in a press on a soft contact the
+    admittance is raised to keep the loop's bandwidth at ``press_bandwidth``),
     ``z`` in ``[-offset_max, offset_max]``; with ``ForceConfig.along`` "normal" ``n`` is the surface
     normal (the world's z) and ``F = f_plan·n``, with "plan" ``n = f_plan / |f_plan|`` and
     ``F = |f_plan|``. Beside this integral action, ``force_gain`` ``k`` adds ``-J(q_plan)ᵀ [k (F - n·f) n; 0]``
@@ -237,9 +238,27 @@ class ForceLoop(LeafSystem):
                 err = mag - f_f
                 if cfg.lead_s > 0.0 and not slide:  # a press: the error predicted lead_s ahead
                     err += cfg.lead_s * ((mag - self._target(t - dt, n_new)) - (f_f - f_f_old)) / dt
-                step = float(np.clip(cfg.admittance * err * dt, -dz, dz))
+                adm = cfg.admittance if slide or latched == 0.0 else self._press_admittance(t, z, f_f, n_new, p0)
+                step = float(np.clip(adm * err * dt, -dz, dz))
                 z = float(np.clip(z + step, -cfg.offset_max, cfg.offset_max))
         return z, f_f, n_new, share, latched, p0, f_t
+
+    def _press_admittance(self, t: float, z: float, f_f: float, n: np.ndarray, p0: np.ndarray) -> float:
+        """m/(N·s), the admittance of a latched press: ``ForceConfig.admittance``, or, with
+        ``press_bandwidth`` ``ω``, ``ω / k`` where that is larger, ``k = f_f / d`` the contact's secant
+        stiffness as the loop sees it (the filtered force per metre the set-point has moved into the
+        surface along ``n`` since the latch at ``p0``), while ``d`` lies in ``soft_depth``, at most
+        ``press_gain_max`` times the admittance: the loop's bandwidth ``admittance·k`` rises towards ``ω``
+        on a soft contact (on a stiff one, where ``admittance·k`` exceeds ``ω``, the admittance is
+        unchanged)."""
+        cfg = self.cfg
+        if cfg.press_bandwidth is None or f_f <= 0.0:
+            return cfg.admittance
+        # the set-point is the plan, less the dropped motion down (hold_normal), less z along n
+        d = z - float(n @ (self._p_plan(t) - p0)) - self._dropped(t, p0, 1.0) * float(n[2])
+        if not cfg.soft_depth[0] <= d <= cfg.soft_depth[1]:
+            return cfg.admittance
+        return float(np.clip(cfg.press_bandwidth * d / f_f, cfg.admittance, cfg.press_gain_max * cfg.admittance))
 
     def _target(self, t: float, n: np.ndarray) -> float:
         """N, the planned force the loop regulates at ``t`` along ``n`` (``ForceConfig.along``)."""

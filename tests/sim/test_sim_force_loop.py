@@ -45,8 +45,9 @@ def _press(peak: float, rise: float, hold: float, fall: float = 0.6, t_on: float
                            wrench_W=W)
 
 
-def _run(cfg: ForceConfig, traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(t, planned force, contact force)`` (s, N, N) of the press under the loop ``cfg``."""
+def _run(cfg: ForceConfig, traj: TimedTrajectory, k_c: float = K_C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, planned force, contact force)`` (s, N, N) of the press under the loop ``cfg`` on a surface of
+    stiffness ``k_c`` N/m."""
     from tbbf_planner.sim.force_loop import ForceLoop
 
     loop = ForceLoop(traj, cfg, 0.004, 14)
@@ -54,7 +55,7 @@ def _run(cfg: ForceConfig, traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarra
     xd = loop.AllocateDiscreteVariables()
     c = 2.0 * ZETA * np.sqrt(K_ARM * MASS)
     depth, speed = -GAP, 0.0  # m, m/s: the hand's depth below the surface
-    loop._measured = lambda context: np.array([0.0, 0.0, K_C * max(depth, 0.0)])
+    loop._measured = lambda context: np.array([0.0, 0.0, k_c * max(depth, 0.0)])
     T, Fp, Fc = [], [], []
     t = 0.0
     while t < traj.t[-1]:
@@ -65,7 +66,7 @@ def _run(cfg: ForceConfig, traj: TimedTrajectory) -> tuple[np.ndarray, np.ndarra
         z, share = float(x[0]), float(x[5])
         f_plan = float(np.interp(t, traj.t, traj.wrench_W[:, 2]))
         for _ in range(int(round(loop.dt / H))):
-            f_c = K_C * max(depth, 0.0)
+            f_c = k_c * max(depth, 0.0)
             acc = (share * f_plan + K_ARM * (z - GAP - depth) - c * speed - f_c) / MASS
             speed += acc * H
             depth += speed * H
@@ -100,6 +101,66 @@ def test_the_integral_loop_alone_overshoots_the_press():
     more than 4 % over the plan."""
     _, Fp, Fc = _run(dataclasses.replace(ForceConfig(), lead_s=0.0), _press(12.0, 0.45, 1.0))
     assert Fc.max() > 1.04 * Fp.max(), Fc.max() / Fp.max()
+
+
+def test_a_press_into_a_soft_content_reaches_the_planned_force():
+    """A 3-N dip into a soft content (800 N/m: a spoon in sugar, 0.2 MPa, sinks about 4 mm), held 0.5 s:
+    with the loop's press bandwidth (capped at ``press_gain_max`` times the admittance) the force peaks
+    within 8 % under to 5 % over the plan; the fixed admittance alone
+    (``press_bandwidth`` None), whose bandwidth ``admittance·k`` is then 1.6/s, stays more than 15 %
+    short (the loop the spoon's scoops had)."""
+    traj = _press(3.0, 0.45, 0.5, fall=0.35)
+    _, Fp, Fc = _run(ForceConfig(), traj, k_c=800.0)
+    assert 0.92 <= Fc.max() / Fp.max() <= 1.05, Fc.max() / Fp.max()
+    _, Fp, Fc = _run(ForceConfig(press_bandwidth=None), traj, k_c=800.0)
+    assert Fc.max() < 0.85 * Fp.max(), Fc.max() / Fp.max()
+
+
+def test_the_press_admittance_rises_only_on_a_soft_contact():
+    """``ForceConfig.admittance`` outside ``soft_depth`` (the set-point's depth into the surface), and where
+    the contact's stiffness ``k`` (force per set-point depth) gives ``admittance·k >= press_bandwidth``
+    (12 N at 2 mm: 6 kN/m); ``press_bandwidth / k`` on a soft one (8 N at 4 mm: 2 kN/m), at most
+    ``press_gain_max`` times the admittance (1 N at 4 mm); the fixed admittance with ``press_bandwidth``
+    None."""
+    from tbbf_planner.sim.force_loop import ForceLoop
+
+    cfg = ForceConfig()
+    traj = _press(12.0, 0.45, 0.3)  # a plan that holds its posture: the set-point's depth is the offset z
+    loop = ForceLoop(traj, cfg, 0.004, 14)
+    p0, up = loop._p_plan(1.0), np.array([0.0, 0.0, 1.0])
+    assert loop._press_admittance(1.0, 0.0005, 3.0, up, p0) == cfg.admittance  # shallower than soft_depth
+    assert loop._press_admittance(1.0, 0.002, 12.0, up, p0) == cfg.admittance  # stiff
+    assert loop._press_admittance(1.0, 0.004, 8.0, up, p0) == pytest.approx(cfg.press_bandwidth * 0.004 / 8.0)
+    assert loop._press_admittance(1.0, 0.004, 1.0, up, p0) == pytest.approx(cfg.press_gain_max * cfg.admittance)
+    assert loop._press_admittance(1.0, 0.008, 3.0, up, p0) == cfg.admittance  # deeper than soft_depth's top
+    fixed = ForceLoop(traj, dataclasses.replace(cfg, press_bandwidth=None), 0.004, 14)
+    assert fixed._press_admittance(1.0, 0.004, 3.0, up, p0) == cfg.admittance
+
+
+def test_a_scoops_drag_and_a_rolling_pin_press_a_sponge_slides():
+    """The default ``slide_min`` (0.2) tells a stroke from a press by its planned tangential force: a
+    scoop dragged through sugar (0.11-0.13 of its normal force in the spoon's plans) and a rolling pin
+    (0.05 planned, up to 0.18 measured) press; a sponge (0.45) and a glued brick (0.3) slide."""
+    from tbbf_planner.sim.force_loop import _sliding
+
+    on = np.r_[np.zeros(5), np.ones(20), np.zeros(5)].astype(bool)
+    for mu, slides in ((0.05, False), (0.125, False), (0.18, False), (0.3, True), (0.45, True)):
+        F = np.zeros((on.size, 3))
+        F[on, 2] = 3.0 * np.sin(np.linspace(0.1, 3.0, 20))
+        F[on, 0] = mu * 3.0
+        assert _sliding(F, on, ForceConfig().slide_min)[on].all() == slides, mu
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [({"soft_depth": (0.005, 0.001)}, "force.soft_depth"),
+                                                ({"soft_depth": (0.001,)}, "force.soft_depth"),
+                                                ({"press_gain_max": 0.0}, "force.press_gain_max"),
+                                                ({"press_bandwidth": -1.0}, "force.press_bandwidth")])
+def test_a_bad_press_bandwidth_setting_is_a_named_error(kwargs, field):
+    from tbbf_planner.errors import ValidationError
+
+    with pytest.raises(ValidationError) as e:
+        ForceConfig(**kwargs)
+    assert e.value.field == field
 
 
 def test_a_negative_lead_is_a_named_error():
