@@ -129,7 +129,8 @@ def cmd_evaluate(args) -> int:
     config = EvaluationConfig(segments=args.segments, poses=args.poses, layouts=args.layouts,
                               simulate=not args.no_sim, cap_s=args.cap, cpu_cap_s=args.cpu_cap,
                               max_iter=args.max_iter, bindings=args.bindings, segmenter=args.segmenter,
-                              renderer=args.renderer, **({"geometry": args.geometry} if args.geometry else {}))
+                              **({"geometry": args.geometry} if args.geometry else {}),
+                              **({"renderer": args.renderer} if args.renderer else {}))
     methods = _methods(args.methods)
     trials = plan_trials(_tasks(args.tasks), args.scenarios, parse_seeds(args.seeds, args.trials))
     out = Path(args.output)
@@ -203,10 +204,9 @@ def register(sub) -> None:
                     help="with --poses registered: the task objects' shapes and demonstration poses fitted from "
                          "the images (perceived) or read from the demonstration's scene record (recorded); "
                          "default: the perception stage's")
-    ev.add_argument("--renderer", choices=("raycast", "drake"), default="raycast",
-                    help="with --poses registered: who renders the demonstration's and the new scene's images, the "
-                         "project's ray caster (what perception was developed on) or Drake's RenderEngineVtk (a "
-                         "renderer it never saw)")
+    ev.add_argument("--renderer", choices=("raycast", "drake"), default=None,
+                    help="who renders the demonstration's and the new scene's images: Drake's RenderEngineVtk with "
+                         "the arm in view (the default) or the project's ray caster (the second renderer)")
     ev.add_argument("--layouts", choices=("planner", "geometric"), default="geometric",
                     help="layouts the planner's reachability check accepts, or the arm's reach and non-overlap alone")
     ev.add_argument("--bindings", choices=("rule", "oracle"), default="rule",

@@ -58,7 +58,7 @@ import numpy as np
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.evaluation.segmenters import SEGMENTERS, segmenter_checkpoint
-from tbbf_planner.data.render_drake import RENDERERS
+from tbbf_planner.data.render_drake import DEFAULT_RENDERER, RENDERERS
 from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY, check_geometry
 
 __all__ = ["SEGMENT_MODES", "POSE_MODES", "LAYOUT_MODES", "STAGES", "EvaluationConfig", "Trial", "plan_trials",
@@ -106,7 +106,7 @@ class EvaluationConfig:
     bindings: str = "rule"
     segmenter: str = "mgsf"
     geometry: str = DEFAULT_GEOMETRY
-    renderer: str = "raycast"
+    renderer: str = DEFAULT_RENDERER
 
     def __post_init__(self) -> None:
         _check_method(self.method)
@@ -363,7 +363,7 @@ def run_trial(trial: Trial, config: EvaluationConfig, folder: str | Path, *, sim
 
 def _run_stages(trial: Trial, config: EvaluationConfig, folder: Path, row: dict, sim_wall_limit: bool):
     """Demonstration -> layout -> segments -> problem -> :func:`~tbbf_planner.pipeline.run_problem`."""
-    from tbbf_planner.data.generator import generate_demonstration
+    from tbbf_planner.data.generator import GeneratorConfig, generate_demonstration
     from tbbf_planner.evaluation.suite import new_layout_poses
     from tbbf_planner.io import write_json
     from tbbf_planner.pipeline import run_problem
@@ -373,7 +373,8 @@ def _run_stages(trial: Trial, config: EvaluationConfig, folder: Path, row: dict,
     write_json(folder / "trial.json", {**trial.to_dict(), "config": config.to_dict(),
                                        "lighting": dataclasses.asdict(trial.lighting())})
     _mark(folder, "demonstration")
-    demo = generate_demonstration(trial.task, trial.scenario, trial.demonstration_seed, index=0)
+    demo = generate_demonstration(trial.task, trial.scenario, trial.demonstration_seed, index=0,
+                                  config=GeneratorConfig(renderer=config.renderer))  # its image by the trial's renderer
     row["demo_duration_s"] = float(demo.duration)
     _mark(folder, "layout")
     poses = new_layout_poses(demo, trial.layout_seed_used, layouts=config.layouts)

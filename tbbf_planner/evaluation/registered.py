@@ -94,7 +94,7 @@ def registration_evidence(reg, true_scene, demo, geometry: str = "recorded") -> 
 
 
 def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: dict[str, Any], segments=None,
-                   geometry: str | None = None, renderer: str = "raycast"):
+                   geometry: str | None = None, renderer: str | None = None):
     """Render, register and compare one trial's new scene (module docstring): ``(demo, new_poses,
     true_scene, segments)`` for the problem builder and the pipeline. Fills the :data:`EVIDENCE_COLUMNS`
     of ``row`` (``reg_geometry``: where the task objects' shapes and demonstration poses came from).
@@ -103,9 +103,10 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     :func:`~tbbf_planner.perception.api.prompted_by`), bound to objects by the binding rule on the
     demonstration's scene as the planner sees it, before they prompt: ``"perceived"``, the objects the
     demonstration IMAGE shows (:func:`~tbbf_planner.perception.demo_scene.bind_on_demo_image`; the record only
-    names them), ``"recorded"``, its record. ``bindings.json`` (in ``folder``) keeps the decisions. ``renderer`` renders both images
-    (``"drake"``: the demonstration's image rendered again,
-    :func:`~tbbf_planner.perception.scene_image.rerender_demo_image`).
+    names them), ``"recorded"``, its record. ``bindings.json`` (in ``folder``) keeps the decisions. ``renderer`` renders
+    the new scene's image (None: :data:`~tbbf_planner.data.render_drake.DEFAULT_RENDERER`); a demonstration
+    image from another renderer is rendered again by it
+    (:func:`~tbbf_planner.perception.scene_image.rerender_demo_image`), so both images come from one renderer.
 
     Raises:
         ValidationError: the registration is ambiguous or incomplete (field ``registration``), or the
@@ -117,7 +118,10 @@ def register_trial(trial, demo, poses: dict[str, Any], folder: str | Path, row: 
     from tbbf_planner.perception.geometry import DEFAULT_GEOMETRY, check_geometry
     from tbbf_planner.perception.scene_image import render_new_scene, rerender_demo_image
 
+    from tbbf_planner.data.render_drake import DEFAULT_RENDERER
+
     geometry = check_geometry(DEFAULT_GEOMETRY if geometry is None else geometry)
+    renderer = DEFAULT_RENDERER if renderer is None else renderer
     folder = Path(folder)
     true = true_scene_of(demo, poses)
     rng = np.random.default_rng(np.random.SeedSequence([int(trial.lighting_seed), 0x1AC3]))
