@@ -154,6 +154,9 @@ def test_an_output_folder_keeps_its_modes(tmp_path):
     with pytest.raises(ValidationError) as exc:
         run_evaluation(trials, EvaluationConfig(segments="predict"), tmp_path, runner=_fake_runner([]))
     assert exc.value.field == "segments"
+    with pytest.raises(ValidationError) as exc:  # images from another renderer are other trials
+        run_evaluation(trials, EvaluationConfig(renderer="raycast"), tmp_path, runner=_fake_runner([]))
+    assert exc.value.field == "renderer"
     with pytest.raises(ValidationError) as exc:
         run_evaluation(trials, EvaluationConfig(), tmp_path, shard=(2, 2))
     assert exc.value.field == "--shard"

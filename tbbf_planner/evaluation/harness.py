@@ -245,7 +245,7 @@ def plan_trials(tasks: Sequence[str], scenarios: Sequence[str], seeds: Sequence[
 def _blank_row(trial: Trial, config: EvaluationConfig) -> dict[str, Any]:
     nan = float("nan")
     return {**trial.to_dict(), "method": config.method, "segments": config.segments, "poses": config.poses,
-            "layouts": config.layouts, "bindings": config.bindings,
+            "layouts": config.layouts, "bindings": config.bindings, "renderer": config.renderer,
             "success": False, "verdict": "", "failed_stage": "", "failure": "", "blocked": False, "blocked_by": "",
             "transfer": "skipped", "timing": "skipped", "simulation": "skipped", "failed_criteria": "",
             "limit_violations": "", "segment_frame_accuracy": nan,
@@ -574,9 +574,9 @@ def _check_config(out: Path, config: EvaluationConfig) -> None:
     if f.is_file():
         old = json.loads(f.read_text())
         defaults = {"method": "tbbf", "bindings": "rule", "segmenter": "mgsf",  # of folders written before these
-                    "geometry": "recorded"}
+                    "geometry": "recorded", "renderer": "raycast"}
         diff = [k for k in ("method", "segments", "poses", "layouts", "bindings", "simulate", "max_iter", "segmenter",
-                            "geometry")
+                            "geometry", "renderer")
                 if old.get(k, defaults.get(k)) != getattr(config, k)]
         if diff:
             ran = ", ".join(f"{k}={old.get(k)!r}" for k in diff)
