@@ -254,9 +254,13 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     A parallel-jaw grasp holds its object between the same two faces whatever its turn about the axis
     joining the fingers, and retargeting keeps the object's own motion
     (:func:`~tbbf_planner.transfer.retarget.rolled_grasps`): a hand leaning over a block's edge can lean
-    less, or more, away from the box beside it. Each grasped object in the order of use, its turns
-    :data:`GRASP_ROLLS` at each of its discrete symmetry turns, is scored like a symmetry turn; the first
-    object's best is kept before the next is tried, and the search stops once nothing blocks. A candidate
+    less, or more, away from the box beside it. Each grasped object, those whose own grasp is blocked
+    first (a clear grasp turned cannot free another's: the keyframes fix the hand to the object held) and
+    otherwise in the order of use, its turns :data:`GRASP_ROLLS` at each of its discrete symmetry turns, is
+    scored like a symmetry turn; the first object's best is kept before the next is tried, an object's
+    search stops at the first turn that frees its own grasp (for a grasp that was clear: that leaves nothing
+    blocked; the smallest turn, the grasp nearest the demonstration's), and the search stops once nothing
+    blocks. A candidate
     must leave the hand clear of the other objects and out of the table at its contact knots
     (:func:`_hand_table_shortfall`). An object's candidates are ranked by :func:`_roll_key`: first whether
     the hand is blocked where THAT grasp places it (so that a later object's blocked grasp does not hide
@@ -276,24 +280,30 @@ def roll_grasps(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPand
     bad0 = blocked > HAND_BLOCK_TOL or _contact_unreached(plan, ok)
     start = (plan, Q0, ok, blocked, score)
     best = start
-    for name in grasped:
+    # the objects whose own grasp is blocked first: turning a grasp that is clear cannot free another's
+    # (the keyframes fix the hand to the object held), so it is tried only if something still blocks after
+    own_bad = {n: _roll_key(problem, sp, n, *start)[0] for n in grasped}
+    for name in sorted(grasped, key=lambda n: not own_bad[n]):
         sym = yaw_symmetry(specs[name]) if name in specs else 0.0
         alts = [turns.get(name, 0.0)]
         if sym > 0.0 and abs(sym - math.pi) < 1e-9:  # a box: its half turn too
             alts.append(float((alts[0] + 2 * math.pi) % (2 * math.pi) - math.pi))
         choice = None
         key_best = _roll_key(problem, sp, name, *best)
-        for tr in alts:
-            for a in GRASP_ROLLS:
-                if budget is not None and not budget.take("candidate", candidate_work(plan.n)):
-                    break
-                t_, r_ = dict(turns, **{name: tr}), dict(rolls, **{name: a})
-                p = build_plan(problem, t_, rolls=r_)
-                sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
-                bl = max(bl, _hand_table_shortfall(problem, p, sp, Q))
-                key = _roll_key(problem, sp, name, p, Q, o, bl, sc)
-                if key < key_best:
-                    best, key_best, choice = (p, Q, o, bl, sc), key, (t_, r_)
+        # the smallest turn that frees this grasp (one that was clear: that frees everything) is kept, the
+        # grasp nearest the demonstration's; the larger ones are not scored
+        for tr, a in ((tr, a) for tr in alts for a in GRASP_ROLLS):
+            if choice is not None and not key_best[0] and (own_bad[name] or not key_best[1]):
+                break
+            if budget is not None and not budget.take("candidate", candidate_work(plan.n)):
+                break
+            t_, r_ = dict(turns, **{name: tr}), dict(rolls, **{name: a})
+            p = build_plan(problem, t_, rolls=r_)
+            sc, Q, o, bl = warm_start_score(p, kin, lim, margin, problem, sp)
+            bl = max(bl, _hand_table_shortfall(problem, p, sp, Q))
+            key = _roll_key(problem, sp, name, p, Q, o, bl, sc)
+            if key < key_best:
+                best, key_best, choice = (p, Q, o, bl, sc), key, (t_, r_)
         if choice is not None:
             turns, rolls = choice
         if not key_best[1]:
