@@ -51,7 +51,10 @@ DISTRACTOR_LIBRARY: tuple[ObjectSpec, ...] = (
     ), category="distractor"),
     ObjectSpec("photo_frame", "composite", (), 0.35, (0.4, 0.25, 0.15), "motorcycle_b", parts=(
         Part("box", (0.14, 0.03, 0.012), color=(0.45, 0.3, 0.2), texture="wood_dark"),
-        Part("box", (0.13, 0.008, 0.10), xyz=(0.0, 0.005, 0.008), rpy=(-0.35, 0.0, 0.0), color=(1.0, 1.0, 1.0),
+        # the picture leans back over the base: its foot set 5 mm to the front so that the frame's centre
+        # of mass lies 7 mm inside the base (at +5 mm it lay 0.08 mm inside the edge and the frame fell over
+        # by itself in the simulation; tests/sim/test_sim_physics.py)
+        Part("box", (0.13, 0.008, 0.10), xyz=(0.0, -0.005, 0.008), rpy=(-0.35, 0.0, 0.0), color=(1.0, 1.0, 1.0),
              texture="motorcycle_b"),
     ), category="distractor"),
     ObjectSpec("toy_blocks", "composite", (), 0.25, (0.9, 0.5, 0.2), "hubble_b", parts=(

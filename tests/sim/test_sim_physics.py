@@ -140,3 +140,31 @@ def test_a_grasp_across_a_turned_block_fails_and_leaves_it():
     assert not r.criterion("final_position[block]").passed
     start = np.asarray(turned.object("block").X_WO)[:3, 3]
     assert np.linalg.norm(r.log.object_poses["block"][-1][:2, 3] - start[:2]) < 0.01
+
+
+@pytest.mark.slow
+def test_every_distractor_stands_by_itself():
+    # each clutter object of the library alone on the table, apart from the others, nothing asleep and
+    # nothing touching it: it stays where it was put. A leaning photo frame whose centre of mass lay 0.08 mm
+    # inside its base's edge had tipped over 0.09 s after the sleep weld let it go, failing `undisturbed`
+    # in two end-to-end trials with the arm 48 mm away (e2e seeds 1411)
+    import dataclasses
+
+    from tbbf_planner.data.distractors import DISTRACTOR_LIBRARY
+    from tbbf_planner.data.layouts import sample_layout
+    from tbbf_planner.data.tasks import TASKS, task_objects
+    from tbbf_planner.scene import SceneObject
+    from tbbf_planner.sim import SimConfig, SimStatus, simulate
+
+    base = sample_layout(task_objects(TASKS["paper_stamping"]), "sim", np.random.default_rng(0))
+    spots = [(x, y) for y in (-0.4, -0.2, 0.0, 0.2, 0.4) for x in (0.3, 0.5, 0.7)]
+    assert len(DISTRACTOR_LIBRARY) <= len(spots)
+    objects = tuple(SceneObject(spec, x, y, 0.0) for spec, (x, y) in zip(DISTRACTOR_LIBRARY, spots))
+    scene = dataclasses.replace(base, objects=objects)
+    r = simulate(scene, _hold(1.0), config=SimConfig(settle_time=0.5, sleep_margin=None))
+    assert r.status is SimStatus.SUCCESS, r.diagnosis
+    for name, poses in r.log.object_poses.items():
+        moved = float(np.linalg.norm(poses[:, :3, 3] - poses[0, :3, 3], axis=1).max())
+        R = np.einsum("ji,kjl->kil", poses[0, :3, :3], poses[:, :3, :3])
+        turned = float(np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1))).max())
+        assert moved < 1e-3 and turned < 1.0, (name, moved, turned)
