@@ -19,7 +19,12 @@ top face's. Where every such point lies within :data:`TOP_EXPLAINS` of the top f
 can: a prism under its top face), the fit is kept: it is not grown by the depth noise's extremes. Its pixels: those of the candidate's mask (and the parts beside it that no candidate claims,
 :func:`unclaimed_parts`) joined to its top face without crossing a depth edge, either no higher than
 the top face or rising from it (:func:`_joined`); a mask may hold a neighbour's side shared out to the
-nearest face, which is neither. A part of the object that no pixel of the view shows (behind the object
+nearest face, which is neither. A taller part of the object that no candidate's mask holds (a bottle's cap
+where the robot self-filter, which draws the arm alone, masks the cap seen in front of the arm's base;
+a part too small for a face of its own, which :func:`unclaimed_parts` gives no candidate for being
+higher than its top) raises the height, not the footprint, where its points lie over the footprint and
+join the top face without a depth edge (:func:`_rising_part`): a taller neighbour standing behind stands
+over its own footprint. A part of the object that no pixel of the view shows (behind the object
 itself or a taller one: a mug's handle on its far side, a bottle's rim behind its cap) is not covered.
 """
 
@@ -86,7 +91,8 @@ def covering_obstacle(seg, cand, extra: np.ndarray | None = None) -> Obstacle:
     shows of it (module docstring): footprint around the depth points of its mask that are its own (and
     of ``extra``, a bool image of pixels that are the same object's), height the highest filtered height
     there, at least its top face's. Its own: joined to its top face without crossing a depth edge, either
-    no higher than the top face or rising from it (:func:`_joined`). A view without depth (or a mask
+    no higher than the top face or rising from it (:func:`_joined`); the height also counts a taller part
+    that no candidate holds, over the footprint (:func:`_rising_part`). A view without depth (or a mask
     without depth points) gives the top face's fit and height as they are."""
     import cv2
 
@@ -119,12 +125,48 @@ def covering_obstacle(seg, cand, extra: np.ndarray | None = None) -> Obstacle:
     else:
         x, y = c0 + np.array([rx, ry]) / 1000.0
         out = _box_fp(x, y, w, h, deg)
-    top = cv2.medianBlur(np.where(own, height, -1.0).astype(np.float32), 5)[own]
-    h = max(float(cand.height), float(top.max()))
     beyond = float(_outside(xy, fp).max())
-    if beyond <= TOP_EXPLAINS:  # a prism under its top face: the face's fit, which the noise does not grow
-        return Obstacle(cand.index, {**fp, "top_height": float(cand.height), "beyond_top": beyond}, h)
-    return Obstacle(cand.index, {**out, "top_height": float(cand.height), "beyond_top": beyond}, h)
+    fit = fp if beyond <= TOP_EXPLAINS else out  # a prism under its top face: the face's fit, not grown by noise
+    rising = _rising_part(seg, cand, above, fit, pad)
+    if rising is not None:  # a taller part no candidate holds, over the footprint: the height, not the footprint
+        height = np.where(rising[0], rising[1], height).astype(np.float32)
+    tall = own if rising is None else own | rising[0]
+    top = cv2.medianBlur(np.where(tall, height, -1.0).astype(np.float32), 5)[tall]
+    h = max(float(cand.height), float(top.max()))
+    return Obstacle(cand.index, {**fit, "top_height": float(cand.height), "beyond_top": beyond}, h)
+
+
+def _rising_part(seg, cand, above: np.ndarray, fit: dict, pad: float):
+    """``(pixels, heights)`` of the part of ``cand``'s object higher than its top face that no candidate's
+    mask holds (module docstring), or None: pixels no candidate claims that stand more than
+    :data:`PART_ABOVE_TOP` above the top face by their MEASURED depth (the arm's margin in ``seg.height``
+    is raised to the arm's height), joined to the top face through ``above`` without crossing a depth edge,
+    whose points lie over the footprint ``fit`` (within ``pad``). A taller neighbour behind the object
+    stands over its own footprint, not over this one; an arm reaching over the object is a depth edge away."""
+    view = seg.view
+    claimed = np.zeros(cand.mask.shape, bool)
+    for c in seg.candidates:
+        claimed |= c.mask
+    h_min = float(cand.height) + PART_ABOVE_TOP  # (``seg.height`` is never below the measured height)
+    loose = ~claimed & np.isfinite(view.depth) & (np.nan_to_num(seg.height, nan=-1.0) > h_min)
+    if not loose.any():
+        return None
+    vs, us = np.nonzero(_joined(view.depth, above | loose, cand.top_mask) & loose)
+    if len(us) == 0:
+        return None
+    z = view.depth[vs, us].astype(np.float64)
+    p = view.rays_W(np.stack([us, vs], axis=1).astype(np.float64)) * z[:, None] + view.X_WC[:3, 3]
+    raw = seg.plane.height(p)
+    sel = raw > h_min
+    sel[sel] = _outside(p[sel, :2], fit) <= pad
+    if not sel.any():
+        return None
+    over, heights = np.zeros(cand.mask.shape, bool), np.zeros(cand.mask.shape, np.float32)
+    over[vs[sel], us[sel]] = True
+    heights[vs[sel], us[sel]] = raw[sel]
+    log.info("obstacle %d: %d pixels of a taller part over its footprint, up to %.3f m", cand.index,
+             int(sel.sum()), float(raw[sel].max()))
+    return over, heights
 
 
 def _outside(xy: np.ndarray, fp: dict) -> np.ndarray:

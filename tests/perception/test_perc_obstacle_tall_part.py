@@ -1,0 +1,56 @@
+"""A perceived obstacle is as tall as the highest part of its object the view shows: a water bottle's cap,
+which Drake's image shows in front of the arm's base, where the robot self-filter (the arm drawn alone,
+nothing in front of it) masks it out of every candidate, is still counted
+(perception/obstacles.covering_obstacle). About 3 s (one render)."""
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pydrake")
+
+#: (x, y, yaw): where the cap is seen in front of the arm's base (paper_stamping com seed 1413's bottle)
+BOTTLE = (0.3272, 0.0131, 0.0)
+
+
+@pytest.fixture(scope="module")
+def bottle_case():
+    from tbbf_planner.data.depth_sensor import simulate_depth_sensor
+    from tbbf_planner.data.distractors import DISTRACTOR_LIBRARY
+    from tbbf_planner.data.render_drake import render_drake
+    from tbbf_planner.errors import ModelError
+    from tbbf_planner.perception.planar import View
+    from tbbf_planner.perception.self_filter import self_filtered
+    from tbbf_planner.robot.kinematics import PandaKinematics
+    from tbbf_planner.scene import Scene, SceneObject
+
+    spec = next(s for s in DISTRACTOR_LIBRARY if s.name == "water_bottle")
+    scene = Scene(objects=(SceneObject(spec, *BOTTLE),))
+    q = PandaKinematics().q_nominal
+    try:
+        shot = render_drake(scene, rng=np.random.default_rng(3), robot_q=q)
+    except ModelError as exc:  # no EGL here
+        pytest.skip(str(exc))
+    view = View(shot.rgb, simulate_depth_sensor(shot.depth, np.random.default_rng(4)), scene.camera, scene.X_WB)
+    return scene, spec, shot, self_filtered(view, q)
+
+
+def test_the_cap_the_arms_mask_covers_is_in_the_bottles_obstacle(bottle_case):
+    from tbbf_planner.perception.obstacles import covering_obstacles, merge_overlapping
+    from tbbf_planner.perception.self_filter import robot_mask_of
+    from tbbf_planner.perception.segment import ClassicalBackend
+    from tbbf_planner.scene import LAYOUT_TOLERANCE
+
+    scene, spec, shot, view = bottle_case
+    assert (shot.masks["water_bottle"] & robot_mask_of(view)).sum() > 100  # the case: the cap under the mask
+    seg = ClassicalBackend().segment(view)
+    obs = merge_overlapping(covering_obstacles(seg, set()), LAYOUT_TOLERANCE)
+    mine = [o for o in obs if math.hypot(o.footprint["x"] - BOTTLE[0], o.footprint["y"] - BOTTLE[1]) < 0.04]
+    assert len(mine) == 1, [(o.footprint["x"], o.footprint["y"]) for o in obs]
+    true_h = spec.height  # the cap's top: 0.235 m
+    assert abs(true_h - 0.235) < 1e-9
+    assert true_h - 0.004 <= mine[0].height <= true_h + 0.005, (mine[0].height, true_h)
+    # the footprint stays the body's (the cap stands inside it): no wider than the bottle's disc
+    fp = mine[0].footprint
+    assert max(fp["length"], fp["width"]) <= 2 * 0.034 + 0.006, fp
