@@ -8,8 +8,14 @@ in the object frame O):
 * contact: the line through the pad centres must pass through the object (both pads then meet it),
   and the object's width along the line must fit the hand's stroke (``max_opening``);
 * tilt: where each pad meets the object, the surface normal must lie within the friction cone of the
-  closing line, ``atan(pad_friction)``: a parallel-jaw grip on faces tilted beyond it (or a cylinder
-  gripped off its axis by more than ``r sin(atan mu)``) is squeezed out of the fingers.
+  closing line, ``atan(pad_friction)``: a parallel-jaw grip on faces tilted beyond it is squeezed out of
+  the fingers. The pads are flat (the Franka Hand's fingertip pads, ``pad_width`` x ``pad_height``), so
+  each meets the object first where the object comes nearest it: of a 5 x 5 grid of lines over the pad
+  rectangle, the line entering the object first for one pad and leaving it last for the other, and the
+  normal there is the contact's. A cylinder gripped off its axis holds while the pad still reaches within
+  ``r sin(atan mu)`` of the axis; a block gripped 1 mm inside its end face, its side faces turned 5 deg,
+  holds on those side faces though the centre line leaves through the end face at 85 deg (that one line
+  had refused a demonstrated foam-block grasp: foam sim 1412).
 
 Reported per grasp (:class:`GraspCheck`): the offset of the object's centre from the closing line
 across the pad,
@@ -35,7 +41,8 @@ class GraspCheck:
         held: whether the grasp holds. reason: why not ("" when held): "contact", "width" or "tilt".
         offset: m, distance of the object's hull centre from the closing line across the pad (along
             the TCP frame's x; along its z is the grasp's height).
-        tilt_deg: deg, the larger angle between a contact normal and the closing line (nan without contact).
+        tilt_deg: deg, the larger over the two pads of the angle between the contact normal where the pad
+            meets the object first and the closing line (nan without contact).
         tilt_max_deg: deg, the friction cone's half angle it is checked against.
         miss: m, how far the closing line passes outside the object's hull box (0 when it meets it).
         width: m, the object's width along the closing line (nan without contact).
@@ -148,12 +155,13 @@ def check_grasp(spec, X_OE: np.ndarray, *, pad_width: float, pad_height: float, 
     c = 0.5 * (lo + hi)
     offset = abs(float((c - p) @ R[:, 0]))
     tilt_max = math.degrees(math.atan(pad_friction))
-    hits = 0
+    lines = []
     for u in np.linspace(-0.5, 0.5, 5):
         for v in np.linspace(-0.5, 0.5, 5):
-            if _cast(spec, p + u * pad_width * R[:, 0] + v * pad_height * R[:, 2], d) is not None:
-                hits += 1
-    coverage = hits / 25.0
+            h = _cast(spec, p + u * pad_width * R[:, 0] + v * pad_height * R[:, 2], d)
+            if h is not None:
+                lines.append(h)
+    coverage = len(lines) / 25.0
     hit = _cast(spec, p, d)
     if hit is None:
         box = _slab(p, d, lo, hi)
@@ -161,13 +169,20 @@ def check_grasp(spec, X_OE: np.ndarray, *, pad_width: float, pad_height: float, 
         return GraspCheck(False, "contact", offset, math.nan, tilt_max, miss, math.nan, coverage)
     s_in, s_out, n_in, n_out = hit
     width = float(s_out - s_in)
-    tilt = max(math.degrees(math.acos(float(np.clip(-n_in @ d, -1.0, 1.0)))),
-               math.degrees(math.acos(float(np.clip(n_out @ d, -1.0, 1.0)))))
+    # each flat pad touches first where the object comes nearest it: the line entering first, leaving last
+    first = min(lines, key=lambda h: (round(h[0], 9), _tilt(-h[2], d)))
+    last = max(lines, key=lambda h: (round(h[1], 9), -_tilt(h[3], d)))
+    tilt = max(_tilt(-first[2], d), _tilt(last[3], d))
     if width > max_opening:
         return GraspCheck(False, "width", offset, tilt, tilt_max, 0.0, width, coverage)
     if tilt > tilt_max:
         return GraspCheck(False, "tilt", offset, tilt, tilt_max, 0.0, width, coverage)
     return GraspCheck(True, "", offset, tilt, tilt_max, 0.0, width, coverage)
+
+
+def _tilt(n: np.ndarray, d: np.ndarray) -> float:
+    """deg, the angle between the contact normal ``n`` (turned to face along the closing line) and ``d``."""
+    return math.degrees(math.acos(float(np.clip(n @ d, -1.0, 1.0))))
 
 
 def _miss(p: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:

@@ -32,10 +32,13 @@ def test_grasp_check_contact_width_and_friction_cone():
     assert check_grasp(box, _X_OE(yaw_deg=20.0), **PAD).held  # faces 20 deg off: inside atan(0.5)
     tilt = check_grasp(box, _X_OE(yaw_deg=30.0), **PAD)
     assert not tilt.held and tilt.reason == "tilt" and tilt.tilt_deg == pytest.approx(30.0)
-    # a cylinder gripped off its axis: contact normals asin(d / r) off the closing line
-    assert check_grasp(cyl, _X_OE(x=0.010), **PAD).held  # 23.6 deg
-    off = check_grasp(cyl, _X_OE(x=0.015), **PAD)
-    assert not off.held and off.reason == "tilt" and off.tilt_deg == pytest.approx(math.degrees(math.asin(0.6)))
+    # a cylinder gripped off its axis: a flat pad 18 mm wide meets it first on its line nearest the axis,
+    # whose normal is asin(d / r) off the closing line (d that line's distance from the axis)
+    assert check_grasp(cyl, _X_OE(x=0.010), **PAD).held  # the pad spans the axis (1 mm from it): 2.3 deg
+    edge = check_grasp(cyl, _X_OE(x=0.015), **PAD)  # the pad's edge 6 mm from the axis
+    assert edge.held and edge.tilt_deg == pytest.approx(math.degrees(math.asin(0.006 / 0.025)))
+    off = check_grasp(cyl, _X_OE(x=0.022), **PAD)  # the pad's edge 13 mm from the axis: beyond r sin(atan mu)
+    assert not off.held and off.reason == "tilt" and off.tilt_deg == pytest.approx(math.degrees(math.asin(0.52)))
     wide = ObjectSpec("w", "box", (0.05, 0.10, 0.05), 0.2)
     assert check_grasp(wide, _X_OE(z=0.03), **PAD).reason == "width"
     assert check_grasp(box, _X_OE(z=0.12), **PAD).reason == "contact"  # closing above the object
@@ -168,3 +171,28 @@ def test_every_distractor_stands_by_itself():
         R = np.einsum("ji,kjl->kil", poses[0, :3, :3], poses[:, :3, :3])
         turned = float(np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1))).max())
         assert moved < 1e-3 and turned < 1.0, (name, moved, turned)
+
+
+def test_a_grasp_near_a_blocks_end_holds_on_its_side_faces():
+    # foam sim 1412's second block, as demonstrated: the closing line 0.6 mm inside the end face of a 90-mm
+    # block, turned 4.7 deg from its width axis: the pads press the side faces (4.7 deg off the closing
+    # line), though the centre line leaves through the end face (85 deg), which alone had refused the weld
+    spec = ObjectSpec("block", "box", (0.09, 0.07, 0.06), 0.1)
+    X = _X_OE(z=0.03, yaw_deg=4.7)  # closing along O's y (the 70-mm width), turned 4.7 deg
+    X[:3, 3] = [0.0444, 0.0, 0.03]
+    assert _centre_tilt(spec, X) > 80.0  # the case: the centre line's exit is the end face
+    g = check_grasp(spec, X, **PAD)
+    assert g.held and g.tilt_deg == pytest.approx(4.7, abs=0.01), g
+    # side faces turned beyond the friction cone still slip
+    X30 = _X_OE(z=0.03, yaw_deg=28.0)  # 79 mm across, inside the stroke
+    g30 = check_grasp(spec, X30, **PAD)
+    assert not g30.held and g30.reason == "tilt", g30
+
+
+def _centre_tilt(spec, X_OE):
+    """deg, the tilt where the closing line through the TCP leaves the object (the old check's)."""
+    from tbbf_planner.sim.grasp_check import _cast
+
+    d = X_OE[:3, 1]
+    h = _cast(spec, X_OE[:3, 3], d)
+    return math.degrees(math.acos(float(np.clip(h[3] @ d, -1.0, 1.0))))
