@@ -146,7 +146,12 @@ class GeneratorConfig:
     renderer: str | None = None
     max_speed_fraction: float = 0.8
     posture_gain: float = 0.05
-    max_layout_tries: int = 20
+    #: layouts drawn before a demonstration is given up (each a fresh draw from the same stream, so a
+    #: demonstration found within fewer is the same whatever this is). Foam-block flipping among clutter
+    #: fails the performer's inverse kinematics on most layouts: measured over seeds 5000-5011, a median of
+    #: 4 failed layouts and at most 23 (2 of 12 past the former 20, which failed those trials at their
+    #: demonstration); every other novel task at most 8
+    max_layout_tries: int = 100
     #: (lo, hi) kg: the mass of each object the script grasps is drawn log-uniformly from this range per
     #: demonstration (from its own random stream, so layout, timing and motion do not change with it);
     #: None keeps the nominal masses of the task library.
