@@ -337,20 +337,23 @@ def _new_pose(d: Candidate, c: Candidate, m: Match | None) -> tuple[PerceivedPos
 def _unhidden(d: Candidate, c: Candidate, seg: Segmentation, hidden_d: float, pose: PerceivedPose, checks: dict,
               cfg: RegisterConfig) -> PerceivedPose:
     """``pose`` of a candidate whose top face the new view shows only in part: ``checks["hidden"]`` records
-    the hidden share of its outline; an object whose top the demonstration showed whole is placed as the
-    demonstration's face fitted to the rim that is seen (``checks["centre_from"] = "rim"``), not at the
-    centroid of what is seen (which lies off the centre, away from the hidden part): a cylinder as the disc
-    of its radius (:func:`~tbbf_planner.perception.occlusion.rim_centre`), a box as the rectangle of its
-    sides holding the seen face (:func:`~tbbf_planner.perception.occlusion.rect_pose`; its yaw on the
-    half-turn nearest the SIFT one, else the pose's)."""
+    the hidden share of its outline; it is placed as the demonstration's face fitted to the rim that is seen
+    (``checks["centre_from"] = "rim"``), not at the centroid of what is seen (which lies off the centre,
+    away from the hidden part): a cylinder as the disc of its radius
+    (:func:`~tbbf_planner.perception.occlusion.rim_centre`, which refuses a rim the disc does not fit), also
+    where the demonstration showed its top only in part (its radius fitted there holds: a mug 41 % hidden
+    behind a bottle was placed 13.9 mm off at its centroid, 1.8 mm off by its rim; spoon com 1414); a box,
+    where the demonstration showed its top whole, as the rectangle of its sides holding the seen face
+    (:func:`~tbbf_planner.perception.occlusion.rect_pose`; its yaw on the half-turn nearest the SIFT one,
+    else the pose's)."""
     from tbbf_planner.perception.occlusion import rect_pose, rim_centre
 
     hidden = seg.hidden_fraction(c)
     if hidden < cfg.hidden_from:
         return pose
     checks["hidden"] = hidden
-    if hidden_d >= cfg.hidden_from:
-        return pose
+    if hidden_d >= cfg.hidden_from and d.footprint.kind != "cylinder":
+        return pose  # a box's fit needs the demonstration face's whole sides; a disc's radius needs no more
     if d.footprint.kind == "box":
         fd = d.footprint
         fit = rect_pose(seg, c, fd.length, fd.width, pose.footprint["yaw"])
