@@ -21,6 +21,7 @@ default :data:`~tbbf_planner.perception.geometry.DEFAULT_GEOMETRY`).
 from __future__ import annotations
 
 import logging
+import math
 import os
 from pathlib import Path
 
@@ -189,11 +190,32 @@ def check_registration(reg: Registration, file: str | Path | None = None) -> Reg
 
 def obstacle_spec(obstacle, name: str):
     """The :class:`~tbbf_planner.scene.ObjectSpec` of a perceived obstacle: a box of the fitted rectangle's
-    sides or a cylinder of the fitted disc's radius, as tall as its perceived top face."""
-    from tbbf_planner.scene import ObjectSpec
+    sides or a cylinder of the fitted disc's radius, as tall as its perceived top face; an obstacle of
+    several prisms (:attr:`~tbbf_planner.perception.result.Obstacle.parts`) is a composite of them, each
+    from the table up, posed in the frame of its whole footprint (``x``, ``y``, ``yaw``), where the
+    planner keeps clear of each part (:func:`~tbbf_planner.transfer.retarget.object_prisms`)."""
+    from tbbf_planner.scene import ObjectSpec, Part
 
     fp = obstacle.footprint
-    h = max(float(obstacle.height), MIN_OBSTACLE_HEIGHT)
+    prisms = obstacle.prisms()
+    if len(prisms) < 2:
+        return _prism_spec(ObjectSpec, name, fp, obstacle.height)
+    c, s = math.cos(float(fp["yaw"])), math.sin(float(fp["yaw"]))
+    parts = []
+    for pf, ph in prisms:
+        dx, dy = float(pf["x"]) - float(fp["x"]), float(pf["y"]) - float(fp["y"])
+        xyz = (c * dx + s * dy, -s * dx + c * dy, 0.0)
+        h = max(float(ph), MIN_OBSTACLE_HEIGHT)
+        if pf.get("kind") == "cylinder":
+            parts.append(Part("cylinder", (float(pf["radius"]), h), xyz=xyz))
+        else:
+            parts.append(Part("box", (float(pf["length"]), float(pf["width"]), h), xyz=xyz,
+                              rpy=(0.0, 0.0, float(pf["yaw"]) - float(fp["yaw"]))))
+    return ObjectSpec(name, "composite", (), OBSTACLE_MASS, parts=tuple(parts), category="obstacle")
+
+
+def _prism_spec(ObjectSpec, name: str, fp: dict, height: float):
+    h = max(float(height), MIN_OBSTACLE_HEIGHT)
     if fp.get("kind") == "cylinder":
         return ObjectSpec(name, "cylinder", (float(fp["radius"]), h), OBSTACLE_MASS, category="obstacle")
     return ObjectSpec(name, "box", (float(fp["length"]), float(fp["width"]), h), OBSTACLE_MASS, category="obstacle")

@@ -4,10 +4,13 @@ The registration fits each candidate of the new image that no prompt names with 
 (:class:`~tbbf_planner.perception.result.Obstacle`). One object can give several candidates (a bottle's
 body and its cap of another colour; two objects that touch), and their fits then overlap on the table,
 which a problem's layout check refuses (two solid objects cannot share the table). For the planner an
-obstacle is a volume to keep out of, so overlapping fits are merged into the smallest rectangle around
-both (``cv2.minAreaRect`` of their corners) as tall as the taller: the merged volume contains every
-fitted one, so no collision the separate fits would have caught is lost. Merging repeats until no two
-obstacles overlap by more than ``tolerance``.
+obstacle is a volume to keep out of, so overlapping fits are merged into one obstacle whose footprint is
+the smallest rectangle around both (``cv2.minAreaRect`` of their corners), as tall as the taller, and
+whose parts (:attr:`~tbbf_planner.perception.result.Obstacle.parts`) are the fits' own prisms (those
+inside another dropped): the planner keeps clear of the parts, so a pen holder seen as its tray and its
+two pens is a 3-cm tray with two pens on it, not a block of the tray's footprint as tall as the taller
+pen, and no collision the separate fits would have caught is lost. Merging repeats until no two obstacles
+overlap by more than ``tolerance``.
 
 What an obstacle covers (:func:`covering_obstacles`): the candidate's top face is fitted for a task
 object's pose, but an obstacle must hold the whole object, and clutter is often wider below its top (toy
@@ -26,6 +29,12 @@ higher than its top) raises the height, not the footprint, where its points lie 
 join the top face without a depth edge (:func:`_rising_part`): a taller neighbour standing behind stands
 over its own footprint. A part of the object that no pixel of the view shows (behind the object
 itself or a taller one: a mug's handle on its far side, a bottle's rim behind its cap) is not covered.
+
+An object that rises more than :data:`PART_RISE` above its top face is made of parts
+(:func:`_parts_of`): its body (the points within :data:`PART_ABOVE_TOP` of the top face) as tall as
+its top face, and each piece above it that no other obstacle holds a prism of its own, completed behind
+what the view shows (:func:`_pieces`); a point above the top face within :data:`ADOPT_TOL` of another
+obstacle is that obstacle's (a pen's side seen over the tray it stands on), whose footprint grows to hold it.
 """
 
 from __future__ import annotations
@@ -39,8 +48,9 @@ import numpy as np
 from tbbf_planner._footprint import Footprint, overlap_depth
 from tbbf_planner.perception.result import Obstacle
 
-__all__ = ["DEPTH_JUMP", "ORPHAN_MIN_HEIGHT", "PART_ABOVE_TOP", "TOP_EXPLAINS", "covering_obstacle", "covering_obstacles",
-           "merge_overlapping", "obstacle_corners", "unclaimed_parts"]
+__all__ = ["ADOPT_TOL", "DEPTH_JUMP", "ORPHAN_MIN_HEIGHT", "PART_ABOVE_TOP", "PART_RISE", "TOP_EXPLAINS",
+           "covering_obstacle", "covering_obstacles", "merge_overlapping", "moved_obstacle", "obstacle_corners",
+           "unclaimed_parts"]
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +84,9 @@ PART_ABOVE_TOP = 0.005
 TOP_EXPLAINS = 0.005
 #: m: a depth jump between neighbouring pixels larger than this is an occlusion edge between two objects
 DEPTH_JUMP = 0.012
+#: m: an obstacle whose seen points rise more than this above its top face is made of parts
+#: (:func:`_parts`): its body under the top face and each part above it, each a prism of its own
+PART_RISE = 0.015
 
 
 def _box_fp(cx: float, cy: float, w: float, h: float, deg: float, extra: dict | None = None) -> dict:
@@ -86,20 +99,23 @@ def _box_fp(cx: float, cy: float, w: float, h: float, deg: float, extra: dict | 
             "elongation": float(length / max(width, 1e-9)), **(extra or {})}
 
 
-def covering_obstacle(seg, cand, extra: np.ndarray | None = None) -> Obstacle:
+def covering_obstacle(seg, cand, extra: np.ndarray | None = None, split: bool = False):
     """The :class:`Obstacle` of candidate ``cand`` of the segmentation ``seg`` that covers what the view
     shows of it (module docstring): footprint around the depth points of its mask that are its own (and
     of ``extra``, a bool image of pixels that are the same object's), height the highest filtered height
     there, at least its top face's. Its own: joined to its top face without crossing a depth edge, either
     no higher than the top face or rising from it (:func:`_joined`); the height also counts a taller part
     that no candidate holds, over the footprint (:func:`_rising_part`). A view without depth (or a mask
-    without depth points) gives the top face's fit and height as they are."""
+    without depth points) gives the top face's fit and height as they are. With ``split``:
+    ``(obstacle, body, pad)``, ``body`` as :func:`_body` gives it (None where nothing rises above the
+    top face), ``pad`` the half pixel's spacing the footprints were grown by."""
     import cv2
 
     fp = cand.footprint.to_dict()
     view = seg.view
     if view.depth is None:
-        return Obstacle(cand.index, fp, float(cand.height))
+        ob = Obstacle(cand.index, fp, float(cand.height))
+        return (ob, None, 0.0) if split else ob
     mask = cand.mask if extra is None else cand.mask | extra
     height = np.where(mask & np.isfinite(seg.height), seg.height, -1.0).astype(np.float32)
     h0, seen = float(cand.height), mask & np.isfinite(view.depth)
@@ -108,11 +124,30 @@ def covering_obstacle(seg, cand, extra: np.ndarray | None = None) -> Obstacle:
     own = _joined(view.depth, below, cand.top_mask) | _joined(view.depth, above, cand.top_mask)
     vs, us = np.nonzero(own)
     if len(us) < 3:
-        return Obstacle(cand.index, fp, float(cand.height))
+        ob = Obstacle(cand.index, fp, float(cand.height))
+        return (ob, None, 0.0) if split else ob
     z = view.depth[vs, us].astype(np.float64)
     p = view.rays_W(np.stack([us, vs], axis=1).astype(np.float64)) * z[:, None] + view.X_WC[:3, 3]
     xy = p[:, :2]
     pad = 0.5 * float(z.max()) / min(view.camera.fx, view.camera.fy)  # the points are pixel centres
+    out = _hull_fp(xy, pad)
+    beyond = float(_outside(xy, fp).max())
+    fit = fp if beyond <= TOP_EXPLAINS else out  # a prism under its top face: the face's fit, not grown by noise
+    rising = _rising_part(seg, cand, above, fit, pad)
+    if rising is not None:  # a taller part no candidate holds, over the footprint: the height, not the footprint
+        height = np.where(rising[0], rising[1], height).astype(np.float32)
+    tall = own if rising is None else own | rising[0]
+    hf = cv2.medianBlur(np.where(tall, height, -1.0).astype(np.float32), 5)
+    h = max(float(cand.height), float(hf[tall].max()))
+    ob = Obstacle(cand.index, {**fit, "top_height": float(cand.height), "beyond_top": beyond}, h)
+    return (ob, _body(seg, cand, tall, hf, fp, pad, h), pad) if split else ob
+
+
+def _hull_fp(xy: np.ndarray, pad: float) -> dict:
+    """The footprint dict around the points ``xy (n, 2)`` m, grown by ``pad``: the smaller in area of their
+    minimum-area rectangle and their smallest circle."""
+    import cv2
+
     c0 = xy.mean(axis=0)
     pts = ((xy - c0) * 1000.0).astype(np.float32)  # mm: float32 keeps precision
     (rx, ry), (w, h), deg = cv2.minAreaRect(pts)
@@ -120,20 +155,52 @@ def covering_obstacle(seg, cand, extra: np.ndarray | None = None) -> Obstacle:
     w, h, r = w / 1000.0 + 2 * pad, h / 1000.0 + 2 * pad, r / 1000.0 + pad
     if math.pi * r * r < w * h:
         x, y = c0 + np.array([ex, ey]) / 1000.0
-        out = {"x": float(x), "y": float(y), "yaw": 0.0, "kind": "cylinder", "length": 2 * r, "width": 2 * r,
-               "radius": r, "area": math.pi * r * r, "elongation": 1.0}
-    else:
-        x, y = c0 + np.array([rx, ry]) / 1000.0
-        out = _box_fp(x, y, w, h, deg)
-    beyond = float(_outside(xy, fp).max())
-    fit = fp if beyond <= TOP_EXPLAINS else out  # a prism under its top face: the face's fit, not grown by noise
-    rising = _rising_part(seg, cand, above, fit, pad)
-    if rising is not None:  # a taller part no candidate holds, over the footprint: the height, not the footprint
-        height = np.where(rising[0], rising[1], height).astype(np.float32)
-    tall = own if rising is None else own | rising[0]
-    top = cv2.medianBlur(np.where(tall, height, -1.0).astype(np.float32), 5)[tall]
-    h = max(float(cand.height), float(top.max()))
-    return Obstacle(cand.index, {**fit, "top_height": float(cand.height), "beyond_top": beyond}, h)
+        return {"x": float(x), "y": float(y), "yaw": 0.0, "kind": "cylinder", "length": 2 * r, "width": 2 * r,
+                "radius": r, "area": math.pi * r * r, "elongation": 1.0}
+    x, y = c0 + np.array([rx, ry]) / 1000.0
+    return _box_fp(x, y, w, h, deg)
+
+
+def _points_xy(view, vs: np.ndarray, us: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` m: where on the table the pixels ``(vs, us)`` of the view's depth lie (their points' x, y)."""
+    z = view.depth[vs, us].astype(np.float64)
+    p = view.rays_W(np.stack([us, vs], axis=1).astype(np.float64)) * z[:, None] + view.X_WC[:3, 3]
+    return p[:, :2]
+
+
+def _body(seg, cand, tall: np.ndarray, hf: np.ndarray, fp: dict, pad: float, h: float):
+    """``(body, rising)`` of an obstacle whose seen points rise more than :data:`PART_RISE` above its top
+    face, or None: ``body``, the prism ``(footprint, height)`` around the pixels of ``tall`` whose filtered
+    height ``hf`` is within :data:`PART_ABOVE_TOP` of the top face (the top face's fit ``fp`` where they
+    all lie within :data:`TOP_EXPLAINS` of it); ``rising (n, 3)``, the points above it (x, y and the
+    filtered height)."""
+    h0 = float(cand.height)
+    if h - h0 <= PART_RISE:
+        return None
+    view = seg.view
+    rise = tall & (hf > h0 + PART_ABOVE_TOP)
+    body = tall & ~rise
+    if not body.any() or not rise.any():
+        return None
+    vs, us = np.nonzero(body)
+    xy = _points_xy(view, vs, us)
+    body_fp = fp if float(_outside(xy, fp).max()) <= TOP_EXPLAINS else _hull_fp(xy, pad)
+    vs, us = np.nonzero(rise)
+    return (body_fp, max(h0, float(hf[body].max()))), np.c_[_points_xy(view, vs, us), hf[vs, us]], (vs, us), hf
+
+
+def _contained(a: tuple[dict, float], b: tuple[dict, float]) -> bool:
+    """Whether the prism ``a`` (footprint, height) lies inside the prism ``b``."""
+    return a[1] <= b[1] + 1e-6 and float(_outside(obstacle_corners(a[0]), b[0]).max()) <= 1e-6
+
+
+def _pruned(prisms: list[tuple[dict, float]]) -> list[tuple[dict, float]]:
+    """``prisms`` less those inside another (the larger kept first)."""
+    kept: list[tuple[dict, float]] = []
+    for p in sorted(prisms, key=lambda p: -float(p[0].get("area", 0.0)) * p[1]):
+        if not any(_contained(p, q) for q in kept):
+            kept.append(p)
+    return kept
 
 
 def _rising_part(seg, cand, above: np.ndarray, fit: dict, pad: float):
@@ -257,8 +324,118 @@ def covering_obstacles(seg, used) -> list[Obstacle]:
         extra = np.isin(labels, ks) if ks else None
         if ks:
             log.info("obstacle %d: %d unclaimed pixels beside it are its own", c.index, int(extra.sum()))
-        out.append(covering_obstacle(seg, c, extra))
+        out.append(covering_obstacle(seg, c, extra, split=True))
+    return _parts_of(seg, out)
+
+
+#: m: how far outside another obstacle's footprint a point rising above an obstacle's top face may lie and
+#: still be that other obstacle's (:func:`_parts_of`): depth noise and mixed pixels at its rim
+ADOPT_TOL = 0.005
+
+
+def _parts_of(seg, cover: list) -> list[Obstacle]:
+    """The obstacles of ``cover`` (``(obstacle, body, pad)`` each, :func:`covering_obstacle` with
+    ``split``), those that rise more than :data:`PART_RISE` above their top face made of parts (module
+    docstring): the body under the top face and, of the points above it, those that lie in no other
+    obstacle's prism each connected piece a part of its own (:func:`_pieces`). A point above the top face
+    within :data:`ADOPT_TOL` of another obstacle's prism (and no higher than it by more than
+    :data:`PART_ABOVE_TOP`) is that obstacle's, whose footprint then grows to hold it and by
+    :data:`ADOPT_TOL` more (it stands over the body: its rim is a depth edge, whose pixels the sensor drops
+    or mixes): the sides of a pen
+    holder's pens, seen over its tray and so in the tray's mask, are the pens' own obstacles where the pens
+    have candidates, and a part of the tray's obstacle where they have none. Merged
+    (:func:`merge_overlapping`), the tray and its pens are one obstacle of parts."""
+    obs = [c[0] for c in cover]
+    adopted: dict[int, list[np.ndarray]] = {}
+    parts: dict[int, tuple] = {}
+    for i, (ob, body, pad) in enumerate(cover):
+        if body is None:
+            continue
+        (fp, h), pts, (vs, us), hf = body
+        owner = np.full(len(pts), -1)
+        best = np.full(len(pts), np.inf)
+        for j, other in enumerate(obs):
+            if j == i:
+                continue
+            d = _outside(pts[:, :2], other.footprint)
+            ok = (d <= ADOPT_TOL + pad) & (pts[:, 2] <= other.height + PART_ABOVE_TOP) & (d < best)
+            owner[ok], best[ok] = j, d[ok]
+        for j in np.unique(owner[owner >= 0]):
+            adopted.setdefault(int(j), []).append(pts[owner == j, :2])
+        loose = owner < 0
+        pieces = _pieces(seg.view, vs[loose], us[loose], hf, pad) if loose.any() else []
+        info = {"top_height": ob.footprint.get("top_height", h), "beyond_top": ob.footprint.get("beyond_top", 0.0)}
+        if not pieces:
+            log.info("obstacle %d: the %d points above its top face are other obstacles': %.3f m tall, not %.3f m",
+                     ob.candidate, len(pts), h, ob.height)
+            obs[i] = Obstacle(ob.candidate, {**fp, **info, "lowered_from": ob.height}, h)
+            continue
+        log.info("obstacle %d: its body %.3f m tall and %d part(s) above it up to %.3f m", ob.candidate, h,
+                 len(pieces), max(v for _, v in pieces))
+        parts[i] = ((fp, h), *pieces)
+    for j, xys in adopted.items():
+        # it stands over the other's body, so its rim is a depth edge over a lower surface, whose pixels the
+        # sensor drops or mixes: grown by ADOPT_TOL around what it holds
+        ob = obs[j]
+        grown = _hull_fp(np.vstack([obstacle_corners(ob.footprint), *xys]), ADOPT_TOL)
+        obs[j] = Obstacle(ob.candidate, {**grown, "top_height": ob.footprint.get("top_height", ob.height),
+                                         "beyond_top": ob.footprint.get("beyond_top", 0.0)}, ob.height, ob.parts)
+    for i, ps in parts.items():
+        kept = _pruned(list(ps))
+        obs[i] = Obstacle(obs[i].candidate, obs[i].footprint, obs[i].height,
+                          tuple({"footprint": f, "height": v} for f, v in kept) if len(kept) > 1 else ())
+    return obs
+
+
+def _pieces(view, vs: np.ndarray, us: np.ndarray, hf: np.ndarray, pad: float) -> list[tuple[dict, float]]:
+    """The prisms ``(footprint, height)`` of the pixels ``(vs, us)`` of an obstacle that rise above its
+    body, one per piece connected in the image without crossing a depth edge (a pen in front of another
+    is two pieces; an edge pixel joins the piece next to it): around its points and the same points moved
+    away from the camera by the piece's width across the view (the far side of a pen or a cap, which the view
+    cannot show, lies behind what it shows: a round part is as deep as it is wide), as tall as its highest
+    filtered height ``hf``."""
+    import cv2
+
+    mask = np.zeros(hf.shape, bool)
+    mask[vs, us] = True
+    z = np.nan_to_num(view.depth.astype(np.float64), nan=0.0)
+    edge = np.zeros(mask.shape, bool)
+    jx, jy = np.abs(np.diff(z, axis=1)) > DEPTH_JUMP, np.abs(np.diff(z, axis=0)) > DEPTH_JUMP
+    edge[:, 1:] |= jx
+    edge[:, :-1] |= jx
+    edge[1:, :] |= jy
+    edge[:-1, :] |= jy
+    n, lab = cv2.connectedComponents((mask & ~edge).astype(np.uint8), connectivity=8)
+    grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(int)
+    left = mask & (lab == 0)
+    lab[left] = grown[left]
+    still = mask & (lab == 0)
+    if still.any():  # edge pixels next to no piece: pieces of their own
+        m, lab2 = cv2.connectedComponents(still.astype(np.uint8), connectivity=8)
+        lab[still] = lab2[still] + n - 1
+        n += m - 1
+    cam = np.asarray(view.X_WC[:3, 3][:2], float)
+    out = []
+    for k in range(1, n):
+        pv, pu = np.nonzero(lab == k)
+        if pv.size == 0:
+            continue
+        xy = _points_xy(view, pv, pu)
+        d = xy.mean(axis=0) - cam
+        d = d / max(float(np.linalg.norm(d)), 1e-9)
+        across = float(np.ptp(xy @ np.array([-d[1], d[0]]))) + 2 * pad
+        out.append((_hull_fp(np.vstack([xy, xy + across * d]), pad), float(hf[pv, pu].max())))
     return out
+
+
+def moved_obstacle(ob: Obstacle, move) -> Obstacle:
+    """``ob`` with its footprint's centre, and each part's, at ``move(x, y) -> (x, y)``."""
+    def moved(fp: dict) -> dict:
+        x, y = move(fp["x"], fp["y"])
+        return {**fp, "x": x, "y": y}
+
+    return Obstacle(ob.candidate, moved(ob.footprint), ob.height,
+                    tuple({**p, "footprint": moved(p["footprint"])} for p in ob.parts))
 
 
 def _footprint(ob: Obstacle) -> Footprint:
@@ -279,7 +456,9 @@ def _merged(a: Obstacle, b: Obstacle) -> Obstacle:
     heights = [v for v in (a.height, b.height) if np.isfinite(v)]
     fp = _box_fp(cx, cy, w, h, deg, {"merged_from": sorted({*a.footprint.get("merged_from", [a.candidate]),
                                                             *b.footprint.get("merged_from", [b.candidate])})})
-    return Obstacle(min(a.candidate, b.candidate), fp, max(heights) if heights else math.nan)
+    prisms = _pruned(a.prisms() + b.prisms()) if all(np.isfinite(v) for v in (a.height, b.height)) else []
+    parts = tuple({"footprint": f, "height": v} for f, v in prisms) if len(prisms) > 1 else ()
+    return Obstacle(min(a.candidate, b.candidate), fp, max(heights) if heights else math.nan, parts)
 
 
 def merge_overlapping(obstacles: Sequence[Obstacle], tolerance: float) -> list[Obstacle]:

@@ -51,7 +51,7 @@ import numpy as np
 
 from tbbf_planner.errors import ValidationError
 from tbbf_planner.perception.match import Features, Match, features, match_views, topdown
-from tbbf_planner.perception.obstacles import covering_obstacles
+from tbbf_planner.perception.obstacles import covering_obstacles, moved_obstacle
 from tbbf_planner.perception.planar import View, ray_points, wrap_angle
 from tbbf_planner.perception.prompts import Prompt, grasped_tools, held_tool_prompts
 from tbbf_planner.perception.result import (ObjectRegistration, ObjectStatus, Obstacle, PerceivedPose, Registration,
@@ -645,6 +645,4 @@ def _undo_shift(objects: list[ObjectRegistration], obstacles: list[Obstacle], co
         for a in o.alternatives:
             if "pose" in a:
                 a["pose"] = pose(PerceivedPose(**a["pose"])).to_dict()
-    for i, ob in enumerate(obstacles):
-        x, y = back(ob.footprint["x"], ob.footprint["y"])
-        obstacles[i] = Obstacle(ob.candidate, {**ob.footprint, "x": x, "y": y}, ob.height)
+    obstacles[:] = [moved_obstacle(ob, back) for ob in obstacles]

@@ -100,14 +100,30 @@ class ObjectRegistration:
 
 @dataclass(frozen=True)
 class Obstacle:
-    """An object of the new image that no prompt names: its candidate, footprint and height (m)."""
+    """An object of the new image that no prompt names: its candidate, footprint and height (m).
+
+    ``parts``: where the object is not one prism under its top (a pen holder's low tray and its tall pens,
+    a bottle's narrower cap), the prisms that cover it, each ``{"footprint": ..., "height": ...}`` (the
+    footprint dicts as ``footprint``'s, in W); empty: the one prism of ``footprint`` and ``height``. The
+    footprint and height hold every part (the table's layout and the overlay use them); the planner keeps
+    clear of the parts (:meth:`prisms`)."""
 
     candidate: int
     footprint: dict[str, Any]
     height: float
+    parts: tuple[dict[str, Any], ...] = ()
+
+    def prisms(self) -> list[tuple[dict[str, Any], float]]:
+        """``(footprint, height)`` of each prism that covers the object: its parts, or its one prism."""
+        if self.parts:
+            return [(p["footprint"], float(p["height"])) for p in self.parts]
+        return [(self.footprint, float(self.height))]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"candidate": self.candidate, "footprint": self.footprint, "height": self.height}
+        out = {"candidate": self.candidate, "footprint": self.footprint, "height": self.height}
+        if self.parts:
+            out["parts"] = [dict(p) for p in self.parts]
+        return out
 
 
 @dataclass

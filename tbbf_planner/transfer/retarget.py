@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -226,6 +226,28 @@ def _object_box(spec, X_WO: np.ndarray) -> Obstacle:
     if best is None or best[0] >= math.pi * r * r:
         return circle
     return Obstacle(spec.name, best[2], best[3], best[1], 0.0, top)
+
+
+def object_prisms(spec, X_WO: np.ndarray) -> tuple[Obstacle, ...]:
+    """The :class:`Obstacle` prisms that stand for an object at ``X_WO`` in the clearance rows: one
+    (:func:`_object_box`) for a box or a cylinder; for a composite, one per part, each from the table to
+    that part's top (a pen holder's low tray and its tall pens, not one block of the tray's footprint as tall
+    as the tallest pen). The parts' prisms hold every part, so they hold the object; a part resting on
+    another reaches down to the table, which only widens what the arm keeps clear of."""
+    if spec.shape != "composite" or len(spec.parts) < 2:
+        return (_object_box(spec, X_WO),)
+    return tuple(_object_box(_PartHull(spec.name, p), X_WO) for p in spec.parts)
+
+
+@dataclass(frozen=True)
+class _PartHull:
+    """One part of a composite, read as an object by :func:`_object_box` (its name and bounding points)."""
+
+    name: str
+    part: Any
+
+    def hull_points_O(self) -> np.ndarray:
+        return self.part.hull_points_O()
 
 
 def _held_spheres(spec, X_EO: np.ndarray) -> np.ndarray:
@@ -544,10 +566,10 @@ def _scene_at_knots(problem: TransferProblem, specs: dict, seg_idx: np.ndarray, 
     poses = {k: np.asarray(v, dtype=float) for k, v in problem.X_WO_new.items()}
     boxes: dict = {}  # (name, pose bytes) -> Obstacle: most segments see the same objects where they were
 
-    def box_of(nm: str) -> Obstacle:
+    def box_of(nm: str) -> tuple[Obstacle, ...]:
         key = (nm, poses[nm].tobytes())
         if key not in boxes:
-            boxes[key] = _object_box(specs[nm], poses[nm])
+            boxes[key] = object_prisms(specs[nm], poses[nm])
         return boxes[key]
 
     held_name, X_EO = None, None
@@ -558,7 +580,7 @@ def _scene_at_knots(problem: TransferProblem, specs: dict, seg_idx: np.ndarray, 
         # previous contact ended, and the held object may still touch its last target
         tool_use = s.therblig is Therblig.USE and held_name is not None and s.obj not in (None, held_name)
         excluded = {held_name} | (set() if tool_use else {a, b, s.obj})
-        obs = tuple(box_of(nm) for nm in poses if nm not in excluded and nm in specs)
+        obs = tuple(o for nm in poses if nm not in excluded and nm in specs for o in box_of(nm))
         sph = np.zeros((0, 4)) if X_EO is None else _held_spheres(specs[held_name], X_EO)
         tgt = s.obj if tool_use and s.obj in specs else None
         for k in ks:

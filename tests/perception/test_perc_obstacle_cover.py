@@ -30,10 +30,10 @@ def _outside(xy, fp):
 
 
 def _shortfall(p, obstacles):
-    """m, the largest distance of a true point (n, 3) outside the nearest obstacle's prism (footprint and
-    height)."""
-    out = np.stack([np.hypot(_outside(p[:, :2], o.footprint), np.maximum(p[:, 2] - o.height, 0.0))
-                    for o in obstacles])
+    """m, the largest distance of a true point (n, 3) outside the nearest prism (footprint and height) of
+    the obstacles (of their parts, where they have parts)."""
+    out = np.stack([np.hypot(_outside(p[:, :2], fp), np.maximum(p[:, 2] - h, 0.0))
+                    for o in obstacles for fp, h in o.prisms()])
     return float(out.min(axis=0).max())
 
 
@@ -124,3 +124,24 @@ def test_a_view_without_depth_keeps_the_top_face_fit(seen):
     c = seg.candidates[0]
     ob = covering_obstacle(flat, c)
     assert ob.footprint == c.footprint.to_dict() and ob.height == c.height
+
+
+def test_a_pen_holder_is_its_tray_and_its_pens(seen):
+    """The pens' sides, seen over the tray and so in the tray's mask, are the pens' own obstacles: the
+    merged obstacle is the tray as tall as the tray and each pen as tall as itself (before: one prism of the
+    tray's footprint as tall as the tallest pen), and the space over the tray beside the pens is free."""
+    scene, view, shot, _, cover, _ = seen
+    so = scene.object("pen_holder")
+    mine = [o for o in cover if _outside(np.array([[so.x, so.y]]), o.footprint)[0] == 0.0]
+    assert len(mine) == 1
+    prisms = mine[0].prisms()
+    assert len(prisms) >= 3, prisms
+    assert min(h for _, h in prisms) <= 0.03 + 0.005
+    # 3 cm over the tray (6 cm over the table), beside the pens, is free: of a grid over the tray's top, a
+    # quarter of it is inside the pens (their true discs), a little more is kept clear of; the one prism
+    # before kept all of it
+    u, v = np.meshgrid(np.linspace(-0.065, 0.065, 27), np.linspace(-0.035, 0.035, 15))
+    grid = np.c_[u.ravel(), v.ravel(), np.full(u.size, 0.06), np.ones(u.size)] @ so.X_WO.T
+    free = np.array([_shortfall(p[None, :3], [mine[0]]) > 0.0 for p in grid])
+    assert free.mean() > 0.3, free.mean()
+    assert _shortfall(_visible_points(view, shot, "pen_holder"), [mine[0]]) <= TOL
