@@ -12,7 +12,8 @@ table lamp.
 
 :func:`add_arm` adds the arm to a ``DiagramBuilder`` (before the diagram is built);
 :func:`set_arm` poses it in a context; :func:`robot_label_image` renders the arm alone from a camera (a
-cached engine, so a robot self-filter costs one label render, about 20-40 ms, after the first).
+cached engine, so a robot self-filter costs one label render, about 20-40 ms, after the first);
+:func:`robot_depth_image` renders its depth as well (one depth render more).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from tbbf_planner.errors import ModelError, ValidationError
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["ROBOT_LABEL", "add_arm", "set_arm", "robot_label_image", "check_q_arm"]
+__all__ = ["ROBOT_LABEL", "add_arm", "set_arm", "robot_label_image", "robot_depth_image", "check_q_arm"]
 
 #: the render label of every robot geometry (objects are 1..N; a scene never has this many)
 ROBOT_LABEL = 30000
@@ -177,9 +178,7 @@ def _arm_only():
     return diagram, sg, plant, panda, diagram.CreateDefaultContext()
 
 
-def robot_label_image(camera, X_WC: np.ndarray, q_arm) -> np.ndarray:
-    """bool (H, W): the pixels of ``camera`` (a :class:`tbbf_planner.camera.Camera`) at pose ``X_WC`` that
-    the arm at ``q_arm`` covers, rendered from the robot model alone (no scene)."""
+def _render_arm(camera, X_WC: np.ndarray, q_arm, depth: bool):
     from pydrake.math import RigidTransform, RotationMatrix
 
     from tbbf_planner.data.render_drake import _cameras_for
@@ -187,8 +186,23 @@ def robot_label_image(camera, X_WC: np.ndarray, q_arm) -> np.ndarray:
     diagram, sg, plant, panda, ctx = _arm_only()
     set_arm(diagram, plant, panda, ctx, q_arm)
     query = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(ctx))
-    color_cam, _ = _cameras_for(camera)
+    color_cam, depth_cam = _cameras_for(camera)
     X = np.asarray(X_WC, float)
-    img = query.RenderLabelImage(color_cam, query.inspector().world_frame_id(),
-                                 RigidTransform(RotationMatrix(X[:3, :3]), X[:3, 3]))
-    return np.array(img.data, copy=False)[:, :, 0] == ROBOT_LABEL
+    world, X_ = query.inspector().world_frame_id(), RigidTransform(RotationMatrix(X[:3, :3]), X[:3, 3])
+    mask = np.array(query.RenderLabelImage(color_cam, world, X_).data, copy=False)[:, :, 0] == ROBOT_LABEL
+    if not depth:
+        return mask
+    z = np.array(query.RenderDepthImage(depth_cam, world, X_).data, copy=True)[:, :, 0].astype(np.float32)
+    return mask, np.where(mask & np.isfinite(z), z, np.inf).astype(np.float32)
+
+
+def robot_label_image(camera, X_WC: np.ndarray, q_arm) -> np.ndarray:
+    """bool (H, W): the pixels of ``camera`` (a :class:`tbbf_planner.camera.Camera`) at pose ``X_WC`` that
+    the arm at ``q_arm`` covers, rendered from the robot model alone (no scene)."""
+    return _render_arm(camera, X_WC, q_arm, depth=False)
+
+
+def robot_depth_image(camera, X_WC: np.ndarray, q_arm) -> tuple[np.ndarray, np.ndarray]:
+    """``(mask, depth)``: :func:`robot_label_image`'s mask and the arm's depth there (z in the camera frame,
+    m, float32 (H, W); inf where the arm is not), rendered from the robot model alone (no scene)."""
+    return _render_arm(camera, X_WC, q_arm, depth=True)

@@ -22,10 +22,9 @@ top face's. Where every such point lies within :data:`TOP_EXPLAINS` of the top f
 can: a prism under its top face), the fit is kept: it is not grown by the depth noise's extremes. Its pixels: those of the candidate's mask (and the parts beside it that no candidate claims,
 :func:`unclaimed_parts`) joined to its top face without crossing a depth edge, either no higher than
 the top face or rising from it (:func:`_joined`); a mask may hold a neighbour's side shared out to the
-nearest face, which is neither. A taller part of the object that no candidate's mask holds (a bottle's cap
-where the robot self-filter, which draws the arm alone, masks the cap seen in front of the arm's base;
-a part too small for a face of its own, which :func:`unclaimed_parts` gives no candidate for being
-higher than its top) raises the height, not the footprint, where its points lie over the footprint and
+nearest face, which is neither. A taller part of the object that no candidate's mask holds (a part too
+small for a face of its own, which :func:`unclaimed_parts` gives no candidate for being higher than its
+top) raises the height, not the footprint, where its points lie over the footprint and
 join the top face without a depth edge (:func:`_rising_part`): a taller neighbour standing behind stands
 over its own footprint. A part of the object that no pixel of the view shows (behind the object
 itself or a taller one: a mug's handle on its far side, a bottle's rim behind its cap) is not covered.
@@ -35,6 +34,11 @@ An object that rises more than :data:`PART_RISE` above its top face is made of p
 its top face, and each piece above it that no other obstacle holds a prism of its own, completed behind
 what the view shows (:func:`_pieces`); a point above the top face within :data:`ADOPT_TOL` of another
 obstacle is that obstacle's (a pen's side seen over the tray it stands on), whose footprint grows to hold it.
+
+An object the segmenter gives no candidate at all (a water bottle seen from the side: a large silhouette,
+a top face under the segmenter's minimum area) is an obstacle of its own where its pixels stand clearly
+above the table over a compact region of fair size, outside the arm's mask and away from the task
+objects (:func:`orphan_obstacles`): footprint around its depth points as above, height their highest.
 """
 
 from __future__ import annotations
@@ -48,8 +52,9 @@ import numpy as np
 from tbbf_planner._footprint import Footprint, overlap_depth
 from tbbf_planner.perception.result import Obstacle
 
-__all__ = ["ADOPT_TOL", "DEPTH_JUMP", "ORPHAN_MIN_HEIGHT", "PART_ABOVE_TOP", "PART_RISE", "TOP_EXPLAINS",
-           "covering_obstacle", "covering_obstacles", "merge_overlapping", "moved_obstacle", "obstacle_corners",
+__all__ = ["ADOPT_TOL", "DEPTH_JUMP", "ORPHAN_CLEAR_HEIGHT", "ORPHAN_MIN_AREA_PX", "ORPHAN_MIN_CORE_PX",
+           "ORPHAN_MIN_HEIGHT", "PART_ABOVE_TOP", "PART_RISE", "TOP_EXPLAINS", "covering_obstacle",
+           "covering_obstacles", "merge_overlapping", "moved_obstacle", "obstacle_corners", "orphan_obstacles",
            "unclaimed_parts"]
 
 log = logging.getLogger(__name__)
@@ -87,6 +92,13 @@ DEPTH_JUMP = 0.012
 #: m: an obstacle whose seen points rise more than this above its top face is made of parts
 #: (:func:`_parts`): its body under the top face and each part above it, each a prism of its own
 PART_RISE = 0.015
+#: px: an object no candidate holds is an obstacle from this many pixels (the segmenter's ``min_area_px``)
+ORPHAN_MIN_AREA_PX = 120
+#: px: ... of which this many survive a 5x5 erosion (a compact region, not a sliver along an edge)
+ORPHAN_MIN_CORE_PX = 30
+#: m: ... and whose 90th-percentile height is at least this (twice the foreground's height, about 4 sigma
+#: of the depth noise at the far end of the table)
+ORPHAN_CLEAR_HEIGHT = 0.012
 
 
 def _box_fp(cx: float, cy: float, w: float, h: float, deg: float, extra: dict | None = None) -> dict:
@@ -314,7 +326,8 @@ def unclaimed_parts(seg, min_height: float = ORPHAN_MIN_HEIGHT) -> tuple[np.ndar
 def covering_obstacles(seg, used) -> list[Obstacle]:
     """The :func:`covering_obstacle` of every candidate of ``seg`` whose index is not in ``used`` (the
     task objects' candidates), in candidate order; each also covers the unclaimed parts
-    (:func:`unclaimed_parts`) that touch it and no task object's candidate."""
+    (:func:`unclaimed_parts`) that touch it and no task object's candidate. Then the objects no candidate
+    holds (:func:`orphan_obstacles`), numbered after the candidates."""
     labels, touches = unclaimed_parts(seg) if seg.view.depth is not None else (None, [])
     out = []
     for c in seg.candidates:
@@ -325,7 +338,77 @@ def covering_obstacles(seg, used) -> list[Obstacle]:
         if ks:
             log.info("obstacle %d: %d unclaimed pixels beside it are its own", c.index, int(extra.sum()))
         out.append(covering_obstacle(seg, c, extra, split=True))
-    return _parts_of(seg, out)
+    out = _parts_of(seg, out)
+    if labels is not None:
+        out += orphan_obstacles(seg, used, labels, touches)
+    return out
+
+
+def orphan_obstacles(seg, used, labels: np.ndarray, touches: list[set[int]]) -> list[Obstacle]:
+    """The obstacles of the objects that stand clearly above the table but that no candidate holds (a
+    water bottle seen from the side, whose small top face is under the segmenter's minimum): each
+    connected region of the unclaimed parts (``labels``, ``touches``: :func:`unclaimed_parts`) that no
+    candidate takes as its own, less the robot self-filter's reach around the arm (``robot_reach``: what
+    is not clearly in front of the arm within
+    :data:`~tbbf_planner.perception.self_filter.DEPTH_REACH_PX` of it), with no pixel within 2 of a task
+    object's candidate, that holds at least :data:`ORPHAN_MIN_AREA_PX` pixels, a compact core (at least
+    :data:`ORPHAN_MIN_CORE_PX` survive a 5x5 erosion: no sliver along an edge) and a 90th-percentile
+    height of :data:`ORPHAN_CLEAR_HEIGHT` or more. Footprint :func:`_hull_fit` around its depth points,
+    height the highest 5x5-median-filtered height there. Their candidate numbers follow the candidates'
+    (they name the obstacles)."""
+    import cv2
+
+    from tbbf_planner.perception.self_filter import robot_mask_of
+
+    if not touches:
+        return []
+    view = seg.view
+    taken = np.array([bool(t) for t in touches])  # attached to a candidate (or touching a task object's)
+    loose = (labels > 0) & ~np.concatenate([[True], taken])[labels]
+    arm = getattr(view, "robot_reach", None)
+    arm = robot_mask_of(view) if arm is None else arm
+    if arm is not None:
+        loose &= ~arm
+    task = np.zeros(labels.shape, bool)
+    for c in seg.candidates:
+        if c.index in used:
+            task |= c.mask
+    task = cv2.dilate(task.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    loose &= np.isfinite(view.depth)
+    n, lab = cv2.connectedComponents(loose.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return []
+    height = np.nan_to_num(seg.height, nan=-1.0).astype(np.float32)
+    counts = np.bincount(lab.ravel(), minlength=n)
+    core = cv2.erode(loose.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    cores = np.bincount(lab[core].ravel(), minlength=n)
+    near_task = np.zeros(n, bool)
+    near_task[np.unique(lab[task])] = True
+    first = max((c.index for c in seg.candidates), default=-1) + 1
+    out = []
+    for k in range(1, n):
+        if counts[k] < ORPHAN_MIN_AREA_PX or cores[k] < ORPHAN_MIN_CORE_PX or near_task[k]:
+            continue
+        px = lab == k
+        if float(np.percentile(height[px], 90)) < ORPHAN_CLEAR_HEIGHT:
+            continue
+        fit, _, _ = _hull_fit(view, px)
+        top = cv2.medianBlur(np.where(px, height, -1.0).astype(np.float32), 5)[px]
+        h = float(top.max()) if top.max() > 0 else float(np.percentile(height[px], 90))
+        ob = Obstacle(first + len(out), {**fit, "orphan_px": int(counts[k])}, h)
+        log.info("obstacle %d: %d pixels up to %.3f m that no candidate holds", ob.candidate, int(counts[k]), h)
+        out.append(ob)
+    return out
+
+
+def _hull_fit(view, pixels: np.ndarray) -> tuple[dict, np.ndarray, float]:
+    """``(footprint, xy, pad)``: :func:`_hull_fp` around the table-plane points ``xy`` (n, 2) of the depth
+    of ``pixels`` (at least 3 with depth), grown by ``pad``, half a pixel's spacing at the farthest point
+    (the points are pixel centres)."""
+    vs, us = np.nonzero(pixels & np.isfinite(view.depth))
+    pad = 0.5 * float(view.depth[vs, us].max()) / min(view.camera.fx, view.camera.fy)
+    xy = _points_xy(view, vs, us)
+    return _hull_fp(xy, pad), xy, pad
 
 
 #: m: how far outside another obstacle's footprint a point rising above an obstacle's top face may lie and

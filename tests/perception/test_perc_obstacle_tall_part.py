@@ -1,7 +1,9 @@
-"""A perceived obstacle is as tall as the highest part of its object the view shows: a water bottle's cap,
-which Drake's image shows in front of the arm's base, where the robot self-filter (the arm drawn alone,
-nothing in front of it) masks it out of every candidate, is still counted
-(perception/obstacles.covering_obstacle). About 3 s (one render)."""
+"""A perceived obstacle is as tall as the highest part of its object the view shows, also where a mask
+holds that part out of every candidate (perception/obstacles.covering_obstacle, its rising part): a water
+bottle's cap, which Drake's image shows in front of the arm's base, masked by the arm drawn alone without
+its depth test (front_margin infinite: the mask the self-filter made before it rendered the arm's depth;
+the self-filter itself now keeps the cap, tests/perception/test_perc_self_filter_front.py). About 3 s
+(one render)."""
 
 import math
 
@@ -21,7 +23,7 @@ def bottle_case():
     from tbbf_planner.data.render_drake import render_drake
     from tbbf_planner.errors import ModelError
     from tbbf_planner.perception.planar import View
-    from tbbf_planner.perception.self_filter import self_filtered
+    from tbbf_planner.perception.self_filter import FilteredView, arm_mask
     from tbbf_planner.robot.kinematics import PandaKinematics
     from tbbf_planner.scene import Scene, SceneObject
 
@@ -33,7 +35,8 @@ def bottle_case():
     except ModelError as exc:  # no EGL here
         pytest.skip(str(exc))
     view = View(shot.rgb, simulate_depth_sensor(shot.depth, np.random.default_rng(4)), scene.camera, scene.X_WB)
-    return scene, spec, shot, self_filtered(view, q)
+    grown, core = arm_mask(view, q, front_margin=math.inf)  # every pixel the arm drawn alone covers
+    return scene, spec, shot, FilteredView(view.rgb, view.depth, view.camera, view.X_WB, grown, core)
 
 
 def test_the_cap_the_arms_mask_covers_is_in_the_bottles_obstacle(bottle_case):
