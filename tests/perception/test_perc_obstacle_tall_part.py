@@ -54,6 +54,19 @@ def test_the_cap_the_arms_mask_covers_is_in_the_bottles_obstacle(bottle_case):
     true_h = spec.height  # the cap's top: 0.235 m
     assert abs(true_h - 0.235) < 1e-9
     assert true_h - 0.004 <= mine[0].height <= true_h + 0.005, (mine[0].height, true_h)
+    # what the planner keeps clear of (its prisms, parts where it has them) holds the cap's top too
+    from tbbf_planner.transfer.retarget import object_prisms
+
+    so = scene.object("water_bottle")
+    cap = np.array([[so.x + 0.016 * math.cos(a), so.y + 0.016 * math.sin(a), true_h - 0.004]
+                    for a in np.linspace(0.0, 2.0 * math.pi, 16, endpoint=False)] + [[so.x, so.y, true_h - 0.004]])
+    from tbbf_planner.perception.api import obstacle_spec
+    from tbbf_planner.scene import SceneObject
+
+    f0 = mine[0].footprint
+    X = SceneObject(obstacle_spec(mine[0], "ob"), f0["x"], f0["y"], f0["yaw"]).X_WO
+    depth = np.min([p.signed_distance(cap) for p in object_prisms(obstacle_spec(mine[0], "ob"), X)], axis=0)
+    assert depth.max() <= 0.003, depth
     # the footprint stays the body's (the cap stands inside it): no wider than the bottle's disc
     fp = mine[0].footprint
     assert max(fp["length"], fp["width"]) <= 2 * 0.034 + 0.006, fp
