@@ -78,3 +78,43 @@ def new_view(new_scene):
 def scene_of_fixture():
     """``scene_of(poses, specs)`` and the specs (BOX, CYL, SHEET, CLUTTER)."""
     return scene_of, {"BOX": BOX, "CYL": CYL, "SHEET": SHEET, "CLUTTER": CLUTTER}
+
+
+#: (x, y, yaw) of a water bottle standing between the camera and the arm's base at home (its cap in front of
+#: the arm): the self-filter and tall-part cases
+BOTTLE_BEFORE_ARM = (0.3272, 0.0131, 0.0)
+
+
+def _bottle_before_arm(camera_fault_seed=None):
+    """``(scene, shot, view, q)``: the water bottle at :data:`BOTTLE_BEFORE_ARM`, rendered by Drake with the
+    arm at home (``q``) and the depth sensor's noise; with ``camera_fault_seed``, the image taken from where a
+    calibration error puts the camera (the view keeps the calibrated one). Skips where Drake cannot render."""
+    import dataclasses
+
+    from tbbf_planner.data.depth_sensor import simulate_depth_sensor
+    from tbbf_planner.data.distractors import DISTRACTOR_LIBRARY
+    from tbbf_planner.data.render_drake import render_drake
+    from tbbf_planner.errors import ModelError
+    from tbbf_planner.perception.faults import miscalibrated_camera
+    from tbbf_planner.perception.planar import View
+    from tbbf_planner.robot.kinematics import PandaKinematics
+
+    spec = next(s for s in DISTRACTOR_LIBRARY if s.name == "water_bottle")
+    scene = Scene(objects=(SceneObject(spec, *BOTTLE_BEFORE_ARM),))
+    real = scene
+    if camera_fault_seed is not None:
+        real = dataclasses.replace(scene, camera=miscalibrated_camera(scene.camera, "calib",
+                                                                       np.random.default_rng(camera_fault_seed)))
+    q = PandaKinematics().q_nominal
+    try:
+        shot = render_drake(real, rng=np.random.default_rng(3), robot_q=q)
+    except ModelError as exc:  # no EGL here
+        pytest.skip(str(exc))
+    view = View(shot.rgb, simulate_depth_sensor(shot.depth, np.random.default_rng(4)), scene.camera, scene.X_WB)
+    return scene, shot, view, q
+
+
+@pytest.fixture(scope="session")
+def bottle_before_arm():
+    """:func:`_bottle_before_arm`: ``bottle_before_arm(camera_fault_seed=None) -> (scene, shot, view, q)``."""
+    return _bottle_before_arm

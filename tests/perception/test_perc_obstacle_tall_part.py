@@ -17,24 +17,11 @@ BOTTLE = (0.3272, 0.0131, 0.0)
 
 
 @pytest.fixture(scope="module")
-def bottle_case():
-    from tbbf_planner.data.depth_sensor import simulate_depth_sensor
-    from tbbf_planner.data.distractors import DISTRACTOR_LIBRARY
-    from tbbf_planner.data.render_drake import render_drake
-    from tbbf_planner.errors import ModelError
-    from tbbf_planner.perception.planar import View
+def bottle_case(bottle_before_arm):
     from tbbf_planner.perception.self_filter import FilteredView, arm_mask
-    from tbbf_planner.robot.kinematics import PandaKinematics
-    from tbbf_planner.scene import Scene, SceneObject
 
-    spec = next(s for s in DISTRACTOR_LIBRARY if s.name == "water_bottle")
-    scene = Scene(objects=(SceneObject(spec, *BOTTLE),))
-    q = PandaKinematics().q_nominal
-    try:
-        shot = render_drake(scene, rng=np.random.default_rng(3), robot_q=q)
-    except ModelError as exc:  # no EGL here
-        pytest.skip(str(exc))
-    view = View(shot.rgb, simulate_depth_sensor(shot.depth, np.random.default_rng(4)), scene.camera, scene.X_WB)
+    scene, shot, view, q = bottle_before_arm()
+    spec = scene.objects[0].spec
     grown, core = arm_mask(view, q, front_margin=math.inf)  # every pixel the arm drawn alone covers
     return scene, spec, shot, FilteredView(view.rgb, view.depth, view.camera, view.X_WB, grown, core)
 

@@ -4,7 +4,6 @@ in the scene. A water bottle in front of the arm's base (paper_stamping com seed
 so its obstacle holds the whole bottle; the arm stays masked, also under the calibration fault. About 5 s
 (three renders)."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -18,34 +17,9 @@ BOTTLE = (0.3272, 0.0131, 0.0)
 RADIUS = 0.034
 
 
-def _shot(camera_fault_seed=None):
-    from tbbf_planner.data.depth_sensor import simulate_depth_sensor
-    from tbbf_planner.data.distractors import DISTRACTOR_LIBRARY
-    from tbbf_planner.data.render_drake import render_drake
-    from tbbf_planner.errors import ModelError
-    from tbbf_planner.perception.faults import miscalibrated_camera
-    from tbbf_planner.perception.planar import View
-    from tbbf_planner.robot.kinematics import PandaKinematics
-    from tbbf_planner.scene import Scene, SceneObject
-
-    spec = next(s for s in DISTRACTOR_LIBRARY if s.name == "water_bottle")
-    scene = Scene(objects=(SceneObject(spec, *BOTTLE),))
-    real = scene
-    if camera_fault_seed is not None:  # the image taken from where a calibration error puts the camera
-        real = dataclasses.replace(scene, camera=miscalibrated_camera(scene.camera, "calib",
-                                                                       np.random.default_rng(camera_fault_seed)))
-    q = PandaKinematics().q_nominal
-    try:
-        shot = render_drake(real, rng=np.random.default_rng(3), robot_q=q)
-    except ModelError as exc:  # no EGL here
-        pytest.skip(str(exc))
-    view = View(shot.rgb, simulate_depth_sensor(shot.depth, np.random.default_rng(4)), scene.camera, scene.X_WB)
-    return scene, shot, view, q
-
-
 @pytest.fixture(scope="module")
-def front_case():
-    return _shot()
+def front_case(bottle_before_arm):
+    return bottle_before_arm()
 
 
 def test_the_bottle_in_front_of_the_arm_is_not_masked(front_case):
@@ -85,11 +59,11 @@ def test_the_bottles_obstacle_holds_the_whole_bottle(front_case):
     assert 0.235 - 0.004 <= ob.height <= 0.235 + 0.005, ob.height
 
 
-def test_the_arm_stays_masked_under_the_calibration_fault():
+def test_the_arm_stays_masked_under_the_calibration_fault(bottle_before_arm):
     from tbbf_planner.perception.self_filter import self_filtered
 
     for seed in (101, 103):
-        scene, shot, view, q = _shot(seed)
+        scene, shot, view, q = bottle_before_arm(seed)
         fv = self_filtered(view, q)
         arm, bottle = shot.robot_mask, shot.masks["water_bottle"]
         assert (arm & ~fv.robot_mask).sum() <= 0.001 * arm.sum(), (seed, (arm & ~fv.robot_mask).sum())
