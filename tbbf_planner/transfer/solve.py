@@ -38,6 +38,7 @@ from tbbf_planner.transfer.options import check_options
 from tbbf_planner.transfer.presolve import PRESOLVE_TIME_S, Presolve, presolve
 from tbbf_planner.transfer.problem import TransferProblem, load_problem
 from tbbf_planner.transfer.refine import refine_knots, unrefinable_chord
+from tbbf_planner.transfer.regrasp import REGRASP_SOLVES, arm_blocked, culprits, grasp_key, grasp_rank, regrasp_plans
 from tbbf_planner.transfer.report import ConstraintReport
 from tbbf_planner.transfer.retarget import Plan, build_plan
 from tbbf_planner.transfer.warm_start import IKMemo, warm_start_score
@@ -222,11 +223,15 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
     (:func:`~tbbf_planner.transfer.grasp_search.free_grasps`; if one frees it, that attempt is the base of
     the retries; if none frees every blocked object, the retries below stop there); after an iteration
     limit its last iterate continued once, then the continuation on the
-    clearance (:func:`_clearance_continuation`); the next-best symmetry turns; the grasps turned about
-    the fingers' axis. Where the warm start leaves a keyframe or contact path knot unreached
-    (:func:`unreached_contact`), the turned grasps are looked at BEFORE the first attempt, which then
-    solves the one with the better warm start (more iterations on a plan whose hand poses IK does not
-    reach rarely solve it, and spend the budget the other grasps need). Returns the attempt kept (the
+    clearance (:func:`_clearance_continuation`); the other grasps of the objects held where the attempt
+    failed (:func:`~tbbf_planner.transfer.regrasp.culprits`, at most
+    :data:`~tbbf_planner.transfer.regrasp.REGRASP_SOLVES`, best first); the next-best symmetry turns;
+    the grasps turned about the fingers' axis (a grasp already solved is not solved again). Where the warm
+    start leaves a keyframe or contact path knot unreached (:func:`unreached_contact`), the turned grasps
+    are looked at BEFORE the first attempt, which then solves the one with the better warm start (more
+    iterations on a plan whose hand poses IK does not reach rarely solve it, and spend the budget the
+    other grasps need); so are, where the warm start leaves the arm beside a grasp short of its clearance,
+    that object's other grasps (:func:`_past_arm_blocks`). Returns the attempt kept (the
     first that solves, else the first), the number of attempts, the blocked objects and whether the time
     ran out before the retries were done. (Where
     the chosen grasps were blocked and another grasp frees them, "the first" is that grasp's attempt.)
@@ -257,6 +262,8 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
         sc, _, _, short_ = warm_start_score(plan, kin, problem.panda_limits(), problem.limits.joint_margin,
                                             problem, sp)
         plan, Q0, ik_ok = roll_grasps(problem, kin, sp, plan, Q0, ik_ok, sc, short_, su.budget)
+    if retries > 0 and any(plan.obstacles):
+        plan, Q0, ik_ok = _past_arm_blocks(su, kin, plan, Q0, ik_ok)
     out = _attempt(su, plan, Q0, ik_ok)
     if not out.satisfied and any(plan.obstacles):
         blocked = blocked_objects(problem, kin, sp, memo, plan.grasp_roll)
@@ -290,12 +297,31 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
             if again.satisfied:
                 log.info("solved by the continuation on the clearance (attempts %d-%d)", attempts - 1, attempts)
                 out = again
+    tried = {grasp_key(plan)}
+    if not out.satisfied and retry and time_for("the other grasps of the objects held where it failed"):
+        # the other grasps of the objects whose grasps placed the hand where the solve failed: the arm
+        # beside a tall object at a grasp no solver can leave (the grasp search sees the hand, not the arm)
+        for _, *alt in regrasp_plans(problem, kin, sp, plan, culprits(problem, out.plan, out.report), tried,
+                                     su.budget)[:REGRASP_SOLVES]:
+            if not time_for("another grasp of the objects held where it failed"):
+                break
+            attempts += 1
+            tried.add(grasp_key(alt[0]))
+            again = _attempt(su, *alt)
+            if again.satisfied:
+                log.info("solved with the grasps turned %s, rolled %s (attempt %d)", alt[0].symmetry_turn,
+                         alt[0].grasp_roll, attempts)
+                out = again
+                break
     if not out.satisfied and retry:
         # another grasp: the next-best symmetry turns of the objects acted on, each solved in turn
         # (none can help where the layout blocks an object whichever way round)
         for alt in alternative_plans(problem, kin, sp, plan, limit=retries, memo=memo, budget=su.budget):
+            if grasp_key(alt[0]) in tried:
+                continue
             if not time_for("another symmetry turn"):
                 break
+            tried.add(grasp_key(alt[0]))
             attempts += 1
             again = _attempt(su, *alt)
             if again.satisfied:
@@ -307,13 +333,35 @@ def _attempts(su: _Setup, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray, retries
         sc, _, _, short_ = warm_start_score(plan, kin, problem.panda_limits(), problem.limits.joint_margin,
                                             problem, sp)
         alt = roll_grasps(problem, kin, sp, plan, Q0, ik_ok, sc, short_, su.budget)
-        if alt[0] is not plan and time_for("the turned grasps"):
+        if alt[0] is not plan and grasp_key(alt[0]) not in tried and time_for("the turned grasps"):
             attempts += 1
             again = _attempt(su, *alt)
             if again.satisfied:
                 log.info("solved with the grasps turned %s (attempt %d)", alt[0].grasp_roll, attempts)
                 out = again
     return out, attempts, blocked, short
+
+
+def _past_arm_blocks(su: _Setup, kin, plan: Plan, Q0: np.ndarray, ik_ok: np.ndarray
+                     ) -> tuple[Plan, np.ndarray, np.ndarray]:
+    """Before the first solve: where the warm start leaves the arm beside a grasp short of its clearance
+    (:func:`~tbbf_planner.transfer.regrasp.arm_blocked`: link 6 or the forearm in a tall object next to the
+    grasped one, which the solver can move only along the arm's self-motion), each such object's other
+    grasps (:func:`~tbbf_planner.transfer.regrasp.regrasp_plans`), the best kept where it ranks better
+    than the grasp chosen (:func:`~tbbf_planner.transfer.regrasp.grasp_rank`)."""
+    problem, sp = su.problem, su.sp
+    lim, margin = problem.panda_limits(), problem.limits.joint_margin
+    for name in arm_blocked(problem, sp, plan, Q0, ik_ok):
+        if su.budget is not None and su.budget.spent():
+            break
+        sc = warm_start_score(plan, kin, lim, margin, problem, sp)[0]
+        cur = grasp_rank(problem, sp, plan, Q0, ik_ok, sc, name)
+        alts = regrasp_plans(problem, kin, sp, plan, [name], {grasp_key(plan)}, su.budget)
+        if alts and alts[0][0] < cur:
+            log.info("%s: the arm at its grasp short of its clearance (rank %s); its grasp turned %s, rolled %s "
+                     "ranks better (%s)", name, cur, alts[0][1].symmetry_turn, alts[0][1].grasp_roll, alts[0][0])
+            plan, Q0, ik_ok = alts[0][1:]
+    return plan, Q0, ik_ok
 
 
 def unreached_contact(plan: Plan, ik_ok: np.ndarray) -> int:
@@ -354,7 +402,9 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
         retries: after a failed solve (with ``retries > 0``, first, where the layout blocks the hand at an
             object under the grasps chosen, solved again with the other grasps that object allows
             (:func:`~tbbf_planner.transfer.grasp_search.free_grasps`), then continued once from its last iterate if
-            IPOPT ran out of iterations, then the continuation on the clearance), how many other symmetric
+            IPOPT ran out of iterations, then the continuation on the clearance, then up to
+            :data:`~tbbf_planner.transfer.regrasp.REGRASP_SOLVES` other grasps of the objects held where
+            it failed, :func:`~tbbf_planner.transfer.regrasp.regrasp_plans`), how many other symmetric
             grasps to solve with in turn (:func:`~tbbf_planner.transfer.grasp_search.alternative_plans`),
             then (with ``retries > 0``) the grasps turned about the fingers' axis
             (:func:`~tbbf_planner.transfer.grasp_search.roll_grasps`) where that gives a better warm start;
