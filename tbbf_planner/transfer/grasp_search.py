@@ -108,7 +108,8 @@ def blocked_objects(problem: TransferProblem, kin: PandaKinematics, sp: Symbolic
 
 
 def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan | None = None,
-                    sp: SymbolicPanda | None = None, budget: Budget | None = None) -> PlanStart:
+                    sp: SymbolicPanda | None = None, budget: Budget | None = None,
+                    restrict: dict[str, list[float]] | None = None) -> PlanStart:
     """The plan whose symmetric object frames give the best-looking warm start.
 
     Retargeting first takes, per object, the symmetric equivalent of its new pose nearest the
@@ -122,10 +123,13 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
     used, discrete symmetries first (a box: its half turn; a cylinder: a grid of headings, and the
     headings of the other objects' frames, so that a held tool meets its target as turned as it was
     grasped). Where the hand is still blocked, other grasps (:func:`_unblock`). With ``budget``, no further
-    candidate is scored once it is spent (the best so far is kept). Returns ``(plan, Q0, ok)``."""
-    lim = problem.panda_limits()
-    margin = problem.limits.joint_margin
-    plan = plan if plan is not None else build_plan(problem)
+    candidate is scored once it is spent (the best so far is kept). ``restrict`` (object -> turns, rad,
+    :func:`~.target_screen.restricted_turns`) keeps objects to those turns. Returns ``(plan, Q0, ok)``.
+
+    Long: one search in stages (the per-object checks, then each object's equivalents); split, the
+    candidates' bookkeeping would be passed between the parts."""
+    lim, margin, restrict = problem.panda_limits(), problem.limits.joint_margin, restrict or {}
+    plan = _restricted(problem, plan if plan is not None else build_plan(problem), restrict)
     best, Q0, ok, blocked = warm_start_score(plan, kin, lim, margin, problem, sp)
     if best < 10.0 and blocked <= HAND_BLOCK_TOL:
         # every knot reached inside the joint margins, the hand clear: joint speeds are the solver's job
@@ -149,10 +153,13 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
         """The turns of ``name`` worth choosing among, and whether they are the hand-clear ones."""
         if name not in prefer:
             cands = symmetric_turns(specs.get(name), problem.X_WO_new[name], problem.X_WO_demo[name])
+            cands = [a for a in cands if _kept(restrict, name, a)]
             prefer[name] = _preferred_turns([(a, check(name, a)) for a in cands]) if len(cands) > 1 else ([], False)
         return prefer[name]
 
     def allowed(name, a):
+        if not _kept(restrict, name, a):
+            return False
         r, need_clear = preferred(name)
         if not r or any(same_turn(a, b) for b in r):
             return True
@@ -207,6 +214,17 @@ def choose_symmetry(problem: TransferProblem, kin: PandaKinematics, plan: Plan |
     if blocked > HAND_BLOCK_TOL and sp is not None:
         return _unblock(problem, kin, sp, (plan, Q0, ok), best, blocked, budget)
     return plan, Q0, ok
+
+
+def _kept(restrict: dict[str, list[float]], name: str, a: float) -> bool:
+    """Whether ``restrict`` keeps turn ``a`` (rad) of ``name`` (every turn of an object it does not name)."""
+    return name not in restrict or any(same_turn(a, b) for b in restrict[name])
+
+
+def _restricted(problem: TransferProblem, plan: Plan, restrict: dict[str, list[float]]) -> Plan:
+    """``plan`` with each object of ``restrict`` whose turn it does not keep turned to the first it keeps."""
+    moved = {k: v[0] for k, v in restrict.items() if not _kept(restrict, k, plan.symmetry_turn.get(k, 0.0))}
+    return build_plan(problem, dict(plan.symmetry_turn, **moved), rolls=plan.grasp_roll) if moved else plan
 
 
 def _unblock(problem: TransferProblem, kin: PandaKinematics, sp: SymbolicPanda, start: PlanStart, score: float,

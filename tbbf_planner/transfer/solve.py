@@ -41,6 +41,7 @@ from tbbf_planner.transfer.refine import refine_knots, unrefinable_chord
 from tbbf_planner.transfer.regrasp import REGRASP_SOLVES, arm_blocked, culprits, grasp_key, grasp_rank, regrasp_plans
 from tbbf_planner.transfer.report import ConstraintReport
 from tbbf_planner.transfer.retarget import Plan, build_plan
+from tbbf_planner.transfer.target_screen import restricted_turns, target_turns
 from tbbf_planner.transfer.warm_start import IKMemo, warm_start_score
 
 __all__ = ["Attempt", "MIN_RETRY_S", "TIME_LIMIT_S", "TransferResult", "TransferStatus", "solve"]
@@ -444,7 +445,10 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
     t1 = time.perf_counter()
     # the grasp search's candidates repeat most of one another's IK calls; those computed are charged
     kin = IKMemo(WorkKin(sp.kin, whole))
-    plan, Q0, ik_ok = choose_symmetry(problem, kin, plan, sp, whole.until(SEARCH_SHARE))
+    # the turn of a target several objects are handled on (a flip pad), kept to those under which each of
+    # them has a grasp whose contact runs IK follows
+    screens = target_turns(problem, kin, whole.until(SEARCH_SHARE)) if retries > 0 else []
+    plan, Q0, ik_ok = choose_symmetry(problem, kin, plan, sp, whole.until(SEARCH_SHARE), restricted_turns(screens))
     t_ws = time.perf_counter() - t1
     su = _Setup(problem, sp, name, opts, whole.until(ATTEMPT_SHARE if diagnose else 1.0), whole, kin)
     try:
@@ -468,7 +472,7 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
              "grasp_rolls": {k: float(v) for k, v in plan.grasp_roll.items()},
              "refined_knots": int(plan.n - att.n_knots0), "interval_clearance_min_m": att.gap, "attempts": attempts,
              "time_limit_s": budget, "time_clock": clock, "time_used_s": whole.used(), "time_limit_hit": bool(hit),
-             "presolve": pre.to_dict(), **whole.to_dict()}
+             "presolve": pre.to_dict(), "target_screen": [x.to_dict() for x in screens], **whole.to_dict()}
     message = f"{status.value}: {name} ({res.raw_status}) in {res.solve_time:.2f} s, {plan.n} knots"
     if hit:
         message += f"; stopped by the time limit ({budget:g} {'ws of work' if clock == 'work' else 's ' + clock})"
@@ -479,6 +483,8 @@ def solve(problem: TransferProblem | str | Path, *, backend: str | None = None, 
         blocking = _blocking(su, att, blocked, diagnose)
         stats.update(whole.to_dict())  # the diagnosis's work too
         message += _blocking_message(blocking) + "".join(f"; {c}" for c in [unrefinable_chord(att.report)] if c)
+        message += "".join(f"; {x.target}: under none of its turns can the arm follow the contact runs of every "
+                           f"object handled on it (IK tracking; each turn serves only some)" for x in screens if x.conflict)
     stats["total_time_s"], stats["cpu_used_s"] = time.perf_counter() - t0, time.process_time() - c0
     path = _joint_path(problem, plan, res.Q, name, res.expressed)
     return TransferResult(status, path, att.report, stats, message, blocking)
