@@ -289,6 +289,12 @@ class ForceConfig:
             full. The depth's top and the cap bound the raise where the set-point sinks without the
             force following (a held brick pressed on another: an uncapped raise failed its tracking).
             None: the fixed admittance.
+        soft_from_plan: before the set-point is ``soft_depth[0]`` into the surface (the loop has not yet
+            measured the contact's stiffness), the stiffness is the plan's own: its planned peak normal
+            force over how far the planned TCP descends to it from the start of its contact. Without it
+            the fast gain switched on only 1 mm past the touch, about the whole rise of a 0.7-s scoop, so
+            the force loop alone sank the spoon (the plan's descent is dropped once contact is measured)
+            and scoops peaked at 62-85 % of their plan (spoon sim 1430: 1.88 -> 2.62 N on a 1.73-N floor).
     """
 
     admittance: float = 0.002
@@ -312,6 +318,7 @@ class ForceConfig:
     press_bandwidth: float | None = 10.0
     soft_depth: tuple[float, float] = (0.001, 0.005)
     press_gain_max: float = 3.0
+    soft_from_plan: bool = True
 
     def __post_init__(self) -> None:
         _require_positive(self, "force.", ("speed", "offset_max", "threshold", "filter_s", "period", "press_gain_max"))

@@ -118,6 +118,7 @@ class ForceLoop(LeafSystem):
         self._slope_k = np.diff(self.W_k, axis=0) / np.diff(self.t_k)[:, None]
         self._memo_t: float | None = None  # the time of the plan sample _at holds
         self._memo: list = [None, None, None]  # q_plan, J(q_plan), fk(q_plan) at _memo_t (lazily)
+        self._k_plan = self._plan_stiffness() if cfg.soft_from_plan else None
         self.DeclareVectorOutputPort("tau_feedforward", 7, self._out_ff,
                                      {self.discrete_state_ticket(self.xd), self.time_ticket()})
 
@@ -243,6 +244,20 @@ class ForceLoop(LeafSystem):
                 z = float(np.clip(z + step, -cfg.offset_max, cfg.offset_max))
         return z, f_f, n_new, share, latched, p0, f_t
 
+    def _plan_stiffness(self) -> np.ndarray:
+        """Per sample, N/m: the stiffness a planned press implies, its peak normal force over how far the
+        planned TCP descends from the run's start to that peak (inf where it does not descend or in no run)."""
+        k_out = np.full(self.on_k.size, np.inf)
+        edges = np.flatnonzero(np.diff(np.r_[0, self.on_k.astype(np.int8), 0]))
+        for a, b in zip(edges[::2], edges[1::2]):
+            j = a + int(np.argmax(self.F_k[a:b, 2]))
+            za = self.kin.fk(self.traj.q[a])[2, 3]
+            zj = self.kin.fk(self.traj.q[j])[2, 3]
+            drop = za - zj
+            if drop > 1e-5:
+                k_out[a:b] = float(self.F_k[j, 2]) / drop
+        return k_out
+
     def _press_admittance(self, t: float, z: float, f_f: float, n: np.ndarray, p0: np.ndarray) -> float:
         """m/(N·s), the admittance of a latched press: ``ForceConfig.admittance``, or, with
         ``press_bandwidth`` ``ω``, ``ω / k`` where that is larger, ``k = f_f / d`` the contact's secant
@@ -256,6 +271,9 @@ class ForceLoop(LeafSystem):
             return cfg.admittance
         # the set-point is the plan, less the dropped motion down (hold_normal), less z along n
         d = z - float(n @ (self._p_plan(t) - p0)) - self._dropped(t, p0, 1.0) * float(n[2])
+        if self._k_plan is not None and d < cfg.soft_depth[0]:  # not yet measured: the plan's own stiffness
+            k = float(self._k_plan[min(int(np.searchsorted(self.t_k, t)), self._k_plan.size - 1)])
+            return float(np.clip(cfg.press_bandwidth / k, cfg.admittance, cfg.press_gain_max * cfg.admittance))
         if not cfg.soft_depth[0] <= d <= cfg.soft_depth[1]:
             return cfg.admittance
         return float(np.clip(cfg.press_bandwidth * d / f_f, cfg.admittance, cfg.press_gain_max * cfg.admittance))

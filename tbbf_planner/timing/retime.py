@@ -134,7 +134,7 @@ def _plan_pieces(path: JointPath, cfg: TimingConfig, rt: ToppraRetimer,
     """
     plan = _Plan()
     event_after = events_by_segment(path)
-    bounds = rest_boundaries(path, cfg.boundary_window, rt.kin)
+    bounds = rest_boundaries(path, cfg.boundary_window, rt.kin, cfg.contact_force_min)
     held: str | None = None
     for i, seg in enumerate(path.segments):
         a, b = knot_range(path, bounds, i)

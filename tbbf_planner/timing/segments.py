@@ -32,7 +32,7 @@ def events_by_segment(path: JointPath) -> dict[int, GripperEvent]:
 CLOSE_DEPTH_TOL = 2e-4
 
 
-def rest_boundaries(path: JointPath, window: int, kin=None) -> dict[int, int]:
+def rest_boundaries(path: JointPath, window: int, kin=None, contact_min: float | None = None) -> dict[int, int]:
     """Move each segment boundary to the slowest knot (in demonstration timing) within ``window``
     knots, so that every piece starts and ends where the demonstrated arm was (nearly) at rest.
 
@@ -49,7 +49,12 @@ def rest_boundaries(path: JointPath, window: int, kin=None) -> dict[int, int]:
     open and without the object (a grasp's last millimetre of descent then presses the held object
     into the table); a labelled close a few frames into the lift that follows a grasp (a demonstration
     replayed) moves back to where the hand was down on the object. An open may move back (the fingers
-    open over a placed object). Every piece keeps at least one knot interval.
+    open over a placed object). With ``contact_min`` (N), a boundary of a Use does not move into the
+    Use's demonstrated contact (:func:`_outside_use_contact`): at the end of a press or a scoop the arm
+    barely moves while it pushes, so the slowest knot lies inside the press, and a boundary moved there
+    cut the planned force off while it was still rising (spoon tilting's scoop planned at 2.2 N of its
+    demonstrated 2.9 N, the rest of the press in the transport after it). Every piece keeps at least one
+    knot interval.
 
     Returns:
         ``{labelled boundary knot: moved knot}`` for the boundaries between segments that have room.
@@ -73,6 +78,10 @@ def rest_boundaries(path: JointPath, window: int, kin=None) -> dict[int, int]:
         if lo > hi:
             continue
         cand = np.arange(lo, hi + 1)
+        if contact_min is not None:  # a Use's boundary stays outside its demonstrated contact
+            cand = cand[_outside_use_contact(path, j, cand, contact_min)]
+            if cand.size == 0:
+                continue
         if b in closes:
             cand = cand[_close_knots_ok(q, cand, closes[b], kin)]
             if cand.size == 0:
@@ -80,6 +89,29 @@ def rest_boundaries(path: JointPath, window: int, kin=None) -> dict[int, int]:
         out[b] = int(cand[np.argmin(speed[cand])])
         prev = out[b]
     return out
+
+
+def _outside_use_contact(path: JointPath, j: int, cand: np.ndarray, contact_min: float) -> np.ndarray:
+    """``(len(cand),)`` bool: the knots the boundary between segments ``j - 1`` and ``j`` may move to without
+    cutting a Use's demonstrated contact (its wrench, less the wrench at the Use's start, at least
+    ``contact_min`` N): after the last contact knot of a Use that ends there, before the first of one that
+    starts there."""
+    from tbbf_planner.therbligs import Therblig
+
+    ok = np.ones(cand.size, dtype=bool)
+    W = getattr(path, "wrench_W", None)
+    if W is None:
+        return ok
+    W = np.asarray(W, dtype=float)
+    for i, after in ((j - 1, True), (j, False)):
+        s = path.segments[i]
+        if s.therblig is not Therblig.USE:
+            continue
+        f = np.linalg.norm(W[s.start:s.stop, :3] - W[s.start, :3], axis=1)
+        on = np.flatnonzero(f >= contact_min) + s.start
+        if on.size:
+            ok &= cand > on[-1] if after else cand < on[0]
+    return ok
 
 
 def _close_knots_ok(q: np.ndarray, cand: np.ndarray, e: int, kin) -> np.ndarray:

@@ -346,3 +346,37 @@ def test_grasp_and_release_pass_through_their_knots(timed, kin):
     assert dev_loose[inner].max() > 1e-3, dev_loose[inner].max()
     with pytest.raises(Exception, match="knot_tolerance"):
         TimingConfig(knot_tolerance=0.0)
+
+
+def test_a_use_boundary_stays_outside_its_demonstrated_contact():
+    """At the end of a scoop the arm barely moves while it pushes into the content, so the slowest knot
+    near the Use's end lies inside the press; moved there, the boundary cut the planned force off while it
+    was still rising (spoon tilting sim 1428: planned 2.2 N of a demonstrated 2.9 N, simulated 1.56 N
+    under its 1.73-N floor). With the contact threshold the Use keeps its whole contact."""
+    from tbbf_planner.therbligs import Segment
+    from tbbf_planner.timing.segments import rest_boundaries
+
+    n = 30
+    q = np.zeros((n, 7))
+    # moving, then nearly still inside the Use's press (knots 15-19), moving again after it
+    q[:, 0] = np.r_[np.linspace(0, 1, 10), np.linspace(1.02, 1.1, 5), [1.1005, 1.101, 1.1015, 1.102, 1.1025],
+                    np.linspace(1.2, 2.0, 10)]
+    bounds = [0, 10, 20, n]
+    th = [Therblig.TRANSPORT_LOADED, Therblig.USE, Therblig.TRANSPORT_LOADED]
+    segs = tuple(Segment(t, a, b, "sugar_bowl" if t is Therblig.USE else None)
+                 for t, a, b in zip(th, bounds[:-1], bounds[1:]))
+    seg_idx = np.concatenate([np.full(b - a, i) for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))])
+    W = np.zeros((n, 6))
+    W[14:20, 2] = [0.5, 1.0, 1.6, 2.2, 2.6, 2.9]  # the press rises to the Use's last knot
+    path = JointPath(q=q, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs, wrench_W=W)
+    assert rest_boundaries(path, 3)[20] < 20  # the rest point alone: inside the press
+    kept = rest_boundaries(path, 3, contact_min=1.0).get(20, 20)
+    assert kept > 19  # after the last knot at 1 N or more
+    # the same rule at a Use's start: the boundary does not move past its first contact knot
+    W2 = np.zeros((n, 6))
+    W2[10:15, 2] = [0.0, 1.5, 2.0, 2.5, 2.0]  # the Use starts in the air, its press from knot 11
+    q2 = q.copy()
+    q2[:, 0] = np.r_[np.linspace(0, 1, 10), [1.0005, 1.0006, 1.0007], np.linspace(1.1, 2.0, 17)]
+    path2 = JointPath(q=q2, t_demo=np.arange(n) * 0.2, segment=seg_idx, segments=segs, wrench_W=W2)
+    assert rest_boundaries(path2, 3)[10] > 10
+    assert rest_boundaries(path2, 3, contact_min=1.0).get(10, 10) <= 10
