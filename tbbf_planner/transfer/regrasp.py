@@ -24,7 +24,7 @@ from tbbf_planner.therbligs import Therblig
 from tbbf_planner.transfer.budget import Budget, candidate_work
 from tbbf_planner.transfer.clearance import wrist_gaps
 from tbbf_planner.transfer.grasp_checks import HAND_BLOCK_TOL
-from tbbf_planner.transfer.grasp_search import _hand_table_shortfall, _holder_at, _own_knots, same_turn
+from tbbf_planner.transfer.grasp_search import GRASP_ROLLS, _hand_table_shortfall, _holder_at, _own_knots, same_turn
 from tbbf_planner.transfer.retarget import Plan, build_plan
 from tbbf_planner.transfer.symmetry import yaw_symmetry
 from tbbf_planner.transfer.warm_start import object_clearance_rows, warm_start_score
@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 #: rad, the turns about the fingers' closing axis a held object's grasp is retried at
 #: (:func:`regrasp_plans`), with its demonstrated grasp (0): a parallel-jaw grasp holds the object between
 #: the same two faces whatever this turn, and beyond about 0.45 rad the wrist tilts over the object's edge
-REGRASP_ROLLS = (0.0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45)
+REGRASP_ROLLS = (0.0, *GRASP_ROLLS[:6])
 
 #: the most retry solves :func:`~tbbf_planner.transfer.solve._attempts` gives the grasps of
 #: :func:`regrasp_plans` after a failed solve (each only while the budget lasts)

@@ -28,7 +28,7 @@ import numpy as np
 
 from tbbf_planner.therbligs import Therblig
 from tbbf_planner.transfer.budget import Budget
-from tbbf_planner.transfer.grasp_search import _holder_at, same_turn
+from tbbf_planner.transfer.grasp_search import GRASP_ROLLS, _holder_at, same_turn
 from tbbf_planner.transfer.retarget import CONTACT, build_plan
 from tbbf_planner.transfer.symmetry import symmetric_turns, yaw_symmetry
 from tbbf_planner.transfer.warm_start import contact_chains, track_segment
@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 
 #: rad, the grasp rolls (about the fingers' closing axis) the screen tries per grasp turn, the
 #: demonstrated grasp first: those of the grasp search (``grasp_search.GRASP_ROLLS``) with 0
-SCREEN_ROLLS = (0.0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45, 0.6, -0.6)
+SCREEN_ROLLS = (0.0, *GRASP_ROLLS)
 
 
 @dataclass
