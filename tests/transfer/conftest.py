@@ -60,6 +60,30 @@ def captured_problem():
     return _captured_problem
 
 
+def _captured_start(case: Path):
+    """The grasp search's start on the problem captured in ``case`` as ``solve`` makes it:
+    ``(problem, sp, kin, budget, plan, Q0, ok)``, the symmetry chosen (:func:`choose_symmetry`) on a 30-ws
+    work budget, its search share 0.3, with the IK memo charged to it."""
+    from tbbf_planner.transfer.budget import Budget, WorkKin
+    from tbbf_planner.transfer.grasp_search import choose_symmetry
+    from tbbf_planner.transfer.kinematics import symbolic_panda
+    from tbbf_planner.transfer.retarget import build_plan
+    from tbbf_planner.transfer.warm_start import IKMemo
+
+    prob = _captured_problem(case)
+    sp = symbolic_panda()
+    whole = Budget.begin(30.0)
+    kin = IKMemo(WorkKin(sp.kin, whole))
+    plan, Q0, ok = choose_symmetry(prob, kin, build_plan(prob), sp, whole.until(0.3))
+    return prob, sp, kin, whole, plan, Q0, ok
+
+
+@pytest.fixture(scope="session")
+def captured_start():
+    """:func:`_captured_start`, for the tests of the grasp search on a captured problem."""
+    return _captured_start
+
+
 @pytest.fixture
 def loaded_cpu_clock(monkeypatch):
     """``run_fast(factor)``: this process's CPU clock (``time.process_time`` and the budget's ``"cpu"``

@@ -14,24 +14,15 @@ import pytest
 
 import tbbf_planner.transfer.regrasp as R
 from tbbf_planner.transfer import TransferStatus, solve
-from tbbf_planner.transfer.budget import Budget, WorkKin
-from tbbf_planner.transfer.grasp_search import choose_symmetry
-from tbbf_planner.transfer.kinematics import symbolic_panda
-from tbbf_planner.transfer.retarget import build_plan
-from tbbf_planner.transfer.warm_start import IKMemo, warm_start_score
+from tbbf_planner.transfer.warm_start import warm_start_score
 
 COM_1422 = Path(__file__).parent / "regrasp_foam_com_1422.json"
 A, B = "foam_block_a", "foam_block_b"
 
 
 @pytest.fixture(scope="module")
-def case(captured_problem):
-    prob = captured_problem(COM_1422)
-    sp = symbolic_panda()
-    whole = Budget.begin(30.0)
-    kin = IKMemo(WorkKin(sp.kin, whole))
-    plan, Q0, ok = choose_symmetry(prob, kin, build_plan(prob), sp, whole.until(0.3))
-    return prob, sp, kin, whole, plan, Q0, ok
+def case(captured_start):
+    return captured_start(COM_1422)
 
 
 def test_the_arm_is_blocked_where_the_hand_is_clear(case):

@@ -12,24 +12,16 @@ from pathlib import Path
 import pytest
 
 import tbbf_planner.transfer.grasp_search as G
-from tbbf_planner.transfer.budget import Budget, WorkKin
-from tbbf_planner.transfer.kinematics import symbolic_panda
-from tbbf_planner.transfer.retarget import build_plan
 from tbbf_planner.transfer.solve import unreached_contact
-from tbbf_planner.transfer.warm_start import IKMemo, warm_start_score
+from tbbf_planner.transfer.warm_start import warm_start_score
 
 SIM_1408 = Path(__file__).parent / "roll_order_foam_sim_1408.json"
 A, B = "foam_block_a", "foam_block_b"
 
 
 @pytest.fixture(scope="module")
-def case(captured_problem):
-    prob = captured_problem(SIM_1408)
-    sp = symbolic_panda()
-    whole = Budget.begin(30.0)
-    kin = IKMemo(WorkKin(sp.kin, whole))
-    plan, Q0, ok = G.choose_symmetry(prob, kin, build_plan(prob), sp, whole.until(0.3))
-    return prob, sp, kin, whole, plan, Q0, ok
+def case(captured_start):
+    return captured_start(SIM_1408)
 
 
 def test_the_blocked_grasp_is_turned_first_and_the_smallest_freeing_roll_kept(case):
