@@ -265,7 +265,8 @@ class ForceLoop(LeafSystem):
         surface along ``n`` since the latch at ``p0``), while ``d`` lies in ``soft_depth``, at most
         ``press_gain_max`` times the admittance: the loop's bandwidth ``admittance·k`` rises towards ``ω``
         on a soft contact (on a stiff one, where ``admittance·k`` exceeds ``ω``, the admittance is
-        unchanged)."""
+        unchanged). With ``soft_from_plan``, before ``d`` reaches ``soft_depth[0]`` (the contact's stiffness
+        not yet measured), ``k`` is the plan's own (:meth:`_plan_stiffness`), within the same bounds."""
         cfg = self.cfg
         if cfg.press_bandwidth is None or f_f <= 0.0:
             return cfg.admittance
